@@ -1,0 +1,668 @@
+"""Robot geometry, limits and the kinematics of a 4WIS drive with limited steering.
+
+Conventions (REP-103): body x forward, y left, yaw counter-clockwise. A body velocity is
+``v = [vx, vy, wz]`` in [m/s, m/s, rad/s]; every function broadcasts over leading axes.
+Wheel order follows the paper: front-left, rear-left, rear-right, front-right, but any
+number N >= 2 of wheels at arbitrary positions is accepted.
+
+This module is pure mathematics: it imports no solver, plotting, hardware or I/O module
+except :meth:`Robot.from_toml` / :meth:`Robot.to_toml`, which parse and emit text.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, NamedTuple
+
+import numpy as np
+import tomli_w
+from numpy.typing import ArrayLike, NDArray
+
+from mpc4wis.errors import ConfigurationError
+
+__all__ = [
+    "BRANCH_FORWARD",
+    "BRANCH_REVERSED",
+    "POLICIES",
+    "Robot",
+    "WheelCommand",
+    "branches_from_wheel_state",
+    "contact_velocities",
+    "forward_kinematics",
+    "inverse_kinematics",
+    "steer_for_branches",
+    "wheel_directions",
+]
+
+FloatArray = NDArray[np.float64]
+
+#: A wheel on its forward branch points along its contact velocity (positive drive speed).
+BRANCH_FORWARD = 1
+#: A wheel on its reversed branch points against it and drives backwards.
+BRANCH_REVERSED = -1
+
+Policy = Literal["basic", "shortest"]
+POLICIES: tuple[str, ...] = ("basic", "shortest")
+
+#: Contact speeds below this [m/s] count as the singular line: the direction is undefined.
+SINGULAR_SPEED_M_S = 1e-9
+_TWO_PI = 2.0 * math.pi
+_PAPER_WHEEL_NAMES = ("front_left", "rear_left", "rear_right", "front_right")
+
+
+def _frozen(values: ArrayLike, name: str, shape: tuple[int | None, ...]) -> FloatArray:
+    """Return a read-only float copy of ``values`` after checking shape and finiteness."""
+    try:
+        array = np.array(values, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"{name}: expected numbers, got {values!r}") from exc
+    expected = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+    if array.ndim != len(shape) or any(
+        s is not None and s != got for s, got in zip(shape, array.shape, strict=True)
+    ):
+        raise ConfigurationError(f"{name}: expected shape {expected}, got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ConfigurationError(f"{name}: every value must be finite, got {array.tolist()}")
+    array.setflags(write=False)
+    return array
+
+
+@dataclass(frozen=True, eq=False)
+class Robot:
+    """Geometry and limits of a drive with N independently steered wheels.
+
+    Parameters
+    ----------
+    wheel_positions_m
+        (N, 2) steering-axis positions ``(x, y)`` in the body frame in [m].
+    steer_min_rad, steer_max_rad
+        (N,) lower and upper steering limits per wheel in [rad]. A range of at least
+        2π means the wheel has no discontinuity.
+    wheel_radius_m
+        Wheel radius in [m].
+    max_wheel_speed_rad_s
+        Largest drive-wheel angular speed in [rad/s].
+    max_steer_rate_rad_s
+        Largest steering rate in [rad/s].
+    max_body_velocity
+        (3,) limits ``(vx, vy, wz)`` on the body velocity in [m/s, m/s, rad/s].
+    max_body_accel
+        (3,) acceleration limits per axis in [m/s², m/s², rad/s²].
+    allow_narrow_range
+        A steering range narrower than π leaves some velocities unreachable; it is
+        refused unless this flag is set (then use :func:`mpc4wis.constraints.is_feasible`).
+    wheel_names
+        One name per wheel, used in logs, plots and CAN configuration.
+    name
+        A label for the robot.
+    """
+
+    wheel_positions_m: FloatArray
+    steer_min_rad: FloatArray
+    steer_max_rad: FloatArray
+    wheel_radius_m: float = 0.08
+    max_wheel_speed_rad_s: float = 12.0
+    max_steer_rate_rad_s: float = 3.0
+    max_body_velocity: FloatArray = field(
+        default_factory=lambda: np.array([0.5, 0.5, 1.0], dtype=np.float64)
+    )
+    max_body_accel: FloatArray = field(
+        default_factory=lambda: np.array([1.0, 1.0, 2.0], dtype=np.float64)
+    )
+    allow_narrow_range: bool = False
+    wheel_names: tuple[str, ...] = ()
+    name: str = "robot"
+
+    def __post_init__(self) -> None:
+        positions = _frozen(self.wheel_positions_m, "wheel_positions_m", (None, 2))
+        n = positions.shape[0]
+        if n < 2:
+            raise ConfigurationError(
+                f"wheel_positions_m: a drive needs at least 2 wheels, got {n}; add wheels"
+            )
+        lo = _frozen(self.steer_min_rad, "steer_min_rad", (n,))
+        hi = _frozen(self.steer_max_rad, "steer_max_rad", (n,))
+        set_ = object.__setattr__
+        set_(self, "wheel_positions_m", positions)
+        set_(self, "steer_min_rad", lo)
+        set_(self, "steer_max_rad", hi)
+        set_(self, "max_body_velocity", _frozen(self.max_body_velocity, "max_body_velocity", (3,)))
+        set_(self, "max_body_accel", _frozen(self.max_body_accel, "max_body_accel", (3,)))
+        names = tuple(self.wheel_names) or (
+            _PAPER_WHEEL_NAMES if n == 4 else tuple(f"wheel_{i}" for i in range(n))
+        )
+        set_(self, "wheel_names", names)
+        self._validate(n)
+
+    def _validate(self, n: int) -> None:
+        for i in range(n):
+            if not self.steer_min_rad[i] < self.steer_max_rad[i]:
+                raise ConfigurationError(
+                    f"steer_min_rad[{i}] / steer_max_rad[{i}]: limits are inverted or equal "
+                    f"({self.steer_min_rad[i]:.4g} >= {self.steer_max_rad[i]:.4g}); "
+                    "swap them so that steer_min_rad < steer_max_rad"
+                )
+        narrow = np.flatnonzero(self.steer_range_rad < math.pi - 1e-12)
+        if narrow.size and not self.allow_narrow_range:
+            i = int(narrow[0])
+            raise ConfigurationError(
+                f"steer_min_rad[{i}] / steer_max_rad[{i}]: a steering range of "
+                f"{math.degrees(self.steer_range_rad[i]):.1f} deg is under 180 deg, so some "
+                "velocities are unreachable; widen the range or pass allow_narrow_range=True"
+            )
+        for key in ("wheel_radius_m", "max_wheel_speed_rad_s", "max_steer_rate_rad_s"):
+            value = getattr(self, key)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ConfigurationError(f"{key}: must be a positive finite number, got {value!r}")
+        for key in ("max_body_velocity", "max_body_accel"):
+            if np.any(getattr(self, key) <= 0):
+                raise ConfigurationError(f"{key}: every limit must be positive")
+        if len(self.wheel_names) != n:
+            raise ConfigurationError(
+                f"wheel_names: expected {n} names, one per wheel, got {len(self.wheel_names)}"
+            )
+        gaps = np.linalg.norm(
+            self.wheel_positions_m[:, None, :] - self.wheel_positions_m[None, :, :], axis=-1
+        )
+        gaps[np.diag_indices(n)] = np.inf
+        if np.min(gaps) < 1e-6:
+            a, b = (int(k) for k in np.unravel_index(int(np.argmin(gaps)), gaps.shape))
+            raise ConfigurationError(
+                f"wheel_positions_m: wheels {a} and {b} sit at the same point "
+                f"{self.wheel_positions_m[a].tolist()}; give every wheel its own position"
+            )
+
+    # -- derived quantities -------------------------------------------------------------
+    @property
+    def n_wheels(self) -> int:
+        """Number of wheels N."""
+        return int(self.wheel_positions_m.shape[0])
+
+    @property
+    def steer_range_rad(self) -> FloatArray:
+        """(N,) width of each wheel's steering range in [rad]."""
+        return self.steer_max_rad - self.steer_min_rad
+
+    @property
+    def unlimited(self) -> NDArray[np.bool_]:
+        """(N,) True where a wheel's range is at least 2π (no discontinuity)."""
+        return self.steer_range_rad >= _TWO_PI - 1e-12
+
+    @property
+    def contact_matrix(self) -> FloatArray:
+        """(N, 2, 3) maps a body velocity to each wheel's contact velocity: ``u_i = M_i v``."""
+        px, py = self.wheel_positions_m[:, 0], self.wheel_positions_m[:, 1]
+        m = np.zeros((self.n_wheels, 2, 3))
+        m[:, 0, 0] = 1.0
+        m[:, 0, 2] = -py
+        m[:, 1, 1] = 1.0
+        m[:, 1, 2] = px
+        return m
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Robot):
+            return NotImplemented
+        return self._key() == other._key()
+
+    def __hash__(self) -> int:
+        return hash(self._key())
+
+    def _key(self) -> tuple[Any, ...]:
+        return (
+            self.wheel_positions_m.tobytes(),
+            self.steer_min_rad.tobytes(),
+            self.steer_max_rad.tobytes(),
+            self.wheel_radius_m,
+            self.max_wheel_speed_rad_s,
+            self.max_steer_rate_rad_s,
+            self.max_body_velocity.tobytes(),
+            self.max_body_accel.tobytes(),
+            self.allow_narrow_range,
+            self.wheel_names,
+            self.name,
+        )
+
+    # -- constructors --------------------------------------------------------------------
+    @classmethod
+    def paper(cls) -> Robot:
+        """Return the paper's robot: 0.2 m half-track and half-wheelbase, r = 0.08 m, ±130°."""
+        return cls.rectangular(name="paper")
+
+    @classmethod
+    def rectangular(
+        cls,
+        half_wheelbase_front_m: float = 0.2,
+        half_wheelbase_rear_m: float = 0.2,
+        half_track_left_m: float = 0.2,
+        half_track_right_m: float = 0.2,
+        steer_min_deg: float | Sequence[float] = -130.0,
+        steer_max_deg: float | Sequence[float] = 130.0,
+        **kwargs: Any,
+    ) -> Robot:
+        """Return a four-wheel robot with wheels at the corners of a rectangle.
+
+        Parameters
+        ----------
+        half_wheelbase_front_m, half_wheelbase_rear_m
+            ``l_f`` and ``l_r`` of the paper in [m].
+        half_track_left_m, half_track_right_m
+            ``w_l`` and ``w_r`` of the paper in [m].
+        steer_min_deg, steer_max_deg
+            Steering limits in [deg], one value for all wheels or four values.
+        **kwargs
+            Any other :class:`Robot` field.
+        """
+        lf, lr, wl, wr = (
+            half_wheelbase_front_m,
+            half_wheelbase_rear_m,
+            half_track_left_m,
+            half_track_right_m,
+        )
+        positions = [[lf, wl], [-lr, wl], [-lr, -wr], [lf, -wr]]
+        lo = np.radians(np.broadcast_to(np.asarray(steer_min_deg, dtype=float), (4,)))
+        hi = np.radians(np.broadcast_to(np.asarray(steer_max_deg, dtype=float), (4,)))
+        return cls(
+            wheel_positions_m=np.array(positions), steer_min_rad=lo, steer_max_rad=hi, **kwargs
+        )
+
+    # -- TOML ----------------------------------------------------------------------------
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Robot:
+        """Read a robot file (see :meth:`to_toml` for the format).
+
+        Raises
+        ------
+        ConfigurationError
+            When the file is missing, is not valid TOML, or a key is wrong.
+        """
+        path = Path(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ConfigurationError(f"robot file {path}: cannot be read ({exc})") from exc
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigurationError(f"robot file {path}: not valid TOML: {exc}") from exc
+        return cls.from_mapping(data, source=str(path))
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], source: str = "robot") -> Robot:
+        """Build a robot from the parsed TOML tables ``[robot]`` and ``[[wheels]]``."""
+        unknown = set(data) - {"robot", "wheels", "can"}
+        if unknown:
+            raise ConfigurationError(
+                f"{source}: unknown table(s) {sorted(unknown)}; expected [robot], [[wheels]]"
+            )
+        body = dict(data.get("robot", {}))
+        wheels = data.get("wheels")
+        if not isinstance(wheels, list) or len(wheels) < 2:
+            raise ConfigurationError(
+                f"{source}: [[wheels]] must list at least 2 wheels with x_m, y_m, "
+                "steer_min_deg and steer_max_deg"
+            )
+        wheel_keys = {"name", "x_m", "y_m", "steer_min_deg", "steer_max_deg"}
+        rows = []
+        for i, wheel in enumerate(wheels):
+            missing = sorted(wheel_keys - {"name"} - set(wheel))
+            extra = sorted(set(wheel) - wheel_keys)
+            if missing or extra:
+                raise ConfigurationError(
+                    f"{source}: wheels[{i}]: missing {missing} / unknown {extra}; each wheel "
+                    "needs x_m, y_m, steer_min_deg, steer_max_deg and may have a name"
+                )
+            rows.append(wheel)
+        scalar_keys = {
+            "name": str,
+            "wheel_radius_m": float,
+            "max_wheel_speed_rad_s": float,
+            "max_steer_rate_rad_s": float,
+            "allow_narrow_range": bool,
+        }
+        vector_keys = ("max_body_velocity", "max_body_accel")
+        extra = sorted(set(body) - set(scalar_keys) - set(vector_keys))
+        if extra:
+            raise ConfigurationError(
+                f"{source}: [robot]: unknown key(s) {extra}; allowed: "
+                f"{sorted([*scalar_keys, *vector_keys])}"
+            )
+        kwargs: dict[str, Any] = {}
+        for key, kind in scalar_keys.items():
+            if key in body:
+                value = body[key]
+                ok = isinstance(value, kind) or (kind is float and isinstance(value, int))
+                if not ok or isinstance(value, bool) is not (kind is bool):
+                    raise ConfigurationError(
+                        f"{source}: [robot].{key}: expected {kind.__name__}, got {value!r}"
+                    )
+                kwargs[key] = float(value) if kind is float else value
+        for key in vector_keys:
+            if key in body:
+                kwargs[key] = _frozen(body[key], f"{source}: [robot].{key}", (3,))
+        try:
+            positions = [[float(w["x_m"]), float(w["y_m"])] for w in rows]
+            lo = [math.radians(float(w["steer_min_deg"])) for w in rows]
+            hi = [math.radians(float(w["steer_max_deg"])) for w in rows]
+        except (TypeError, ValueError) as exc:
+            raise ConfigurationError(
+                f"{source}: [[wheels]]: values must be numbers ({exc})"
+            ) from exc
+        names = tuple(str(w.get("name", f"wheel_{i}")) for i, w in enumerate(rows))
+        try:
+            return cls(
+                wheel_positions_m=np.array(positions),
+                steer_min_rad=np.array(lo),
+                steer_max_rad=np.array(hi),
+                wheel_names=names,
+                **kwargs,
+            )
+        except ConfigurationError as exc:
+            raise ConfigurationError(f"{source}: {exc}") from exc
+
+    def to_mapping(self) -> dict[str, Any]:
+        """Return the TOML tables of this robot (degrees at this edge, as in files)."""
+        return {
+            "robot": {
+                "name": self.name,
+                "wheel_radius_m": self.wheel_radius_m,
+                "max_wheel_speed_rad_s": self.max_wheel_speed_rad_s,
+                "max_steer_rate_rad_s": self.max_steer_rate_rad_s,
+                "max_body_velocity": self.max_body_velocity.tolist(),
+                "max_body_accel": self.max_body_accel.tolist(),
+                "allow_narrow_range": self.allow_narrow_range,
+            },
+            "wheels": [
+                {
+                    "name": self.wheel_names[i],
+                    "x_m": float(self.wheel_positions_m[i, 0]),
+                    "y_m": float(self.wheel_positions_m[i, 1]),
+                    "steer_min_deg": math.degrees(float(self.steer_min_rad[i])),
+                    "steer_max_deg": math.degrees(float(self.steer_max_rad[i])),
+                }
+                for i in range(self.n_wheels)
+            ],
+        }
+
+    def to_toml(self, path: str | Path | None = None) -> str:
+        """Return the robot as TOML text, and write it to ``path`` when one is given."""
+        text = tomli_w.dumps(self.to_mapping())
+        if path is not None:
+            Path(path).write_text(text, encoding="utf-8")
+        return text
+
+
+class WheelCommand(NamedTuple):
+    """Steering angles and drive speeds for every wheel.
+
+    Attributes
+    ----------
+    steer_rad
+        (..., N) steering angle of each wheel in [rad], inside its limits.
+    speed_rad_s
+        (..., N) drive-wheel angular speed in [rad/s]; negative on the reversed branch.
+    """
+
+    steer_rad: FloatArray
+    speed_rad_s: FloatArray
+
+
+def _velocity(v: ArrayLike) -> FloatArray:
+    """Check a (..., 3) body-velocity array and return it as floats."""
+    array = np.asarray(v, dtype=np.float64)
+    if array.ndim == 0 or array.shape[-1] != 3:
+        raise ConfigurationError(
+            f"v: body velocity must have shape (..., 3) = [vx, vy, wz], got {array.shape}"
+        )
+    if not np.all(np.isfinite(array)):
+        raise ConfigurationError("v: body velocity contains NaN or infinite values")
+    return array
+
+
+def contact_velocities(robot: Robot, v: ArrayLike) -> FloatArray:
+    """Return each wheel's contact velocity ``u_i = (vx - wz·p_y, vy + wz·p_x)``.
+
+    Parameters
+    ----------
+    robot
+        The drive.
+    v
+        (..., 3) body velocity in [m/s, m/s, rad/s].
+
+    Returns
+    -------
+    numpy.ndarray
+        (..., N, 2) contact velocities in [m/s].
+    """
+    v = _velocity(v)
+    out: FloatArray = np.einsum("nij,...j->...ni", robot.contact_matrix, v)
+    return out
+
+
+def wheel_directions(robot: Robot, v: ArrayLike) -> FloatArray:
+    """Return eq. (1) (`calcSteer2`): the direction ``atan2(u_y, u_x)`` of each wheel.
+
+    Returns
+    -------
+    numpy.ndarray
+        (..., N) directions in (-π, π] [rad]; 0 where the contact velocity vanishes.
+    """
+    u = contact_velocities(robot, v)
+    return np.arctan2(u[..., 1], u[..., 0])
+
+
+def _in_range(angle: FloatArray, robot: Robot) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Shift ``angle`` by a multiple of 2π into the wheel's range where possible.
+
+    Returns the shifted angle (the candidate nearest the centre of the range) and a mask
+    telling where it lies within the limits.
+    """
+    lo, hi = robot.steer_min_rad, robot.steer_max_rad
+    centre = 0.5 * (lo + hi)
+    # Prefer the representative nearest 0 when it is valid (eq. 5 keeps atan2's value),
+    # otherwise the one nearest the centre of the range.
+    shifted = angle - _TWO_PI * np.round((angle - centre) / _TWO_PI)
+    tol = 1e-12
+    base_ok = (angle >= lo - tol) & (angle <= hi + tol)
+    shifted_ok = (shifted >= lo - tol) & (shifted <= hi + tol)
+    out = np.where(base_ok, angle, shifted)
+    return out, base_ok | shifted_ok
+
+
+def _candidates(robot: Robot, theta: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Return the forward and reversed steering candidates and their validity masks."""
+    fwd, fwd_ok = _in_range(theta, robot)
+    rev_raw = theta - math.pi * np.where(theta > 0, 1.0, -1.0)
+    rev, rev_ok = _in_range(rev_raw, robot)
+    return np.stack([fwd, rev]), np.stack([fwd_ok, rev_ok]).astype(float)
+
+
+def inverse_kinematics(
+    robot: Robot,
+    v: ArrayLike,
+    policy: str = "basic",
+    previous_steer_rad: ArrayLike | None = None,
+) -> WheelCommand:
+    """Return steering angles and drive speeds that realise the body velocity ``v``.
+
+    Parameters
+    ----------
+    robot
+        The drive.
+    v
+        (..., 3) body velocity in [m/s, m/s, rad/s].
+    policy
+        ``"basic"``: eq. (5) (`steerLimit2`), keep atan2's angle when it is within the
+        limits, otherwise flip it by π and reverse the drive. ``"shortest"``: the paper's
+        baseline-2, of the valid orientations the one nearest ``previous_steer_rad``.
+    previous_steer_rad
+        (..., N) the present steering angles in [rad]. Where the contact velocity vanishes
+        (v = 0 or the singular line of a wheel) the wheel keeps this angle with zero speed.
+        Defaults to the middle of each range clipped around 0.
+
+    Returns
+    -------
+    WheelCommand
+        Angles within the limits. With a range narrower than π a velocity may be
+        unreachable for a wheel; that wheel is then steered to the nearer limit and its
+        speed is the projection of the contact velocity on that orientation.
+    """
+    if policy not in POLICIES:
+        raise ConfigurationError(f"policy: unknown policy {policy!r}; choose one of {POLICIES}")
+    u = contact_velocities(robot, v)
+    speed_m_s = np.linalg.norm(u, axis=-1)
+    theta = np.arctan2(u[..., 1], u[..., 0])
+    previous = _previous(robot, previous_steer_rad, theta.shape)
+    cand, ok = _candidates(robot, theta)
+    if policy == "basic":
+        choose_rev = ok[0] < 0.5
+    else:
+        dist = np.abs(cand - previous[None]) + np.where(ok > 0.5, 0.0, np.inf)
+        choose_rev = dist[1] < dist[0]
+    steer = np.where(choose_rev, cand[1], cand[0])
+    sign = np.where(choose_rev, -1.0, 1.0)
+    valid = np.where(choose_rev, ok[1], ok[0]) > 0.5
+    steer, speed = _project_unreachable(robot, u, steer, sign * speed_m_s, valid)
+    singular = speed_m_s < SINGULAR_SPEED_M_S
+    steer = np.where(singular, previous, steer)
+    speed = np.where(singular, 0.0, speed) / robot.wheel_radius_m
+    return WheelCommand(steer_rad=steer, speed_rad_s=speed)
+
+
+def _previous(robot: Robot, previous: ArrayLike | None, shape: tuple[int, ...]) -> FloatArray:
+    """Broadcast the previous steering angles, defaulting to 0 clipped into each range."""
+    if previous is None:
+        rest = np.clip(0.0, robot.steer_min_rad, robot.steer_max_rad)
+        return np.broadcast_to(rest, shape).astype(float)
+    prev = np.asarray(previous, dtype=np.float64)
+    if prev.shape[-1:] != (robot.n_wheels,) or not np.all(np.isfinite(prev)):
+        raise ConfigurationError(
+            f"previous_steer_rad: expected {robot.n_wheels} finite angles per sample, "
+            f"got shape {prev.shape}"
+        )
+    return np.broadcast_to(prev, shape).astype(float)
+
+
+def _project_unreachable(
+    robot: Robot,
+    u: FloatArray,
+    steer: FloatArray,
+    speed_m_s: FloatArray,
+    valid: NDArray[np.bool_],
+) -> tuple[FloatArray, FloatArray]:
+    """Clip wheels that cannot align with their contact velocity (ranges under π)."""
+    if np.all(valid):
+        return steer, speed_m_s
+    clipped = np.clip(steer, robot.steer_min_rad, robot.steer_max_rad)
+    along = u[..., 0] * np.cos(clipped) + u[..., 1] * np.sin(clipped)
+    return np.where(valid, steer, clipped), np.where(valid, speed_m_s, along)
+
+
+def steer_for_branches(
+    robot: Robot,
+    v: ArrayLike,
+    branches: ArrayLike,
+    previous_steer_rad: ArrayLike | None = None,
+) -> tuple[WheelCommand, NDArray[np.bool_]]:
+    """Return the command that realises ``v`` on the given branches, and where it does.
+
+    Parameters
+    ----------
+    branches
+        (..., N) :data:`BRANCH_FORWARD` or :data:`BRANCH_REVERSED` per wheel.
+
+    Returns
+    -------
+    tuple
+        The :class:`WheelCommand` and an (..., N) mask that is False where a wheel's branch
+        cannot point along ``v`` within its limits (a flip is needed there). Where the mask
+        is False the wheel's angle is clipped to its limits.
+    """
+    u = contact_velocities(robot, v)
+    speed_m_s = np.linalg.norm(u, axis=-1)
+    theta = np.arctan2(u[..., 1], u[..., 0])
+    br = np.broadcast_to(np.asarray(branches), theta.shape)
+    if not np.all(np.isin(br, (BRANCH_FORWARD, BRANCH_REVERSED))):
+        raise ConfigurationError("branches: each entry must be +1 (forward) or -1 (reversed)")
+    previous = _previous(robot, previous_steer_rad, theta.shape)
+    cand, ok = _candidates(robot, theta)
+    rev = br == BRANCH_REVERSED
+    steer = np.where(rev, cand[1], cand[0])
+    valid = np.where(rev, ok[1], ok[0]) > 0.5
+    steer, speed = _project_unreachable(
+        robot, u, steer, np.where(rev, -1.0, 1.0) * speed_m_s, valid
+    )
+    singular = speed_m_s < SINGULAR_SPEED_M_S
+    steer = np.where(singular, previous, steer)
+    speed = np.where(singular, 0.0, speed) / robot.wheel_radius_m
+    return WheelCommand(steer, speed), valid | singular
+
+
+def branches_from_wheel_state(
+    speed_rad_s: ArrayLike,
+    previous: ArrayLike | None = None,
+    threshold_rad_s: float = 1e-6,
+) -> NDArray[np.int8]:
+    """Return the branch of each wheel implied by its drive speed.
+
+    A wheel driving forwards (speed above ``threshold_rad_s``) is on its forward branch,
+    one driving backwards on its reversed branch; a wheel at rest keeps ``previous``
+    (forward when none is given), because a branch is state, not a function of the pose.
+    """
+    speed = np.asarray(speed_rad_s, dtype=np.float64)
+    prev = (
+        np.full(speed.shape, BRANCH_FORWARD, dtype=np.int8)
+        if previous is None
+        else np.broadcast_to(np.asarray(previous, dtype=np.int8), speed.shape)
+    )
+    out = np.where(speed > threshold_rad_s, BRANCH_FORWARD, prev)
+    out = np.where(speed < -threshold_rad_s, BRANCH_REVERSED, out)
+    return out.astype(np.int8)
+
+
+def forward_kinematics(
+    robot: Robot, steer_rad: ArrayLike, speed_rad_s: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """Return the least-squares body velocity of a wheel state and the per-wheel residual.
+
+    Parameters
+    ----------
+    steer_rad, speed_rad_s
+        (..., N) steering angles [rad] and drive speeds [rad/s].
+
+    Returns
+    -------
+    tuple
+        ``v`` (..., 3) in [m/s, m/s, rad/s] and the (..., N) residual speed in [m/s] of
+        each wheel against the rigid-body fit: the rate at which that wheel scrubs.
+    """
+    steer = np.asarray(steer_rad, dtype=np.float64)
+    speed = np.asarray(speed_rad_s, dtype=np.float64)
+    if steer.shape[-1:] != (robot.n_wheels,) or speed.shape[-1:] != (robot.n_wheels,):
+        raise ConfigurationError(
+            f"steer_rad / speed_rad_s: expected {robot.n_wheels} values per sample, got "
+            f"shapes {steer.shape} and {speed.shape}"
+        )
+    linear = speed * robot.wheel_radius_m
+    c = np.stack([linear * np.cos(steer), linear * np.sin(steer)], axis=-1)
+    v = c.reshape(*c.shape[:-2], -1) @ _fk_pinv(robot).T
+    fit = np.einsum("nij,...j->...ni", robot.contact_matrix, v)
+    residual = np.linalg.norm(c - fit, axis=-1)
+    return v, residual
+
+
+def _fk_pinv(robot: Robot) -> FloatArray:
+    """Return the (3, 2N) pseudo-inverse of the stacked contact matrix (cached per robot)."""
+    cached = _PINV_CACHE.get(robot)
+    if cached is None:
+        cached = np.asarray(np.linalg.pinv(robot.contact_matrix.reshape(-1, 3)), dtype=np.float64)
+        if len(_PINV_CACHE) > 64:
+            _PINV_CACHE.clear()
+        _PINV_CACHE[robot] = cached
+    return cached
+
+
+_PINV_CACHE: dict[Robot, FloatArray] = {}

@@ -1,0 +1,1 @@
+"""Closed-loop simulation: plant, world, scenarios, global planner and runner."""

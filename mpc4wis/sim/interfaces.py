@@ -1,0 +1,145 @@
+"""Types shared by the simulator, the planners and the real-time loop.
+
+A local planner (the DWA reference, the MPC tracker, the simple follower) sees the world
+through a :class:`PlannerContext` and answers with a :class:`PlannerOutput`; the runner and
+the CAN loop call every planner through the :class:`LocalPlanner` protocol.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from mpc4wis.model import Robot
+
+__all__ = ["CostmapLike", "Goal", "LocalPlanner", "PlannerContext", "PlannerOutput"]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Goal:
+    """One waypoint of a scenario.
+
+    Attributes
+    ----------
+    x_m, y_m
+        Position in the world frame in [m].
+    yaw_rad
+        Required heading in [rad], or None when the heading is free.
+    xy_tolerance_m
+        The goal counts as reached within this distance in [m].
+    yaw_tolerance_rad
+        ... and within this heading error in [rad] (ignored when ``yaw_rad`` is None).
+    stop
+        True when the robot must come to rest at this goal (the last goal always does).
+    """
+
+    x_m: float
+    y_m: float
+    yaw_rad: float | None = None
+    xy_tolerance_m: float = 0.25
+    yaw_tolerance_rad: float = 0.35
+    stop: bool = False
+
+    @property
+    def xy(self) -> FloatArray:
+        """The position ``(x, y)`` in [m]."""
+        return np.array([self.x_m, self.y_m])
+
+
+@runtime_checkable
+class CostmapLike(Protocol):
+    """What a local planner needs of a costmap (implemented by ``mpc4wis.sim.world.Costmap``)."""
+
+    def clearance_at(self, xy_m: FloatArray) -> FloatArray:
+        """Return the distance [m] from each point (..., 2) to the nearest obstacle cell."""
+        ...
+
+    def cost_at(self, xy_m: FloatArray) -> FloatArray:
+        """Return the inflated cost in [0, 1] at each point (..., 2); 1 = lethal, NaN never."""
+        ...
+
+
+@dataclass(frozen=True)
+class PlannerContext:
+    """Everything a local planner may read in one planning cycle.
+
+    Attributes
+    ----------
+    t_s
+        Simulation or wall time in [s].
+    pose
+        Estimated world pose ``(x, y, yaw)`` in [m, m, rad] (noisy, as from localisation).
+    velocity
+        Body velocity ``(vx, vy, wz)`` from odometry in [m/s, m/s, rad/s].
+    last_command
+        The previous body-velocity command in [m/s, m/s, rad/s].
+    path
+        (M, 2) global path in the world frame in [m], from the robot towards ``goal``.
+    goal
+        The active goal.
+    costmap
+        The inflated costmap (world frame).
+    robot
+        The drive.
+    branches
+        (N,) present branch per wheel, +1 forward / -1 reversed.
+    footprint_radius_m
+        Radius of a circle that contains the robot in [m].
+    """
+
+    t_s: float
+    pose: FloatArray
+    velocity: FloatArray
+    last_command: FloatArray
+    path: FloatArray
+    goal: Goal
+    costmap: CostmapLike
+    robot: Robot
+    branches: NDArray[np.int8]
+    footprint_radius_m: float = 0.3
+
+
+@dataclass(frozen=True)
+class PlannerOutput:
+    """A local planner's answer.
+
+    Attributes
+    ----------
+    velocity
+        Commanded body velocity ``(vx, vy, wz)`` in [m/s, m/s, rad/s]; never NaN.
+    horizon
+        (K, 3) planned velocities over the horizon, or None.
+    branches
+        Requested branch vector (N,) when the planner wants a flip, else None.
+    solve_time_s
+        Wall time the planner spent in this cycle in [s].
+    info
+        Planner-specific diagnostics (costs, piece used, status, ...).
+    """
+
+    velocity: FloatArray
+    horizon: FloatArray | None = None
+    branches: NDArray[np.int8] | None = None
+    solve_time_s: float = 0.0
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+@runtime_checkable
+class LocalPlanner(Protocol):
+    """A local planner run by the closed-loop runner at its planning rate."""
+
+    name: str
+
+    def reset(self, robot: Robot) -> None:
+        """Forget all state before a new run."""
+        ...
+
+    def plan(self, context: PlannerContext) -> PlannerOutput:
+        """Return the velocity command for this cycle."""
+        ...
