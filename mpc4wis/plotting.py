@@ -1,0 +1,165 @@
+"""All matplotlib figures of mpc4wis; no other module imports matplotlib.
+
+Every function takes optional axes and returns the figure it drew on, so notebooks can
+compose them and the CLI can save them.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from mpc4wis.constraints import constraint_matrix, edge_directions, region_map, side_matrix
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+    from mpc4wis.model import Robot
+
+__all__ = ["plot_discontinuity_planes", "plot_planes_figure", "plot_region_map"]
+
+_WHEEL_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
+
+
+def _half_plane_mesh(
+    normal: np.ndarray, side: np.ndarray, edge: np.ndarray, extent: np.ndarray, n: int = 40
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Grid over one half-plane, clipped to the box ``|v_k| <= extent_k`` (NaN outside)."""
+    edge = edge / np.linalg.norm(edge)
+    inward = np.cross(normal, edge)
+    inward /= np.linalg.norm(inward)
+    if side @ inward < 0:
+        inward = -inward
+    reach = 2.0 * float(np.linalg.norm(extent))
+    a, b = np.meshgrid(np.linspace(-reach, reach, n), np.linspace(0.0, reach, n // 2))
+    pts = a[..., None] * edge + b[..., None] * inward
+    outside = np.any(np.abs(pts) > extent * (1 + 1e-9), axis=-1)
+    pts[outside] = np.nan
+    return pts[..., 0], pts[..., 1], pts[..., 2]
+
+
+def plot_discontinuity_planes(robot: Robot, ax: Any = None, wz_max_rad_s: float = 1.0) -> Figure:
+    """Draw each wheel's discontinuity half-planes in (vx, vy, wz), like the paper's Fig. 2.
+
+    Parameters
+    ----------
+    robot
+        The drive.
+    ax
+        A 3-D axes (``projection="3d"``); a new figure is made when None.
+    wz_max_rad_s
+        Half-height of the drawn box along wz in [rad/s]; vx, vy span ±1 m/s.
+    """
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        fig = plt.figure(figsize=(6, 5))
+        ax = fig.add_subplot(projection="3d")
+    b, s, e = constraint_matrix(robot), side_matrix(robot), edge_directions(robot)
+    extent = np.array([1.0, 1.0, wz_max_rad_s])
+    n = robot.n_wheels
+    for j in range(b.shape[0]):
+        if not np.any(b[j]):
+            continue
+        wheel = j % n
+        x, y, z = _half_plane_mesh(b[j], s[j], e[wheel], extent)
+        colour = _WHEEL_COLOURS[wheel % len(_WHEEL_COLOURS)]
+        ax.plot_surface(x, y, z, color=colour, alpha=0.35 if j < n else 0.2, linewidth=0)
+    for wheel in range(n):
+        colour = _WHEEL_COLOURS[wheel % len(_WHEEL_COLOURS)]
+        ax.plot([], [], color=colour, lw=6, alpha=0.5, label=robot.wheel_names[wheel])
+    ax.set_xlabel("vx [m/s]")
+    ax.set_ylabel("vy [m/s]")
+    ax.set_zlabel("wz [rad/s]")
+    ax.set_xlim(-1, 1)
+    ax.set_ylim(-1, 1)
+    ax.set_zlim(-wz_max_rad_s, wz_max_rad_s)
+    limits = np.degrees(np.stack([robot.steer_min_rad, robot.steer_max_rad], axis=1))
+    ax.set_title(f"discontinuity half-planes, limits {_limits_label(limits)}")
+    ax.legend(loc="upper left", fontsize="small")
+    return ax.figure
+
+
+def _limits_label(limits_deg: np.ndarray) -> str:
+    uniq = np.unique(np.round(limits_deg, 1), axis=0)
+    return ", ".join(f"[{lo:g}°, {hi:g}°]" for lo, hi in uniq)
+
+
+def plot_region_map(
+    robot: Robot, ax: Axes | None = None, yaw_weight_m: float | None = None, n: int = 361
+) -> Figure:
+    """Draw the regions over all directions of (vx, vy, ρ·wz) as an azimuth/elevation map.
+
+    Because every region is a cone, a direction determines its region; the map shows all
+    of them at once, with each region's id at its largest patch (preferred ones in red).
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7, 3.8))
+    rmap = region_map(robot)
+    rho = yaw_weight_m or float(np.sqrt(np.mean(np.sum(robot.wheel_positions_m**2, axis=1))))
+    az = np.linspace(-math.pi, math.pi, n)
+    el = np.linspace(-math.pi / 2, math.pi / 2, n // 2)
+    a, e = np.meshgrid(az, el)
+    dirs = np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e) / rho], axis=-1)
+    regions = rmap.region_of(dirs)
+    k = rmap.n_regions
+    ax.pcolormesh(
+        np.degrees(a),
+        np.degrees(e),
+        regions,
+        cmap=ListedColormap(_region_colours(k)),
+        vmin=-0.5,
+        vmax=k - 0.5,
+        shading="auto",
+    )
+    _label_regions(ax, regions, np.degrees(a), np.degrees(e))
+    ax.set_xlabel("azimuth of (vx, vy) [deg]")
+    ax.set_ylabel(f"elevation of wz·{rho:.2f} m [deg]")
+    ax.set_title(f"{k} regions, {rmap.n_signatures} signatures (red: preferred 0 and 1)")
+    return ax.figure  # type: ignore[return-value]
+
+
+def _region_colours(k: int) -> list[tuple[float, float, float, float]]:
+    """Red shades for the preferred regions, a qualitative palette without reds for the rest."""
+    import matplotlib.pyplot as plt
+
+    palette = plt.get_cmap("tab20")
+    others = [palette(i) for i in range(20) if i not in (6, 7)]
+    colours = [(0.84, 0.15, 0.16, 1.0), (0.99, 0.6, 0.45, 1.0)][: min(k, 2)]
+    colours += [others[i % len(others)] for i in range(max(k - 2, 0))]
+    return colours
+
+
+def _label_regions(ax: Axes, regions: np.ndarray, x: np.ndarray, y: np.ndarray) -> None:
+    """Write each region's id at the point of its largest patch farthest from any border."""
+    from scipy import ndimage
+
+    for r in np.unique(regions):
+        mask = regions == r
+        labels, count = ndimage.label(mask)
+        if count == 0:
+            continue
+        sizes = ndimage.sum(mask, labels, index=np.arange(1, count + 1))
+        patch = labels == int(np.argmax(sizes)) + 1
+        depth = ndimage.distance_transform_edt(np.pad(patch, 1))[1:-1, 1:-1]
+        i, j = np.unravel_index(int(np.argmax(depth)), depth.shape)
+        ax.text(float(x[i, j]), float(y[i, j]), str(r), ha="center", va="center", weight="bold")
+
+
+def plot_planes_figure(robot: Robot) -> Figure:
+    """Return the two-panel figure of ``mpc4wis planes``: half-planes in 3-D and the regions."""
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(13, 5.2))
+    ax3 = fig.add_subplot(1, 2, 1, projection="3d")
+    plot_discontinuity_planes(robot, ax3)
+    ax2 = fig.add_subplot(1, 2, 2)
+    plot_region_map(robot, ax2)
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,4 @@
+import matplotlib
+
+# Tests never open a window.
+matplotlib.use("Agg")
