@@ -125,7 +125,9 @@ def test_half_planes_hold_the_limit_rays() -> None:
     rng = np.random.default_rng(1)
     b, s = constraint_matrix(PAPER), side_matrix(PAPER)
     e = edge_directions(PAPER)
-    np.testing.assert_allclose(contact_velocities(PAPER, e)[np.arange(4), np.arange(4)], 0.0, atol=1e-12)
+    np.testing.assert_allclose(
+        contact_velocities(PAPER, e)[np.arange(4), np.arange(4)], 0.0, atol=1e-12
+    )
     for j in range(8):
         wheel, limit = j % 4, (PAPER.steer_max_rad if j < 4 else PAPER.steer_min_rad)[j % 4]
         basis = np.linalg.svd(b[j][None])[2][1:]  # two vectors spanning plane j
@@ -148,7 +150,9 @@ def _crosses_half_plane(robot: Robot, a: np.ndarray, c: np.ndarray) -> bool:
 
 @settings(max_examples=60, deadline=None)
 @given(limited_robots(), velocities, velocities)
-def test_region_changes_only_across_half_planes(robot: Robot, a: np.ndarray, c: np.ndarray) -> None:
+def test_region_changes_only_across_half_planes(
+    robot: Robot, a: np.ndarray, c: np.ndarray
+) -> None:
     rmap = RegionMap(robot)
     path = a + np.linspace(0.0, 1.0, 400)[:, None] * (c - a)
     regions = rmap.region_of(path)

@@ -109,7 +109,9 @@ def test_shortest_never_turns_farther(v: np.ndarray, prev: np.ndarray) -> None:
     theta = wheel_directions(PAPER, v)
     lo, hi = PAPER.steer_min_rad, PAPER.steer_max_rad
     for i in np.flatnonzero(speed > 1e-6):
-        options = [a for a in (theta[i], theta[i] - math.pi * np.sign(theta[i])) if lo[i] <= a <= hi[i]]
+        options = [
+            a for a in (theta[i], theta[i] - math.pi * np.sign(theta[i])) if lo[i] <= a <= hi[i]
+        ]
         assert abs(cmd.steer_rad[i] - prev[i]) <= min(abs(a - prev[i]) for a in options) + 1e-12
 
 
@@ -170,7 +172,10 @@ def test_three_wheels_anywhere() -> None:
         ({"steer_max_rad": np.full(3, 2.0)}, "shape"),
         ({"wheel_positions_m": np.zeros((4, 2))}, "same point"),
         ({"wheel_positions_m": np.zeros((1, 2))}, "at least 2"),
-        ({"steer_min_rad": np.full(4, -1.0), "steer_max_rad": np.full(4, 1.0)}, "allow_narrow_range"),
+        (
+            {"steer_min_rad": np.full(4, -1.0), "steer_max_rad": np.full(4, 1.0)},
+            "allow_narrow_range",
+        ),
         ({"wheel_radius_m": -0.1}, "wheel_radius_m"),
         ({"max_body_accel": np.array([1.0, np.inf, 2.0])}, "finite"),
     ],
