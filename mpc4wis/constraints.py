@@ -651,9 +651,9 @@ def _number_regions(
             best[region], samples[region] = depth, points[cell]
     # Pure forward / backward motion are the natural samples of the preferred regions.
     for region, v in ((0, np.array([1.0, 0.0, 0.0])), (1, np.array([-1.0, 0.0, 0.0]))):
-        if region < len(ids) and int(signature(b, v)) in sig_to_root:
-            if ids[sig_to_root[int(signature(b, v))]] == region and np.all(np.abs(b @ v) > 1e-9):
-                samples[region] = v
+        root = sig_to_root.get(int(signature(b, v)))
+        if root is not None and ids[root] == region and np.all(np.abs(b @ v) > 1e-9):
+            samples[region] = v
     return regions, sizes, samples
 
 
