@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: demo test lint bench experiments figures clean
+.PHONY: demo test lint bench experiments figures notebooks clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || python3 -m venv $(VENV)
@@ -24,6 +24,11 @@ lint: $(STAMP)
 
 test: lint
 	$(BIN)/pytest
+	MPC4WIS_NB_SIZE=ci $(BIN)/pytest --nbmake notebooks/*.ipynb -p no:cacheprovider
+
+# Regenerate each notebook from its jupytext twin (outputs stay out of git).
+notebooks: $(STAMP)
+	$(BIN)/jupytext --sync notebooks/*.py
 
 bench: $(STAMP)
 	mkdir -p $(OUT)
