@@ -16,6 +16,7 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/mpc4wis regions
 	$(BIN)/mpc4wis planes -o $(OUT)/planes.png
+	$(BIN)/mpc4wis simulate --scenario maze --planner follow --seed 0 -o $(OUT)/maze.png
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -19,7 +19,7 @@ from mpc4wis.errors import Mpc4wisError
 __all__ = ["build_parser", "main", "robot_from_args"]
 
 #: Modules that add subcommands through ``register(subparsers)``.
-_COMMAND_MODULES: tuple[str, ...] = ()
+_COMMAND_MODULES: tuple[str, ...] = ("mpc4wis.sim.cli", "mpc4wis.experiments_cli")
 
 
 def add_robot_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,0 +1,103 @@
+"""The paper's reference planner: a holonomic DWA with swerve-constraint critics.
+
+A Nav2-DWB-like dynamic-window planner for a 4WIS drive (section IV of the paper):
+
+- :class:`DwaPlanner` samples ``(vx, vy, wz)`` over the dynamic window around the present
+  velocity (13³ = 2197 samples by default), rolls all samples out at once for
+  ``sim_time_s`` = 1.7 s with constant body velocity, scores them with a chain of
+  critics and returns the admissible sample of least weighted cost. It implements
+  :class:`mpc4wis.sim.interfaces.LocalPlanner`.
+- The stock chain (:func:`stock_critics`, ROS ``dwa_local_planner`` defaults):
+  :class:`PathDistCritic`, :class:`GoalDistCritic`, :class:`PathAlignCritic`,
+  :class:`GoalAlignCritic`, :class:`ObstacleCritic`, :class:`OscillationCritic` and
+  :class:`GoalHeadingCritic`.
+- The paper's critics: :class:`SwerveConstraintCritic` (simple and distance-based
+  scoring, eqs. 12-13) and :class:`SmoothnessCritic` (eqs. 14-15).
+- The six configurations of Table I: :data:`PAPER_CONFIGS`, :func:`make_config`,
+  :func:`configuration`.
+
+Examples
+--------
+>>> from mpc4wis.model import Robot
+>>> planner, policy = make_config("aug-DWA-1", Robot.paper())
+>>> [c.name for c in planner.critics][-2:]
+['SwerveConstraint', 'Smoothness']
+"""
+
+from __future__ import annotations
+
+from mpc4wis.dwa.context import DwaContext, PathGeometry
+from mpc4wis.dwa.core import (
+    DwaSettings,
+    Trajectories,
+    dynamic_window,
+    rollout,
+    sample_velocities,
+)
+from mpc4wis.dwa.critics import (
+    BaseCritic,
+    Critic,
+    GoalAlignCritic,
+    GoalDistCritic,
+    GoalHeadingCritic,
+    ObstacleCritic,
+    OscillationCritic,
+    PathAlignCritic,
+    PathDistCritic,
+    stock_critics,
+)
+from mpc4wis.dwa.planner import DwaPlanner
+from mpc4wis.dwa.presets import (
+    PAPER_CONFIGS,
+    PAPER_PARAMETERS,
+    Configuration,
+    augmented_critics,
+    configuration,
+    make_config,
+    make_planner,
+    paper_swerve_scale,
+)
+from mpc4wis.dwa.registry import CRITICS, make_critic
+from mpc4wis.dwa.swerve import (
+    SmoothnessCritic,
+    SwerveConstraintCritic,
+    distance_swerve_cost,
+    simple_swerve_cost,
+    smoothness_cost,
+)
+
+__all__ = [
+    "CRITICS",
+    "PAPER_CONFIGS",
+    "PAPER_PARAMETERS",
+    "BaseCritic",
+    "Configuration",
+    "Critic",
+    "DwaContext",
+    "DwaPlanner",
+    "DwaSettings",
+    "GoalAlignCritic",
+    "GoalDistCritic",
+    "GoalHeadingCritic",
+    "ObstacleCritic",
+    "OscillationCritic",
+    "PathAlignCritic",
+    "PathDistCritic",
+    "PathGeometry",
+    "SmoothnessCritic",
+    "SwerveConstraintCritic",
+    "Trajectories",
+    "augmented_critics",
+    "configuration",
+    "distance_swerve_cost",
+    "dynamic_window",
+    "make_config",
+    "make_critic",
+    "make_planner",
+    "paper_swerve_scale",
+    "rollout",
+    "sample_velocities",
+    "simple_swerve_cost",
+    "smoothness_cost",
+    "stock_critics",
+]

@@ -1,0 +1,621 @@
+"""Sweeps over scenarios × configurations × seeds, and the paper's Table II layout.
+
+:func:`run_sweep` runs every (scenario, configuration, seed) in closed loop
+(:func:`mpc4wis.sim.runner.run_closed_loop`) in worker processes, or on a Dask cluster,
+and writes into ``out_dir``:
+
+- ``results.json``: ``{"meta": {...}, "runs": [record, ...]}``, one record per run with
+  ``scenario, config, seed, policy, status, error, reached, goals_reached, n_goals,
+  discontinuities, wheel_flips, travel_time_s, collisions, min_clearance_m, scrub_m``, the
+  planner timings (``planner_calls, planner_time_mean_s / median_s / p99_s / max_s``),
+  ``wall_time_s``, ``real_time_factor`` and the discontinuity ``events``. ``status`` is
+  ``"ok"`` (every goal reached), ``"timeout"`` (the scenario's time limit ran out) or
+  ``"failed"`` (the run raised; ``error`` says what). No run is ever dropped.
+- ``table.md``: Table II, the mean, median and standard deviation (sample, ddof = 1) of
+  the discontinuity count and the travel time per scenario and configuration. The
+  discontinuity statistics cover every run that finished (ok or timeout), the travel
+  time only the runs that reached every goal. The winner of each metric in each scenario
+  is in bold, chosen like the paper: lowest median, then lowest mean, then lowest
+  standard deviation.
+- ``<scenario>.png``: one trajectory figure per scenario like the paper's Fig. 5, one
+  panel per configuration (the first seed), × at each discontinuity event.
+
+Configurations are the names of :data:`mpc4wis.dwa_reference.PAPER_CONFIGS` or of
+planners registered with :func:`mpc4wis.sim.runner.register_planner`; ``"paper"`` selects
+the six of Table I and ``"all"`` adds every registered planner.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import traceback
+from collections.abc import Iterable, Iterator, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from mpc4wis.errors import ConfigurationError
+
+if TYPE_CHECKING:
+    from mpc4wis.model import Robot
+    from mpc4wis.sim.result import RunResult
+
+__all__ = [
+    "EXECUTORS",
+    "RECORD_FIELDS",
+    "RunSpec",
+    "SweepResult",
+    "format_table",
+    "resolve_configs",
+    "resolve_scenarios",
+    "run_one",
+    "run_sweep",
+    "summarise",
+    "winner",
+]
+
+EXECUTORS: tuple[str, ...] = ("process", "dask")
+
+#: The fields of every record in ``results.json``, in this order (then ``events``).
+RECORD_FIELDS: tuple[str, ...] = (
+    "scenario",
+    "config",
+    "seed",
+    "policy",
+    "status",
+    "error",
+    "reached",
+    "goals_reached",
+    "n_goals",
+    "discontinuities",
+    "wheel_flips",
+    "travel_time_s",
+    "collisions",
+    "min_clearance_m",
+    "scrub_m",
+    "planner_calls",
+    "planner_time_mean_s",
+    "planner_time_median_s",
+    "planner_time_p99_s",
+    "planner_time_max_s",
+    "wall_time_s",
+    "real_time_factor",
+)
+
+_METRICS = {"discontinuities": "Discontinuity count", "travel_time_s": "Travel time (s)"}
+
+
+# ---------------------------------------------------------------------------------------
+# Names
+# ---------------------------------------------------------------------------------------
+def _split(spec: str | Sequence[str]) -> list[str]:
+    items = spec.split(",") if isinstance(spec, str) else list(spec)
+    out = [s.strip() for s in items if s.strip()]
+    if not out:
+        raise ConfigurationError(f"expected one or more comma-separated names, got {spec!r}")
+    return out
+
+
+def resolve_scenarios(spec: str | Sequence[str]) -> tuple[str, ...]:
+    """Return scenario names from ``"all"`` or a comma-separated list (names or .toml paths).
+
+    Unknown names raise :class:`~mpc4wis.errors.ConfigurationError` listing the known ones.
+    """
+    from mpc4wis.sim.scenarios import SCENARIO_NAMES
+
+    names: list[str] = []
+    for item in _split(spec):
+        if item == "all":
+            names.extend(SCENARIO_NAMES)
+        elif item in SCENARIO_NAMES or item.endswith(".toml"):
+            if item.endswith(".toml") and not Path(item).is_file():
+                raise ConfigurationError(f"scenarios: no scenario file {item!r}")
+            names.append(item)
+        else:
+            raise ConfigurationError(
+                f"scenarios: unknown scenario {item!r}; choose from all, "
+                f"{', '.join(SCENARIO_NAMES)} or give a .toml file"
+            )
+    return tuple(dict.fromkeys(names))
+
+
+def _registered_planners() -> tuple[str, ...]:
+    from mpc4wis.sim.runner import planner_names
+
+    return planner_names()
+
+
+def resolve_configs(spec: str | Sequence[str]) -> tuple[str, ...]:
+    """Return configuration names from ``"paper"``, ``"all"`` or a comma-separated list."""
+    from mpc4wis.dwa_reference import PAPER_CONFIGS
+
+    registered = _registered_planners()
+    names: list[str] = []
+    for item in _split(spec):
+        if item == "paper":
+            names.extend(PAPER_CONFIGS)
+        elif item == "all":
+            names.extend(PAPER_CONFIGS)
+            names.extend(registered)
+        elif item in PAPER_CONFIGS or item in registered:
+            names.append(item)
+        else:
+            known = ", ".join([*PAPER_CONFIGS, *registered])
+            raise ConfigurationError(
+                f"configs: unknown configuration {item!r}; choose from paper, all, {known}"
+            )
+    return tuple(dict.fromkeys(names))
+
+
+# ---------------------------------------------------------------------------------------
+# One run
+# ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RunSpec:
+    """One closed-loop run of a sweep.
+
+    Attributes
+    ----------
+    scenario
+        Scenario name or .toml path.
+    config
+        Configuration name (Table I or a registered planner).
+    seed
+        Seed of the run.
+    time_limit_s
+        Override of the scenario's time limit in [s], or None.
+    keep_result
+        Return the full :class:`~mpc4wis.sim.result.RunResult` too (for the figures).
+    robot
+        The drive; None = ``Robot.paper()``.
+    """
+
+    scenario: str
+    config: str
+    seed: int
+    time_limit_s: float | None = None
+    keep_result: bool = False
+    robot: Robot | None = None
+
+
+def _empty_record(spec: RunSpec) -> dict[str, Any]:
+    record: dict[str, Any] = dict.fromkeys(RECORD_FIELDS)
+    record.update(scenario=spec.scenario, config=spec.config, seed=spec.seed)
+    record["events"] = []
+    return record
+
+
+def _execute(spec: RunSpec) -> RunResult:
+    """Build the planner and controller of ``spec.config`` and run it."""
+    from mpc4wis.dwa_reference import PAPER_CONFIGS, configuration
+    from mpc4wis.model import Robot
+    from mpc4wis.sim.runner import planner_spec, run_closed_loop
+
+    robot = spec.robot or Robot.paper()
+    if spec.config in PAPER_CONFIGS:
+        config = configuration(spec.config)
+        return run_closed_loop(
+            spec.scenario,
+            config.make_planner(robot),
+            config.policy,
+            seed=spec.seed,
+            robot=robot,
+            flip_settings=config.flip_settings,
+            time_limit_s=spec.time_limit_s,
+        )
+    registered = planner_spec(spec.config)
+    return run_closed_loop(
+        spec.scenario,
+        spec.config,
+        registered.policy or "sticky",
+        seed=spec.seed,
+        robot=robot,
+        time_limit_s=spec.time_limit_s,
+    )
+
+
+def run_one(spec: RunSpec) -> tuple[dict[str, Any], RunResult | None]:
+    """Run one spec and return its record (never raises) and, on request, the result.
+
+    A run that raises is recorded with ``status="failed"`` and the error; one that runs
+    out of time with ``status="timeout"``.
+    """
+    record = _empty_record(spec)
+    t0 = time.perf_counter()
+    try:
+        result = _execute(spec)
+    except Exception as exc:  # a failed run is recorded, never dropped
+        record["status"] = "failed"
+        record["error"] = f"{type(exc).__name__}: {exc}"
+        record["traceback"] = traceback.format_exc(limit=8)
+        record["wall_time_s"] = time.perf_counter() - t0
+        return record, None
+    summary = result.summary(timings=True)
+    for key in RECORD_FIELDS:
+        if key in summary:
+            record[key] = summary[key]
+    record["policy"] = result.policy
+    record["status"] = "ok" if result.reached else "timeout"
+    record["events"] = result.events_as_dicts()
+    return record, (result if spec.keep_result else None)
+
+
+# ---------------------------------------------------------------------------------------
+# Executors
+# ---------------------------------------------------------------------------------------
+Outcome = tuple[int, dict[str, Any], "RunResult | None"]
+
+
+def _run_indexed(item: tuple[int, RunSpec]) -> Outcome:
+    index, spec = item
+    record, result = run_one(spec)
+    return index, record, result
+
+
+def _failed(index: int, spec: RunSpec, error: str) -> Outcome:
+    record = _empty_record(spec)
+    record["status"] = "failed"
+    record["error"] = error
+    return index, record, None
+
+
+def _inline(specs: Sequence[RunSpec]) -> Iterator[Outcome]:
+    for item in enumerate(specs):
+        yield _run_indexed(item)
+
+
+def _processes(specs: Sequence[RunSpec], jobs: int) -> Iterator[Outcome]:
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+        futures: dict[Future[Outcome], int] = {
+            pool.submit(_run_indexed, item): item[0] for item in enumerate(specs)
+        }
+        for future in as_completed(futures):
+            index = futures[future]
+            try:
+                yield future.result()
+            except BrokenProcessPool as exc:
+                yield _failed(index, specs[index], f"worker process died: {exc}")
+            except Exception as exc:  # pickling or pool errors
+                yield _failed(index, specs[index], f"{type(exc).__name__}: {exc}")
+
+
+def _dask(specs: Sequence[RunSpec], jobs: int, scheduler: str | None) -> Iterator[Outcome]:
+    import importlib
+
+    try:
+        distributed: Any = importlib.import_module("distributed")
+    except ImportError as exc:  # pragma: no cover - depends on the installation
+        raise ConfigurationError(
+            "executor: 'dask' needs dask.distributed; pip install 'mpc4wis[dask]'"
+        ) from exc
+    cluster: Any = None
+    if scheduler is None:
+        cluster = distributed.LocalCluster(
+            n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=None
+        )
+        client = distributed.Client(cluster)
+    else:
+        client = distributed.Client(scheduler)
+    try:
+        futures = client.map(_run_indexed, list(enumerate(specs)), pure=False)
+        index_of = {f.key: i for i, f in enumerate(futures)}
+        for future in distributed.as_completed(futures):
+            index = index_of[future.key]
+            try:
+                yield future.result()
+            except Exception as exc:  # a worker died or the task could not run
+                yield _failed(index, specs[index], f"{type(exc).__name__}: {exc}")
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+# ---------------------------------------------------------------------------------------
+# Statistics and the table
+# ---------------------------------------------------------------------------------------
+def _stats(values: Sequence[float]) -> dict[str, float | None]:
+    x = np.asarray([v for v in values if v is not None], dtype=np.float64)
+    if x.size == 0:
+        return {"n": 0, "mean": None, "median": None, "std": None}
+    return {
+        "n": int(x.size),
+        "mean": float(np.mean(x)),
+        "median": float(np.median(x)),
+        "std": float(np.std(x, ddof=1)) if x.size > 1 else None,
+    }
+
+
+def summarise(records: Iterable[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
+    """Return ``{scenario: {config: statistics}}`` of a sweep's records.
+
+    Each entry has ``runs``, ``ok``, ``timeout``, ``failed``, ``discontinuities`` and
+    ``travel_time_s`` (each ``{n, mean, median, std}``), ``collisions`` (sum) and
+    ``min_clearance_m`` (minimum).
+    """
+    groups: dict[str, dict[str, list[dict[str, Any]]]] = {}
+    for rec in records:
+        groups.setdefault(rec["scenario"], {}).setdefault(rec["config"], []).append(rec)
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for scenario, configs in groups.items():
+        out[scenario] = {}
+        for config, recs in configs.items():
+            finished = [r for r in recs if r["status"] in ("ok", "timeout")]
+            ok = [r for r in recs if r["status"] == "ok"]
+            clearances = [
+                r["min_clearance_m"] for r in finished if r["min_clearance_m"] is not None
+            ]
+            out[scenario][config] = {
+                "runs": len(recs),
+                "ok": len(ok),
+                "timeout": sum(r["status"] == "timeout" for r in recs),
+                "failed": sum(r["status"] == "failed" for r in recs),
+                "discontinuities": _stats([r["discontinuities"] for r in finished]),
+                "travel_time_s": _stats([r["travel_time_s"] for r in ok]),
+                "collisions": int(sum(r["collisions"] or 0 for r in finished)),
+                "min_clearance_m": min(clearances) if clearances else None,
+            }
+    return out
+
+
+def winner(stats_by_config: dict[str, dict[str, Any]], metric: str) -> str | None:
+    """Return the configuration that wins ``metric`` by the paper's rule, or None.
+
+    Lowest median first, then lowest mean, then lowest standard deviation (a missing
+    standard deviation, from a single run, counts as worst); configurations without data
+    cannot win.
+    """
+    best: tuple[float, float, float] | None = None
+    name = None
+    for config, stats in stats_by_config.items():
+        s = stats[metric]
+        if s["n"] == 0:
+            continue
+        key = (s["median"], s["mean"], math.inf if s["std"] is None else s["std"])
+        if best is None or key < best:
+            best, name = key, config
+    return name
+
+
+def _fmt(value: float | None, digits: int = 1) -> str:
+    return "–" if value is None else f"{value:.{digits}f}"
+
+
+def format_table(summary: dict[str, dict[str, dict[str, Any]]], title: str = "") -> str:
+    """Return Table II as Markdown: mean / median / std of count and time, winners bold."""
+    lines = []
+    if title:
+        lines += [f"## {title}", ""]
+    lines += [
+        "| Scenario | Config | Disc. mean | Disc. median | Disc. std | Time mean (s) "
+        "| Time median (s) | Time std (s) | Reached | Failed |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for scenario, configs in summary.items():
+        winners = {metric: winner(configs, metric) for metric in _METRICS}
+        for i, (config, stats) in enumerate(configs.items()):
+            cells = [scenario if i == 0 else "", config]
+            for metric in _METRICS:
+                s = stats[metric]
+                bold = winners[metric] == config
+                for key in ("mean", "median", "std"):
+                    text = _fmt(s[key])
+                    cells.append(f"**{text}**" if bold and text != "–" else text)
+            cells.append(f"{stats['ok']}/{stats['runs']}")
+            cells.append(str(stats["failed"]))
+            lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append(
+        "Discontinuity statistics over runs that finished (reached or timed out), travel "
+        "time over runs that reached every goal; std with ddof = 1; bold: lowest median, "
+        "then mean, then std."
+    )
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------------------
+# The sweep
+# ---------------------------------------------------------------------------------------
+@dataclass
+class SweepResult:
+    """What :func:`run_sweep` produced.
+
+    Attributes
+    ----------
+    records
+        One record per run, ordered by scenario, configuration and seed.
+    summary
+        :func:`summarise` of the records.
+    table
+        The Markdown table.
+    figures
+        Paths of the figures written.
+    results
+        The kept :class:`~mpc4wis.sim.result.RunResult` (first seed of each scenario and
+        configuration) by ``(scenario, config)``.
+    """
+
+    records: list[dict[str, Any]]
+    summary: dict[str, dict[str, dict[str, Any]]]
+    table: str
+    figures: list[Path] = field(default_factory=list)
+    results: dict[tuple[str, str], RunResult] = field(default_factory=dict)
+
+
+def run_sweep(
+    scenarios: str | Sequence[str],
+    configs: str | Sequence[str],
+    runs: int = 10,
+    jobs: int = 1,
+    executor: str = "process",
+    scheduler: str | None = None,
+    out_dir: str | Path | None = None,
+    *,
+    seed: int = 0,
+    time_limit_s: float | None = None,
+    figures: bool = True,
+    progress: bool = False,
+    robot: Robot | None = None,
+) -> SweepResult:
+    """Run every scenario × configuration × seed and write the results.
+
+    Parameters
+    ----------
+    scenarios
+        ``"all"``, names or .toml paths (comma-separated string or a sequence).
+    configs
+        ``"paper"``, ``"all"`` or configuration names.
+    runs
+        Runs (seeds ``seed, seed + 1, ...``) per scenario and configuration; every
+        configuration sees the same seeds, so the comparison is paired.
+    jobs
+        Worker processes (1 = run in this process, no pool).
+    executor
+        ``"process"`` (a process pool) or ``"dask"`` (dask.distributed).
+    scheduler
+        Dask scheduler address; None = a ``LocalCluster`` of ``jobs`` workers.
+    out_dir
+        Where to write ``results.json``, ``table.md`` and the figures (None = nowhere).
+    seed
+        First seed.
+    time_limit_s
+        Override every scenario's time limit in [s].
+    figures
+        Write one trajectory figure per scenario (needs ``out_dir``).
+    progress
+        Show a tqdm progress bar over the runs.
+    robot
+        The drive (None = the paper robot).
+    """
+    scenario_names = resolve_scenarios(scenarios)
+    config_names = resolve_configs(configs)
+    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+        raise ConfigurationError(f"runs: expected an integer >= 1, got {runs!r}")
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ConfigurationError(f"jobs: expected an integer >= 1, got {jobs!r}")
+    if executor not in EXECUTORS:
+        raise ConfigurationError(f"executor: expected one of {EXECUTORS}, got {executor!r}")
+    if scheduler is not None and executor != "dask":
+        raise ConfigurationError("scheduler: only used with executor='dask'; drop it or add that")
+    out = None if out_dir is None else Path(out_dir)
+    keep = figures and out is not None
+    specs = [
+        RunSpec(s, c, seed + k, time_limit_s, keep_result=keep and k == 0, robot=robot)
+        for s in scenario_names
+        for c in config_names
+        for k in range(runs)
+    ]
+    t0 = time.perf_counter()
+    outcomes = _dispatch(specs, jobs, executor, scheduler)
+    records: list[dict[str, Any] | None] = [None] * len(specs)
+    kept: dict[tuple[str, str], RunResult] = {}
+    bar = _bar(len(specs), progress)
+    try:
+        for index, record, result in outcomes:
+            records[index] = record
+            if result is not None:
+                kept[(record["scenario"], record["config"])] = result
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix_str(f"{record['scenario']}/{record['config']} {record['status']}")
+    finally:
+        if bar is not None:
+            bar.close()
+    done = [
+        r if r is not None else _failed(i, specs[i], "no result returned")[1]
+        for i, r in enumerate(records)
+    ]
+    summary = summarise(done)
+    table = format_table(summary, "Discontinuity count and travel time")
+    sweep = SweepResult(records=done, summary=summary, table=table, results=kept)
+    if out is not None:
+        _write(out, sweep, specs, jobs, executor, time.perf_counter() - t0, figures)
+    return sweep
+
+
+def _dispatch(
+    specs: Sequence[RunSpec], jobs: int, executor: str, scheduler: str | None
+) -> Iterator[Outcome]:
+    if executor == "dask":
+        return _dask(specs, jobs, scheduler)
+    if jobs == 1:
+        return _inline(specs)
+    return _processes(specs, jobs)
+
+
+def _bar(total: int, enabled: bool) -> Any:
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="run", desc="sweep")
+
+
+def _write(
+    out: Path,
+    sweep: SweepResult,
+    specs: Sequence[RunSpec],
+    jobs: int,
+    executor: str,
+    wall_s: float,
+    figures: bool,
+) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "scenarios": list(dict.fromkeys(s.scenario for s in specs)),
+        "configs": list(dict.fromkeys(s.config for s in specs)),
+        "seeds": sorted({s.seed for s in specs}),
+        "time_limit_s": specs[0].time_limit_s if specs else None,
+        "executor": executor,
+        "jobs": jobs,
+        "wall_time_s": wall_s,
+    }
+    payload = {"meta": meta, "runs": [_jsonable(r) for r in sweep.records]}
+    (out / "results.json").write_text(json.dumps(payload, indent=1, allow_nan=False) + "\n")
+    (out / "table.md").write_text(sweep.table)
+    if figures:
+        sweep.figures = _figures(out, sweep)
+
+
+def _jsonable(record: dict[str, Any]) -> dict[str, Any]:
+    def fix(value: Any) -> Any:
+        if isinstance(value, float) and not math.isfinite(value):
+            return None
+        if isinstance(value, np.generic):
+            return fix(value.item())
+        if isinstance(value, dict):
+            return {k: fix(v) for k, v in value.items()}
+        if isinstance(value, list | tuple):
+            return [fix(v) for v in value]
+        return value
+
+    out: dict[str, Any] = fix(record)
+    return out
+
+
+def _figures(out: Path, sweep: SweepResult) -> list[Path]:
+    from mpc4wis.plotting_experiments import save_scenario_figure
+
+    paths = []
+    order = list(dict.fromkeys((r["scenario"], r["config"]) for r in sweep.records))
+    by_scenario: dict[str, list[RunResult]] = {}
+    for key in order:
+        if key in sweep.results:
+            by_scenario.setdefault(key[0], []).append(sweep.results[key])
+    for scenario, results in by_scenario.items():
+        stem = Path(scenario).stem if scenario.endswith(".toml") else scenario
+        path = out / f"{stem}.png"
+        save_scenario_figure(results, path, title=stem)
+        paths.append(path)
+    return paths

@@ -1,0 +1,128 @@
+"""The ``simulate`` sub-command: one closed-loop run from the command line.
+
+``mpc4wis simulate --scenario maze --planner follow --seed 0 [-o run.png] [--json]``
+
+:func:`register` adds the sub-command to the ``mpc4wis`` parser; ``python -m
+mpc4wis.sim.cli simulate ...`` runs it stand-alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from mpc4wis.errors import Mpc4wisError
+from mpc4wis.flip_manager import CONTROLLER_POLICIES
+
+__all__ = ["main", "register", "simulate_command"]
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``simulate`` sub-command to an ``argparse`` sub-parsers object.
+
+    The parsed namespace carries ``func``: call ``args.func(args)`` to run it; it returns
+    the process exit code (0 success, 1 goals not reached, 2 bad input).
+    """
+    from mpc4wis.cli import add_robot_arguments
+
+    parser = subparsers.add_parser(
+        "simulate",
+        help="run one closed-loop simulation",
+        description=(
+            "Run a scenario in closed loop (global planner 1 Hz, local planner, motion "
+            "controller 100 Hz, simulated drive) and report the paper's metrics."
+        ),
+    )
+    parser.add_argument(
+        "--scenario",
+        default="maze",
+        help="rectangle, figure-x, figure-8, maze, or the path of a scenario .toml file",
+    )
+    parser.add_argument(
+        "--planner",
+        default="follow",
+        help="registered local planner (default follow; an unknown name lists the known ones)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the run (default 0)")
+    parser.add_argument(
+        "--policy",
+        choices=CONTROLLER_POLICIES,
+        default=None,
+        help="motion-controller policy (default: the planner's, else sticky)",
+    )
+    parser.add_argument(
+        "--time-limit-s", type=float, default=None, help="override the scenario's time limit"
+    )
+    parser.add_argument(
+        "--plan-rate-hz", type=float, default=5.0, help="local-planner rate (default 5 Hz)"
+    )
+    parser.add_argument(
+        "-o", "--output", type=Path, default=None, help="write a plot of the run (png/svg/pdf)"
+    )
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_robot_arguments(parser)
+    parser.set_defaults(func=simulate_command)
+
+
+def simulate_command(args: argparse.Namespace) -> int:
+    """Run the ``simulate`` sub-command; return the exit code."""
+    from mpc4wis.cli import robot_from_args
+    from mpc4wis.model import Robot
+    from mpc4wis.sim.runner import planner_spec, run_closed_loop
+
+    try:
+        robot = robot_from_args(args)
+        assert isinstance(robot, Robot)
+        spec = planner_spec(args.planner)
+        policy = args.policy or spec.policy or "sticky"
+        progress = not (args.json or args.no_progress) and sys.stderr.isatty()
+        result = run_closed_loop(
+            args.scenario,
+            args.planner,
+            policy,
+            args.seed,
+            plan_rate_hz=args.plan_rate_hz,
+            progress=progress,
+            time_limit_s=args.time_limit_s,
+            robot=robot,
+        )
+        if args.output is not None:
+            import matplotlib
+
+            matplotlib.use("Agg")
+            import matplotlib.pyplot as plt
+
+            fig, ax = plt.subplots(figsize=(8.0, 6.5))
+            result.plot(ax)
+            fig.tight_layout()
+            fig.savefig(args.output, dpi=150)
+            plt.close(fig)
+    except Mpc4wisError as exc:
+        print(f"mpc4wis simulate: error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(result.to_json())
+    else:
+        for key, value in result.summary().items():
+            text = f"{value:.4g}" if isinstance(value, float) else str(value)
+            print(f"{key:>24}: {text}")
+        if args.output is not None:
+            print(f"{'plot':>24}: {args.output}")
+    return 0 if result.reached else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Parse ``argv`` (stand-alone entry point) and run the chosen sub-command."""
+    parser = argparse.ArgumentParser(prog="mpc4wis", description="mpc4wis simulator")
+    subparsers = parser.add_subparsers(dest="command", required=True)
+    register(subparsers)
+    args = parser.parse_args(argv)
+    code: int = args.func(args)
+    return code
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,234 @@
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from mpc4wis.dwa_reference import PAPER_CONFIGS
+from mpc4wis.errors import ConfigurationError
+from mpc4wis.experiments import (
+    RECORD_FIELDS,
+    RunSpec,
+    format_table,
+    resolve_configs,
+    resolve_scenarios,
+    run_one,
+    run_sweep,
+    summarise,
+    winner,
+)
+from mpc4wis.experiments_cli import register
+from mpc4wis.sim import runner
+from mpc4wis.sim.scenarios import SCENARIO_NAMES
+
+
+# -- names ---------------------------------------------------------------------------------------
+def test_resolve_scenarios():
+    assert resolve_scenarios("all") == SCENARIO_NAMES
+    assert resolve_scenarios("maze, rectangle,maze") == ("maze", "rectangle")
+    assert resolve_scenarios(["figure-8"]) == ("figure-8",)
+    with pytest.raises(ConfigurationError, match="unknown scenario 'moon'"):
+        resolve_scenarios("rectangle,moon")
+    with pytest.raises(ConfigurationError, match="no scenario file"):
+        resolve_scenarios("missing.toml")
+    with pytest.raises(ConfigurationError):
+        resolve_scenarios(" , ")
+
+
+def test_resolve_configs():
+    assert resolve_configs("paper") == PAPER_CONFIGS
+    assert resolve_configs("aug-DWA-2,baseline-2") == ("aug-DWA-2", "baseline-2")
+    everything = resolve_configs("all")
+    assert everything[: len(PAPER_CONFIGS)] == PAPER_CONFIGS
+    assert set(runner.planner_names()) <= set(everything)
+    with pytest.raises(ConfigurationError, match="unknown configuration 'aug-DWA-7'"):
+        resolve_configs("aug-DWA-7")
+
+
+# -- statistics and the table ---------------------------------------------------------------------
+def record(scenario, config, seed, disc, time_s, status="ok"):
+    rec = dict.fromkeys(RECORD_FIELDS)
+    rec.update(
+        scenario=scenario,
+        config=config,
+        seed=seed,
+        status=status,
+        discontinuities=None if status == "failed" else disc,
+        travel_time_s=None if status == "failed" else time_s,
+        collisions=0,
+        min_clearance_m=0.2,
+    )
+    return rec
+
+
+def synthetic():
+    recs = []
+    for seed, (a, b, c) in enumerate([(5, 1, 1), (7, 2, 1), (9, 1, 2)]):
+        recs.append(record("maze", "baseline-2", seed, a, 130.0 + seed))
+        recs.append(record("maze", "aug-DWA-1", seed, b, 125.0 - seed))
+        recs.append(record("maze", "aug-DWA-2", seed, c, 124.0))
+    recs.append(record("maze", "aug-DWA-2", 3, None, None, status="failed"))
+    recs.append(record("maze", "aug-DWA-1", 3, 12, 300.0, status="timeout"))
+    return recs
+
+
+def test_summary_statistics():
+    summary = summarise(synthetic())["maze"]
+    s = summary["baseline-2"]["discontinuities"]
+    assert (s["n"], s["mean"], s["median"]) == (3, 7.0, 7.0)
+    assert s["std"] == pytest.approx(np.std([5, 7, 9], ddof=1))
+    aug1 = summary["aug-DWA-1"]
+    # The timed-out run counts for discontinuities, not for the travel time.
+    assert aug1["discontinuities"]["n"] == 4 and aug1["travel_time_s"]["n"] == 3
+    assert (aug1["runs"], aug1["ok"], aug1["timeout"], aug1["failed"]) == (4, 3, 1, 0)
+    aug2 = summary["aug-DWA-2"]
+    assert (aug2["runs"], aug2["failed"], aug2["discontinuities"]["n"]) == (4, 1, 3)
+
+
+def test_winner_follows_the_paper_rule():
+    stats = {
+        "a": {"m": {"n": 3, "median": 1.0, "mean": 1.4, "std": 0.5}},
+        "b": {"m": {"n": 3, "median": 1.0, "mean": 1.2, "std": 0.9}},  # same median, lower mean
+        "c": {"m": {"n": 3, "median": 2.0, "mean": 0.1, "std": 0.1}},
+        "d": {"m": {"n": 0, "median": None, "mean": None, "std": None}},
+    }
+    assert winner(stats, "m") == "b"
+    stats["a"]["m"]["mean"] = 1.2  # tie on median and mean: lower std wins
+    assert winner(stats, "m") == "a"
+    assert winner({"d": stats["d"]}, "m") is None
+
+
+def test_table_layout_and_bold_winners():
+    table = format_table(summarise(synthetic()))
+    lines = [line for line in table.splitlines() if line.startswith("| ")]
+    header, rows = lines[0], lines[1:]
+    assert "Disc. median" in header and "Time std (s)" in header
+    assert len(rows) == 3
+    by_config = {row.split("|")[2].strip(): row for row in rows}
+    # aug-DWA-1 and aug-DWA-2 share the median count 1; aug-DWA-2 has the lower mean.
+    assert "**1.3**" in by_config["aug-DWA-2"]
+    assert "**" not in by_config["baseline-2"]
+    assert "**124.0**" in by_config["aug-DWA-2"] or "**124.0**" in by_config["aug-DWA-1"]
+    assert "3/4" in by_config["aug-DWA-2"] and by_config["aug-DWA-2"].rstrip(" |").endswith("1")
+
+
+# -- runs ---------------------------------------------------------------------------------------
+def test_failed_runs_are_recorded_not_dropped():
+    class Broken:
+        name = "broken"
+
+        def reset(self, robot):
+            pass
+
+        def plan(self, context):
+            raise RuntimeError("planner exploded")
+
+    runner.register_planner("test-broken", lambda robot: Broken())
+    try:
+        rec, result = run_one(RunSpec("rectangle", "test-broken", 0, time_limit_s=2.0))
+    finally:
+        runner.PLANNERS.pop("test-broken", None)
+    assert result is None
+    assert rec["status"] == "failed" and "planner exploded" in rec["error"]
+    assert set(RECORD_FIELDS) <= set(rec)
+
+
+def test_timeout_is_recorded():
+    rec, result = run_one(
+        RunSpec("rectangle", "baseline-1", 0, time_limit_s=3.0, keep_result=True)
+    )
+    assert rec["status"] == "timeout" and rec["reached"] is False
+    assert result is not None and result.sim_time_s <= 3.0 + 1e-9
+
+
+def check_records(records, scenarios, configs, runs):
+    assert len(records) == len(scenarios) * len(configs) * runs
+    keys = [(r["scenario"], r["config"], r["seed"]) for r in records]
+    assert keys == [(s, c, k) for s in scenarios for c in configs for k in range(runs)]
+    for rec in records:
+        assert set(RECORD_FIELDS) <= set(rec)
+        assert rec["status"] in ("ok", "timeout", "failed")
+        if rec["status"] != "failed":
+            assert isinstance(rec["discontinuities"], int)
+            assert isinstance(rec["wheel_flips"], int)
+            assert rec["travel_time_s"] > 0
+            assert rec["planner_calls"] > 0 and rec["planner_time_median_s"] > 0
+            assert rec["policy"] in ("basic", "shortest")
+            assert isinstance(rec["events"], list)
+
+
+def test_ci_sized_sweep_writes_results_table_and_figure(tmp_path):
+    sweep = run_sweep("rectangle", "paper", runs=1, jobs=2, out_dir=tmp_path)
+    check_records(sweep.records, ["rectangle"], PAPER_CONFIGS, 1)
+    assert any(r["status"] == "ok" for r in sweep.records)
+    policies = {r["config"]: r["policy"] for r in sweep.records}
+    assert policies["baseline-2"] == "shortest" and policies["aug-DWA-4"] == "basic"
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert data["meta"]["configs"] == list(PAPER_CONFIGS)
+    check_records(data["runs"], ["rectangle"], PAPER_CONFIGS, 1)
+    table = (tmp_path / "table.md").read_text()
+    assert table.count("| rectangle |") == 1 and "**" in table
+    assert (tmp_path / "rectangle.png").stat().st_size > 10_000
+    assert sweep.figures == [tmp_path / "rectangle.png"]
+
+
+def test_dask_executor_on_a_local_cluster(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        sweep = run_sweep(
+            "rectangle",
+            "baseline-1,aug-DWA-2",
+            runs=1,
+            executor="dask",
+            scheduler=cluster.scheduler_address,
+            out_dir=tmp_path,
+            time_limit_s=8.0,
+            figures=False,
+        )
+    check_records(sweep.records, ["rectangle"], ["baseline-1", "aug-DWA-2"], 1)
+    assert {r["status"] for r in sweep.records} == {"timeout"}
+    assert (tmp_path / "results.json").exists() and not (tmp_path / "rectangle.png").exists()
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"runs": 0},
+        {"jobs": 0},
+        {"executor": "threads"},
+        {"scheduler": "tcp://127.0.0.1:8786"},
+    ],
+)
+def test_bad_sweep_arguments_raise(kwargs):
+    with pytest.raises(ConfigurationError):
+        run_sweep("rectangle", "baseline-1", **kwargs)
+
+
+def test_cli_runs_a_sweep(tmp_path, capsys):
+    parser = argparse.ArgumentParser(prog="mpc4wis")
+    register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(
+        [
+            "experiment",
+            "--scenarios",
+            "rectangle",
+            "--configs",
+            "baseline-1",
+            "--runs",
+            "2",
+            "--jobs",
+            "1",
+            "--time-limit-s",
+            "2",
+            "--no-figures",
+            "-o",
+            str(tmp_path),
+        ]
+    )
+    assert args.func(args) == 0
+    out = capsys.readouterr().out
+    assert "| rectangle | baseline-1 |" in out and "2 runs (0 failed, 2 timed out)" in out
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert [r["seed"] for r in data["runs"]] == [0, 1]
