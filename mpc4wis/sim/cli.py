@@ -61,6 +61,13 @@ def register(subparsers: Any) -> None:
     parser.add_argument(
         "-o", "--output", type=Path, default=None, help="write a plot of the run (png/svg/pdf)"
     )
+    parser.add_argument(
+        "--record",
+        type=Path,
+        default=None,
+        metavar="RUN.mcap",
+        help="write the run as MCAP (ROS 2 messages, for Foxglove / PlotJuggler)",
+    )
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     add_robot_arguments(parser)
@@ -100,6 +107,8 @@ def simulate_command(args: argparse.Namespace) -> int:
             fig.tight_layout()
             fig.savefig(args.output, dpi=150)
             plt.close(fig)
+        if args.record is not None:
+            result.save_mcap(args.record)
     except Mpc4wisError as exc:
         print(f"mpc4wis simulate: error: {exc}", file=sys.stderr)
         return 2
@@ -111,6 +120,8 @@ def simulate_command(args: argparse.Namespace) -> int:
             print(f"{key:>24}: {text}")
         if args.output is not None:
             print(f"{'plot':>24}: {args.output}")
+        if args.record is not None:
+            print(f"{'recording':>24}: {args.record}")
     return 0 if result.reached else 1
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -258,6 +259,25 @@ class RunResult:
         if include_log and self.log is not None:
             data["log"] = self.log.to_dict()
         return json.dumps(data, indent=indent, allow_nan=False)
+
+    def save_mcap(self, path: str | Path, rate_hz: float | None = None) -> dict[str, int]:
+        """Write the run as MCAP with ROS 2 message types (see :mod:`mpc4wis.recording`).
+
+        Parameters
+        ----------
+        path
+            Output ``.mcap`` file; Foxglove and PlotJuggler open it with no ROS install.
+        rate_hz
+            Rate of the 100 Hz streams in the file (None: every control tick).
+
+        Returns
+        -------
+        dict
+            Messages written per topic.
+        """
+        from mpc4wis.recording import save_run_mcap
+
+        return save_run_mcap(self, path, rate_hz=rate_hz)
 
     def plot(self, ax: Axes | None = None) -> Axes:
         """Draw the map, the planned paths, the trajectory, the goals and × at each event.
