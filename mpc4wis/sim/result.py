@@ -284,6 +284,6 @@ class RunResult:
 
         Needs matplotlib (imported here, lazily); returns the axes.
         """
-        from mpc4wis.plotting_sim import plot_run
+        from mpc4wis.plotting import plot_run
 
         return plot_run(self, ax=ax)
