@@ -19,7 +19,11 @@ from mpc4wis.errors import Mpc4wisError
 __all__ = ["build_parser", "main", "robot_from_args"]
 
 #: Modules that add subcommands through ``register(subparsers)``.
-_COMMAND_MODULES: tuple[str, ...] = ("mpc4wis.sim.cli", "mpc4wis.experiments_cli")
+_COMMAND_MODULES: tuple[str, ...] = (
+    "mpc4wis.sim.cli",
+    "mpc4wis.experiments_cli",
+    "mpc4wis.can.cli",
+)
 
 
 def add_robot_arguments(parser: argparse.ArgumentParser) -> None:

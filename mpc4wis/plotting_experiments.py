@@ -21,7 +21,7 @@ def plot_scenario_runs(results: Sequence[RunResult], title: str = "") -> Figure:
     """Draw one panel per run of one scenario, like the paper's Fig. 5.
 
     Each panel shows the map, the global paths, the trajectory and a × at every
-    discontinuity event (:func:`mpc4wis.plotting_sim.plot_run`), titled with the
+    discontinuity event (:func:`mpc4wis.plotting.plot_run`), titled with the
     configuration, its discontinuity count and its travel time.
 
     Parameters
@@ -33,7 +33,7 @@ def plot_scenario_runs(results: Sequence[RunResult], title: str = "") -> Figure:
     """
     import matplotlib.pyplot as plt
 
-    from mpc4wis.plotting_sim import plot_run
+    from mpc4wis.plotting import plot_run
 
     if not results:
         raise ConfigurationError("results: nothing to plot; pass at least one run")

@@ -1,0 +1,38 @@
+"""CAN real-time loop for the physical robot: protocol, driver, simulated drives and the loop.
+
+Modules
+-------
+``protocol``
+    The DBC (ODrive "CAN Simple" layout) and a :mod:`cantools` codec.
+``config``
+    Node ids, directions, gear ratios and timeouts per axis (the ``[can]`` robot-TOML table).
+``driver``
+    :class:`~mpc4wis.can.driver.DriveBus`: arms, commands and listens to the drives on any
+    python-can bus.
+``sim_drives``
+    :class:`~mpc4wis.can.sim_drives.SimulatedDrives`: eight controllers on a python-can bus,
+    backed by the simulator's plant, with injectable faults.
+``sources``
+    Velocity sources: a scripted TOML file, a callable (the planner stack), UDP/JSON.
+``loop``
+    :class:`~mpc4wis.can.loop.CanLoop`: the 100 Hz loop with its safety reactions;
+    ``python -m mpc4wis.can.loop --bench 60`` times it.
+``cli``
+    The ``robot`` and ``drives-sim`` subcommands.
+
+Importing this package imports only the configuration and protocol layers; the loop, the
+driver and the simulated drives are imported from their modules.
+"""
+
+from mpc4wis.can.config import AxisConfig, CanSettings, load_can_settings
+from mpc4wis.can.protocol import AxisError, AxisState, Cmd, Codec
+
+__all__ = [
+    "AxisConfig",
+    "AxisError",
+    "AxisState",
+    "CanSettings",
+    "Cmd",
+    "Codec",
+    "load_can_settings",
+]

@@ -1,0 +1,393 @@
+"""The ``robot`` and ``drives-sim`` subcommands.
+
+``mpc4wis robot --interface virtual --simulate --commands examples/commands.toml``
+    runs the loop against simulated drives in this process;
+``mpc4wis robot --interface udp_multicast --simulate --commands ...``
+    starts ``mpc4wis drives-sim`` in a second process and talks to it over UDP multicast
+    on this machine (interface-local IPv6 group, hop limit 0: nothing leaves the host);
+``mpc4wis drives-sim --interface udp_multicast``
+    runs only the simulated drives (start it first, then ``robot`` without ``--simulate``);
+``mpc4wis robot --interface socketcan --channel can0 --commands ...``
+    drives the real robot.
+
+:func:`register` adds both subcommands to an :mod:`argparse` subparsers object; the module
+also runs on its own: ``python -m mpc4wis.can.cli robot ...``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from mpc4wis.errors import BusFaultError, ConfigurationError, Mpc4wisError
+
+__all__ = [
+    "DEFAULT_MULTICAST_GROUP",
+    "DEFAULT_MULTICAST_PORT",
+    "INTERFACES",
+    "main",
+    "open_bus",
+    "register",
+]
+
+#: Interfaces the commands accept.
+INTERFACES = ("virtual", "udp_multicast", "socketcan")
+#: Interface-local IPv6 multicast group (scope 1: never forwarded beyond this host).
+DEFAULT_MULTICAST_GROUP = "ff11::7079:7468:6f6e:6465"
+#: UDP port of the multicast bus.
+DEFAULT_MULTICAST_PORT = 43117
+_READY = "drives-sim: ready"
+
+
+def open_bus(interface: str, channel: str | None, port: int = DEFAULT_MULTICAST_PORT) -> Any:
+    """Open a python-can bus on ``interface`` (see :data:`INTERFACES`).
+
+    ``udp_multicast`` uses hop limit 0 so that no datagram leaves the machine.
+
+    Raises
+    ------
+    ConfigurationError
+        For an unknown interface.
+    BusFaultError
+        When the interface cannot be opened (e.g. ``can0`` does not exist or is down).
+    """
+    import can
+
+    if interface == "virtual":
+        return can.Bus(
+            interface="virtual", channel=channel or "mpc4wis", receive_own_messages=False
+        )
+    if interface == "udp_multicast":
+        group = channel or DEFAULT_MULTICAST_GROUP
+        try:
+            return can.Bus(
+                interface="udp_multicast", channel=group, port=port, hop_limit=0, fd=False
+            )
+        except (can.CanError, OSError) as exc:
+            raise BusFaultError(
+                f"--interface udp_multicast: cannot join group {group} port {port} ({exc}); "
+                "multicast on the loopback host may be blocked here, use --interface virtual"
+            ) from exc
+    if interface == "socketcan":
+        name = channel or "can0"
+        if not sys.platform.startswith("linux"):
+            raise BusFaultError("--interface socketcan: SocketCAN exists only on Linux")
+        if not Path("/sys/class/net", name).exists():
+            raise BusFaultError(
+                f"--interface socketcan --channel {name}: no such network interface; connect "
+                f"the adapter and bring it up, e.g. `ip link set {name} up type can bitrate "
+                "1000000` (or `ip link add dev vcan0 type vcan` for a virtual one)"
+            )
+        try:
+            return can.Bus(interface="socketcan", channel=name, receive_own_messages=False)
+        except (can.CanError, OSError) as exc:
+            raise BusFaultError(f"--interface socketcan --channel {name}: {exc}") from exc
+    raise ConfigurationError(f"--interface: unknown {interface!r}; choose one of {INTERFACES}")
+
+
+def _robot_and_settings(args: argparse.Namespace) -> tuple[Any, Any]:
+    from mpc4wis.can.config import load_can_settings
+    from mpc4wis.model import Robot
+
+    robot = Robot.paper() if args.robot is None else Robot.from_toml(args.robot)
+    return robot, load_can_settings(args.robot, robot)
+
+
+def _add_bus_arguments(parser: argparse.ArgumentParser, interfaces: Sequence[str]) -> None:
+    parser.add_argument(
+        "--interface",
+        choices=interfaces,
+        default=interfaces[0],
+        help=f"python-can interface (default {interfaces[0]})",
+    )
+    parser.add_argument(
+        "--channel",
+        default=None,
+        help="channel: virtual name, multicast group "
+        f"(default {DEFAULT_MULTICAST_GROUP}) or SocketCAN device (can0)",
+    )
+    parser.add_argument(
+        "--port",
+        type=int,
+        default=DEFAULT_MULTICAST_PORT,
+        help=f"UDP port of the multicast bus (default {DEFAULT_MULTICAST_PORT})",
+    )
+    parser.add_argument(
+        "--robot",
+        type=Path,
+        default=None,
+        help="robot TOML with an optional [can] table (default: paper robot)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the simulated plant")
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``robot`` and ``drives-sim`` subcommands to an argparse subparsers object."""
+    robot = subparsers.add_parser(
+        "robot",
+        help="run the 100 Hz CAN loop (simulated drives, or the real robot)",
+        description="Run the real-time CAN loop: feedback -> odometry -> motion controller "
+        "-> drive commands. Prints the cycle statistics and the safety events on exit.",
+    )
+    _add_bus_arguments(robot, INTERFACES)
+    robot.add_argument(
+        "--simulate",
+        action="store_true",
+        help="simulate the drives (in this process on 'virtual', in a second process otherwise)",
+    )
+    src = robot.add_mutually_exclusive_group(required=True)
+    src.add_argument("--commands", type=Path, help="scripted commands TOML ([[segments]])")
+    src.add_argument(
+        "--udp-commands",
+        type=int,
+        metavar="PORT",
+        help="take JSON velocity commands from UDP 127.0.0.1:PORT",
+    )
+    robot.add_argument(
+        "--repeat",
+        action="store_true",
+        help="loop the scripted commands (with --duration-s for a long run)",
+    )
+    robot.add_argument(
+        "--duration-s",
+        type=float,
+        default=None,
+        help="stop after this run time (default: when the commands end)",
+    )
+    robot.add_argument(
+        "--log",
+        type=Path,
+        default=None,
+        help="log every frame (python-can Logger: .blf, .log, .asc)",
+    )
+    robot.add_argument(
+        "--policy",
+        default="sticky",
+        choices=("basic", "shortest", "sticky"),
+        help="motion controller policy (default sticky)",
+    )
+    robot.add_argument(
+        "--rt-priority",
+        type=int,
+        default=None,
+        metavar="PRIO",
+        help="request SCHED_FIFO at this priority (1..99)",
+    )
+    robot.add_argument(
+        "--clear-errors", action="store_true", help="send Clear_Errors before arming"
+    )
+    robot.add_argument("--json", action="store_true", help="print the report as JSON")
+    robot.set_defaults(func=_cmd_robot)
+
+    sim = subparsers.add_parser(
+        "drives-sim",
+        help="run only the simulated drives (for a second-process loop)",
+        description="Simulate the drive controllers on a bus until interrupted.",
+    )
+    _add_bus_arguments(sim, ("udp_multicast", "socketcan"))
+    sim.add_argument(
+        "--duration-s",
+        type=float,
+        default=None,
+        help="exit after this long (default: until SIGINT/SIGTERM)",
+    )
+    sim.add_argument("--json", action="store_true", help="print the final state as JSON")
+    sim.set_defaults(func=_cmd_drives_sim)
+
+
+def _cmd_drives_sim(args: argparse.Namespace) -> int:
+    from mpc4wis.can.sim_drives import SimulatedDrives
+
+    robot, settings = _robot_and_settings(args)
+    bus = open_bus(args.interface, args.channel, args.port)
+    done = threading.Event()
+
+    def stop(signum: int, frame: Any) -> None:
+        done.set()
+
+    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    sim = SimulatedDrives(bus, robot, settings, seed=args.seed, own_bus=True)
+    try:
+        sim.start()
+        print(_READY, flush=True)
+        done.wait(timeout=args.duration_s)
+    finally:
+        sim.close()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    pose = [float(v) for v in sim.pose]
+    state: dict[str, Any] = {
+        "pose": pose,
+        "axis_states": {str(k): v.name for k, v in sim.axis_states().items()},
+        "axis_errors": {str(k): v for k, v in sim.axis_errors().items()},
+        "counters": sim.counters.__dict__,
+    }
+    if args.json:
+        print(json.dumps(state), flush=True)
+    else:
+        x, y, yaw = pose
+        print(
+            f"drives-sim: final pose x {x:.3f} m, y {y:.3f} m, yaw {math.degrees(yaw):.1f} deg;"
+            f" counters {state['counters']}",
+            flush=True,
+        )
+    return 0
+
+
+def _spawn_drives(args: argparse.Namespace, channel: str | None) -> subprocess.Popen[str]:
+    cmd = [
+        sys.executable,
+        "-m",
+        "mpc4wis.can.cli",
+        "drives-sim",
+        "--interface",
+        args.interface,
+        "--port",
+        str(args.port),
+        "--seed",
+        str(args.seed),
+        "--json",
+    ]
+    if channel is not None:
+        cmd += ["--channel", channel]
+    if args.robot is not None:
+        cmd += ["--robot", str(args.robot)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, start_new_session=True)
+    assert proc.stdout is not None
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        if line.strip() == _READY:
+            return proc
+    proc.kill()
+    proc.wait()
+    raise BusFaultError(
+        f"drives-sim: the simulated drives did not start on {args.interface} "
+        f"(exit code {proc.returncode}); run `mpc4wis drives-sim --interface {args.interface}`"
+        " by hand to see why"
+    )
+
+
+def _stop_drives(proc: subprocess.Popen[str]) -> dict[str, Any] | None:
+    proc.send_signal(signal.SIGINT)
+    try:
+        out, _ = proc.communicate(timeout=10.0)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        return None
+    for line in reversed(out.splitlines()):
+        if line.startswith("{"):
+            parsed: dict[str, Any] = json.loads(line)
+            return parsed
+    return None
+
+
+def _cmd_robot(args: argparse.Namespace) -> int:
+    from mpc4wis.can.driver import DriveBus
+    from mpc4wis.can.loop import CanLoop, LoopSettings, default_controller, run_virtual
+    from mpc4wis.can.sources import ScriptedSource, UdpJsonSource, VelocitySource
+
+    robot, settings = _robot_and_settings(args)
+    loop_settings = LoopSettings(
+        realtime_priority=args.rt_priority, clear_errors_on_arm=args.clear_errors
+    )
+    udp: UdpJsonSource | None = None
+    source: VelocitySource
+    if args.commands is not None:
+        source = ScriptedSource.from_toml(args.commands, repeat=args.repeat)
+    else:
+        udp = UdpJsonSource("127.0.0.1", args.udp_commands)
+        source = udp
+        print(
+            f"robot: listening for JSON commands on udp://127.0.0.1:{udp.address[1]}",
+            file=sys.stderr,
+        )
+    if args.interface == "virtual" and not args.simulate:
+        raise ConfigurationError(
+            "--interface virtual: nothing else is on an in-process virtual bus; add --simulate"
+        )
+    extra: dict[str, Any] = {}
+    try:
+        if args.interface == "virtual":
+            result = run_virtual(
+                robot,
+                source,
+                can_settings=settings,
+                controller=default_controller(robot, args.policy),
+                duration_s=args.duration_s,
+                loop_settings=loop_settings,
+                frame_log=args.log,
+                seed=args.seed,
+                channel=args.channel,
+            )
+            report = result.report
+            extra["true_pose"] = [float(v) for v in result.true_pose]
+        else:
+            proc = _spawn_drives(args, args.channel) if args.simulate else None
+            try:
+                bus = open_bus(args.interface, args.channel, args.port)
+                # Not started here: CanLoop.run starts the receive thread after asking for
+                # SCHED_FIFO, so that the thread inherits the loop's priority.
+                drives = DriveBus(bus, settings, frame_log=args.log, own_bus=True)
+                try:
+                    loop = CanLoop(
+                        robot,
+                        drives,
+                        default_controller(robot, args.policy),
+                        source,
+                        loop_settings,
+                    )
+                    report = loop.run(args.duration_s)
+                finally:
+                    drives.close()
+            finally:
+                if proc is not None:
+                    sim_state = _stop_drives(proc)
+                    if sim_state is not None:
+                        extra["true_pose"] = sim_state["pose"]
+                        extra["sim"] = sim_state
+    finally:
+        if udp is not None:
+            udp.close()
+    if args.json:
+        print(json.dumps({**report.to_dict(), **extra}, indent=2))
+    else:
+        print(report.format_text())
+        if "true_pose" in extra:
+            x, y, yaw = extra["true_pose"]
+            print(f"simulated true pose x {x:.3f} m, y {y:.3f} m, yaw {math.degrees(yaw):.1f} deg")
+    return 1 if report.faults else 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return a parser with only the CAN subcommands (``python -m mpc4wis.can.cli``)."""
+    parser = argparse.ArgumentParser(prog="python -m mpc4wis.can.cli")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``robot`` or ``drives-sim``; return the exit status."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except Mpc4wisError as exc:
+        print(f"mpc4wis {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,431 @@
+"""CAN configuration of a drive: node id, direction and gear ratio per axis, and the timeouts.
+
+The configuration lives in the optional ``[can]`` table of the robot TOML file (the same
+file :meth:`mpc4wis.model.Robot.from_toml` reads; the model ignores this table). Every key
+is optional; a per-axis key takes one value per wheel or a single value for all wheels::
+
+    [can]
+    steer_node_ids = [0, 1, 2, 3]      # steering axis of each wheel (wheel order of [[wheels]])
+    drive_node_ids = [4, 5, 6, 7]      # drive axis of each wheel
+    steer_direction = 1                # +1 or -1: sign of motor revolutions per wheel radian
+    drive_direction = [1, 1, -1, -1]   # e.g. right-hand hub motors mounted mirrored
+    steer_gear_ratio = 1.0             # motor revolutions per steering-shaft revolution
+    drive_gear_ratio = 1.0             # motor revolutions per wheel revolution
+    steer_offset_deg = 0.0             # steering angle at motor position 0
+    control_rate_hz = 100.0
+    feedback_timeout_s = 0.03          # 3 encoder periods
+    heartbeat_timeout_s = 0.35
+    ...
+
+Without the table the paper robot's layout applies: steering nodes 0..N-1 and drive nodes
+N..2N-1, all directions +1, gear ratio 1 (the drives report wheel revolutions).
+
+Motor and wheel quantities are related by (``g`` the gear ratio, ``d`` the direction)::
+
+    motor_rev   = d * g * (steer_rad - offset_rad) / (2 pi)       steering axes
+    motor_rev_s = d * g * speed_rad_s / (2 pi)                    drive axes
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from mpc4wis.errors import ConfigurationError
+from mpc4wis.model import Robot
+
+__all__ = ["AxisConfig", "CanSettings", "load_can_settings"]
+
+FloatArray = NDArray[np.float64]
+
+_TWO_PI = 2.0 * math.pi
+#: Largest node id of the CAN Simple id scheme (6 bits above the 5-bit command id).
+MAX_NODE_ID = 0x3F
+
+
+@dataclass(frozen=True)
+class AxisConfig:
+    """One motor controller axis on the bus.
+
+    Parameters
+    ----------
+    node_id
+        CAN Simple node id, 0..63.
+    direction
+        +1 or -1: the sign between motor revolutions and the wheel's angle or speed.
+    gear_ratio
+        Motor revolutions per output revolution (steering shaft or wheel), > 0.
+    offset_rad
+        Output angle in [rad] at motor position 0 (steering axes; 0 for drive axes).
+    """
+
+    node_id: int
+    direction: int = 1
+    gear_ratio: float = 1.0
+    offset_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.node_id, bool) or not isinstance(self.node_id, int):
+            raise ConfigurationError(f"node_id: expected an integer, got {self.node_id!r}")
+        if not 0 <= self.node_id <= MAX_NODE_ID:
+            raise ConfigurationError(
+                f"node_id: {self.node_id} is outside 0..{MAX_NODE_ID}; CAN Simple ids have 6 bits"
+            )
+        if self.direction not in (1, -1):
+            raise ConfigurationError(f"direction: must be +1 or -1, got {self.direction!r}")
+        if not (math.isfinite(self.gear_ratio) and self.gear_ratio > 0):
+            raise ConfigurationError(
+                f"gear_ratio: must be a positive finite number, got {self.gear_ratio!r}"
+            )
+        if not math.isfinite(self.offset_rad):
+            raise ConfigurationError(f"offset_rad: must be finite, got {self.offset_rad!r}")
+
+    @property
+    def rev_per_rad(self) -> float:
+        """Signed motor revolutions per output radian."""
+        return self.direction * self.gear_ratio / _TWO_PI
+
+
+@dataclass(frozen=True)
+class CanSettings:
+    """Axes, rates and fault thresholds of the CAN loop (see the module docstring for TOML).
+
+    Parameters
+    ----------
+    steer_axes, drive_axes
+        One :class:`AxisConfig` per wheel, in the robot's wheel order.
+    control_rate_hz
+        Rate of the real-time loop in [Hz].
+    encoder_period_s
+        Period at which every drive sends ``Get_Encoder_Estimates`` in [s].
+    heartbeat_period_s
+        Period at which every drive sends ``Heartbeat`` in [s].
+    feedback_timeout_s
+        An axis whose newest encoder estimate is older than this is stale in [s]
+        (default three encoder periods).
+    heartbeat_timeout_s
+        An axis without a heartbeat for this long is missing in [s].
+    drive_watchdog_s
+        Command watchdog of the drives in [s]: an armed axis that receives no set-point for
+        this long disarms itself with ``WATCHDOG_TIMER_EXPIRED`` (configured on the real
+        drives; used by the simulated ones).
+    arm_timeout_s
+        Longest wait in [s] for every axis to report closed-loop control after arming.
+    stop_timeout_s
+        Longest controlled stop in [s]; the loop disarms when it is exceeded.
+    stop_decel_m_s2
+        Rim deceleration of a controlled stop in [m/s²]; None = the smaller linear limit
+        of ``Robot.max_body_accel``.
+    max_error_frames
+        This many CAN error frames within ``error_window_s`` count as a bus fault.
+    error_window_s
+        Window in [s] for counting error frames.
+    max_send_failures
+        This many consecutive failed sends count as a bus fault.
+    """
+
+    steer_axes: tuple[AxisConfig, ...]
+    drive_axes: tuple[AxisConfig, ...]
+    control_rate_hz: float = 100.0
+    encoder_period_s: float = 0.01
+    heartbeat_period_s: float = 0.1
+    feedback_timeout_s: float = 0.03
+    heartbeat_timeout_s: float = 0.35
+    drive_watchdog_s: float = 0.1
+    arm_timeout_s: float = 1.0
+    stop_timeout_s: float = 1.0
+    stop_decel_m_s2: float | None = None
+    max_error_frames: int = 5
+    error_window_s: float = 1.0
+    max_send_failures: int = 3
+    _node_index: dict[int, int] = field(init=False, repr=False, compare=False)
+    _steer_scale: FloatArray = field(init=False, repr=False, compare=False)
+    _steer_offset: FloatArray = field(init=False, repr=False, compare=False)
+    _drive_scale: FloatArray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        steer, drive = tuple(self.steer_axes), tuple(self.drive_axes)
+        object.__setattr__(self, "steer_axes", steer)
+        object.__setattr__(self, "drive_axes", drive)
+        if len(steer) != len(drive) or len(steer) < 2:
+            raise ConfigurationError(
+                f"steer_axes / drive_axes: expected one steering and one drive axis per wheel "
+                f"(at least 2 wheels), got {len(steer)} and {len(drive)}"
+            )
+        ids = [a.node_id for a in (*steer, *drive)]
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        if dup:
+            raise ConfigurationError(
+                f"steer_node_ids / drive_node_ids: node id(s) {dup} are used twice; "
+                "give every axis its own node id"
+            )
+        for key in (
+            "control_rate_hz",
+            "encoder_period_s",
+            "heartbeat_period_s",
+            "feedback_timeout_s",
+            "heartbeat_timeout_s",
+            "drive_watchdog_s",
+            "arm_timeout_s",
+            "stop_timeout_s",
+            "error_window_s",
+        ):
+            value = getattr(self, key)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ConfigurationError(
+                    f"[can].{key}: must be a positive finite number, got {value!r}"
+                )
+        if self.stop_decel_m_s2 is not None and not (
+            math.isfinite(self.stop_decel_m_s2) and self.stop_decel_m_s2 > 0
+        ):
+            raise ConfigurationError(
+                f"[can].stop_decel_m_s2: must be positive, got {self.stop_decel_m_s2!r}"
+            )
+        for key in ("max_error_frames", "max_send_failures"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigurationError(f"[can].{key}: must be an integer >= 1, got {value!r}")
+        if self.feedback_timeout_s < self.encoder_period_s:
+            raise ConfigurationError(
+                f"[can].feedback_timeout_s ({self.feedback_timeout_s}) is shorter than one "
+                f"encoder period ({self.encoder_period_s}); make it at least 2-3 periods"
+            )
+        if self.heartbeat_timeout_s < self.heartbeat_period_s:
+            raise ConfigurationError(
+                f"[can].heartbeat_timeout_s ({self.heartbeat_timeout_s}) is shorter than one "
+                f"heartbeat period ({self.heartbeat_period_s}); make it at least 2-3 periods"
+            )
+        object.__setattr__(self, "_node_index", {node: i for i, node in enumerate(ids)})
+        for name, values in (
+            ("_steer_scale", [a.rev_per_rad for a in steer]),
+            ("_steer_offset", [a.offset_rad for a in steer]),
+            ("_drive_scale", [a.rev_per_rad for a in drive]),
+        ):
+            array = np.array(values, dtype=np.float64)
+            array.setflags(write=False)
+            object.__setattr__(self, name, array)
+
+    # -- derived -----------------------------------------------------------------------------
+    @property
+    def n_wheels(self) -> int:
+        """Number of wheels N."""
+        return len(self.steer_axes)
+
+    @property
+    def axes(self) -> tuple[AxisConfig, ...]:
+        """All 2N axes: the steering axes (index 0..N-1), then the drive axes (N..2N-1)."""
+        return (*self.steer_axes, *self.drive_axes)
+
+    @property
+    def node_ids(self) -> tuple[int, ...]:
+        """Node id of every axis in :attr:`axes` order."""
+        return tuple(a.node_id for a in self.axes)
+
+    @property
+    def period_s(self) -> float:
+        """Control period in [s]."""
+        return 1.0 / self.control_rate_hz
+
+    def axis_index(self, node_id: int) -> int | None:
+        """Return the index in :attr:`axes` of ``node_id``, or None when it is not configured."""
+        return self._node_index.get(node_id)
+
+    def is_steer_node(self, node_id: int) -> bool:
+        """Return True when ``node_id`` is a steering axis."""
+        index = self._node_index.get(node_id)
+        return index is not None and index < self.n_wheels
+
+    def stop_decel_rad_s2(self, robot: Robot) -> float:
+        """Return the wheel deceleration of a controlled stop in [rad/s²]."""
+        rim = self.stop_decel_m_s2
+        if rim is None:
+            rim = float(min(robot.max_body_accel[0], robot.max_body_accel[1]))
+        return rim / robot.wheel_radius_m
+
+    def stop_cycles_bound(self, robot: Robot, speed_rad_s: float | None = None) -> int:
+        """Return the most control cycles a controlled stop takes from ``speed_rad_s``.
+
+        The loop scales every drive set-point down linearly at :meth:`stop_decel_rad_s2`
+        (fastest wheel) and disarms in the cycle after the set-points reach zero, and never
+        later than :attr:`stop_timeout_s`. ``speed_rad_s`` defaults to the robot's largest
+        wheel speed.
+        """
+        speed = robot.max_wheel_speed_rad_s if speed_rad_s is None else abs(speed_rad_s)
+        ramp = math.ceil(speed / (self.stop_decel_rad_s2(robot) * self.period_s) - 1e-9)
+        timeout = math.ceil(self.stop_timeout_s / self.period_s - 1e-9)
+        return min(ramp, timeout) + 2
+
+    # -- conversions -------------------------------------------------------------------------
+    def steer_to_motor_rev(self, steer_rad: ArrayLike) -> FloatArray:
+        """(N,) steering angles [rad] -> motor positions [rev]."""
+        out: FloatArray = (np.asarray(steer_rad, dtype=np.float64) - self._steer_offset) * (
+            self._steer_scale
+        )
+        return out
+
+    def motor_rev_to_steer(self, position_rev: ArrayLike) -> FloatArray:
+        """(N,) motor positions [rev] -> steering angles [rad]."""
+        out: FloatArray = (
+            np.asarray(position_rev, dtype=np.float64) / self._steer_scale + self._steer_offset
+        )
+        return out
+
+    def steer_rate_to_motor_rev_s(self, steer_rate_rad_s: ArrayLike) -> FloatArray:
+        """(N,) steering rates [rad/s] -> motor velocities [rev/s]."""
+        out: FloatArray = np.asarray(steer_rate_rad_s, dtype=np.float64) * self._steer_scale
+        return out
+
+    def speed_to_motor_rev_s(self, speed_rad_s: ArrayLike) -> FloatArray:
+        """(N,) wheel speeds [rad/s] -> motor velocities [rev/s]."""
+        out: FloatArray = np.asarray(speed_rad_s, dtype=np.float64) * self._drive_scale
+        return out
+
+    def motor_rev_s_to_speed(self, velocity_rev_s: ArrayLike) -> FloatArray:
+        """(N,) motor velocities [rev/s] -> wheel speeds [rad/s]."""
+        out: FloatArray = np.asarray(velocity_rev_s, dtype=np.float64) / self._drive_scale
+        return out
+
+    # -- constructors ------------------------------------------------------------------------
+    @classmethod
+    def default(cls, robot: Robot, **overrides: Any) -> CanSettings:
+        """Return the paper robot's layout: steering nodes 0..N-1, drive nodes N..2N-1."""
+        n = robot.n_wheels
+        return cls(
+            steer_axes=tuple(AxisConfig(node_id=i) for i in range(n)),
+            drive_axes=tuple(AxisConfig(node_id=n + i) for i in range(n)),
+            **overrides,
+        )
+
+    @classmethod
+    def from_mapping(
+        cls, table: Mapping[str, Any] | None, robot: Robot, source: str = "[can]"
+    ) -> CanSettings:
+        """Build the settings from a parsed ``[can]`` table (None = the defaults)."""
+        if table is None:
+            return cls.default(robot)
+        if not isinstance(table, Mapping):
+            raise ConfigurationError(f"{source}: [can] must be a table, got {table!r}")
+        n = robot.n_wheels
+        known_axis = {
+            "steer_node_ids",
+            "drive_node_ids",
+            "steer_direction",
+            "drive_direction",
+            "steer_gear_ratio",
+            "drive_gear_ratio",
+            "steer_offset_deg",
+        }
+        scalars: dict[str, type] = {
+            "control_rate_hz": float,
+            "encoder_period_s": float,
+            "heartbeat_period_s": float,
+            "feedback_timeout_s": float,
+            "heartbeat_timeout_s": float,
+            "drive_watchdog_s": float,
+            "arm_timeout_s": float,
+            "stop_timeout_s": float,
+            "stop_decel_m_s2": float,
+            "max_error_frames": int,
+            "error_window_s": float,
+            "max_send_failures": int,
+        }
+        unknown = sorted(set(table) - known_axis - set(scalars))
+        if unknown:
+            raise ConfigurationError(
+                f"{source}: [can]: unknown key(s) {unknown}; allowed: "
+                f"{sorted(known_axis | set(scalars))}"
+            )
+        steer_ids = _per_wheel(table, "steer_node_ids", n, list(range(n)), int, source)
+        drive_ids = _per_wheel(table, "drive_node_ids", n, list(range(n, 2 * n)), int, source)
+        steer_dir = _per_wheel(table, "steer_direction", n, [1] * n, int, source)
+        drive_dir = _per_wheel(table, "drive_direction", n, [1] * n, int, source)
+        steer_gear = _per_wheel(table, "steer_gear_ratio", n, [1.0] * n, float, source)
+        drive_gear = _per_wheel(table, "drive_gear_ratio", n, [1.0] * n, float, source)
+        offsets = _per_wheel(table, "steer_offset_deg", n, [0.0] * n, float, source)
+        kwargs: dict[str, Any] = {}
+        for key, kind in scalars.items():
+            if key not in table:
+                continue
+            value = table[key]
+            ok = isinstance(value, kind) or (kind is float and isinstance(value, int))
+            if isinstance(value, bool) or not ok:
+                raise ConfigurationError(
+                    f"{source}: [can].{key}: expected {kind.__name__}, got {value!r}"
+                )
+            kwargs[key] = float(value) if kind is float else value
+        try:
+            steer = tuple(
+                AxisConfig(
+                    int(steer_ids[i]),
+                    int(steer_dir[i]),
+                    float(steer_gear[i]),
+                    math.radians(float(offsets[i])),
+                )
+                for i in range(n)
+            )
+            drive = tuple(
+                AxisConfig(int(drive_ids[i]), int(drive_dir[i]), float(drive_gear[i]))
+                for i in range(n)
+            )
+            return cls(steer_axes=steer, drive_axes=drive, **kwargs)
+        except ConfigurationError as exc:
+            raise ConfigurationError(f"{source}: [can]: {exc}") from exc
+
+    @classmethod
+    def from_toml(cls, path: str | Path, robot: Robot) -> CanSettings:
+        """Read the ``[can]`` table of a robot file (the defaults when it has none)."""
+        return load_can_settings(path, robot)
+
+
+def _per_wheel(
+    table: Mapping[str, Any],
+    key: str,
+    n: int,
+    default: Sequence[Any],
+    kind: type,
+    source: str,
+) -> list[Any]:
+    """Return ``table[key]`` as a list of ``n`` values (a scalar is broadcast)."""
+    if key not in table:
+        return list(default)
+    value = table[key]
+    values = list(value) if isinstance(value, list | tuple) else [value] * n
+    if len(values) != n:
+        raise ConfigurationError(
+            f"{source}: [can].{key}: expected {n} values (one per wheel) or one value, "
+            f"got {len(values)}"
+        )
+    for v in values:
+        ok = isinstance(v, kind) or (kind is float and isinstance(v, int))
+        if isinstance(v, bool) or not ok:
+            raise ConfigurationError(
+                f"{source}: [can].{key}: expected {kind.__name__} values, got {v!r}"
+            )
+    return values
+
+
+def load_can_settings(path: str | Path | None, robot: Robot) -> CanSettings:
+    """Return the CAN settings of a robot file (the paper layout when ``path`` is None).
+
+    Raises
+    ------
+    ConfigurationError
+        When the file cannot be read or the ``[can]`` table is wrong.
+    """
+    if path is None:
+        return CanSettings.default(robot)
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigurationError(f"robot file {path}: cannot be read ({exc})") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigurationError(f"robot file {path}: not valid TOML: {exc}") from exc
+    return CanSettings.from_mapping(data.get("can"), robot, source=str(path))

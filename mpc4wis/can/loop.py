@@ -1,0 +1,1085 @@
+"""The 100 Hz real-time loop: feedback -> odometry -> motion controller -> drive commands.
+
+:class:`CanLoop` runs on absolute deadlines (``next_deadline += period`` on
+:func:`time.perf_counter`; it sleeps until ``spin_s`` before the deadline and busy-waits the
+rest). Every cycle it reads the newest feedback from the :class:`~mpc4wis.can.driver.DriveBus`,
+checks it, integrates the odometry (least-squares :func:`mpc4wis.model.forward_kinematics`
+of the measured wheel state), asks the velocity source (and the optional tracker) for a
+body velocity, lets the motion controller (``mpc4wis.flip_manager.MotionController``)
+turn it into a wheel command and sends it.
+
+Safety reactions and their bounds (``P`` = the control period, 10 ms by default; the
+timeouts are fields of :class:`~mpc4wis.can.config.CanSettings`; the tests assert every
+bound):
+
+* **stale feedback** (an axis' newest encoder estimate is older than
+  ``feedback_timeout_s``, default 30 ms = 3 encoder periods) -> controlled stop, then
+  disarm. Detected in the first cycle after the age passes the timeout, i.e. at an age of
+  at most ``feedback_timeout_s`` + one cycle gap (40 ms while the loop keeps time);
+  disarmed at most :meth:`CanSettings.stop_cycles_bound` cycles later (32 cycles from
+  0.3 m/s on the paper robot).
+* **missing heartbeat** (none for ``heartbeat_timeout_s``, default 350 ms) -> controlled
+  stop, then disarm: detected at an age of at most ``heartbeat_timeout_s`` + one cycle gap;
+  the same stop bound.
+* **axis error** (``Axis_Error`` != 0 in a heartbeat, or an axis that left closed loop) ->
+  stop all: zero drive set-points in the first cycle that sees the heartbeat (at most one
+  cycle gap after it arrives), disarm in the next cycle (<= 2 P). The simulated drives send
+  that heartbeat at once; real ones at their heartbeat rate (add up to 100 ms).
+* **bus error** (``max_error_frames`` error frames within ``error_window_s``, or
+  ``max_send_failures`` consecutive failed sends) -> stop all, as for an axis error.
+* **controller fault** (the controller raises or returns a NaN / wrongly shaped command)
+  -> stop all.
+* **SIGINT / SIGTERM** (or :meth:`CanLoop.request_stop`) -> controlled stop starting in the
+  next cycle (<= P), then disarm; a second one disarms at once.
+* **arm timeout** (not every axis in closed loop with fresh feedback ``arm_timeout_s``
+  after arming) -> disarm.
+
+A controlled stop holds the steering angles of the last command and scales every drive
+set-point down by one common factor (the instantaneous centre of rotation stays put, so
+the wheels do not scrub) at ``CanSettings.stop_decel_rad_s2`` for the fastest wheel; the
+loop disarms in the cycle after the set-points reach zero, and at the latest after
+``stop_timeout_s``: :meth:`CanSettings.stop_cycles_bound` cycles in all. After
+:meth:`DriveBus.disarm` nothing is sent. Unknown and malformed frames are counted by the
+driver and ignored.
+
+Run ``python -m mpc4wis.can.loop --bench 60`` to run the loop for 60 s against the
+simulated drives and print its cycle statistics.
+"""
+
+from __future__ import annotations
+
+import argparse
+import enum
+import gc
+import json
+import math
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from mpc4wis.can.config import CanSettings
+from mpc4wis.can.driver import BusCounters, DriveBus, FeedbackSnapshot
+from mpc4wis.can.protocol import AxisState
+from mpc4wis.can.sources import ScriptedSource, Segment, VelocitySource
+from mpc4wis.errors import ConfigurationError
+from mpc4wis.model import Robot, WheelCommand, forward_kinematics
+
+__all__ = [
+    "CanLoop",
+    "CycleInfo",
+    "CycleStats",
+    "FaultKind",
+    "LoopPhase",
+    "LoopReport",
+    "LoopSettings",
+    "MotionControllerLike",
+    "SafetyEvent",
+    "VirtualRun",
+    "default_controller",
+    "main",
+    "run_virtual",
+    "set_realtime_priority",
+]
+
+FloatArray = NDArray[np.float64]
+Clock = Callable[[], float]
+Tracker = Callable[[float, FloatArray, FloatArray], ArrayLike]
+
+
+class MotionControllerLike(Protocol):
+    """The part of ``mpc4wis.flip_manager.MotionController`` the loop uses."""
+
+    def reset(self, steer_rad: ArrayLike | None = None) -> None:
+        """Forget all state; the wheels stand at ``steer_rad``."""
+        ...
+
+    def step(
+        self,
+        t_s: float,
+        v_cmd: ArrayLike,
+        steer_rad: ArrayLike,
+        speed_rad_s: ArrayLike,
+        dt_s: float = 0.01,
+    ) -> WheelCommand:
+        """Return the wheel command for one control period."""
+        ...
+
+
+class LoopPhase(enum.Enum):
+    """Phase of the loop's state machine."""
+
+    ARMING = "arming"
+    RUNNING = "running"
+    STOPPING = "stopping"
+    STOP_ALL = "stop_all"
+    DISARMED = "disarmed"
+
+
+class FaultKind(enum.Enum):
+    """Why the loop stopped (or what it noticed)."""
+
+    STALE_FEEDBACK = "stale_feedback"
+    MISSING_HEARTBEAT = "missing_heartbeat"
+    AXIS_ERROR = "axis_error"
+    BUS_ERROR = "bus_error"
+    SEND_FAILURE = "send_failure"
+    SIGNAL = "signal"
+    ARM_TIMEOUT = "arm_timeout"
+    CONTROLLER_FAULT = "controller_fault"
+    STOP_TIMEOUT = "stop_timeout"
+    SOURCE_FINISHED = "source_finished"
+    DURATION_ELAPSED = "duration_elapsed"
+    DISARMED = "disarmed"
+
+
+#: The reaction of every kind: "controlled_stop", "stop_all", "disarm" or "none".
+REACTIONS: dict[FaultKind, str] = {
+    FaultKind.STALE_FEEDBACK: "controlled_stop",
+    FaultKind.MISSING_HEARTBEAT: "controlled_stop",
+    FaultKind.AXIS_ERROR: "stop_all",
+    FaultKind.BUS_ERROR: "stop_all",
+    FaultKind.SEND_FAILURE: "stop_all",
+    FaultKind.SIGNAL: "controlled_stop",
+    FaultKind.ARM_TIMEOUT: "disarm",
+    FaultKind.CONTROLLER_FAULT: "stop_all",
+    FaultKind.STOP_TIMEOUT: "disarm",
+    FaultKind.SOURCE_FINISHED: "controlled_stop",
+    FaultKind.DURATION_ELAPSED: "controlled_stop",
+    FaultKind.DISARMED: "none",
+}
+_FAULTS = frozenset(
+    {
+        FaultKind.STALE_FEEDBACK,
+        FaultKind.MISSING_HEARTBEAT,
+        FaultKind.AXIS_ERROR,
+        FaultKind.BUS_ERROR,
+        FaultKind.SEND_FAILURE,
+        FaultKind.ARM_TIMEOUT,
+        FaultKind.CONTROLLER_FAULT,
+        FaultKind.STOP_TIMEOUT,
+    }
+)
+
+
+@dataclass(frozen=True)
+class SafetyEvent:
+    """One safety-relevant event.
+
+    Attributes
+    ----------
+    t_s
+        Loop time (since :meth:`CanLoop.run` started) in [s].
+    cycle
+        Index of the cycle that saw it.
+    kind
+        What happened.
+    reaction
+        ``REACTIONS[kind]``.
+    nodes
+        Node ids concerned (empty when none in particular).
+    detail
+        Human-readable detail.
+    age_s
+        For stale feedback / missing heartbeat: the largest age at detection in [s].
+    """
+
+    t_s: float
+    cycle: int
+    kind: FaultKind
+    reaction: str
+    nodes: tuple[int, ...] = ()
+    detail: str = ""
+    age_s: float | None = None
+
+    @property
+    def is_fault(self) -> bool:
+        """True for faults (not for a normal end of the run)."""
+        return self.kind in _FAULTS
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return a JSON-friendly dict."""
+        out = asdict(self)
+        out["kind"] = self.kind.value
+        out["nodes"] = list(self.nodes)
+        return out
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    """Timing options of the loop.
+
+    Parameters
+    ----------
+    spin_s
+        Busy-wait this long before each deadline instead of sleeping, in [s] (<= 0.3 ms).
+    realtime_priority
+        SCHED_FIFO priority 1..99 to request for the loop thread, or None for normal
+        scheduling. Threads inherit the policy when they are created: a
+        :class:`~mpc4wis.can.driver.DriveBus` that :meth:`CanLoop.run` starts itself gets
+        its receive thread at the same priority (no priority inversion on the GIL).
+    install_signal_handlers
+        Catch SIGINT / SIGTERM in :meth:`CanLoop.run` (only possible in the main thread).
+    record_trace
+        Keep per-cycle time, pose, measured and commanded velocity in the report.
+    clear_errors_on_arm
+        Send ``Clear_Errors`` before arming.
+    freeze_gc
+        Collect garbage once and :func:`gc.freeze` everything allocated so far before
+        arming (unfrozen afterwards): a full collection then scans only the loop's own new
+        objects instead of the whole interpreter (otherwise tens of ms with numpy, scipy and
+        cantools loaded, long enough to make feedback look stale).
+    """
+
+    spin_s: float = 0.0003
+    realtime_priority: int | None = None
+    install_signal_handlers: bool = True
+    record_trace: bool = False
+    clear_errors_on_arm: bool = False
+    freeze_gc: bool = True
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.spin_s <= 0.001:
+            raise ConfigurationError(f"spin_s: must lie in [0, 0.001] s, got {self.spin_s!r}")
+        if self.realtime_priority is not None and not 1 <= self.realtime_priority <= 99:
+            raise ConfigurationError(
+                f"realtime_priority: SCHED_FIFO priorities are 1..99, got {self.realtime_priority}"
+            )
+
+
+@dataclass(frozen=True)
+class CycleStats:
+    """Cycle-time statistics of one run (times in [s]).
+
+    Attributes
+    ----------
+    cycles
+        Cycles run.
+    period_p50_s, period_p99_s, period_max_s
+        Time between the starts of consecutive cycles.
+    work_p50_s, work_p99_s, work_max_s
+        Wall time of the loop's work per cycle (from wake-up to the last frame sent),
+        including any wait for the GIL or the CPU.
+    cpu_p50_s, cpu_p99_s, cpu_max_s
+        CPU time the loop thread itself spent per cycle (:func:`time.thread_time`): the
+        loop's own work without the waits that other threads and processes cause.
+    lateness_p50_s, lateness_p99_s, lateness_max_s
+        Wake-up time after the cycle's deadline.
+    deadline_misses
+        Cycles whose work ended after the next cycle's deadline.
+    skipped_cycles
+        Whole periods skipped after an overrun (the loop keeps its phase).
+    nominal_period_s
+        The control period.
+    """
+
+    cycles: int
+    period_p50_s: float
+    period_p99_s: float
+    period_max_s: float
+    work_p50_s: float
+    work_p99_s: float
+    work_max_s: float
+    cpu_p50_s: float
+    cpu_p99_s: float
+    cpu_max_s: float
+    lateness_p50_s: float
+    lateness_p99_s: float
+    lateness_max_s: float
+    deadline_misses: int
+    skipped_cycles: int
+    nominal_period_s: float
+
+    @classmethod
+    def from_samples(
+        cls,
+        periods: Sequence[float],
+        works: Sequence[float],
+        lateness: Sequence[float],
+        misses: int,
+        skipped: int,
+        nominal_period_s: float,
+        cpu: Sequence[float] = (),
+    ) -> CycleStats:
+        """Summarise the raw per-cycle samples."""
+
+        def pct(values: Sequence[float], q: float) -> float:
+            return float(np.percentile(values, q)) if len(values) else math.nan
+
+        def top(values: Sequence[float]) -> float:
+            return float(np.max(values)) if len(values) else math.nan
+
+        return cls(
+            cycles=len(works),
+            period_p50_s=pct(periods, 50),
+            period_p99_s=pct(periods, 99),
+            period_max_s=top(periods),
+            work_p50_s=pct(works, 50),
+            work_p99_s=pct(works, 99),
+            work_max_s=top(works),
+            cpu_p50_s=pct(cpu, 50),
+            cpu_p99_s=pct(cpu, 99),
+            cpu_max_s=top(cpu),
+            lateness_p50_s=pct(lateness, 50),
+            lateness_p99_s=pct(lateness, 99),
+            lateness_max_s=top(lateness),
+            deadline_misses=misses,
+            skipped_cycles=skipped,
+            nominal_period_s=nominal_period_s,
+        )
+
+    def format_text(self) -> str:
+        """Return a short human-readable summary."""
+        ms = 1e3
+        return (
+            f"cycles {self.cycles}, period p50 {self.period_p50_s * ms:.3f} ms p99 "
+            f"{self.period_p99_s * ms:.3f} ms max {self.period_max_s * ms:.3f} ms; work p50 "
+            f"{self.work_p50_s * ms:.3f} ms p99 {self.work_p99_s * ms:.3f} ms "
+            f"({100 * self.work_p99_s / self.nominal_period_s:.1f}% of the period); cpu p50 "
+            f"{self.cpu_p50_s * ms:.3f} ms p99 {self.cpu_p99_s * ms:.3f} ms "
+            f"({100 * self.cpu_p99_s / self.nominal_period_s:.1f}%); lateness "
+            f"p99 {self.lateness_p99_s * ms:.3f} ms; deadline misses {self.deadline_misses}, "
+            f"skipped {self.skipped_cycles}"
+        )
+
+
+@dataclass(frozen=True)
+class LoopReport:
+    """What a run of :class:`CanLoop` did.
+
+    Attributes
+    ----------
+    stats
+        Cycle-time statistics.
+    events
+        Safety events in order.
+    counters
+        Frame counters of the drive bus at the end.
+    pose
+        Final odometry pose ``(x, y, yaw)``.
+    run_time_s
+        Time from the start of the run to the disarm in [s].
+    arm_cycles
+        Cycles spent arming.
+    stop_cycle
+        Cycle in which the (controlled or fast) stop started, or None.
+    disarm_cycle
+        Cycle in which the drives were disarmed, or None (never armed).
+    disarm_t_s
+        Loop time of the disarm in [s].
+    final_phase
+        Phase at the end (always ``disarmed`` after a normal run).
+    started_at_s
+        Clock value at the start of the run (loop time 0) in [s].
+    stop_speed_rad_s
+        Fastest drive set-point when the stop began in [rad/s], or None.
+    controller
+        Diagnostics read from the controller (discontinuities, wheel flips, when present).
+    realtime
+        The outcome of the SCHED_FIFO request.
+    trace
+        Per-cycle arrays when ``LoopSettings.record_trace`` is set: ``t_s``, ``pose``,
+        ``v_meas``, ``v_cmd``, ``phase``.
+    """
+
+    stats: CycleStats
+    events: tuple[SafetyEvent, ...]
+    counters: BusCounters
+    pose: FloatArray
+    run_time_s: float
+    arm_cycles: int
+    stop_cycle: int | None
+    disarm_cycle: int | None
+    disarm_t_s: float | None
+    final_phase: LoopPhase
+    started_at_s: float = 0.0
+    stop_speed_rad_s: float | None = None
+    controller: dict[str, Any] = field(default_factory=dict)
+    realtime: str = ""
+    trace: dict[str, NDArray[Any]] | None = None
+
+    @property
+    def faults(self) -> tuple[SafetyEvent, ...]:
+        """Only the events that are faults."""
+        return tuple(e for e in self.events if e.is_fault)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return a JSON-friendly dict (without the trace)."""
+        return {
+            "stats": asdict(self.stats),
+            "events": [e.to_dict() for e in self.events],
+            "counters": asdict(self.counters),
+            "pose": [float(x) for x in self.pose],
+            "run_time_s": self.run_time_s,
+            "arm_cycles": self.arm_cycles,
+            "stop_cycle": self.stop_cycle,
+            "disarm_cycle": self.disarm_cycle,
+            "disarm_t_s": self.disarm_t_s,
+            "final_phase": self.final_phase.value,
+            "started_at_s": self.started_at_s,
+            "stop_speed_rad_s": self.stop_speed_rad_s,
+            "controller": self.controller,
+            "realtime": self.realtime,
+        }
+
+    def format_text(self) -> str:
+        """Return the summary printed by the CLI."""
+        lines = [self.stats.format_text()]
+        x, y, yaw = (float(v) for v in self.pose)
+        lines.append(f"odometry pose x {x:.3f} m, y {y:.3f} m, yaw {math.degrees(yaw):.1f} deg")
+        c = self.counters
+        lines.append(
+            f"frames tx {c.tx}, rx {c.rx}, unknown {c.unknown}, malformed {c.malformed}, "
+            f"error frames {c.error_frames}, send failures {c.tx_failures}, blocked after "
+            f"disarm {c.blocked_after_disarm}"
+        )
+        if self.controller:
+            lines.append(
+                "controller " + ", ".join(f"{k} {v}" for k, v in sorted(self.controller.items()))
+            )
+        if self.realtime:
+            lines.append(self.realtime)
+        lines.append(f"safety events ({len(self.events)}):")
+        for e in self.events:
+            nodes = f" nodes {list(e.nodes)}" if e.nodes else ""
+            lines.append(
+                f"  t {e.t_s:7.3f} s cycle {e.cycle:5d} {e.kind.value} -> {e.reaction}{nodes}"
+                f"{': ' + e.detail if e.detail else ''}"
+            )
+        return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class CycleInfo:
+    """What a cycle hook sees at the end of each cycle."""
+
+    cycle: int
+    t_s: float
+    phase: LoopPhase
+    snapshot: FeedbackSnapshot
+    pose: FloatArray
+
+
+def set_realtime_priority(priority: int) -> str:
+    """Ask for SCHED_FIFO at ``priority`` for the calling thread; return what happened."""
+    if not hasattr(os, "sched_setscheduler"):
+        return "SCHED_FIFO: not available on this platform; running with normal priority"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        return (
+            f"SCHED_FIFO priority {priority}: not permitted (needs CAP_SYS_NICE or an rtprio "
+            "limit, e.g. '@realtime - rtprio 99' in /etc/security/limits.conf); running with "
+            "normal priority"
+        )
+    except OSError as exc:
+        return f"SCHED_FIFO priority {priority}: refused ({exc}); running with normal priority"
+    return f"SCHED_FIFO priority {priority}: granted"
+
+
+def default_controller(robot: Robot, policy: str = "sticky") -> MotionControllerLike:
+    """Return ``mpc4wis.flip_manager.MotionController(robot, policy)``."""
+    try:
+        from mpc4wis.flip_manager import MotionController
+    except ImportError as exc:  # pragma: no cover - ships with the package
+        raise ConfigurationError(
+            "controller: mpc4wis.flip_manager is not available; pass a controller"
+        ) from exc
+    controller: MotionControllerLike = MotionController(robot, policy=policy)
+    return controller
+
+
+class CanLoop:
+    """The real-time loop over a :class:`DriveBus`.
+
+    Parameters
+    ----------
+    robot
+        The drive.
+    drives
+        The drive bus (started by :meth:`run` if it is not yet).
+    controller
+        The motion controller + flip manager.
+    source
+        The velocity source.
+    settings
+        Timing options.
+    tracker
+        Optional ``tracker(t_s, v_ref, v_meas) -> v`` between the source and the controller
+        (the MPC tracker plugs in here).
+    cycle_hook
+        Optional callable run at the end of every cycle with a :class:`CycleInfo` (tests use
+        it to inject faults at a known cycle).
+    clock, sleep
+        Monotonic clock and sleep function (``time.perf_counter`` / ``time.sleep``).
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        drives: DriveBus,
+        controller: MotionControllerLike,
+        source: VelocitySource,
+        settings: LoopSettings = LoopSettings(),
+        *,
+        tracker: Tracker | None = None,
+        cycle_hook: Callable[[CycleInfo], None] | None = None,
+        clock: Clock = time.perf_counter,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        if drives.settings.n_wheels != robot.n_wheels:
+            raise ConfigurationError(
+                f"drives: {drives.settings.n_wheels} wheels configured on the bus, the robot "
+                f"has {robot.n_wheels}"
+            )
+        self.robot = robot
+        self.drives = drives
+        self.can = drives.settings
+        self.controller = controller
+        self.source = source
+        self.settings = settings
+        self.tracker = tracker
+        self.cycle_hook = cycle_hook
+        self._clock = clock
+        self._sleep = sleep
+        self.period_s = self.can.period_s
+        self.phase = LoopPhase.ARMING
+        self._signals = 0
+        self._stop_request: str | None = None
+        self._lock = threading.Lock()
+
+    # -- external requests -------------------------------------------------------------------
+    def request_stop(self, reason: str = "requested") -> None:
+        """Ask for a controlled stop and disarm (thread-safe; what SIGINT does)."""
+        with self._lock:
+            self._signals += 1
+            self._stop_request = reason
+
+    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        self.request_stop(signal.Signals(signum).name)
+
+    # -- run -----------------------------------------------------------------------------------
+    def run(self, duration_s: float | None = None) -> LoopReport:
+        """Arm, run until the source finishes, ``duration_s`` elapses or a fault; disarm.
+
+        Parameters
+        ----------
+        duration_s
+            Longest run time after arming in [s] (None = until the source finishes).
+
+        Returns
+        -------
+        LoopReport
+            Statistics, safety events and counters.
+        """
+        if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
+            raise ConfigurationError(f"duration_s: must be positive, got {duration_s!r}")
+        previous: dict[signal.Signals, Any] = {}
+        if self.settings.install_signal_handlers and (
+            threading.current_thread() is threading.main_thread()
+        ):
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                previous[sig] = signal.signal(sig, self._on_signal)
+        realtime = ""
+        restore_sched: tuple[int, Any] | None = None
+        if self.settings.realtime_priority is not None:
+            if hasattr(os, "sched_getscheduler"):
+                restore_sched = (os.sched_getscheduler(0), os.sched_getparam(0))
+            realtime = set_realtime_priority(self.settings.realtime_priority)
+        if self.settings.freeze_gc:
+            gc.collect()
+            gc.freeze()
+        try:
+            return self._run(duration_s, realtime)
+        finally:
+            if not self.drives.tx_closed:
+                self.drives.disarm()
+            if self.settings.freeze_gc:
+                gc.unfreeze()
+            if restore_sched is not None and realtime.endswith("granted"):
+                os.sched_setscheduler(0, *restore_sched)
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+    def _run(self, duration_s: float | None, realtime: str) -> LoopReport:
+        self.drives.start()
+        n = self.robot.n_wheels
+        period = self.period_s
+        clock = self._clock
+        events: list[SafetyEvent] = []
+        reported: set[FaultKind] = set()
+        periods: list[float] = []
+        works: list[float] = []
+        cpu: list[float] = []
+        lateness: list[float] = []
+        misses = skipped = 0
+        trace: dict[str, list[Any]] | None = (
+            {"t_s": [], "pose": [], "v_meas": [], "v_cmd": [], "phase": []}
+            if self.settings.record_trace
+            else None
+        )
+
+        t0 = clock()
+        self.drives.arm(clear_errors=self.settings.clear_errors_on_arm)
+        self.phase = LoopPhase.ARMING
+        arm_cycles = 0
+        run_start: float | None = None
+        pose = np.zeros(3)
+        v_meas = np.zeros(3)
+        last_cmd = WheelCommand(np.zeros(n), np.zeros(n))
+        stop_cycle: int | None = None
+        stop_k = 0
+        stop_steps = 1
+        stop_speed = np.zeros(n)
+        stop_steer = np.zeros(n)
+        stop_all_sent = False
+        stop_speed_max: float | None = None
+        disarm_cycle: int | None = None
+        disarm_t: float | None = None
+        stop_timeout_cycles = math.ceil(self.can.stop_timeout_s / period - 1e-9)
+        decel = self.can.stop_decel_rad_s2(self.robot)
+        prev_now: float | None = None
+        cycle = 0
+        next_deadline = t0
+        handled_signals = 0
+
+        def event(
+            kind: FaultKind,
+            now: float,
+            nodes: Sequence[int] = (),
+            detail: str = "",
+            age_s: float | None = None,
+        ) -> None:
+            reported.add(kind)
+            events.append(
+                SafetyEvent(
+                    now - t0,
+                    cycle,
+                    kind,
+                    REACTIONS[kind],
+                    tuple(int(x) for x in nodes),
+                    detail,
+                    age_s,
+                )
+            )
+
+        def begin_stop(now: float) -> None:
+            nonlocal stop_cycle, stop_k, stop_steps, stop_speed, stop_steer, stop_speed_max
+            self.phase = LoopPhase.STOPPING
+            stop_cycle = cycle if stop_cycle is None else stop_cycle
+            stop_k = 0
+            stop_speed = np.array(last_cmd.speed_rad_s, dtype=np.float64)
+            stop_steer = np.array(last_cmd.steer_rad, dtype=np.float64)
+            fastest = float(np.max(np.abs(stop_speed))) if n else 0.0
+            stop_speed_max = fastest
+            stop_steps = max(1, math.ceil(fastest / (decel * period) - 1e-9))
+
+        def begin_stop_all() -> None:
+            nonlocal stop_cycle, stop_all_sent, stop_steer, stop_speed_max
+            if self.phase is not LoopPhase.STOPPING:
+                stop_steer = np.array(last_cmd.steer_rad, dtype=np.float64)
+                stop_speed_max = float(np.max(np.abs(last_cmd.speed_rad_s))) if n else 0.0
+            self.phase = LoopPhase.STOP_ALL
+            stop_cycle = cycle if stop_cycle is None else stop_cycle
+            stop_all_sent = False
+
+        def disarm(now: float) -> None:
+            nonlocal disarm_cycle, disarm_t
+            self.drives.disarm()
+            self.phase = LoopPhase.DISARMED
+            disarm_cycle = cycle
+            disarm_t = now - t0
+            events.append(SafetyEvent(now - t0, cycle, FaultKind.DISARMED, "none"))
+
+        while self.phase is not LoopPhase.DISARMED:
+            self._sleep_until(next_deadline)
+            now = clock()
+            cpu_start = time.thread_time()
+            lateness.append(now - next_deadline)
+            if prev_now is not None:
+                periods.append(now - prev_now)
+            dt = period if prev_now is None else now - prev_now
+            prev_now = now
+            snap = self.drives.snapshot(now)
+
+            # -- signals ----------------------------------------------------------------
+            with self._lock:
+                signals, reason = self._signals, self._stop_request
+            if signals > handled_signals:
+                first = handled_signals == 0
+                handled_signals = signals
+                if first and self.phase is LoopPhase.RUNNING:
+                    event(FaultKind.SIGNAL, now, detail=f"{reason}: controlled stop")
+                    begin_stop(now)
+                elif first and self.phase is not LoopPhase.ARMING:
+                    event(FaultKind.SIGNAL, now, detail=f"{reason}: already stopping")
+                else:
+                    event(FaultKind.SIGNAL, now, detail=f"{reason}: disarm now")
+                    disarm(now)
+
+            # -- safety checks ------------------------------------------------------------
+            if self.phase in (LoopPhase.RUNNING, LoopPhase.STOPPING):
+                fast, slow = self._check(snap, now, event, reported)
+                if fast:
+                    begin_stop_all()
+                elif slow and self.phase is LoopPhase.RUNNING:
+                    begin_stop(now)
+
+            # -- phases ----------------------------------------------------------------------
+            if self.phase is LoopPhase.ARMING:
+                arm_cycles += 1
+                ready = self._ready(snap)
+                if ready:
+                    self.phase = LoopPhase.RUNNING
+                    run_start = now
+                    self.controller.reset(np.array(snap.steer_rad))
+                    last_cmd = WheelCommand(np.array(snap.steer_rad), np.zeros(n))
+                elif now - t0 > self.can.arm_timeout_s:
+                    missing = self._not_ready_nodes(snap)
+                    event(
+                        FaultKind.ARM_TIMEOUT,
+                        now,
+                        missing,
+                        f"not in closed loop with fresh feedback after {self.can.arm_timeout_s} s",
+                    )
+                    disarm(now)
+                else:
+                    fresh = snap.feedback_age_s[:n] <= self.can.feedback_timeout_s
+                    if np.all(fresh):
+                        self.drives.send_command(WheelCommand(snap.steer_rad, np.zeros(n)))
+
+            if self.phase in (LoopPhase.RUNNING, LoopPhase.STOPPING, LoopPhase.STOP_ALL):
+                v_meas, _ = forward_kinematics(self.robot, snap.steer_rad, snap.speed_rad_s)
+                yaw = pose[2] + 0.5 * v_meas[2] * dt
+                c, s = math.cos(yaw), math.sin(yaw)
+                pose = pose + dt * np.array(
+                    [c * v_meas[0] - s * v_meas[1], s * v_meas[0] + c * v_meas[1], v_meas[2]]
+                )
+                pose[2] = math.remainder(pose[2], 2.0 * math.pi)
+
+            v_cmd = np.zeros(3)
+            if self.phase is LoopPhase.RUNNING and run_start is not None:
+                t_run = now - run_start
+                out = self.source(t_run, pose.copy(), v_meas.copy())
+                if duration_s is not None and t_run >= duration_s:
+                    event(FaultKind.DURATION_ELAPSED, now, detail=f"{duration_s} s")
+                    begin_stop(now)
+                elif out is None:
+                    event(FaultKind.SOURCE_FINISHED, now)
+                    begin_stop(now)
+                else:
+                    v_cmd = np.asarray(out, dtype=np.float64)
+                    try:
+                        if self.tracker is not None:
+                            v_cmd = np.asarray(self.tracker(t_run, v_cmd, v_meas), dtype=float)
+                        cmd = self.controller.step(
+                            t_run, v_cmd, snap.steer_rad, snap.speed_rad_s, period
+                        )
+                        steer = np.asarray(cmd[0], dtype=np.float64)
+                        speed = np.asarray(cmd[1], dtype=np.float64)
+                        if (
+                            steer.shape != (n,)
+                            or speed.shape != (n,)
+                            or not (np.all(np.isfinite(steer)) and np.all(np.isfinite(speed)))
+                        ):
+                            raise ValueError(f"bad command {cmd!r}")
+                    except Exception as exc:
+                        event(
+                            FaultKind.CONTROLLER_FAULT, now, detail=f"{type(exc).__name__}: {exc}"
+                        )
+                        begin_stop_all()
+                    else:
+                        last_cmd = WheelCommand(steer, speed)
+                        self.drives.send_command(last_cmd)
+
+            if self.phase is LoopPhase.STOPPING:
+                if stop_k >= stop_steps:
+                    disarm(now)
+                elif cycle - (stop_cycle or cycle) >= stop_timeout_cycles:
+                    event(FaultKind.STOP_TIMEOUT, now, detail=f"{self.can.stop_timeout_s} s")
+                    disarm(now)
+                else:
+                    stop_k += 1
+                    scale = max(0.0, 1.0 - stop_k / stop_steps)
+                    last_cmd = WheelCommand(stop_steer, stop_speed * scale)
+                    self.drives.send_command(last_cmd)
+            elif self.phase is LoopPhase.STOP_ALL:
+                if stop_all_sent:
+                    disarm(now)
+                else:
+                    last_cmd = WheelCommand(stop_steer, np.zeros(n))
+                    self.drives.send_command(last_cmd)
+                    stop_all_sent = True
+
+            if trace is not None:
+                trace["t_s"].append(now - t0)
+                trace["pose"].append(pose.copy())
+                trace["v_meas"].append(np.array(v_meas))
+                trace["v_cmd"].append(v_cmd)
+                trace["phase"].append(self.phase.value)
+            if self.cycle_hook is not None:
+                self.cycle_hook(CycleInfo(cycle, now - t0, self.phase, snap, pose.copy()))
+
+            end = clock()
+            works.append(end - now)
+            cpu.append(time.thread_time() - cpu_start)
+            cycle += 1
+            next_deadline += period
+            if end > next_deadline:
+                misses += 1
+                while end > next_deadline + period:
+                    next_deadline += period
+                    skipped += 1
+
+        stats = CycleStats.from_samples(periods, works, lateness, misses, skipped, period, cpu)
+        return LoopReport(
+            stats=stats,
+            events=tuple(events),
+            counters=self.drives.counters,
+            pose=pose,
+            run_time_s=(disarm_t if disarm_t is not None else clock() - t0),
+            arm_cycles=arm_cycles,
+            stop_cycle=stop_cycle,
+            disarm_cycle=disarm_cycle,
+            disarm_t_s=disarm_t,
+            final_phase=self.phase,
+            started_at_s=t0,
+            stop_speed_rad_s=stop_speed_max,
+            controller=_controller_info(self.controller),
+            realtime=realtime,
+            trace=None if trace is None else {k: np.array(v) for k, v in trace.items()},
+        )
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _sleep_until(self, deadline: float) -> None:
+        remaining = deadline - self._clock()
+        if remaining > self.settings.spin_s:
+            self._sleep(remaining - self.settings.spin_s)
+        while self._clock() < deadline:
+            pass
+
+    def _ready(self, snap: FeedbackSnapshot) -> bool:
+        return bool(
+            np.all(snap.axis_state == AxisState.CLOSED_LOOP_CONTROL)
+            and np.all(snap.axis_error == 0)
+            and np.all(snap.feedback_age_s <= self.can.feedback_timeout_s)
+        )
+
+    def _not_ready_nodes(self, snap: FeedbackSnapshot) -> list[int]:
+        bad = (
+            (snap.axis_state != AxisState.CLOSED_LOOP_CONTROL)
+            | (snap.axis_error != 0)
+            | ~(snap.feedback_age_s <= self.can.feedback_timeout_s)
+        )
+        ids = self.can.node_ids
+        return [ids[i] for i in np.flatnonzero(bad)]
+
+    def _check(
+        self,
+        snap: FeedbackSnapshot,
+        now: float,
+        event: Callable[..., None],
+        reported: set[FaultKind],
+    ) -> tuple[bool, bool]:
+        """Return (stop all, controlled stop) after recording new faults."""
+        ids = self.can.node_ids
+        fast = slow = False
+        bad_state = (snap.axis_error != 0) | (snap.axis_state != AxisState.CLOSED_LOOP_CONTROL)
+        if np.any(bad_state):
+            fast = True
+            if FaultKind.AXIS_ERROR not in reported:
+                idx = np.flatnonzero(bad_state)
+                detail = ", ".join(
+                    f"node {ids[i]} error {int(snap.axis_error[i]):#x} state "
+                    f"{int(snap.axis_state[i])}"
+                    for i in idx
+                )
+                event(FaultKind.AXIS_ERROR, now, [ids[i] for i in idx], detail)
+        errors = self.drives.error_frames_within(self.can.error_window_s, now)
+        if errors >= self.can.max_error_frames:
+            fast = True
+            if FaultKind.BUS_ERROR not in reported:
+                event(
+                    FaultKind.BUS_ERROR,
+                    now,
+                    detail=f"{errors} error frames within {self.can.error_window_s} s",
+                )
+        if self.drives.consecutive_send_failures >= self.can.max_send_failures:
+            fast = True
+            if FaultKind.SEND_FAILURE not in reported:
+                event(
+                    FaultKind.SEND_FAILURE,
+                    now,
+                    detail=f"{self.drives.consecutive_send_failures} consecutive failed sends",
+                )
+        stale = ~(snap.feedback_age_s <= self.can.feedback_timeout_s)
+        if np.any(stale):
+            slow = True
+            if FaultKind.STALE_FEEDBACK not in reported:
+                idx = np.flatnonzero(stale)
+                age = float(np.max(snap.feedback_age_s[idx]))
+                event(
+                    FaultKind.STALE_FEEDBACK,
+                    now,
+                    [ids[i] for i in idx],
+                    f"encoder estimate {age * 1e3:.1f} ms old",
+                    age,
+                )
+        missing = ~(snap.heartbeat_age_s <= self.can.heartbeat_timeout_s)
+        if np.any(missing):
+            slow = True
+            if FaultKind.MISSING_HEARTBEAT not in reported:
+                idx = np.flatnonzero(missing)
+                age = float(np.max(snap.heartbeat_age_s[idx]))
+                event(
+                    FaultKind.MISSING_HEARTBEAT,
+                    now,
+                    [ids[i] for i in idx],
+                    f"heartbeat {age * 1e3:.1f} ms old",
+                    age,
+                )
+        return fast, slow
+
+
+def _controller_info(controller: object) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key in ("discontinuities", "wheel_flips"):
+        value = getattr(controller, key, None)
+        if isinstance(value, int | np.integer):
+            out[key] = int(value)
+    state = getattr(controller, "state", None)
+    if isinstance(state, enum.Enum):
+        out["state"] = str(state.name)
+    return out
+
+
+# -- one-process simulation ---------------------------------------------------------------------
+@dataclass(frozen=True)
+class VirtualRun:
+    """The outcome of :func:`run_virtual`.
+
+    Attributes
+    ----------
+    report
+        The loop's report.
+    true_pose
+        The plant's final world pose.
+    sim_counters
+        The simulated drives' frame counters.
+    sim_axis_states
+        Final state of every simulated axis.
+    """
+
+    report: LoopReport
+    true_pose: FloatArray
+    sim_counters: Any
+    sim_axis_states: dict[int, AxisState]
+
+
+#: The benchmark's command pattern: forward, sideways left, then back-left (a flip across
+#: the δmax half-planes of the paper robot), a turn on the spot and a rest.
+BENCH_SEGMENTS = (
+    Segment(1.5, 0.3, 0.0, 0.0),
+    Segment(1.5, 0.0, 0.3, 0.0),
+    Segment(1.5, -0.25, 0.15, 0.0),
+    Segment(1.0, 0.0, 0.0, 0.5),
+    Segment(0.5, 0.0, 0.0, 0.0),
+)
+
+
+def run_virtual(
+    robot: Robot,
+    source: VelocitySource,
+    *,
+    can_settings: CanSettings | None = None,
+    controller: MotionControllerLike | None = None,
+    duration_s: float | None = None,
+    loop_settings: LoopSettings = LoopSettings(),
+    frame_log: str | Path | None = None,
+    seed: int = 0,
+    plant_settings: Any = None,
+    channel: str | None = None,
+    physics: Any = None,
+    tracker: Tracker | None = None,
+) -> VirtualRun:
+    """Run the loop against simulated drives on a python-can virtual bus in this process."""
+    import can
+
+    from mpc4wis.can.sim_drives import SimulatedDrives
+
+    settings = CanSettings.default(robot) if can_settings is None else can_settings
+    channel = channel or f"mpc4wis-{os.getpid()}-{time.monotonic_ns()}"
+    host_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    sim_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    sim = SimulatedDrives(
+        sim_bus, robot, settings, physics, seed=seed, plant_settings=plant_settings, own_bus=True
+    )
+    drives = DriveBus(host_bus, settings, frame_log=frame_log, own_bus=True)
+    try:
+        sim.start()
+        drives.start()
+        loop = CanLoop(
+            robot,
+            drives,
+            controller if controller is not None else default_controller(robot),
+            source,
+            loop_settings,
+            tracker=tracker,
+        )
+        report = loop.run(duration_s)
+        time.sleep(2 * settings.encoder_period_s)
+        return VirtualRun(report, sim.pose, sim.counters, sim.axis_states())
+    finally:
+        drives.close()
+        sim.close()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m mpc4wis.can.loop --bench 60``: time the loop against simulated drives."""
+    parser = argparse.ArgumentParser(
+        prog="python -m mpc4wis.can.loop",
+        description="Run the CAN loop against simulated drives on a virtual bus and print "
+        "its cycle statistics.",
+    )
+    parser.add_argument(
+        "--bench",
+        type=float,
+        default=10.0,
+        metavar="SECONDS",
+        help="run time in seconds (default 10)",
+    )
+    parser.add_argument("--robot", type=Path, default=None, help="robot TOML (default: paper)")
+    parser.add_argument(
+        "--rt-priority", type=int, default=None, help="request SCHED_FIFO at this priority"
+    )
+    parser.add_argument("--json", action="store_true", help="print the report as JSON")
+    args = parser.parse_args(argv)
+    robot = Robot.paper() if args.robot is None else Robot.from_toml(args.robot)
+    from mpc4wis.can.config import load_can_settings
+
+    settings = load_can_settings(args.robot, robot)
+    result = run_virtual(
+        robot,
+        ScriptedSource(BENCH_SEGMENTS, repeat=True),
+        can_settings=settings,
+        duration_s=args.bench,
+        loop_settings=LoopSettings(realtime_priority=args.rt_priority),
+    )
+    if args.json:
+        print(json.dumps(result.report.to_dict(), indent=2))
+    else:
+        print(result.report.format_text())
+    return 0 if not result.report.faults else 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,438 @@
+"""The drive protocol: a DBC modelled on ODrive "CAN Simple", encoded with cantools.
+
+Identifiers are standard 11-bit ids ``node_id << 5 | cmd_id``. The shipped DBC
+(``odrive_cansimple.dbc``) holds one generic message per command with the frame id of
+node 0; :class:`Codec` masks the node id out of a received id, decodes the payload with
+that message and adds the node id to a sent one. :func:`node_database` expands the
+generic messages into one message per (node, command) (``Axis4_Set_Input_Vel`` ...) for
+tools that decode logs with a plain DBC; :func:`write_node_dbc` writes it.
+
+Payloads are never packed by hand: every byte on the bus comes from
+:meth:`cantools.database.can.Message.encode` and is read by ``decode``.
+
+Messages (direction, cmd id, signals)::
+
+    Heartbeat               drive->host 0x01  Axis_Error u32, Axis_State u8,
+                                              Procedure_Result u8, Trajectory_Done_Flag bit
+    Estop                   host->drive 0x02  (no payload)
+    Set_Axis_State          host->drive 0x07  Axis_Requested_State u32
+    Get_Encoder_Estimates   drive->host 0x09  Pos_Estimate f32 [rev], Vel_Estimate f32 [rev/s]
+    Set_Controller_Mode     host->drive 0x0B  Control_Mode u32, Input_Mode u32
+    Set_Input_Pos           host->drive 0x0C  Input_Pos f32 [rev], Vel_FF i16 x 0.001 [rev/s],
+                                              Torque_FF i16 x 0.001 [Nm]
+    Set_Input_Vel           host->drive 0x0D  Input_Vel f32 [rev/s], Input_Torque_FF f32 [Nm]
+    Clear_Errors            host->drive 0x18  Identify u8
+"""
+
+from __future__ import annotations
+
+import copy
+import enum
+import functools
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import can
+import cantools
+from cantools.database.can import Database
+from cantools.database.can import Message as DbcMessage
+
+from mpc4wis.errors import ConfigurationError, Mpc4wisError
+
+__all__ = [
+    "DBC_FILENAME",
+    "HOST_TO_DRIVE",
+    "AxisError",
+    "AxisState",
+    "Cmd",
+    "Codec",
+    "ControlMode",
+    "DecodedFrame",
+    "FrameError",
+    "InputMode",
+    "MalformedFrameError",
+    "UnknownFrameError",
+    "arbitration_id",
+    "load_database",
+    "node_database",
+    "split_arbitration_id",
+    "write_node_dbc",
+]
+
+DBC_FILENAME = "odrive_cansimple.dbc"
+_CMD_BITS = 5
+_CMD_MASK = (1 << _CMD_BITS) - 1
+_MAX_NODE = 0x3F
+
+
+class Cmd(enum.IntEnum):
+    """Command ids of the protocol (the low 5 bits of an arbitration id)."""
+
+    HEARTBEAT = 0x01
+    ESTOP = 0x02
+    SET_AXIS_STATE = 0x07
+    GET_ENCODER_ESTIMATES = 0x09
+    SET_CONTROLLER_MODE = 0x0B
+    SET_INPUT_POS = 0x0C
+    SET_INPUT_VEL = 0x0D
+    CLEAR_ERRORS = 0x18
+
+
+#: Commands sent by the host to the drives (everything else is sent by the drives).
+HOST_TO_DRIVE = frozenset(
+    {
+        Cmd.ESTOP,
+        Cmd.SET_AXIS_STATE,
+        Cmd.SET_CONTROLLER_MODE,
+        Cmd.SET_INPUT_POS,
+        Cmd.SET_INPUT_VEL,
+        Cmd.CLEAR_ERRORS,
+    }
+)
+
+_MESSAGE_NAMES = {
+    Cmd.HEARTBEAT: "Heartbeat",
+    Cmd.ESTOP: "Estop",
+    Cmd.SET_AXIS_STATE: "Set_Axis_State",
+    Cmd.GET_ENCODER_ESTIMATES: "Get_Encoder_Estimates",
+    Cmd.SET_CONTROLLER_MODE: "Set_Controller_Mode",
+    Cmd.SET_INPUT_POS: "Set_Input_Pos",
+    Cmd.SET_INPUT_VEL: "Set_Input_Vel",
+    Cmd.CLEAR_ERRORS: "Clear_Errors",
+}
+
+
+class AxisState(enum.IntEnum):
+    """Axis states (ODrive ``AxisState`` codes)."""
+
+    UNDEFINED = 0
+    IDLE = 1
+    STARTUP_SEQUENCE = 2
+    FULL_CALIBRATION_SEQUENCE = 3
+    MOTOR_CALIBRATION = 4
+    ENCODER_INDEX_SEARCH = 6
+    ENCODER_OFFSET_CALIBRATION = 7
+    CLOSED_LOOP_CONTROL = 8
+
+
+class ControlMode(enum.IntEnum):
+    """Controller modes (ODrive ``ControlMode`` codes)."""
+
+    VOLTAGE_CONTROL = 0
+    TORQUE_CONTROL = 1
+    VELOCITY_CONTROL = 2
+    POSITION_CONTROL = 3
+
+
+class InputMode(enum.IntEnum):
+    """Input filters (ODrive ``InputMode`` codes)."""
+
+    INACTIVE = 0
+    PASSTHROUGH = 1
+    VEL_RAMP = 2
+    POS_FILTER = 3
+
+
+class AxisError(enum.IntFlag):
+    """Axis error bits reported in ``Heartbeat.Axis_Error`` (modelled on ODrive 0.6)."""
+
+    NONE = 0
+    INITIALIZING = 0x1
+    SYSTEM_LEVEL = 0x2
+    TIMING_ERROR = 0x4
+    MISSING_ESTIMATE = 0x8
+    BAD_CONFIG = 0x10
+    DRV_FAULT = 0x20
+    MISSING_INPUT = 0x40
+    DC_BUS_OVER_VOLTAGE = 0x100
+    DC_BUS_UNDER_VOLTAGE = 0x200
+    DC_BUS_OVER_CURRENT = 0x400
+    CURRENT_LIMIT_VIOLATION = 0x1000
+    MOTOR_OVER_TEMP = 0x2000
+    INVERTER_OVER_TEMP = 0x4000
+    VELOCITY_LIMIT_VIOLATION = 0x8000
+    POSITION_LIMIT_VIOLATION = 0x10000
+    WATCHDOG_TIMER_EXPIRED = 0x1000000
+    ESTOP_REQUESTED = 0x2000000
+    SPINOUT_DETECTED = 0x4000000
+
+
+class FrameError(Mpc4wisError):
+    """A received frame that the codec cannot use (counted and ignored by its callers)."""
+
+
+class UnknownFrameError(FrameError):
+    """A frame whose id is not part of the protocol (or an extended / remote frame)."""
+
+
+class MalformedFrameError(FrameError):
+    """A frame of a known command whose payload has the wrong length or bad values."""
+
+
+@dataclass(frozen=True)
+class DecodedFrame:
+    """A decoded protocol frame.
+
+    Attributes
+    ----------
+    node_id
+        Node id of the axis (sender or addressee).
+    cmd
+        Command id.
+    signals
+        Signal values (scaled, choices as integers).
+    timestamp
+        The python-can timestamp of the frame in [s].
+    """
+
+    node_id: int
+    cmd: Cmd
+    signals: Mapping[str, float]
+    timestamp: float
+
+
+def arbitration_id(node_id: int, cmd: int) -> int:
+    """Return the 11-bit arbitration id ``node_id << 5 | cmd``."""
+    if not 0 <= node_id <= _MAX_NODE:
+        raise ConfigurationError(f"node_id: {node_id} is outside 0..{_MAX_NODE}")
+    if not 0 <= cmd <= _CMD_MASK:
+        raise ConfigurationError(f"cmd: {cmd} is outside 0..{_CMD_MASK}")
+    return (node_id << _CMD_BITS) | cmd
+
+
+def split_arbitration_id(arb_id: int) -> tuple[int, int]:
+    """Return ``(node_id, cmd)`` of an 11-bit arbitration id."""
+    return arb_id >> _CMD_BITS, arb_id & _CMD_MASK
+
+
+@functools.cache
+def load_database() -> Database:
+    """Return the shipped generic database (parsed once, cached)."""
+    text = resources.files("mpc4wis.can").joinpath(DBC_FILENAME).read_text(encoding="utf-8")
+    db = cantools.database.load_string(text, database_format="dbc")
+    if not isinstance(db, Database):  # pragma: no cover - the file is a DBC
+        raise ConfigurationError(f"{DBC_FILENAME}: not a CAN database")
+    return db
+
+
+def node_database(node_ids: Iterable[int], base: Database | None = None) -> Database:
+    """Return a database with one message per (node, command), named ``Axis<node>_<name>``.
+
+    Parameters
+    ----------
+    node_ids
+        The configured node ids.
+    base
+        The generic database (default: :func:`load_database`).
+    """
+    base = load_database() if base is None else base
+    messages: list[DbcMessage] = []
+    for node in sorted(set(node_ids)):
+        for generic in base.messages:
+            msg = copy.deepcopy(generic)
+            msg.frame_id = arbitration_id(node, generic.frame_id)
+            msg.name = f"Axis{node}_{generic.name}"
+            messages.append(msg)
+    return Database(messages=messages, nodes=base.nodes, version=base.version)
+
+
+def write_node_dbc(path: str | Path, node_ids: Iterable[int]) -> Path:
+    """Write :func:`node_database` as a DBC file and return its path."""
+    path = Path(path)
+    path.write_text(node_database(node_ids).as_dbc_string(), encoding="utf-8")
+    return path
+
+
+class Codec:
+    """Encode and decode protocol frames with the generic database.
+
+    Parameters
+    ----------
+    database
+        A database with one message per command id (default: the shipped DBC).
+    """
+
+    def __init__(self, database: Database | None = None) -> None:
+        self.database = load_database() if database is None else database
+        self._by_cmd: dict[int, DbcMessage] = {}
+        for cmd, name in _MESSAGE_NAMES.items():
+            try:
+                msg = self.database.get_message_by_name(name)
+            except KeyError as exc:
+                raise ConfigurationError(
+                    f"database: message {name!r} (cmd {cmd:#04x}) is missing; use the shipped "
+                    f"{DBC_FILENAME}"
+                ) from exc
+            if msg.frame_id != int(cmd):
+                raise ConfigurationError(
+                    f"database: message {name!r} has frame id {msg.frame_id:#x}, expected the "
+                    f"command id {int(cmd):#x} (node 0)"
+                )
+            self._by_cmd[int(cmd)] = msg
+
+    def message(self, cmd: Cmd) -> DbcMessage:
+        """Return the database message of ``cmd``."""
+        return self._by_cmd[int(cmd)]
+
+    # -- encoding ---------------------------------------------------------------------------
+    def encode(
+        self, node_id: int, cmd: Cmd, signals: Mapping[str, Any] | None = None
+    ) -> can.Message:
+        """Return the frame of ``cmd`` to or from ``node_id`` with the given signal values.
+
+        Raises
+        ------
+        ConfigurationError
+            When a signal is missing, out of range or not finite.
+        """
+        msg = self._by_cmd[int(cmd)]
+        values = dict(signals or {})
+        for key, value in values.items():
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ConfigurationError(
+                    f"{msg.name}.{key}: value {value!r} is not finite; never send NaN or inf"
+                )
+        try:
+            data = msg.encode(values, scaling=True, padding=False, strict=True)
+        except (cantools.database.EncodeError, KeyError, ValueError) as exc:
+            raise ConfigurationError(f"{msg.name} for node {node_id}: {exc}") from exc
+        return can.Message(
+            arbitration_id=arbitration_id(node_id, int(cmd)),
+            is_extended_id=False,
+            data=data,
+            dlc=msg.length,
+        )
+
+    def heartbeat(
+        self,
+        node_id: int,
+        axis_error: int,
+        axis_state: int,
+        procedure_result: int = 0,
+        trajectory_done: bool = True,
+    ) -> can.Message:
+        """Return a ``Heartbeat`` frame."""
+        return self.encode(
+            node_id,
+            Cmd.HEARTBEAT,
+            {
+                "Axis_Error": int(axis_error),
+                "Axis_State": int(axis_state),
+                "Procedure_Result": int(procedure_result),
+                "Trajectory_Done_Flag": int(bool(trajectory_done)),
+            },
+        )
+
+    def estop(self, node_id: int) -> can.Message:
+        """Return an ``Estop`` frame."""
+        return self.encode(node_id, Cmd.ESTOP)
+
+    def set_axis_state(self, node_id: int, state: AxisState) -> can.Message:
+        """Return a ``Set_Axis_State`` frame."""
+        return self.encode(node_id, Cmd.SET_AXIS_STATE, {"Axis_Requested_State": int(state)})
+
+    def encoder_estimates(
+        self, node_id: int, position_rev: float, velocity_rev_s: float
+    ) -> can.Message:
+        """Return a ``Get_Encoder_Estimates`` frame."""
+        return self.encode(
+            node_id,
+            Cmd.GET_ENCODER_ESTIMATES,
+            {"Pos_Estimate": float(position_rev), "Vel_Estimate": float(velocity_rev_s)},
+        )
+
+    def set_controller_mode(
+        self, node_id: int, control_mode: ControlMode, input_mode: InputMode
+    ) -> can.Message:
+        """Return a ``Set_Controller_Mode`` frame."""
+        return self.encode(
+            node_id,
+            Cmd.SET_CONTROLLER_MODE,
+            {"Control_Mode": int(control_mode), "Input_Mode": int(input_mode)},
+        )
+
+    def set_input_pos(
+        self,
+        node_id: int,
+        position_rev: float,
+        velocity_ff_rev_s: float = 0.0,
+        torque_ff_nm: float = 0.0,
+    ) -> can.Message:
+        """Return a ``Set_Input_Pos`` frame (feed-forwards are clipped to their int16 range)."""
+        return self.encode(
+            node_id,
+            Cmd.SET_INPUT_POS,
+            {
+                "Input_Pos": float(position_rev),
+                "Vel_FF": _clip_ff(velocity_ff_rev_s),
+                "Torque_FF": _clip_ff(torque_ff_nm),
+            },
+        )
+
+    def set_input_vel(
+        self, node_id: int, velocity_rev_s: float, torque_ff_nm: float = 0.0
+    ) -> can.Message:
+        """Return a ``Set_Input_Vel`` frame."""
+        return self.encode(
+            node_id,
+            Cmd.SET_INPUT_VEL,
+            {"Input_Vel": float(velocity_rev_s), "Input_Torque_FF": float(torque_ff_nm)},
+        )
+
+    def clear_errors(self, node_id: int, identify: bool = False) -> can.Message:
+        """Return a ``Clear_Errors`` frame."""
+        return self.encode(node_id, Cmd.CLEAR_ERRORS, {"Identify": int(identify)})
+
+    # -- decoding ---------------------------------------------------------------------------
+    def decode(self, frame: can.Message) -> DecodedFrame:
+        """Decode a received frame.
+
+        Raises
+        ------
+        UnknownFrameError
+            For an extended, remote, FD or error frame, or an id outside the protocol.
+        MalformedFrameError
+            For a known command with the wrong length or a non-finite float.
+        """
+        if frame.is_error_frame:
+            raise UnknownFrameError("error frame")
+        if frame.is_extended_id or frame.is_remote_frame or frame.is_fd:
+            raise UnknownFrameError(
+                f"frame {frame.arbitration_id:#x}: extended, remote or FD frames are not used"
+            )
+        node_id, cmd = split_arbitration_id(frame.arbitration_id)
+        msg = self._by_cmd.get(cmd)
+        if msg is None:
+            raise UnknownFrameError(f"frame {frame.arbitration_id:#x}: unknown command {cmd:#x}")
+        data = bytes(frame.data)
+        if len(data) != msg.length:
+            raise MalformedFrameError(
+                f"{msg.name} from node {node_id}: {len(data)} data bytes, expected {msg.length}"
+            )
+        try:
+            values = msg.decode(data, decode_choices=False, scaling=True)
+        except cantools.database.DecodeError as exc:  # pragma: no cover - length checked
+            raise MalformedFrameError(f"{msg.name} from node {node_id}: {exc}") from exc
+        if not isinstance(values, dict):  # pragma: no cover - no containers in the DBC
+            raise MalformedFrameError(f"{msg.name} from node {node_id}: not a plain message")
+        signals: dict[str, float] = {}
+        for key, value in values.items():
+            if not isinstance(value, int | float):  # pragma: no cover - no choices, no mux
+                raise MalformedFrameError(f"{msg.name}.{key}: unexpected value {value!r}")
+            if isinstance(value, float) and not math.isfinite(value):
+                raise MalformedFrameError(
+                    f"{msg.name} from node {node_id}: {key} is {value!r}, not a finite number"
+                )
+            signals[key] = value
+        return DecodedFrame(node_id, Cmd(cmd), signals, float(frame.timestamp))
+
+
+def _clip_ff(value: float) -> float:
+    """Clip a feed-forward to the int16 x 0.001 range of ``Set_Input_Pos``."""
+    if not math.isfinite(value):
+        raise ConfigurationError(f"feed-forward {value!r} is not finite")
+    return max(-32.768, min(32.767, round(float(value), 3)))
