@@ -23,6 +23,7 @@ _COMMAND_MODULES: tuple[str, ...] = (
     "mpc4wis.sim.cli",
     "mpc4wis.experiments_cli",
     "mpc4wis.can.cli",
+    "mpc4wis.bench_cli",
 )
 
 

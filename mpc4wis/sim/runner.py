@@ -183,6 +183,28 @@ def make_planner(name: str, robot: Robot) -> LocalPlanner:
 
 
 register_planner("follow", "mpc4wis.sim.follower:PathFollower")
+# The tracker configurations (issue: MPC velocity tracker); factories load OSQP/CasADi lazily.
+register_planner(
+    "mpc-osqp",
+    "mpc4wis.mpc_reference:MpcPlanner",
+    policy="sticky",
+    backend="osqp",
+    label="mpc-osqp",
+)
+register_planner(
+    "mpc-casadi",
+    "mpc4wis.mpc_reference:MpcPlanner",
+    policy="sticky",
+    backend="casadi",
+    label="mpc-casadi",
+)
+register_planner(
+    "dwa-mpc",
+    "mpc4wis.mpc_reference:DwaMpcPlanner",
+    policy="sticky",
+    backend="osqp",
+    label="dwa-mpc",
+)
 
 
 # ---------------------------------------------------------------------------------------

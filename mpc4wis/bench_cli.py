@@ -1,0 +1,310 @@
+"""Solver timing: ``mpc4wis bench [--json] [--cases ...]`` and the cases of ``make bench``.
+
+Each case times one tracker tick (every piece the tick solves, the steering passes and the
+bookkeeping) over a sequence of ticks in closed loop, the velocity following the command,
+so that warm starts work as they do in a run:
+
+``track``
+    the reference follows a smooth curve inside the smooth set (the common case: one
+    piece, early exit).
+``boundary``
+    the reference sweeps through directions outside the smooth set, so the tracker rides
+    the boundary and must compare several pieces every tick (the hard case).
+``rest``
+    every tick starts from rest with a random reference: rest lies in every piece, so all
+    pieces are candidates and the default pruning (contained pieces, cost lower bounds,
+    early exit) decides how many are solved; warm starts are of little use.
+``all``
+    as ``rest`` but with every piece of the smooth set solved (no pruning, no early exit):
+    the literal "all pieces" worst case.
+
+plus ``dwa-cycle``, one cycle of the paper's DWA planner (aug-DWA-4), when
+:mod:`mpc4wis.dwa_reference` is available. Figures are p50 / p99 / max in ms against the
+10 ms control period and the targets of DESIGN.md (OSQP 1 ms p99, CasADi 8 ms p99, DWA
+10 ms median).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mpc4wis.errors import ConfigurationError
+
+__all__ = [
+    "BENCH_CASES",
+    "CONTROL_PERIOD_MS",
+    "BenchCase",
+    "machine_info",
+    "make_ticker",
+    "register",
+    "run_case",
+    "run_cases",
+]
+
+FloatArray = NDArray[np.float64]
+
+#: The control period the tracker must fit in [ms].
+CONTROL_PERIOD_MS = 10.0
+
+
+@dataclass(frozen=True)
+class BenchCase:
+    """One timing case.
+
+    Attributes
+    ----------
+    name
+        Case name (``<backend>-<kind>-N<horizon>`` or ``dwa-cycle``).
+    backend
+        ``"osqp"``, ``"casadi"`` or ``"dwa"``.
+    kind
+        ``"track"``, ``"boundary"``, ``"rest"``, ``"all"`` or ``"cycle"``.
+    horizon
+        Horizon N of the tracker (0 for the DWA).
+    target_ms
+        The target of DESIGN.md in [ms].
+    target_stat
+        Which statistic the target applies to (``"p99"`` or ``"p50"``).
+    """
+
+    name: str
+    backend: str
+    kind: str
+    horizon: int
+    target_ms: float
+    target_stat: str = "p99"
+
+
+def _cases() -> tuple[BenchCase, ...]:
+    out = []
+    for backend, target in (("osqp", 1.0), ("casadi", 8.0)):
+        for kind in ("track", "boundary", "rest", "all"):
+            for n in (10, 20):
+                out.append(BenchCase(f"{backend}-{kind}-N{n}", backend, kind, n, target))
+    out.append(BenchCase("dwa-cycle", "dwa", "cycle", 0, 10.0, "p50"))
+    return tuple(out)
+
+
+#: Every case, by name.
+BENCH_CASES: dict[str, BenchCase] = {c.name: c for c in _cases()}
+
+
+def _reference(kind: str, k: int, horizon: int, dt_s: float) -> FloatArray:
+    """Return the reference horizon of tick k of a sequence."""
+    t = k * dt_s + dt_s * np.arange(1, horizon + 1)
+    if kind == "track":
+        ang = 0.7 * np.sin(0.25 * t)
+        speed = 0.35 + 0.05 * np.sin(0.4 * t)
+        wz = 0.4 * np.sin(0.3 * t)
+    else:  # boundary: directions from 100 deg to 200 deg and back, outside the 130 deg set
+        ang = math.radians(150.0) + math.radians(50.0) * np.sin(0.2 * t)
+        speed = np.full_like(t, 0.35)
+        wz = 0.2 * np.sin(0.5 * t)
+    return np.stack([speed * np.cos(ang), speed * np.sin(ang), wz], axis=-1)
+
+
+def make_ticker(case: BenchCase, seed: int = 0) -> Callable[[], dict[str, Any]]:
+    """Return a callable that runs the next tick of the case and reports on it."""
+    from mpc4wis.model import Robot
+
+    robot = Robot.paper()
+    if case.backend == "dwa":
+        return _dwa_ticker(robot)
+    from mpc4wis.mpc import TrackerSettings, make_tracker
+
+    settings = TrackerSettings(horizon=case.horizon)
+    if case.kind == "all":
+        settings = replace(settings, early_exit=False, prune_contained=False, prune_bound=False)
+    tracker = make_tracker(case.backend, robot, settings)
+    branches = (1,) * robot.n_wheels
+    rng = np.random.default_rng(seed)
+    k = 0
+    v = np.zeros(3)
+
+    def tick() -> dict[str, Any]:
+        nonlocal k, v
+        if case.kind in ("rest", "all"):
+            ref = rng.uniform(-1.0, 1.0, 3) * robot.max_body_velocity
+            sol = tracker.solve(np.zeros(3), ref, branches)
+        else:
+            ref = _reference(case.kind, k, settings.horizon, settings.dt_s)
+            sol = tracker.solve(v, ref, branches)
+            v = sol.command
+        k += 1
+        return {"pieces": sol.n_pieces_solved, "fallback": sol.fallback}
+
+    return tick
+
+
+def _dwa_ticker(robot: Any) -> Callable[[], dict[str, Any]]:
+    from mpc4wis.dwa_reference import make_config
+    from mpc4wis.sim.interfaces import Goal, PlannerContext
+    from mpc4wis.sim.world import Costmap, OccupancyGrid
+
+    grid = OccupancyGrid.empty((-2.0, -3.0, 8.0, 3.0), 0.05, border_m=0.1)
+    grid = grid.with_walls([(1.0, 1.0, 6.0, 1.0)], thickness_m=0.2)
+    grid = grid.with_circles([(2.0, -0.9, 0.3)])
+    x = np.arange(0.0, 6.0, 0.05)
+    context = PlannerContext(
+        t_s=0.0,
+        pose=np.array([0.0, 0.0, 0.1]),
+        velocity=np.array([0.3, 0.05, 0.2]),
+        last_command=np.array([0.3, 0.05, 0.2]),
+        path=np.stack([x, 0.2 * np.sin(x)], axis=-1),
+        goal=Goal(6.0, 0.0, yaw_rad=0.0),
+        costmap=Costmap(grid),
+        robot=robot,
+        branches=np.ones(robot.n_wheels, dtype=np.int8),
+    )
+    planner, _ = make_config("aug-DWA-4", robot)
+
+    def tick() -> dict[str, Any]:
+        out = planner.plan(context)
+        return {"pieces": 0, "fallback": out.info.get("status") != "ok"}
+
+    return tick
+
+
+def run_case(case: BenchCase, ticks: int = 300, warmup: int = 20) -> dict[str, Any]:
+    """Time ``ticks`` ticks of a case after ``warmup`` untimed ones; return the figures."""
+    tick = make_ticker(case)
+    for _ in range(warmup):
+        tick()
+    times = np.empty(ticks)
+    pieces = np.empty(ticks)
+    fallbacks = 0
+    for i in range(ticks):
+        t0 = time.perf_counter()
+        info = tick()
+        times[i] = time.perf_counter() - t0
+        pieces[i] = info["pieces"]
+        fallbacks += int(info["fallback"])
+    ms = times * 1e3
+    stats = {
+        "p50_ms": float(np.percentile(ms, 50)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "max_ms": float(np.max(ms)),
+    }
+    measured = stats["p99_ms" if case.target_stat == "p99" else "p50_ms"]
+    return {
+        "case": case.name,
+        "backend": case.backend,
+        "kind": case.kind,
+        "horizon": case.horizon,
+        "ticks": ticks,
+        **{k: round(v, 4) for k, v in stats.items()},
+        "pieces_mean": round(float(np.mean(pieces)), 3),
+        "pieces_max": int(np.max(pieces)),
+        "fallbacks": fallbacks,
+        "target_ms": case.target_ms,
+        "target_stat": case.target_stat,
+        "meets_target": bool(measured <= case.target_ms),
+        "fits_control_period": bool(stats["p99_ms"] <= CONTROL_PERIOD_MS),
+    }
+
+
+def run_cases(names: Sequence[str] | None = None, ticks: int = 300) -> list[dict[str, Any]]:
+    """Run the named cases (all by default) and return one result per case."""
+    chosen = list(BENCH_CASES) if not names else list(names)
+    unknown = [n for n in chosen if n not in BENCH_CASES]
+    if unknown:
+        raise ConfigurationError(
+            f"--cases: unknown case(s) {unknown}; choose from {', '.join(BENCH_CASES)}"
+        )
+    out = []
+    for name in chosen:
+        case = BENCH_CASES[name]
+        if case.backend == "dwa":
+            try:
+                import mpc4wis.dwa_reference  # noqa: F401
+            except ImportError:
+                continue
+        out.append(run_case(case, ticks))
+    return out
+
+
+def machine_info() -> dict[str, Any]:
+    """Return a description of this machine and the solver versions."""
+    info: dict[str, Any] = {
+        "platform": platform.platform(),
+        "processor": _cpu_name(),
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+    }
+    for module in ("osqp", "casadi", "scipy"):
+        try:
+            info[module] = __import__(module).__version__
+        except (ImportError, AttributeError):
+            info[module] = None
+    return info
+
+
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.list:
+        for name, case in BENCH_CASES.items():
+            print(f"{name:<20} target {case.target_stat} <= {case.target_ms:g} ms")
+        return 0
+    if args.ticks < 1:
+        raise ConfigurationError(f"--ticks: must be at least 1, got {args.ticks}")
+    results = run_cases(args.cases, args.ticks)
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "machine": machine_info(),
+                    "control_period_ms": CONTROL_PERIOD_MS,
+                    "cases": results,
+                }
+            )
+        )
+        return 0
+    print(f"one tick per case, {args.ticks} ticks, control period {CONTROL_PERIOD_MS:g} ms")
+    print(
+        f"{'case':<20} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'pieces':>7} "
+        f"{'fallb':>5}  target"
+    )
+    for r in results:
+        verdict = "ok" if r["meets_target"] else "MISSED"
+        print(
+            f"{r['case']:<20} {r['p50_ms']:>8.3f} {r['p99_ms']:>8.3f} {r['max_ms']:>8.3f} "
+            f"{r['pieces_mean']:>7.2f} {r['fallbacks']:>5}  {r['target_stat']} <= "
+            f"{r['target_ms']:g} ms {verdict}"
+        )
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add the ``bench`` subcommand to the ``mpc4wis`` command."""
+    parser = subparsers.add_parser(
+        "bench", help="time the MPC tracker (and the DWA cycle) against the control period"
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument(
+        "--cases", nargs="+", metavar="CASE", help="cases to run (default: all; see --list)"
+    )
+    parser.add_argument("--ticks", type=int, default=300, help="timed ticks per case")
+    parser.add_argument("--list", action="store_true", help="list the cases and exit")
+    parser.set_defaults(func=_cmd_bench)

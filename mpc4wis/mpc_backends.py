@@ -1,0 +1,879 @@
+"""The MPC tracker's solver backends behind one interface: OSQP and CasADi.
+
+:class:`Tracker` does everything that does not depend on the solver: it picks the convex
+pieces of the smooth set worth solving, builds the per-tick vectors of the QP
+(:mod:`mpc4wis.mpc_problem`), keeps the best piece, checks every solution, and falls back
+to a safe deceleration when no piece yields a usable one. A backend only solves one QP of
+the fixed layout: :class:`OsqpTracker` sets OSQP up once and then only calls
+``update(q=, l=, u=, Ax=)``, ``warm_start`` and ``solve``; :class:`CasadiTracker` solves the
+same QP through a CasADi ``conic`` plugin, or (``method="nlp"``) the nonlinear problem with
+exact steering-rate constraints through ``nlpsol``/IPOPT. Solver packages are imported when
+a backend is constructed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from abc import ABC, abstractmethod
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import nnls
+
+from mpc4wis.constraints import HalfSpaces, smooth_set
+from mpc4wis.errors import ConfigurationError
+from mpc4wis.model import BRANCH_FORWARD, BRANCH_REVERSED, Robot
+from mpc4wis.mpc_problem import (
+    QpLayout,
+    TrackerSettings,
+    check_horizon,
+    check_velocity,
+    qp_layout,
+)
+
+__all__ = [
+    "CasadiTracker",
+    "OsqpTracker",
+    "PieceSet",
+    "Tracker",
+    "TrackerSolution",
+    "fallback_horizon",
+    "max_piece_rows",
+]
+
+FloatArray = NDArray[np.float64]
+_WarmKey = tuple[tuple[int, ...], int]
+
+
+@dataclass(frozen=True)
+class TrackerSolution:
+    """The result of one tracker tick.
+
+    Attributes
+    ----------
+    command
+        (3,) body velocity to command now (``v_1``), within the accel and velocity limits.
+    horizon
+        (N, 3) planned velocities ``v_1..v_N``.
+    piece_index
+        Index of the piece used in ``smooth_set(robot, branches)``, or -1 when none (a
+        fallback from a velocity outside the smooth set).
+    status
+        ``"solved"``, ``"solved_inaccurate"``, ``"max_iter"`` (OSQP: the last iterate passed
+        the feasibility check) or, for a fallback, ``"fallback: <reason>"``.
+    cost
+        Full tracking cost J of ``horizon`` (tracking + smoothness + terminal).
+    solve_time_s
+        Wall time of the whole tick in [s].
+    n_pieces_solved
+        Number of QPs solved in this tick.
+    fallback
+        True when no solve succeeded and ``horizon`` is the safe deceleration.
+    branches
+        The branch vector whose smooth set was used.
+    """
+
+    command: FloatArray
+    horizon: FloatArray
+    piece_index: int
+    status: str
+    cost: float
+    solve_time_s: float
+    n_pieces_solved: int
+    fallback: bool
+    branches: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class _Raw:
+    """What a backend returns for one QP."""
+
+    x: FloatArray | None
+    status: str
+    ok: bool
+    dual: FloatArray | None = None
+
+
+def max_piece_rows(robot: Robot) -> int:
+    """Return the largest row count a smooth-set piece of ``robot`` can have.
+
+    A wheel with a range of at least 2π adds no row, one narrower than π adds two (both
+    limits), any other one row (one of its two half-planes).
+    """
+    narrow = robot.steer_range_rad < math.pi - 1e-12
+    return int(np.sum(np.where(robot.unlimited, 0, np.where(narrow, 2, 1))))
+
+
+def _contains_cone(outer: HalfSpaces, inner: HalfSpaces) -> bool:
+    """Return True when the cone ``inner`` lies in ``outer`` (Farkas: rows in the hull)."""
+    if outer.A.shape[0] == 0:
+        return True
+    if inner.A.shape[0] == 0:
+        return False
+    for row in outer.A:
+        _, residual = nnls(inner.A.T, row)
+        if residual > 1e-9:
+            return False
+    return True
+
+
+class PieceSet:
+    """The pieces of one branch vector's smooth set worth solving, stacked for speed.
+
+    Parameters
+    ----------
+    robot, branches
+        The drive and its branch vector.
+    layout
+        The QP layout (its ``piece_rows`` bounds every piece's row count).
+    prune_contained
+        Drop pieces contained in another piece (the bigger one always does at least as
+        well). Equal pieces keep the first.
+
+    Attributes
+    ----------
+    pieces
+        The kept pieces.
+    indices
+        Their indices in ``smooth_set(robot, branches)``.
+    rows
+        (P, m_p, 3) their rows, zero-padded.
+    real
+        (P, m_p) True on real rows.
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        branches: tuple[int, ...],
+        layout: QpLayout,
+        prune_contained: bool = True,
+    ) -> None:
+        every = smooth_set(robot, branches)
+        keep = list(range(len(every)))
+        if prune_contained:
+            keep = []
+            for i, piece in enumerate(every):
+                dominated = False
+                for j, other in enumerate(every):
+                    if i == j or not _contains_cone(other, piece):
+                        continue
+                    # equal cones: keep the lower index only
+                    if _contains_cone(piece, other) and j > i:
+                        continue
+                    dominated = True
+                    break
+                if not dominated:
+                    keep.append(i)
+        self.branches = branches
+        self.all_pieces = every
+        self.pieces = [every[i] for i in keep]
+        self.indices = np.array(keep, dtype=np.int64)
+        n_p, m_p = len(keep), layout.piece_rows
+        self.rows = np.zeros((n_p, m_p, 3))
+        self.real = np.zeros((n_p, m_p), dtype=bool)
+        for p, piece in enumerate(self.pieces):
+            self.rows[p, : piece.A.shape[0]] = piece.A
+            self.real[p, : piece.A.shape[0]] = True
+        self.values = np.zeros((n_p, layout.settings.horizon * m_p * 3))
+        for p, piece in enumerate(self.pieces):
+            self.values[p] = layout.piece_values(piece.A)
+        self._flat = self.rows.reshape(n_p * m_p, 3)
+        self._pad = np.where(self.real, 0.0, np.inf)  # (P, m_p)
+        # 1 / (a^T Q_k^{-1} a) per row and step, for the lower bounds (0 on padding rows)
+        norm = np.einsum("pmj,kj->pmk", self.rows**2, 1.0 / layout.step_weights)
+        self._inv_norm = np.where(self.real[..., None], 1.0 / np.maximum(norm, 1e-300), 0.0)
+        self._reach = np.where(
+            self.real, np.abs(self.rows) @ (robot.max_body_accel * layout.settings.dt_s), 0.0
+        )
+        self._real_rows = [np.flatnonzero(r) for r in self.real]
+
+    def __len__(self) -> int:
+        return len(self.pieces)
+
+    def depth(self, v: FloatArray) -> FloatArray:
+        """Return (P,) ``min_rows A v`` of every kept piece for one velocity (3,)."""
+        n_p, m_p = self.real.shape
+        if m_p == 0:
+            return np.full(n_p, np.inf)
+        out: FloatArray = np.min((self._flat @ v).reshape(n_p, m_p) + self._pad, axis=1)
+        return out
+
+    def reference_terms(self, ref: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Return the reference's depth in each piece (P,) and a cost lower bound (P,).
+
+        The depth is ``min_k min_rows A r_k``. Every row's half-space contains the piece,
+        so the cost of step k is at least the weighted squared distance of ``r_k`` to the
+        half-space ``a·v >= 0``: ``(a·r_k)^2 / (a^T Q_k^{-1} a)`` when ``a·r_k < 0`` (the
+        smoothness term is non-negative): the bound sums the largest such term per step.
+        """
+        n_p, m_p = self.real.shape
+        if m_p == 0 or n_p == 0:
+            return np.full(n_p, np.inf), np.zeros(n_p)
+        proj = (self._flat @ ref.T).reshape(n_p, m_p, -1)  # (P, m_p, N)
+        depth = np.min(np.min(proj, axis=2) + self._pad, axis=1)
+        outside = np.minimum(proj, 0.0)
+        bound = np.sum(np.max(outside * outside * self._inv_norm, axis=1), axis=1)
+        return depth, bound * (1.0 - 1e-9)
+
+    def reachable(self, depth0: FloatArray) -> FloatArray:
+        """Return an upper bound of each piece's depth after one step from ``v_0`` (P,).
+
+        Per row, one step of the accel limits raises ``a·v`` by at most ``|a|·a_max·dt``;
+        a piece whose value is negative cannot be entered in one step.
+        """
+        out: FloatArray = depth0 + np.max(self._reach, axis=1, initial=0.0)
+        return out
+
+
+def fallback_horizon(robot: Robot, v0: FloatArray, horizon: int, dt_s: float) -> FloatArray:
+    """Return a safe deceleration: ``v_0`` shrunk along its ray within the accel limits.
+
+    Scaling keeps the direction, so the velocity stays in every convex cone (piece of the
+    smooth set) that contains ``v_0``; each step changes every axis by at most
+    ``max_body_accel·dt_s``, and the horizon reaches 0 when that is possible within it.
+    """
+    step = robot.max_body_accel * dt_s
+    mag = np.abs(v0)
+    moving = mag > 1e-12
+    per_axis = np.where(moving, step / np.where(moving, mag, 1.0), np.inf)
+    c = float(np.min(per_axis))
+    k = np.arange(1, horizon + 1, dtype=np.float64)
+    scale = np.clip(1.0 - c * k, 0.0, 1.0) if math.isfinite(c) else np.zeros(horizon)
+    out: FloatArray = scale[:, None] * v0[None, :]
+    return out
+
+
+class Tracker(ABC):
+    """The MPC velocity tracker: one problem, several solver backends.
+
+    Parameters
+    ----------
+    robot
+        The drive.
+    settings
+        Problem and solver settings.
+
+    Attributes
+    ----------
+    fallbacks
+        Number of ticks that ended in the safe deceleration.
+    ticks
+        Number of :meth:`solve` calls that updated the state.
+    pieces_solved
+        Total number of QPs solved.
+    last
+        The last solution (None before the first tick).
+    """
+
+    #: Registry name of the backend.
+    backend: ClassVar[str] = "abstract"
+
+    def __init__(self, robot: Robot, settings: TrackerSettings | None = None) -> None:
+        self.robot = robot
+        self.settings = settings if settings is not None else TrackerSettings()
+        self.layout = qp_layout(robot, self.settings, max_piece_rows(robot))
+        self._piece_sets: OrderedDict[tuple[int, ...], PieceSet] = OrderedDict()
+        self._warm: dict[
+            tuple[tuple[int, ...], int], tuple[FloatArray, FloatArray | None, int]
+        ] = {}
+        self._a_matrix = self.layout.matrix(np.zeros(self.layout.nnz))
+        #: Rows of A whose violation is checked (a backend with exact rows narrows it).
+        self._checked_rows = self.layout.n_rows
+        self.fallbacks = 0
+        self.ticks = 0
+        self.pieces_solved = 0
+        self.last: TrackerSolution | None = None
+
+    # -- state ----------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget warm starts, the previous horizon and the counters."""
+        self._warm.clear()
+        self.fallbacks = 0
+        self.ticks = 0
+        self.pieces_solved = 0
+        self.last = None
+
+    def piece_set(self, branches: ArrayLike) -> PieceSet:
+        """Return the (cached) :class:`PieceSet` of a branch vector."""
+        key = _branch_key(self.robot, branches)
+        found = self._piece_sets.get(key)
+        if found is None:
+            found = PieceSet(self.robot, key, self.layout, self.settings.prune_contained)
+            self._piece_sets[key] = found
+            if len(self._piece_sets) > 64:
+                self._piece_sets.popitem(last=False)
+        else:
+            self._piece_sets.move_to_end(key)
+        return found
+
+    def _warm_start(
+        self, wkey: tuple[tuple[int, ...], int]
+    ) -> tuple[FloatArray, FloatArray | None] | None:
+        """Return the warm start of a piece.
+
+        Its own last solution when that is from the previous tick, else the previous
+        tick's chosen horizon (primal only), else its own older solution or None.
+        """
+        own = self._warm.get(wkey)
+        if own is not None and own[2] == self.ticks - 1:
+            return own[0], own[1]
+        last = self.last
+        if last is not None and not last.fallback:
+            x = last.horizon.reshape(-1)
+            return np.concatenate([x[3:], x[-3:]]), None
+        return None if own is None else (own[0], own[1])
+
+    def default_linearisation(self, v0: FloatArray, branches: tuple[int, ...]) -> FloatArray:
+        """Return the previous horizon shifted by one step, or ``v_0`` held when none."""
+        n_h = self.settings.horizon
+        last = self.last
+        if last is None or last.fallback or last.branches != branches:
+            return np.tile(v0, (n_h, 1))
+        out = np.empty_like(last.horizon)
+        out[:-1], out[-1] = last.horizon[1:], last.horizon[-1]
+        return out
+
+    # -- the tick -------------------------------------------------------------------------
+    def solve(
+        self,
+        v0: ArrayLike,
+        reference: ArrayLike,
+        branches: ArrayLike,
+        linearisation: ArrayLike | None = None,
+        *,
+        update_state: bool = True,
+    ) -> TrackerSolution:
+        """Track ``reference`` from ``v0`` inside the smooth set of ``branches``.
+
+        Parameters
+        ----------
+        v0
+            (3,) present body velocity (the last command or the odometry).
+        reference
+            (N, 3) reference velocities ``r_1..r_N``, or a (3,) velocity held constant.
+        branches
+            (N_wheels,) present branch vector, +1 forward / -1 reversed.
+        linearisation
+            (N, 3) linearisation horizon of the steering-rate rows; by default the
+            previous solution shifted by one step.
+        update_state
+            False evaluates without touching the counters, warm starts or :attr:`last`
+            (used to price alternative branch vectors).
+
+        Returns
+        -------
+        TrackerSolution
+            Never NaN; a failed or infeasible tick returns the safe deceleration
+            (:func:`fallback_horizon`) with ``fallback=True``.
+
+        Notes
+        -----
+        Pieces worth solving are those that contain ``v0`` (within
+        ``piece_tolerance_m_s``; when none does, those it can enter in one step). They are
+        solved in the order of a lower bound of their cost; a piece whose bound is no
+        better than the best cost found is skipped (``prune_bound``), and the loop ends at
+        the first solution with no active piece row (``early_exit``: it is then optimal
+        for the whole smooth set). Every accepted solution is checked against the rows
+        (``feasibility_tolerance``); the command is clipped to the accel and velocity
+        limits exactly.
+
+        Raises
+        ------
+        ConfigurationError
+            When an input has the wrong shape or is not finite.
+        """
+        start = time.perf_counter()
+        s, layout = self.settings, self.layout
+        key = _branch_key(self.robot, branches)
+        v0_ = check_velocity(v0, "v0")
+        ref = check_horizon(reference, s.horizon, "reference")
+        lin = (
+            self.default_linearisation(v0_, key)
+            if linearisation is None
+            else check_horizon(linearisation, s.horizon, "linearisation")
+        )
+        pieces = self.piece_set(key)
+        depth0 = pieces.depth(v0_)
+        candidates = np.flatnonzero(depth0 >= -s.piece_tolerance_m_s)
+        if candidates.size == 0:
+            # v_0 is outside the smooth set: try the pieces it could enter in one step.
+            candidates = np.flatnonzero(pieces.reachable(depth0) >= 0.0)
+        ref_depth, bound = pieces.reference_terms(ref)
+        order = candidates[np.lexsort((-ref_depth[candidates], bound[candidates]))]
+
+        q, _ = layout.cost_vector(v0_, ref)
+        base_lo, base_hi = layout.base_bounds(v0_)
+        base_data = layout.base_data()
+        if s.steer_rate_linearisation:
+            layout.set_steer(base_data, base_lo, base_hi, v0_, lin)
+        block = layout.blocks["piece"]
+        speed = np.linalg.norm(ref, axis=-1)
+        target = s.margin_m_s * np.minimum(1.0, speed / s.margin_ramp_m_s)
+
+        best: tuple[float, int, FloatArray, str] | None = None
+        solved, reasons = 0, []
+        for p in order.tolist():
+            if s.prune_bound and best is not None and bound[p] >= best[0]:
+                continue  # this piece cannot beat the best one found
+            if s.max_pieces and solved >= s.max_pieces and best is not None:
+                break
+            data = base_data.copy()
+            data[block.data_index] = pieces.values[p]
+            lo = base_lo.copy()
+            margin = np.minimum(target, max(float(depth0[p]), 0.0))
+            piece_lo = np.where(pieces.real[p][None, :], margin[:, None], -np.inf)
+            lo[block.start : block.stop] = piece_lo.reshape(-1)
+            wkey = (key, int(pieces.indices[p]))
+            raw = self._solve_qp(q, lo, base_hi, data, self._warm_start(wkey), update_state)
+            solved += 1
+            x = raw.x
+            if x is None or not raw.ok or not np.all(np.isfinite(x)):
+                reasons.append(raw.status)
+                continue
+            self._a_matrix.data[:] = data
+            ax = self._a_matrix @ x
+            n_chk = self._checked_rows
+            viol = max(
+                float(np.max(lo[:n_chk] - ax[:n_chk])),
+                float(np.max(ax[:n_chk] - base_hi[:n_chk])),
+                0.0,
+            )
+            if viol > s.feasibility_tolerance:
+                reasons.append(f"{raw.status} (violation {viol:.2g})")
+                continue
+            horizon = x.reshape(s.horizon, 3)
+            if update_state:
+                shifted = np.concatenate([x[3:], x[-3:]])
+                self._warm[wkey] = (shifted, raw.dual, self.ticks)
+            cost = layout.cost(v0_, ref, horizon)
+            if best is None or cost < best[0]:
+                best = (cost, p, horizon, raw.status)
+            if s.early_exit:
+                slack = (ax[block.start : block.stop] - lo[block.start : block.stop]).reshape(
+                    s.horizon, -1
+                )[:, pieces._real_rows[p]]
+                if slack.size == 0 or float(np.min(slack)) > s.active_tolerance_m_s:
+                    break
+        if best is not None and s.steer_rate_linearisation and s.steer_passes > 1:
+            best, extra = self._relinearise(best, pieces, key, v0_, ref, q, target, depth0)
+            solved += extra
+        if best is None:
+            reason = (
+                "infeasible"
+                if reasons and all("infeasible" in r for r in reasons)
+                else ("no piece reachable" if not reasons else "failed: " + reasons[0])
+            )
+            horizon = fallback_horizon(self.robot, v0_, s.horizon, s.dt_s)
+            inside = np.flatnonzero(depth0 >= -s.piece_tolerance_m_s)
+            piece_index = (
+                int(pieces.indices[inside[np.argmax(depth0[inside])]]) if inside.size else -1
+            )
+            solution = TrackerSolution(
+                command=horizon[0].copy(),
+                horizon=horizon,
+                piece_index=piece_index,
+                status=f"fallback: {reason}",
+                cost=layout.cost(v0_, ref, horizon),
+                solve_time_s=time.perf_counter() - start,
+                n_pieces_solved=solved,
+                fallback=True,
+                branches=key,
+            )
+        else:
+            cost, p, horizon, status = best
+            step = self.robot.max_body_accel * s.dt_s
+            vmax = self.robot.max_body_velocity
+            command = np.clip(np.clip(horizon[0], v0_ - step, v0_ + step), -vmax, vmax)
+            solution = TrackerSolution(
+                command=command,
+                horizon=horizon.copy(),
+                piece_index=int(pieces.indices[p]),
+                status=status,
+                cost=cost,
+                solve_time_s=time.perf_counter() - start,
+                n_pieces_solved=solved,
+                fallback=False,
+                branches=key,
+            )
+        if update_state:
+            self.ticks += 1
+            self.pieces_solved += solved
+            self.fallbacks += int(solution.fallback)
+            self.last = solution
+        return solution
+
+    def _relinearise(
+        self,
+        best: tuple[float, int, FloatArray, str],
+        pieces: PieceSet,
+        key: tuple[int, ...],
+        v0: FloatArray,
+        ref: FloatArray,
+        q: FloatArray,
+        target: FloatArray,
+        depth0: FloatArray,
+    ) -> tuple[tuple[float, int, FloatArray, str], int]:
+        """Re-solve the chosen piece with the steering rows linearised about its solution.
+
+        Sequential QP on the chosen piece (``steer_passes - 1`` more passes): each pass
+        linearises the steering-rate rows about the last pass's horizon, which tightens
+        them where the first linearisation was poor. A pass that fails keeps the last good
+        horizon.
+        """
+        s, layout = self.settings, self.layout
+        block = layout.blocks["piece"]
+        _, p, horizon, status = best
+        margin = np.minimum(target, max(float(depth0[p]), 0.0))
+        piece_lo = np.where(pieces.real[p][None, :], margin[:, None], -np.inf).reshape(-1)
+        passes = 0
+        for _ in range(s.steer_passes - 1):
+            lo, hi = layout.base_bounds(v0)
+            data = layout.base_data()
+            layout.set_steer(data, lo, hi, v0, horizon)
+            data[block.data_index] = pieces.values[p]
+            lo[block.start : block.stop] = piece_lo
+            x0 = horizon.reshape(-1)
+            raw = self._solve_qp(q, lo, hi, data, (x0, None), False)
+            passes += 1
+            x = raw.x
+            if x is None or not raw.ok or not np.all(np.isfinite(x)):
+                break
+            self._a_matrix.data[:] = data
+            ax = self._a_matrix @ x
+            n_chk = self._checked_rows
+            viol = max(
+                float(np.max(lo[:n_chk] - ax[:n_chk])), float(np.max(ax[:n_chk] - hi[:n_chk]))
+            )
+            if viol > s.feasibility_tolerance:
+                break
+            moved = float(np.max(np.abs(x - x0)))
+            horizon = x.reshape(s.horizon, 3)
+            status = raw.status
+            if moved < s.active_tolerance_m_s:
+                break
+        return (layout.cost(v0, ref, horizon), p, horizon, status), passes
+
+    @abstractmethod
+    def _solve_qp(
+        self,
+        q: FloatArray,
+        lo: FloatArray,
+        hi: FloatArray,
+        data: FloatArray,
+        warm: tuple[FloatArray, FloatArray | None] | None,
+        update_state: bool,
+    ) -> _Raw:
+        """Solve the layout's QP with these vectors and A values; never raise on failure."""
+
+
+def _branch_key(robot: Robot, branches: ArrayLike) -> tuple[int, ...]:
+    if (
+        isinstance(branches, tuple)
+        and len(branches) == robot.n_wheels
+        and all(b in (BRANCH_FORWARD, BRANCH_REVERSED) for b in branches)
+    ):
+        return tuple(int(b) for b in branches)
+    br = np.asarray(branches).reshape(-1)
+    if br.shape != (robot.n_wheels,) or not np.all(np.isin(br, (BRANCH_FORWARD, BRANCH_REVERSED))):
+        raise ConfigurationError(
+            f"branches: expected {robot.n_wheels} entries of +1 (forward) or -1 (reversed), "
+            f"got {np.asarray(branches).tolist()}"
+        )
+    return tuple(int(b) for b in br)
+
+
+# ---------------------------------------------------------------------------------------
+# OSQP
+# ---------------------------------------------------------------------------------------
+class OsqpTracker(Tracker):
+    """The tracker on OSQP: one solver set up once, then ``update`` + warm start per QP.
+
+    Every piece shares one sparsity pattern (pieces are padded to the same row count), so
+    one OSQP instance serves all pieces and all branch vectors; per QP only ``q``, ``l``,
+    ``u`` and ``Ax`` are updated and the solver is warm-started from that piece's previous
+    solution (primal and dual).
+
+    Parameters
+    ----------
+    robot, settings
+        See :class:`Tracker`.
+    **osqp_settings
+        Extra OSQP settings (e.g. ``scaling=0``, ``rho=0.1``); they override the defaults
+        derived from ``settings``.
+    """
+
+    backend: ClassVar[str] = "osqp"
+
+    def __init__(
+        self, robot: Robot, settings: TrackerSettings | None = None, **osqp_settings: Any
+    ) -> None:
+        super().__init__(robot, settings)
+        import osqp
+
+        s, layout = self.settings, self.layout
+        self._solved = osqp.SolverStatus.OSQP_SOLVED
+        self._inaccurate = osqp.SolverStatus.OSQP_SOLVED_INACCURATE
+        # The last iterate at the iteration limit is kept when it passes the tracker's
+        # feasibility check (it is then near-optimal; the check rejects it otherwise).
+        self._max_iter = osqp.SolverStatus.OSQP_MAX_ITER_REACHED
+        self._infeasible = (
+            osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE,
+            osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
+        )
+        # Set up with representative values (a real piece and non-singular steering rows)
+        # so that OSQP's scaling suits the updated data.
+        rest = np.array(robot.max_body_velocity) * np.array([0.5, 0.2, 0.2])
+        forward = tuple([BRANCH_FORWARD] * robot.n_wheels)
+        first = self.piece_set(forward)
+        piece_a = first.pieces[0].A if len(first) else np.zeros((0, 3))
+        q, _ = layout.cost_vector(rest, np.tile(rest, (s.horizon, 1)))
+        lo, hi = layout.base_bounds(rest)
+        data = layout.base_data()
+        layout.set_piece(data, lo, piece_a, rest, np.tile(rest, (s.horizon, 1)))
+        if s.steer_rate_linearisation:
+            layout.set_steer(data, lo, hi, rest, np.tile(rest, (s.horizon, 1)))
+        options: dict[str, Any] = {
+            "rho": 1.0,
+            "verbose": False,
+            "eps_abs": s.eps_abs,
+            "eps_rel": s.eps_rel,
+            "max_iter": s.max_iter,
+            "polishing": s.polish,
+            "check_termination": s.check_termination,
+            "warm_starting": True,
+        }
+        options.update(osqp_settings)
+        self._rho0 = float(options["rho"])
+        self._solver = osqp.OSQP()
+        self._solver.setup(layout.hessian_upper, q, layout.matrix(data), lo, hi, **options)
+        # The pybind solver object under osqp.OSQP (osqp >= 1.0): the public wrapper adds
+        # ~60 µs of Python per call (derivative caches, info namespaces). Without it (a
+        # future wrapper), the public update / warm_start / solve are used.
+        self._ext = getattr(self._solver, "_solver", None)
+        if not all(
+            hasattr(self._ext, name)
+            for name in ("update_data_vec", "update_data_mat", "warm_start", "solve", "info")
+        ):
+            self._ext = None
+        self._infinity = float(self._solver.constant("OSQP_INFTY"))
+        self._zeros_x = np.zeros(layout.n_vars)
+        self._zeros_y = np.zeros(layout.n_rows)
+        self._last_data: FloatArray | None = data
+
+    def _solve_qp(
+        self,
+        q: FloatArray,
+        lo: FloatArray,
+        hi: FloatArray,
+        data: FloatArray,
+        warm: tuple[FloatArray, FloatArray | None] | None,
+        update_state: bool,
+    ) -> _Raw:
+        x0, y0 = (self._zeros_x, self._zeros_y) if warm is None else warm
+        if y0 is None:
+            y0 = self._zeros_y
+        changed = self._last_data is None or not np.array_equal(data, self._last_data)
+        self._last_data = data
+        ext = self._ext
+        if warm is None:
+            # a cold solve starts from the set-up rho, not one adapted to another problem
+            self._solver.update_settings(rho=self._rho0)
+        if ext is not None:
+            big = self._infinity
+            ext.update_data_vec(q, np.maximum(lo, -big), np.minimum(hi, big))
+            if changed:
+                ext.update_data_mat(None, None, data, None)
+            ext.warm_start(x0, y0)
+            ext.solve()
+            info, solution = ext.info, ext.solution
+        else:
+            if changed:
+                self._solver.update(q=q, l=lo, u=hi, Ax=data)
+            else:
+                self._solver.update(q=q, l=lo, u=hi)
+            self._solver.warm_start(x=x0, y=y0)
+            res = self._solver.solve(raise_error=False)
+            info, solution = res.info, res
+        status = info.status_val
+        if status in (self._solved, self._inaccurate, self._max_iter):
+            name = {self._solved: "solved", self._inaccurate: "solved_inaccurate"}.get(
+                status, "max_iter"
+            )
+            return _Raw(np.array(solution.x), name, True, np.array(solution.y))
+        name = "infeasible" if status in self._infeasible else str(info.status)
+        return _Raw(None, name, False)
+
+
+# ---------------------------------------------------------------------------------------
+# CasADi
+# ---------------------------------------------------------------------------------------
+_CONIC_OPTIONS: dict[str, Any] = {
+    "qpoases": lambda s: {"printLevel": "none", "sparse": True},
+    "daqp": lambda s: {},
+    "osqp": lambda s: {
+        "osqp": {
+            "verbose": False,
+            "eps_abs": s.eps_abs,
+            "eps_rel": s.eps_rel,
+            "max_iter": s.max_iter,
+            "polishing": s.polish,
+            "check_termination": s.check_termination,
+        },
+        "warm_start_primal": True,
+    },
+    "proxqp": lambda s: {"proxqp": {"eps_abs": s.eps_abs, "max_iter": s.max_iter}},
+    "highs": lambda s: {"highs": {"output_flag": False}},
+    "qrqp": lambda s: {"print_iter": False, "print_header": False, "print_info": False},
+}
+
+
+class CasadiTracker(Tracker):
+    """The tracker on CasADi: the same QP through ``conic``, or the exact NLP via ``nlpsol``.
+
+    Parameters
+    ----------
+    robot, settings
+        See :class:`Tracker`; ``settings.casadi_solver`` names the conic plugin.
+    method
+        ``"conic"`` (default): the QP of :mod:`mpc4wis.mpc_problem`, for parity with OSQP.
+        ``"nlp"``: the same cost and linear rows, but the steering-rate limit exact:
+        ``|cross(u_{k-1}, u_k)| <= tan(ω_max·dt)·dot(u_{k-1}, u_k)`` per wheel, i.e. the
+        wheel angle turns by at most ``ω_max·dt`` per step; a wheel at rest at either end
+        (its singular line) is unconstrained. Solved by IPOPT, warm-started from the QP
+        solution of the piece (slower: not for the 100 Hz loop).
+    """
+
+    backend: ClassVar[str] = "casadi"
+
+    def __init__(
+        self,
+        robot: Robot,
+        settings: TrackerSettings | None = None,
+        method: str = "conic",
+    ) -> None:
+        super().__init__(robot, settings)
+        if method not in ("conic", "nlp"):
+            raise ConfigurationError(f"method: unknown method {method!r}; choose 'conic' or 'nlp'")
+        import casadi
+
+        self._ca = casadi
+        self.method = method
+        s, layout = self.settings, self.layout
+        plugin = s.casadi_solver
+        if not casadi.has_conic(plugin):
+            raise ConfigurationError(
+                f"casadi_solver: this CasADi build has no {plugin!r} conic plugin; choose "
+                "another of " + ", ".join(p for p in _CONIC_OPTIONS if casadi.has_conic(p))
+            )
+        hess = layout.hessian
+        self._h_sparsity = casadi.Sparsity(
+            hess.shape[0], hess.shape[1], hess.indptr.tolist(), hess.indices.tolist()
+        )
+        self._h = casadi.DM(self._h_sparsity, hess.data)
+        self._a_sparsity = casadi.Sparsity(
+            layout.n_rows, layout.n_vars, layout.indptr.tolist(), layout.indices.tolist()
+        )
+        options = dict(_CONIC_OPTIONS[plugin](s))
+        options["error_on_fail"] = False
+        self._conic = casadi.conic(
+            "mpc4wis_tracker", plugin, {"h": self._h_sparsity, "a": self._a_sparsity}, options
+        )
+        self._inf = np.full(layout.n_vars, np.inf)
+        self._nlp: Any = None
+        if method == "nlp":
+            self._nlp = self._build_nlp()
+
+    def _solve_qp(
+        self,
+        q: FloatArray,
+        lo: FloatArray,
+        hi: FloatArray,
+        data: FloatArray,
+        warm: tuple[FloatArray, FloatArray | None] | None,
+        update_state: bool,
+    ) -> _Raw:
+        ca = self._ca
+        args: dict[str, Any] = {
+            "h": self._h,
+            "g": q,
+            "a": ca.DM(self._a_sparsity, data),
+            "lba": lo,
+            "uba": hi,
+            "lbx": -self._inf,
+            "ubx": self._inf,
+        }
+        if warm is not None:
+            args["x0"] = warm[0]
+        try:
+            res = self._conic(**args)
+        except RuntimeError as exc:  # a plugin that raises despite error_on_fail=False
+            return _Raw(None, f"error: {exc}", False)
+        stats = self._conic.stats()
+        ok = bool(stats.get("success", False))
+        status = str(stats.get("return_status", ""))
+        x = np.asarray(res["x"], dtype=np.float64).reshape(-1)
+        if not ok:
+            lowered = status.lower()
+            name = "infeasible" if "infeas" in lowered else f"failed ({status})"
+            return _Raw(None, name, False)
+        if self._nlp is None:
+            return _Raw(x, "solved", True)
+        return self._solve_nlp(q, lo, hi, data, x)
+
+    # -- exact steering-rate NLP -----------------------------------------------------------
+    def _build_nlp(self) -> Any:
+        ca = self._ca
+        s, layout, robot = self.settings, self.layout, self.robot
+        n_h, n_w = s.horizon, robot.n_wheels
+        x = ca.SX.sym("x", layout.n_vars)
+        v0 = ca.SX.sym("v0", 3)
+        g_lin = ca.SX.sym("q", layout.n_vars)
+        a_data = ca.SX.sym("a", layout.nnz)
+        a_mat = ca.SX(self._a_sparsity, a_data)
+        h_np = layout.hessian.toarray()
+        cost = 0.5 * ca.dot(x, ca.mtimes(ca.DM(h_np), x)) + ca.dot(g_lin, x)
+        steer_start = layout.blocks["steer"].start if "steer" in layout.blocks else layout.n_rows
+        rows = [ca.mtimes(a_mat, x)[:steer_start]]
+        m = robot.contact_matrix
+        tan_step = math.tan(min(robot.max_steer_rate_rad_s * s.dt_s, 0.5 * math.pi - 1e-6))
+        prev = v0
+        for k in range(n_h):
+            vk = x[3 * k : 3 * k + 3]
+            for i in range(n_w):
+                mi = ca.DM(m[i])
+                u_prev, u_now = ca.mtimes(mi, prev), ca.mtimes(mi, vk)
+                cross = u_prev[0] * u_now[1] - u_prev[1] * u_now[0]
+                dot = u_prev[0] * u_now[0] + u_prev[1] * u_now[1]
+                rows.append(ca.vertcat(cross - tan_step * dot, -cross - tan_step * dot))
+            prev = vk
+        self._n_lin = steer_start
+        self._checked_rows = steer_start
+        self._n_exact = 2 * n_h * n_w
+        nlp = {"x": x, "p": ca.vertcat(v0, g_lin, a_data), "f": cost, "g": ca.vertcat(*rows)}
+        opts = {
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "print_time": False,
+            "ipopt.tol": min(s.eps_abs, 1e-6),
+            "ipopt.max_iter": 200,
+            "error_on_fail": False,
+        }
+        return ca.nlpsol("mpc4wis_tracker_nlp", "ipopt", nlp, opts)
+
+    def _solve_nlp(
+        self, q: FloatArray, lo: FloatArray, hi: FloatArray, data: FloatArray, x0: FloatArray
+    ) -> _Raw:
+        # v_0 is recovered from the first accel rows' bounds (l = v_0 - a·dt).
+        v0 = lo[:3] + self.robot.max_body_accel * self.settings.dt_s
+        lbg = np.concatenate([lo[: self._n_lin], np.full(self._n_exact, -np.inf)])
+        ubg = np.concatenate([hi[: self._n_lin], np.zeros(self._n_exact)])
+        res = self._nlp(x0=x0, p=np.concatenate([v0, q, data]), lbg=lbg, ubg=ubg)
+        stats = self._nlp.stats()
+        if not stats.get("success", False):
+            return _Raw(None, f"failed ({stats.get('return_status', '')})", False)
+        return _Raw(np.asarray(res["x"], dtype=np.float64).reshape(-1), "solved", True)

@@ -1,0 +1,708 @@
+r"""The velocity-tracking problem of the MPC tracker as a sparse QP (pure: no solver imports).
+
+Over a horizon of N steps of ``dt_s`` the decision variables are the body velocities
+``x = [v_1; ...; v_N]`` (3N) from the present ``v_0``. The cost is
+
+.. math::
+
+    J = \sum_k (v_k - r_k)^T Q (v_k - r_k) + (v_N - r_N)^T Q_f (v_N - r_N)
+        + \sum_k (v_k - v_{k-1})^T R (v_k - v_{k-1}),
+
+written in the OSQP form ``1/2 x^T P x + q^T x + constant`` subject to ``l <= A x <= u``
+with the row blocks (in this order, see :class:`QpLayout`):
+
+``accel``
+    ``|v_k - v_{k-1}| <= max_body_accel·dt`` per axis (``v_0`` moves into the bounds).
+``velocity``
+    ``|v_k| <= max_body_velocity`` per axis.
+``wheel``
+    each wheel's contact velocity ``u_i = M_i v_k`` inside a regular polygon with
+    ``wheel_polygon_sides`` sides inscribed in the disc of radius
+    ``max_wheel_speed_rad_s·wheel_radius_m``; opposite sides share one two-sided row, and
+    rows that the velocity box already implies are dropped once at set-up.
+``piece``
+    the convex piece ``A v_k >= margin_k`` of the smooth set (unit rows from
+    :func:`mpc4wis.constraints.smooth_set`), padded with empty rows to the same count for
+    every piece so that one sparsity pattern serves all pieces.
+``steer``
+    the steering-rate limit linearised about a linearisation horizon ``v̄`` (the previous
+    solution): with ``θ_i(v) = atan2(u_i)`` and ``∇θ_i = (u_x ∇u_y - u_y ∇u_x)/|u|^2``,
+    ``|Δθ̄ + ∇θ_i(v̄_k)·(v_k - v̄_k) - ∇θ_i(v̄_{k-1})·(v_{k-1} - v̄_{k-1})| <= ω_max·dt``
+    where ``Δθ̄`` is the wrapped angle change of the linearisation point. Rows whose wheel
+    is near its singular line (``|u| < steer_singular_speed_m_s`` at either end: the
+    direction is undefined there and the gradient unbounded) are left empty with infinite
+    bounds. Each row is divided by its gradient norm so that all rows are of unit scale.
+
+Two relaxations keep the problem feasible whenever the start velocity is: the margin never
+asks for more depth than ``v_0`` has in the piece (and fades to 0 as the reference speed
+goes to 0, so that the robot can stop), and a linearised steering row never excludes the
+hold trajectory ``v_k = v_0`` (its bound is widened to that trajectory's value). A hold
+trajectory is then feasible for every piece that contains ``v_0`` within the limits.
+
+Everything per tick is numpy on fixed index sets: :class:`QpLayout` maps the blocks onto
+the CSC data of ``A`` once, so a solver can be set up once and then only updated with
+``(q, l, u, Ax)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import ArrayLike, NDArray
+
+from mpc4wis.constraints import HalfSpaces
+from mpc4wis.errors import ConfigurationError
+from mpc4wis.model import Robot
+
+__all__ = [
+    "CASADI_CONIC_SOLVERS",
+    "QpLayout",
+    "QpProblem",
+    "TrackerSettings",
+    "build_qp",
+    "qp_layout",
+]
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+#: CasADi ``conic`` plugins that :class:`~mpc4wis.mpc_backends.CasadiTracker` accepts.
+CASADI_CONIC_SOLVERS: tuple[str, ...] = ("qpoases", "daqp", "osqp", "proxqp", "highs", "qrqp")
+
+
+def _positive_triple(value: tuple[float, float, float], name: str, strict: bool) -> None:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ConfigurationError(
+            f"{name}: expected three finite numbers (vx, vy, wz), got {value}"
+        )
+    if np.any(arr < 0) or (strict and np.any(arr <= 0)):
+        kind = "positive" if strict else "non-negative"
+        raise ConfigurationError(f"{name}: every weight must be {kind}, got {list(value)}")
+
+
+@dataclass(frozen=True)
+class TrackerSettings:
+    """Settings of the MPC velocity tracker (problem and solvers).
+
+    Attributes
+    ----------
+    horizon
+        Number of steps N of the horizon.
+    dt_s
+        Step length of the horizon in [s].
+    tracking_weight
+        Diagonal of Q per axis (vx, vy, wz) in [1/(m/s)², 1/(m/s)², 1/(rad/s)²].
+    smoothness_weight
+        Diagonal of R on ``Δv`` per step.
+    terminal_weight
+        Diagonal of the extra terminal weight Q_f on the last step.
+    margin_m_s
+        Depth ``A v_k >= margin`` asked of each unit row of the smooth-set piece (capped by
+        the depth of ``v_0``, see the module notes).
+    margin_ramp_m_s
+        Below this reference speed the margin fades linearly to 0 (a stop is allowed).
+    wheel_polygon_sides
+        Sides of the polygon inscribed in the wheel-speed disc (even, >= 4), or 0 for no
+        wheel-speed rows.
+    steer_rate_linearisation
+        Add the linearised steering-rate rows.
+    steer_singular_speed_m_s
+        Contact speed below which a wheel's steering row is skipped (singular line).
+    steer_passes
+        QP solves per tick for the steering rows: 1 linearises about the previous
+        solution only (a real-time iteration); each further pass re-linearises about the
+        last pass's horizon and re-solves the chosen piece (sequential QP).
+    piece_tolerance_m_s
+        A piece counts as containing ``v_0`` when ``A v_0 >= -piece_tolerance_m_s``.
+    early_exit
+        Stop solving pieces as soon as one solution has no active piece row: it is then
+        the optimum of the problem without the smooth-set constraint, so no other piece
+        can do better.
+    max_pieces
+        Solve at most this many pieces per tick (0: no cap). Pieces are tried in the order
+        of a lower bound of their cost, which ranks the best piece first in most ticks; a
+        cap bounds the time of ticks whose reference lies outside the smooth set, at the
+        price of sometimes missing the best piece.
+    prune_contained
+        Drop pieces that are contained in another piece (found once per branch vector).
+    prune_bound
+        Skip a piece whose cost lower bound (the reference's weighted distance to it)
+        is no better than the best piece solved so far (exact: it cannot win).
+    active_tolerance_m_s
+        A piece row counts as inactive when ``A v_k - margin_k`` exceeds this.
+    eps_abs, eps_rel
+        Solver tolerances (OSQP and the CasADi plugins that take them).
+    max_iter
+        Iteration limit of the iterative solvers (OSQP keeps its last iterate when it
+        passes the feasibility check: a bounded solve time for the 100 Hz loop).
+    polish
+        OSQP solution polishing (an active-set refinement to high accuracy; OSQP then
+        prints a line to stdout when no constraint is active).
+    check_termination
+        OSQP checks its termination criteria every this many iterations (warm-started
+        ticks often converge in fewer than OSQP's default 25).
+    casadi_solver
+        The CasADi ``conic`` plugin of :class:`~mpc4wis.mpc_backends.CasadiTracker`.
+    feasibility_tolerance
+        Largest constraint violation accepted from a solver before the solve counts as
+        failed (in the units of each row, all near unit scale).
+    """
+
+    horizon: int = 10
+    dt_s: float = 0.05
+    tracking_weight: tuple[float, float, float] = (1.0, 1.0, 0.1)
+    smoothness_weight: tuple[float, float, float] = (0.2, 0.2, 0.02)
+    terminal_weight: tuple[float, float, float] = (1.0, 1.0, 0.1)
+    margin_m_s: float = 0.01
+    margin_ramp_m_s: float = 0.05
+    wheel_polygon_sides: int = 8
+    steer_rate_linearisation: bool = True
+    steer_singular_speed_m_s: float = 0.02
+    steer_passes: int = 2
+    piece_tolerance_m_s: float = 1e-4
+    early_exit: bool = True
+    max_pieces: int = 0
+    prune_contained: bool = True
+    prune_bound: bool = True
+    active_tolerance_m_s: float = 1e-4
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
+    max_iter: int = 1000
+    polish: bool = False
+    check_termination: int = 5
+    casadi_solver: str = "daqp"
+    feasibility_tolerance: float = 1e-3
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.horizon, int) and self.horizon >= 1):
+            raise ConfigurationError(f"horizon: must be an integer >= 1, got {self.horizon!r}")
+        for key in ("dt_s", "margin_ramp_m_s", "steer_singular_speed_m_s", "eps_abs", "eps_rel"):
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigurationError(f"{key}: must be a positive finite number, got {value!r}")
+        for key in (
+            "margin_m_s",
+            "piece_tolerance_m_s",
+            "active_tolerance_m_s",
+            "feasibility_tolerance",
+        ):
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigurationError(f"{key}: must be a finite number >= 0, got {value!r}")
+        _positive_triple(self.tracking_weight, "tracking_weight", strict=True)
+        _positive_triple(self.smoothness_weight, "smoothness_weight", strict=False)
+        _positive_triple(self.terminal_weight, "terminal_weight", strict=False)
+        sides = self.wheel_polygon_sides
+        if not (isinstance(sides, int) and (sides == 0 or (sides >= 4 and sides % 2 == 0))):
+            raise ConfigurationError(
+                f"wheel_polygon_sides: must be 0 (off) or an even number >= 4, got {sides!r}"
+            )
+        if not (isinstance(self.max_pieces, int) and self.max_pieces >= 0):
+            raise ConfigurationError(
+                f"max_pieces: must be an integer >= 0 (0 = no cap), got {self.max_pieces!r}"
+            )
+        if not (isinstance(self.steer_passes, int) and self.steer_passes >= 1):
+            raise ConfigurationError(
+                f"steer_passes: must be an integer >= 1, got {self.steer_passes!r}"
+            )
+        if not (isinstance(self.check_termination, int) and self.check_termination >= 1):
+            raise ConfigurationError(
+                f"check_termination: must be an integer >= 1, got {self.check_termination!r}"
+            )
+        if not (isinstance(self.max_iter, int) and self.max_iter >= 1):
+            raise ConfigurationError(f"max_iter: must be an integer >= 1, got {self.max_iter!r}")
+        if self.casadi_solver not in CASADI_CONIC_SOLVERS:
+            raise ConfigurationError(
+                f"casadi_solver: unknown conic plugin {self.casadi_solver!r}; choose one of "
+                f"{CASADI_CONIC_SOLVERS}"
+            )
+
+    @property
+    def horizon_s(self) -> float:
+        """Length of the horizon in [s]."""
+        return self.horizon * self.dt_s
+
+
+@dataclass(frozen=True, eq=False)
+class QpProblem:
+    """A QP ``min 1/2 x^T P x + q^T x + constant  s.t.  l <= A x <= u`` over ``x = [v_1..v_N]``.
+
+    Attributes
+    ----------
+    P
+        (3N, 3N) symmetric positive semi-definite CSC matrix (full, both triangles).
+    q
+        (3N,) linear term.
+    A
+        (m, 3N) CSC constraint matrix with the fixed sparsity pattern of its layout
+        (explicit zeros are kept).
+    l, u
+        (m,) bounds; ``±inf`` for absent bounds.
+    constant
+        Constant term of the cost, so that the objective equals the full tracking cost J.
+    """
+
+    P: sp.csc_matrix
+    q: FloatArray
+    A: sp.csc_matrix
+    l: FloatArray  # noqa: E741 (the OSQP name)
+    u: FloatArray
+    constant: float
+
+    def objective(self, x: ArrayLike) -> float:
+        """Return the full cost ``1/2 x^T P x + q^T x + constant`` at ``x``."""
+        x = np.asarray(x, dtype=np.float64)
+        return float(0.5 * x @ (self.P @ x) + self.q @ x + self.constant)
+
+    def violation(self, x: ArrayLike) -> float:
+        """Return the largest violation of ``l <= A x <= u`` at ``x`` (0 when feasible)."""
+        ax = self.A @ np.asarray(x, dtype=np.float64)
+        return float(max(np.max(self.l - ax, initial=0.0), np.max(ax - self.u, initial=0.0)))
+
+
+@dataclass(frozen=True)
+class _Block:
+    """Rows ``[start, stop)`` of A and the positions of their values in the CSC data."""
+
+    start: int
+    stop: int
+    data_index: IntArray
+
+
+class QpLayout:
+    """The fixed structure of the tracker QP for one robot, settings and piece row count.
+
+    Parameters
+    ----------
+    robot
+        The drive.
+    settings
+        The tracker settings.
+    piece_rows
+        Rows reserved per step for the smooth-set piece (the largest piece's row count).
+
+    Notes
+    -----
+    The layout is immutable and cached by :func:`qp_layout`. Its methods return fresh
+    arrays and never modify their arguments.
+    """
+
+    def __init__(self, robot: Robot, settings: TrackerSettings, piece_rows: int) -> None:
+        if piece_rows < 0:
+            raise ConfigurationError(f"piece_rows: must be >= 0, got {piece_rows}")
+        self.robot = robot
+        self.settings = settings
+        self.piece_rows = int(piece_rows)
+        n_h, n_w = settings.horizon, robot.n_wheels
+        self.n_vars = 3 * n_h
+        self._accel_step = robot.max_body_accel * settings.dt_s
+        self._q_diag = np.asarray(settings.tracking_weight, dtype=np.float64)
+        self._r_diag = np.asarray(settings.smoothness_weight, dtype=np.float64)
+        self._qf_diag = np.asarray(settings.terminal_weight, dtype=np.float64)
+        contact = robot.contact_matrix
+        self._mx = np.ascontiguousarray(contact[:, 0, :])
+        self._my = np.ascontiguousarray(contact[:, 1, :])
+        self._singular2 = settings.steer_singular_speed_m_s**2
+        self._steer_step = robot.max_steer_rate_rad_s * settings.dt_s
+        self._wheel_rows = self._wheel_polygon_rows()  # (W, 3) per step, two-sided
+        self._wheel_bound = self._wheel_bound_value()
+        rows: list[IntArray] = []
+        cols: list[IntArray] = []
+        vals: list[FloatArray] = []
+        blocks: dict[str, tuple[int, int, int, int]] = {}  # name -> rows, triplets
+        row0, trip0 = 0, 0
+
+        def add(name: str, r: IntArray, c: IntArray, v: FloatArray, n_rows: int) -> None:
+            nonlocal row0, trip0
+            rows.append(r + row0)
+            cols.append(c)
+            vals.append(v)
+            blocks[name] = (row0, row0 + n_rows, trip0, trip0 + r.size)
+            row0 += n_rows
+            trip0 += r.size
+
+        k = np.arange(n_h)
+        axis = np.arange(3)
+        # accel: row 3k+j has +1 at v_k and -1 at v_{k-1} (k >= 1 in 0-based step index).
+        r_a = (3 * k[:, None] + axis).reshape(-1)
+        r_prev = (3 * k[1:, None] + axis).reshape(-1)
+        add(
+            "accel",
+            np.concatenate([r_a, r_prev]),
+            np.concatenate([r_a, r_prev - 3]),
+            np.concatenate([np.ones(r_a.size), -np.ones(r_prev.size)]),
+            3 * n_h,
+        )
+        add("velocity", r_a.copy(), r_a.copy(), np.ones(r_a.size), 3 * n_h)
+        n_wr = self._wheel_rows.shape[0]
+        rw = np.repeat(np.arange(n_h * n_wr), 3)
+        cw = (3 * np.repeat(k, n_wr * 3) + np.tile(axis, n_h * n_wr)).astype(np.int64)
+        add("wheel", rw, cw, np.tile(self._wheel_rows.reshape(-1), n_h), n_h * n_wr)
+        m_p = self.piece_rows
+        rp = np.repeat(np.arange(n_h * m_p), 3)
+        cp = (3 * np.repeat(k, m_p * 3) + np.tile(axis, n_h * m_p)).astype(np.int64)
+        add("piece", rp, cp, np.zeros(rp.size), n_h * m_p)
+        if settings.steer_rate_linearisation:
+            # row k*n_w+i: 3 entries at v_k, then 3 at v_{k-1} for k >= 1.
+            r_now = np.repeat(np.arange(n_h * n_w), 3)
+            c_now = (3 * np.repeat(k, n_w * 3) + np.tile(axis, n_h * n_w)).astype(np.int64)
+            r_before = np.repeat(np.arange(n_w, n_h * n_w), 3)
+            c_before = (3 * np.repeat(k[1:] - 1, n_w * 3) + np.tile(axis, (n_h - 1) * n_w)).astype(
+                np.int64
+            )
+            add(
+                "steer",
+                np.concatenate([r_now, r_before]),
+                np.concatenate([c_now, c_before]),
+                np.zeros(r_now.size + r_before.size),
+                n_h * n_w,
+            )
+        self.n_rows = row0
+        all_rows = np.concatenate(rows).astype(np.int64)
+        all_cols = np.concatenate(cols).astype(np.int64)
+        self._base_values = np.concatenate(vals)
+        # CSC order: by column, then by row. No triplet repeats by construction.
+        order = np.lexsort((all_rows, all_cols))
+        self._order = order
+        self._indices = all_rows[order].astype(np.int32)
+        counts = np.bincount(all_cols, minlength=self.n_vars)
+        self._indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+        position = np.empty_like(order)
+        position[order] = np.arange(order.size)
+        self.blocks = {
+            name: _Block(r_start, r_stop, position[t_start:t_stop])
+            for name, (r_start, r_stop, t_start, t_stop) in blocks.items()
+        }
+        self._base_data = self._base_values[order]
+        self._base_data.setflags(write=False)
+        self._base_l, self._base_u = self._constant_bounds()
+
+    # -- structure ------------------------------------------------------------------------
+    def base_data(self) -> FloatArray:
+        """Return a fresh copy of A's data with the constant blocks set (others zero)."""
+        return self._base_data.copy()
+
+    @property
+    def nnz(self) -> int:
+        """Number of stored entries of A."""
+        return int(self._indices.size)
+
+    @property
+    def indices(self) -> NDArray[np.int32]:
+        """CSC row indices of A (a copy)."""
+        return self._indices.copy()
+
+    @property
+    def indptr(self) -> NDArray[np.int32]:
+        """CSC column pointers of A (a copy)."""
+        return self._indptr.copy()
+
+    def matrix(self, data: FloatArray) -> sp.csc_matrix:
+        """Return A as a CSC matrix with the given data (explicit zeros kept)."""
+        return sp.csc_matrix(
+            (np.array(data, dtype=np.float64), self._indices.copy(), self._indptr.copy()),
+            shape=(self.n_rows, self.n_vars),
+        )
+
+    @cached_property
+    def hessian(self) -> sp.csc_matrix:
+        """P (3N, 3N), full symmetric CSC: constant across ticks."""
+        n_h = self.settings.horizon
+        q = np.tile(self._q_diag, n_h)
+        q[-3:] += self._qf_diag
+        r = np.tile(self._r_diag, n_h)
+        # D^T R D for D x = [v_1; v_2 - v_1; ...]: diagonal 2R (last R), off-diagonal -R.
+        r_next = np.concatenate([r[3:], np.zeros(3)])
+        diag = 2.0 * (q + r + r_next)
+        off = -2.0 * r[3:]
+        p = sp.diags([diag, off, off], [0, 3, -3], shape=(self.n_vars, self.n_vars), format="csc")
+        p.sort_indices()
+        return p
+
+    @cached_property
+    def hessian_upper(self) -> sp.csc_matrix:
+        """The upper triangle of P, as OSQP expects it."""
+        out = sp.triu(self.hessian, format="csc")
+        out.sort_indices()
+        return out
+
+    # -- constant parts -------------------------------------------------------------------
+    def _wheel_polygon_rows(self) -> FloatArray:
+        """Two-sided polygon rows (n_w·S/2 kept, 3) in v for one step."""
+        sides = self.settings.wheel_polygon_sides
+        if sides == 0:
+            return np.zeros((0, 3))
+        phi = np.arange(sides // 2) * (2.0 * math.pi / sides)
+        normals = np.stack([np.cos(phi), np.sin(phi)], axis=-1)  # (S/2, 2)
+        rows = np.einsum("sj,njk->nsk", normals, self.robot.contact_matrix).reshape(-1, 3)
+        # Drop rows the velocity box already implies: max over the box = |row|·vmax.
+        reach = np.abs(rows) @ self.robot.max_body_velocity
+        keep = reach > self._wheel_bound_value() * (1.0 - 1e-12)
+        return rows[keep]
+
+    def _wheel_bound_value(self) -> float:
+        sides = self.settings.wheel_polygon_sides
+        radius = self.robot.max_wheel_speed_rad_s * self.robot.wheel_radius_m
+        return radius * math.cos(math.pi / sides) if sides else math.inf
+
+    def _constant_bounds(self) -> tuple[FloatArray, FloatArray]:
+        n_h = self.settings.horizon
+        lo = np.full(self.n_rows, -np.inf)
+        hi = np.full(self.n_rows, np.inf)
+        acc = self.blocks["accel"]
+        step = np.tile(self._accel_step, n_h)
+        lo[acc.start : acc.stop], hi[acc.start : acc.stop] = -step, step
+        vel = self.blocks["velocity"]
+        vmax = np.tile(self.robot.max_body_velocity, n_h)
+        lo[vel.start : vel.stop], hi[vel.start : vel.stop] = -vmax, vmax
+        wh = self.blocks["wheel"]
+        lo[wh.start : wh.stop], hi[wh.start : wh.stop] = -self._wheel_bound, self._wheel_bound
+        lo.setflags(write=False)
+        hi.setflags(write=False)
+        return lo, hi
+
+    @property
+    def wheel_rows(self) -> FloatArray:
+        """(W, 3) two-sided wheel-speed rows per step, bounded by :attr:`wheel_bound_m_s`."""
+        return self._wheel_rows.copy()
+
+    @property
+    def wheel_bound_m_s(self) -> float:
+        """Bound of each wheel-speed row: the inscribed polygon's apothem in [m/s]."""
+        return self._wheel_bound
+
+    @cached_property
+    def step_weights(self) -> FloatArray:
+        """(N, 3) tracking weight of each step (Q, and Q + Q_f on the last)."""
+        out = np.tile(self._q_diag, (self.settings.horizon, 1))
+        out[-1] += self._qf_diag
+        out.setflags(write=False)
+        return out
+
+    # -- per-tick parts -------------------------------------------------------------------
+    def cost_vector(self, v0: FloatArray, reference: FloatArray) -> tuple[FloatArray, float]:
+        """Return ``q`` and the constant of the cost for ``v_0`` and ``r`` (N, 3)."""
+        weights = self.step_weights
+        q = -2.0 * (weights * reference)
+        q[0] -= 2.0 * self._r_diag * v0
+        constant = float(np.sum(weights * reference * reference) + self._r_diag @ (v0 * v0))
+        return q.reshape(-1), constant
+
+    def cost(self, v0: FloatArray, reference: FloatArray, horizon: FloatArray) -> float:
+        """Return the full cost J of a horizon (N, 3) (used for fallbacks and checks)."""
+        err = horizon - reference
+        dv = horizon.copy()
+        dv[0] -= v0
+        dv[1:] -= horizon[:-1]
+        return float(np.sum(self.step_weights * err * err) + np.sum(self._r_diag * dv * dv))
+
+    def base_bounds(self, v0: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Return ``l, u`` with the accel, velocity and wheel rows set for ``v_0``."""
+        lo, hi = self._base_l.copy(), self._base_u.copy()
+        acc = self.blocks["accel"].start
+        lo[acc : acc + 3] += v0
+        hi[acc : acc + 3] += v0
+        return lo, hi
+
+    def piece_values(self, piece_a: FloatArray) -> FloatArray:
+        """Return the values of the piece block for the piece rows (m, 3) (padded)."""
+        m = piece_a.shape[0]
+        if m > self.piece_rows:
+            raise ConfigurationError(
+                f"piece: {m} rows exceed the {self.piece_rows} reserved by the layout; build "
+                "the layout with piece_rows >= the largest piece"
+            )
+        padded = np.zeros((self.piece_rows, 3))
+        padded[:m] = piece_a
+        return np.tile(padded.reshape(-1), self.settings.horizon)
+
+    def piece_margins(
+        self, piece_a: FloatArray, v0: FloatArray, reference: FloatArray
+    ) -> FloatArray:
+        """Return the (N, m_p) lower bounds of the piece rows (``-inf`` on padding rows)."""
+        s = self.settings
+        m = piece_a.shape[0]
+        speed = np.linalg.norm(reference, axis=-1)
+        target = s.margin_m_s * np.minimum(1.0, speed / s.margin_ramp_m_s)
+        depth0 = float(np.min(piece_a @ v0)) if m else math.inf
+        margin = np.minimum(target, max(depth0, 0.0))
+        out = np.full((s.horizon, self.piece_rows), -np.inf)
+        out[:, :m] = margin[:, None]
+        return out
+
+    def steer_rows(
+        self, v0: FloatArray, linearisation: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Return the steering block's values and its bounds ``(values, lo, hi)``.
+
+        Parameters
+        ----------
+        v0
+            (3,) present velocity (the start of the linearisation, ``v̄_0 = v_0``).
+        linearisation
+            (N, 3) linearisation horizon ``v̄_1..v̄_N``.
+        """
+        s = self.settings
+        mx, my = self._mx, self._my  # (n_w, 3): u_x = mx·v, u_y = my·v
+        points = np.empty((s.horizon + 1, 3))
+        points[0] = v0
+        points[1:] = linearisation
+        ux, uy = points @ mx.T, points @ my.T  # (N+1, n_w)
+        speed2 = ux * ux + uy * uy
+        ok = speed2 > self._singular2
+        theta = np.arctan2(uy, ux)
+        inv2 = np.where(ok, 1.0 / np.where(ok, speed2, 1.0), 0.0)
+        grad = (ux[..., None] * my - uy[..., None] * mx) * inv2[..., None]  # (N+1, n_w, 3)
+        active = ok[1:] & ok[:-1]  # (N, n_w)
+        dtheta = np.remainder(theta[1:] - theta[:-1] + math.pi, 2.0 * math.pi) - math.pi
+        g_now, g_before = grad[1:], grad[:-1]
+        # θ is homogeneous of degree 0, so ∇θ(v̄)·v̄ = 0 and the constant part of a row,
+        # Δθ̄ - ∇θ_k·v̄_k + ∇θ_{k-1}·v̄_{k-1}, is just the wrapped angle change Δθ̄.
+        offset = np.where(active, dtheta, 0.0)
+        # value of the row at the hold trajectory v_k = v_0 (keeps that trajectory feasible)
+        g0 = grad @ v0  # (N+1, n_w)
+        hold = offset + g0[1:]
+        hold[1:] -= g0[1:-1]
+        # (plus a tenth of a step, so that the hold is strictly inside: a thin feasible
+        # set slows ADMM down and can make OSQP call the problem infeasible)
+        limit = np.maximum(self._steer_step, np.abs(hold) + 0.1 * self._steer_step)
+        norm2 = np.einsum("kni,kni->kn", grad, grad)  # (N+1, n_w)
+        scale2 = norm2[1:].copy()
+        np.maximum(scale2[1:], norm2[1:-1], out=scale2[1:])
+        inv = np.where(active, 1.0 / np.sqrt(np.where(active, scale2, 1.0)), 0.0)
+        values = np.concatenate(
+            [(g_now * inv[..., None]).reshape(-1), (-g_before[1:] * inv[1:, :, None]).reshape(-1)]
+        )
+        lo = np.where(active, (-limit - offset) * inv, -np.inf).reshape(-1)
+        hi = np.where(active, (limit - offset) * inv, np.inf).reshape(-1)
+        return values, lo, hi
+
+    def assemble(
+        self,
+        v0: FloatArray,
+        reference: FloatArray,
+        piece_a: FloatArray,
+        linearisation: FloatArray,
+    ) -> tuple[FloatArray, float, FloatArray, FloatArray, FloatArray]:
+        """Return ``(q, constant, l, u, Ax)`` of the QP for one tick and one piece."""
+        q, constant = self.cost_vector(v0, reference)
+        lo, hi = self.base_bounds(v0)
+        data = self.base_data()
+        self.set_piece(data, lo, piece_a, v0, reference)
+        if self.settings.steer_rate_linearisation:
+            self.set_steer(data, lo, hi, v0, linearisation)
+        return q, constant, lo, hi, data
+
+    def set_piece(
+        self,
+        data: FloatArray,
+        lo: FloatArray,
+        piece_a: FloatArray,
+        v0: FloatArray,
+        reference: FloatArray,
+    ) -> None:
+        """Write the piece block into ``data`` and ``lo`` in place (arrays owned by the caller)."""
+        block = self.blocks["piece"]
+        data[block.data_index] = self.piece_values(piece_a)
+        lo[block.start : block.stop] = self.piece_margins(piece_a, v0, reference).reshape(-1)
+
+    def set_steer(
+        self,
+        data: FloatArray,
+        lo: FloatArray,
+        hi: FloatArray,
+        v0: FloatArray,
+        linearisation: FloatArray,
+    ) -> None:
+        """Write the steering block into ``data``, ``lo`` and ``hi`` in place."""
+        block = self.blocks["steer"]
+        values, s_lo, s_hi = self.steer_rows(v0, linearisation)
+        data[block.data_index] = values
+        lo[block.start : block.stop] = s_lo
+        hi[block.start : block.stop] = s_hi
+
+
+_LAYOUTS: dict[tuple[Robot, TrackerSettings, int], QpLayout] = {}
+
+
+def qp_layout(robot: Robot, settings: TrackerSettings, piece_rows: int) -> QpLayout:
+    """Return the (cached) :class:`QpLayout` of a robot, settings and piece row count."""
+    key = (robot, settings, int(piece_rows))
+    layout = _LAYOUTS.get(key)
+    if layout is None:
+        if len(_LAYOUTS) > 64:
+            _LAYOUTS.clear()
+        layout = _LAYOUTS[key] = QpLayout(robot, settings, piece_rows)
+    return layout
+
+
+def check_velocity(v: ArrayLike, name: str) -> FloatArray:
+    """Return ``v`` as a finite (3,) float array, or raise :class:`ConfigurationError`."""
+    arr = np.array(v, dtype=np.float64)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ConfigurationError(f"{name}: expected a finite (3,) body velocity, got {arr!r}")
+    return arr
+
+
+def check_horizon(values: ArrayLike, horizon: int, name: str) -> FloatArray:
+    """Return a finite (N, 3) copy of ``values``; a (3,) velocity is repeated N times."""
+    arr = np.array(values, dtype=np.float64)
+    if arr.shape == (3,):
+        arr = np.tile(arr, (horizon, 1))
+    if arr.shape != (horizon, 3) or not np.all(np.isfinite(arr)):
+        raise ConfigurationError(
+            f"{name}: expected finite values of shape ({horizon}, 3) or (3,), got shape "
+            f"{arr.shape}"
+        )
+    return arr
+
+
+def build_qp(
+    robot: Robot,
+    settings: TrackerSettings,
+    v0: ArrayLike,
+    reference: ArrayLike,
+    piece: HalfSpaces,
+    linearisation: ArrayLike | None = None,
+) -> QpProblem:
+    """Return the tracker QP of one tick for one convex piece of the smooth set.
+
+    Parameters
+    ----------
+    robot
+        The drive.
+    settings
+        Horizon, weights, margins and which rows to add.
+    v0
+        (3,) present body velocity.
+    reference
+        (N, 3) reference velocities ``r_1..r_N`` (a (3,) velocity is held constant).
+    piece
+        The convex piece ``A v >= 0`` of the smooth set to stay in.
+    linearisation
+        (N, 3) linearisation horizon of the steering-rate rows (typically the previous
+        solution shifted by one step); None linearises about ``v_0`` at every step.
+
+    Returns
+    -------
+    QpProblem
+        Matrices and vectors in OSQP form; the layout is that of
+        ``qp_layout(robot, settings, piece.A.shape[0])``.
+    """
+    v0_ = check_velocity(v0, "v0")
+    ref = check_horizon(reference, settings.horizon, "reference")
+    lin = (
+        np.tile(v0_, (settings.horizon, 1))
+        if linearisation is None
+        else check_horizon(linearisation, settings.horizon, "linearisation")
+    )
+    layout = qp_layout(robot, settings, piece.A.shape[0])
+    q, constant, lo, hi, data = layout.assemble(v0_, ref, np.asarray(piece.A), lin)
+    return QpProblem(
+        P=layout.hessian.copy(), q=q, A=layout.matrix(data), l=lo, u=hi, constant=constant
+    )

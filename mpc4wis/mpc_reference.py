@@ -1,0 +1,753 @@
+"""Local planners on the MPC tracker: a path follower's reference, tracked in the smooth set.
+
+:class:`MpcPlanner` (configurations ``mpc-osqp`` and ``mpc-casadi``) turns the global path
+into a reference horizon and lets the tracker (:mod:`mpc4wis.mpc`) follow it inside the
+smooth set of the present branch vector:
+
+- **Reference.** A carrot on the global path ``lookahead`` ahead of the robot (the
+  lookahead grows with speed); the speed is regulated like Nav2's Regulated Pure
+  Pursuit: by the path's curvature (a lateral-acceleration bound), by the clearance at the
+  robot and along the lookahead (slower near obstacles), by a braking curve towards
+  goals that need a stop and a passing speed at the others. The horizon previews the path:
+  sample k drives towards the carrot of the arc position the robot will have reached.
+- **Heading policy.** A goal's yaw is honoured when it has one. Otherwise the body turns so
+  that the direction of travel is the translation *deepest inside the present smooth set*
+  (straight ahead on forward branches, straight back on reversed ones), which keeps every
+  wheel far from its steering limits and makes flips unnecessary.
+- **Collision check.** The planned horizon is rolled out from the pose and checked against
+  the costmap's clearance; when a predicted pose comes closer than the footprint plus a
+  margin, the reference speed is cut and the tracker re-run; if that does not help the
+  robot decelerates to a stop.
+- **Flips.** :class:`~mpc4wis.mpc.FlipAdvisor` prices the other branch vectors; when a flip
+  pays, the planner asks the motion controller for it through ``PlannerOutput.branches``
+  (with a command that the new branches realise) until the controller has switched.
+
+:class:`DwaMpcPlanner` (``dwa-mpc``) takes the stock DWA's chosen velocity as the reference
+instead, so that the tracker only adds the smooth-set constraint to the DWA.
+
+The configurations are registered with the runner's planner registry by
+:func:`register_mpc_planners`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mpc4wis.constraints import in_smooth_set
+from mpc4wis.errors import ConfigurationError
+from mpc4wis.model import Robot
+from mpc4wis.mpc import (
+    BACKENDS,
+    FlipAdvisor,
+    FlipAdvisorSettings,
+    Tracker,
+    TrackerSettings,
+    TrackerSolution,
+    fallback_horizon,
+    make_tracker,
+)
+from mpc4wis.sim.interfaces import PlannerContext, PlannerOutput
+
+__all__ = [
+    "MPC_CONFIGS",
+    "DwaMpcPlanner",
+    "MpcPlanner",
+    "MpcPlannerSettings",
+    "PathPreview",
+    "preferred_direction",
+    "register_mpc_planners",
+    "rollout_poses",
+]
+
+FloatArray = NDArray[np.float64]
+
+#: The configurations this module registers, and their factory arguments.
+MPC_CONFIGS: dict[str, dict[str, Any]] = {
+    "mpc-osqp": {"factory": "mpc4wis.mpc_reference:MpcPlanner", "backend": "osqp"},
+    "mpc-casadi": {"factory": "mpc4wis.mpc_reference:MpcPlanner", "backend": "casadi"},
+    "dwa-mpc": {"factory": "mpc4wis.mpc_reference:DwaMpcPlanner", "backend": "osqp"},
+}
+
+
+@dataclass(frozen=True)
+class MpcPlannerSettings:
+    """Parameters of the MPC planners.
+
+    Attributes
+    ----------
+    tracker
+        Settings of the tracker.
+    flip
+        Settings of the flip advisor.
+    lookahead_m
+        Smallest carrot distance along the path in [m].
+    lookahead_time_s
+        The carrot distance grows as speed × this [s].
+    max_speed_m_s
+        Largest translational speed in [m/s]; None = the smaller of the robot's vx and vy
+        limits.
+    max_yaw_rate_rad_s
+        Largest yaw rate of the reference in [rad/s]; None = the robot's wz limit.
+    lateral_accel_m_s2
+        Curvature regulation: ``v <= sqrt(lateral_accel / κ)``.
+    slow_clearance_m
+        Clearance regulation: within this free distance [m] (beyond the footprint) of an
+        obstacle the speed scales down linearly ...
+    min_speed_scale
+        ... to at most this fraction of the regulated speed.
+    brake_accel_m_s2
+        Deceleration of the braking curve towards a stop in [m/s²]; None = 60 % of the vx
+        acceleration limit.
+    passing_speed_m_s
+        Speed at which a goal without a stop is passed in [m/s].
+    position_gain_1_s
+        Final approach: the speed never exceeds this × the remaining distance [1/s].
+    yaw_gain_1_s
+        Proportional gain of the heading loop [1/s].
+    stop_radius_m
+        Within this distance [m] of a goal that needs a stop there is no translation.
+    yaw_deadband_rad
+        Heading errors below this [rad] command no rotation.
+    collision_margin_m
+        Extra clearance [m] beyond the footprint radius that the predicted horizon keeps.
+    goal_yaw_distance_m
+        Within this distance [m] of a goal with a heading that is passed without a stop,
+        the robot turns to that heading (a goal with a stop: at rest).
+    align_speed_m_s
+        Below this reference speed [m/s] the robot is turning on the spot at a goal.
+    align_creep_m_per_rad
+        While it turns on the spot the reference creeps along the deepest direction of the
+        smooth set by this much per radian of turn [m/rad] (a pure rotation lies outside
+        the set of uniform branches when a wheel would point past its limit).
+    stall_time_s, stall_progress_rad, stall_progress_m
+        While it turns on the spot, or within a stop goal's tolerance, a flip is considered
+        only when neither the heading error has shrunk by ``stall_progress_rad`` nor the
+        distance by ``stall_progress_m`` within ``stall_time_s``.
+    settle_fraction
+        Within this fraction of a stop goal's position and heading tolerances the robot
+        stops turning and translating (the goal needs rest).
+    heading_clearance_rad
+        Farther away it holds the goal's heading only when the direction of travel at that
+        heading (now and one lookahead on) keeps every wheel at least this far [rad] from
+        its steering limits on the present branches; otherwise it follows the smooth-set
+        heading policy.
+    flips
+        Let the flip advisor request flips (False: always stay on the present branches).
+    flip_request_timeout_s
+        A flip request is repeated for at most this long [s] while the controller stops
+        and turns the wheels.
+    """
+
+    tracker: TrackerSettings = field(default_factory=TrackerSettings)
+    flip: FlipAdvisorSettings = field(default_factory=FlipAdvisorSettings)
+    lookahead_m: float = 0.6
+    lookahead_time_s: float = 1.2
+    max_speed_m_s: float | None = None
+    max_yaw_rate_rad_s: float | None = None
+    lateral_accel_m_s2: float = 0.5
+    slow_clearance_m: float = 0.35
+    min_speed_scale: float = 0.35
+    brake_accel_m_s2: float | None = None
+    passing_speed_m_s: float = 0.35
+    position_gain_1_s: float = 1.2
+    yaw_gain_1_s: float = 1.5
+    stop_radius_m: float = 0.08
+    yaw_deadband_rad: float = 0.03
+    collision_margin_m: float = 0.05
+    goal_yaw_distance_m: float = 0.6
+    align_speed_m_s: float = 0.05
+    align_creep_m_per_rad: float = 0.06
+    stall_time_s: float = 1.0
+    stall_progress_rad: float = 0.05
+    stall_progress_m: float = 0.02
+    settle_fraction: float = 0.4
+    heading_clearance_rad: float = 0.6
+    flips: bool = True
+    flip_request_timeout_s: float = 4.0
+
+    def __post_init__(self) -> None:
+        for key in (
+            "stall_time_s",
+            "stall_progress_rad",
+            "stall_progress_m",
+            "settle_fraction",
+            "lookahead_m",
+            "lookahead_time_s",
+            "lateral_accel_m_s2",
+            "slow_clearance_m",
+            "min_speed_scale",
+            "passing_speed_m_s",
+            "position_gain_1_s",
+            "yaw_gain_1_s",
+            "stop_radius_m",
+            "yaw_deadband_rad",
+            "flip_request_timeout_s",
+            "max_speed_m_s",
+            "max_yaw_rate_rad_s",
+            "brake_accel_m_s2",
+        ):
+            value = getattr(self, key)
+            if value is None:
+                continue
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ConfigurationError(f"{key}: must be a positive finite number, got {value!r}")
+        if self.min_speed_scale > 1.0:
+            raise ConfigurationError(
+                f"min_speed_scale: must lie in (0, 1], got {self.min_speed_scale!r}"
+            )
+        if not (math.isfinite(self.collision_margin_m) and self.collision_margin_m >= 0):
+            raise ConfigurationError(
+                "collision_margin_m: must be a finite number >= 0, got "
+                f"{self.collision_margin_m!r}"
+            )
+
+
+def _clearance(robot: Robot, branches: tuple[int, ...], angles: FloatArray) -> FloatArray:
+    """Return the smallest angular clearance [rad] of the wheels from their limits.
+
+    For a pure translation at ``angles`` (body frame) every wheel points at the angle
+    (forward branch) or the angle - π (reversed); the clearance is the distance of that
+    direction to the nearer limit, negative outside the range; the minimum over wheels.
+    """
+    out = np.full(np.shape(angles), np.inf)
+    for i, branch in enumerate(branches):
+        if robot.unlimited[i]:
+            continue
+        theta = angles if branch > 0 else angles - math.pi
+        lo, hi = float(robot.steer_min_rad[i]), float(robot.steer_max_rad[i])
+        centre = 0.5 * (lo + hi)
+        rel = np.remainder(theta - centre + math.pi, 2.0 * math.pi) - math.pi
+        out = np.minimum(out, 0.5 * (hi - lo) - np.abs(rel))
+    return out
+
+
+@lru_cache(maxsize=256)
+def _preferred(robot: Robot, branches: tuple[int, ...]) -> float:
+    angles = np.linspace(-math.pi, math.pi, 1441)[:-1]
+    clearance = _clearance(robot, branches, angles)
+    if not np.all(np.isfinite(clearance)):
+        return 0.0 if branches[0] > 0 else math.pi
+    top = np.flatnonzero(clearance >= np.max(clearance) - 1e-9)
+    resultant = np.mean(np.exp(1j * angles[top]))
+    return float(np.angle(resultant)) if abs(resultant) > 0.5 else float(angles[top[0]])
+
+
+def preferred_direction(robot: Robot, branches: tuple[int, ...]) -> float:
+    """Return the body-frame direction of pure translation deepest in the smooth set [rad].
+
+    "Deepest" is the direction whose wheel angles stay farthest from every steering limit
+    (the largest smallest angular clearance over the wheels). For symmetric limits this
+    is 0 (straight ahead) on forward branches and π on reversed ones; asymmetric limits
+    shift it towards the middle of their ranges.
+    """
+    return _preferred(robot, tuple(int(b) for b in branches))
+
+
+def rollout_poses(pose: FloatArray, horizon: FloatArray, dt_s: float) -> FloatArray:
+    """Return the (N, 3) world poses reached by applying the body velocities in turn."""
+    out = np.empty((horizon.shape[0], 3))
+    x, y, yaw = (float(p) for p in pose)
+    for k, (vx, vy, wz) in enumerate(horizon):
+        mid = yaw + 0.5 * wz * dt_s
+        c, s = math.cos(mid), math.sin(mid)
+        x += (c * vx - s * vy) * dt_s
+        y += (s * vx + c * vy) * dt_s
+        yaw += wz * dt_s
+        out[k] = (x, y, yaw)
+    return out
+
+
+def _wrap(angle: float) -> float:
+    return math.pi - (math.pi - angle) % (2.0 * math.pi)
+
+
+class PathPreview:
+    """Arc-length geometry of a polyline path (the global plan).
+
+    Parameters
+    ----------
+    path
+        (M, 2) points in [m], M >= 2.
+    """
+
+    def __init__(self, path: FloatArray) -> None:
+        seg = np.diff(path, axis=0)
+        length = np.hypot(seg[:, 0], seg[:, 1])
+        keep = length > 1e-9
+        if not np.any(keep):
+            seg = np.array([[1e-9, 0.0]])
+            length = np.array([1e-9])
+            path = np.vstack([path[:1], path[:1] + seg])
+        else:
+            idx = np.concatenate([[0], np.flatnonzero(keep) + 1])
+            path = path[idx]
+            seg, length = np.diff(path, axis=0), length[keep]
+        self.path = path
+        self.seg = seg
+        self.length = length
+        self.s = np.concatenate([[0.0], np.cumsum(length)])
+        self.total = float(self.s[-1])
+        self.heading = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
+
+    def project(self, xy: FloatArray) -> float:
+        """Return the arc position [m] of the point of the path nearest ``xy``."""
+        rel = xy - self.path[:-1]
+        t = np.clip(np.einsum("ij,ij->i", rel, self.seg) / self.length**2, 0.0, 1.0)
+        foot = self.path[:-1] + t[:, None] * self.seg
+        i = int(np.argmin(np.sum((foot - xy) ** 2, axis=1)))
+        return float(self.s[i] + t[i] * self.length[i])
+
+    def point(self, s: FloatArray | float) -> FloatArray:
+        """Return the point(s) at arc position(s) ``s`` (clipped to the path)."""
+        s = np.clip(s, 0.0, self.total)
+        return np.stack(
+            [np.interp(s, self.s, self.path[:, 0]), np.interp(s, self.s, self.path[:, 1])],
+            axis=-1,
+        )
+
+    def curvature(self, s0: float, s1: float) -> float:
+        """Return the largest heading change per arc length between two positions [1/m]."""
+        if self.heading.size < 2 or s1 - s0 < 1e-6:
+            return 0.0
+        i0 = int(np.clip(np.searchsorted(self.s, s0, side="right") - 1, 0, self.heading.size - 1))
+        i1 = int(np.clip(np.searchsorted(self.s, s1, side="right") - 1, 0, self.heading.size - 1))
+        if i1 <= i0:
+            return 0.0
+        turn = float(np.max(self.heading[i0 : i1 + 1]) - np.min(self.heading[i0 : i1 + 1]))
+        return turn / max(s1 - s0, 0.2)
+
+
+class MpcPlanner:
+    """The ``mpc-osqp`` / ``mpc-casadi`` local planner (see the module notes).
+
+    Parameters
+    ----------
+    robot
+        The drive (None = taken from the first context).
+    backend
+        Tracker backend, ``"osqp"`` or ``"casadi"``.
+    settings
+        Planner settings.
+    label
+        The planner's name in results (default ``"mpc-<backend>"``).
+    """
+
+    def __init__(
+        self,
+        robot: Robot | None = None,
+        backend: str = "osqp",
+        settings: MpcPlannerSettings | None = None,
+        label: str | None = None,
+    ) -> None:
+        if backend not in BACKENDS:
+            raise ConfigurationError(
+                f"backend: unknown tracker backend {backend!r}; choose one of {sorted(BACKENDS)}"
+            )
+        self.backend = backend
+        self.settings = settings if settings is not None else MpcPlannerSettings()
+        self.name = label or f"mpc-{backend}"
+        self._robot: Robot | None = None
+        self.tracker: Tracker | None = None
+        self.advisor: FlipAdvisor | None = None
+        if robot is not None:
+            self.reset(robot)
+
+    # -- state ---------------------------------------------------------------------------
+    def reset(self, robot: Robot) -> None:
+        """Forget all state before a new run (the tracker is rebuilt for a new robot)."""
+        s = self.settings
+        if self._robot is not robot or self.tracker is None:
+            self.tracker = make_tracker(self.backend, robot, s.tracker)
+            pricing = make_tracker(self.backend, robot, s.tracker)
+            self.advisor = FlipAdvisor(pricing, s.flip)
+        else:
+            self.tracker.reset()
+            assert self.advisor is not None
+            self.advisor.reset()
+        self._robot = robot
+        limits = robot.max_body_velocity
+        self._v_max = float(s.max_speed_m_s or min(limits[0], limits[1]))
+        self._w_max = float(s.max_yaw_rate_rad_s or limits[2])
+        self._brake = float(s.brake_accel_m_s2 or 0.6 * robot.max_body_accel[0])
+        self._last_t_s: float | None = None
+        self._request: tuple[tuple[int, ...], float] | None = None
+        self._turn: tuple[float, float, float] | None = None
+        self.collision_slowdowns = 0
+        self.collision_stops = 0
+
+    # -- the reference -------------------------------------------------------------------
+    def reference(
+        self, context: PlannerContext, branches: tuple[int, ...]
+    ) -> tuple[FloatArray, dict[str, Any]]:
+        """Return the (N, 3) body-frame reference horizon and diagnostics."""
+        s, ts = self.settings, self.settings.tracker
+        pose = np.asarray(context.pose, dtype=np.float64)
+        xy, yaw = pose[:2], float(pose[2])
+        goal = context.goal
+        path = np.asarray(context.path, dtype=np.float64)
+        if path.ndim != 2 or path.shape[0] < 2 or path.shape[1] != 2:
+            path = np.vstack([xy, goal.xy])
+        geo = PathPreview(path)
+        s_here = geo.project(xy)
+        remaining = max(geo.total - s_here, 0.0)
+        to_goal = float(np.hypot(*(goal.xy - xy)))
+        if to_goal < s.lookahead_m:
+            remaining = max(remaining, to_goal)
+        speed_now = float(np.hypot(*np.asarray(context.last_command, dtype=np.float64)[:2]))
+        lookahead = max(s.lookahead_m, speed_now * s.lookahead_time_s)
+        # -- speed regulation (curvature, clearance, goals)
+        speed = self._v_max
+        kappa = geo.curvature(s_here, s_here + lookahead)
+        if kappa > 1e-9:
+            speed = min(speed, math.sqrt(s.lateral_accel_m_s2 / kappa))
+        probe = geo.point(s_here + np.linspace(0.0, lookahead, 6))
+        clearance = (
+            float(np.min(context.costmap.clearance_at(np.vstack([xy[None], probe]))))
+            - context.footprint_radius_m
+        )
+        scale = float(np.clip(clearance / s.slow_clearance_m, s.min_speed_scale, 1.0))
+        speed *= scale
+        settled = False
+        near_stop = goal.stop and to_goal <= float(goal.xy_tolerance_m)
+        if goal.stop:
+            speed = min(speed, math.sqrt(2.0 * self._brake * remaining))
+            speed = min(speed, s.position_gain_1_s * remaining)
+            turning = goal.yaw_rad is not None and abs(
+                _wrap(float(goal.yaw_rad) - yaw)
+            ) > s.settle_fraction * float(goal.yaw_tolerance_rad)
+            inside = to_goal <= s.settle_fraction * float(goal.xy_tolerance_m)
+            if to_goal <= s.stop_radius_m or (inside and turning):
+                # at the goal, or well inside its tolerance while turning to its heading
+                speed = 0.0
+            elif inside:
+                # well inside the tolerance and the heading: settle (the goal needs rest)
+                speed = 0.0
+                settled = True
+        else:
+            speed = min(speed, math.sqrt(s.passing_speed_m_s**2 + 2.0 * self._brake * remaining))
+        # -- heading policy
+        carrot = geo.point(s_here + lookahead)
+        direction = carrot - xy
+        dist = float(np.hypot(*direction))
+        travel = math.atan2(direction[1], direction[0])
+        ahead = geo.point(s_here + 2.0 * lookahead) - carrot
+        travels = [travel]
+        if float(np.hypot(*ahead)) > 1e-3:
+            travels.append(math.atan2(ahead[1], ahead[0]))
+        moving = dist > 0.2 and speed > 0
+        assert self.advisor is not None
+        at_rest = self.advisor.at_rest(np.asarray(context.last_command, dtype=np.float64))
+        if goal.yaw_rad is not None and (
+            not moving
+            or at_rest
+            or (to_goal < s.goal_yaw_distance_m and not goal.stop)
+            or float(np.min(_clearance(context.robot, branches, np.array(travels) - goal.yaw_rad)))
+            >= s.heading_clearance_rad
+        ):
+            # The goal's heading: when travelling at that heading keeps the wheels inside
+            # the present smooth set (e.g. sideways along a corridor); at rest, where a
+            # flip to the branches that hold it costs no stop (the flip advisor asks for it
+            # at once); near a goal passed without a stop. A goal with a stop is reached
+            # on the smooth-set heading and the turn to its heading follows at rest.
+            yaw_ref = float(goal.yaw_rad)
+            policy = "goal"
+        elif moving:
+            yaw_ref = _wrap(travel - preferred_direction(context.robot, branches))
+            policy = "smooth-set"
+        else:
+            yaw_ref = yaw
+            policy = "hold"
+        # -- preview: sample k heads for the carrot of where the robot will be
+        n, dt = ts.horizon, ts.dt_s
+        k = np.arange(1, n + 1)
+        s_pred = s_here + np.minimum(speed * k * dt, remaining)
+        pos_pred = geo.point(s_pred)
+        pos_pred[0] = xy + (pos_pred[0] - geo.point(s_here))  # keep the lateral offset once
+        targets = geo.point(s_pred + lookahead)
+        to_target = targets - np.vstack([xy, pos_pred[:-1]])
+        norms = np.hypot(to_target[:, 0], to_target[:, 1])
+        unit = np.where(norms[:, None] > 1e-9, to_target / np.maximum(norms, 1e-12)[:, None], 0.0)
+        if dist < 1e-6:
+            unit[:] = 0.0
+        ref = np.zeros((n, 3))
+        # The way round: while translating, turn the way whose sweep keeps the direction
+        # of travel inside the present smooth set (the short way may cross its gap).
+        turn = _wrap(yaw_ref - yaw)
+        if moving and abs(turn) > s.yaw_deadband_rad:
+            other = turn - math.copysign(2.0 * math.pi, turn)
+            frac = np.linspace(0.0, 1.0, 25)
+
+            def sweep(total: float) -> float:
+                body = travel - (yaw + frac * total)
+                return float(np.min(_clearance(context.robot, branches, body)))
+
+            if sweep(turn) < 0.0 and sweep(other) > sweep(turn):
+                turn = other
+        yaw_goal = yaw + turn
+        yaw_k = yaw
+        for j in range(n):
+            err = yaw_goal - yaw_k
+            wz = 0.0 if abs(err) < s.yaw_deadband_rad or settled else s.yaw_gain_1_s * err
+            wz = float(np.clip(wz, -self._w_max, self._w_max))
+            mid = yaw_k + 0.5 * wz * dt
+            c, sn = math.cos(mid), math.sin(mid)
+            vw = speed * unit[j]
+            ref[j] = (c * vw[0] + sn * vw[1], -sn * vw[0] + c * vw[1], wz)
+            yaw_k += wz * dt
+        if speed < s.align_speed_m_s and s.align_creep_m_per_rad > 0:
+            # Turning on the spot: a pure rotation may lie outside the smooth set (a wheel
+            # would point past its limit); a slight creep along the deepest direction
+            # brings it inside, so that the turn needs no flip.
+            pref = preferred_direction(context.robot, branches)
+            creep = s.align_creep_m_per_rad * np.abs(ref[:, 2])
+            ref[:, 0] += creep * math.cos(pref)
+            ref[:, 1] += creep * math.sin(pref)
+        info = {
+            "near_stop_goal": near_stop,
+            "speed_ref_m_s": speed,
+            "curvature_1_m": kappa,
+            "clearance_m": clearance,
+            "heading_policy": policy,
+            "yaw_ref_rad": yaw_ref,
+            "carrot": carrot,
+        }
+        return ref, info
+
+    # -- planning ------------------------------------------------------------------------
+    def plan(self, context: PlannerContext) -> PlannerOutput:
+        """Return the command of this cycle (see the module notes)."""
+        start = time.perf_counter()
+        if self._robot is None or self._robot is not context.robot:
+            self.reset(context.robot)
+        assert self.tracker is not None and self.advisor is not None
+        s = self.settings
+        branches = tuple(int(b) for b in np.asarray(context.branches).reshape(-1))
+        period = 0.2 if self._last_t_s is None else context.t_s - self._last_t_s
+        self._last_t_s = context.t_s
+        step = int(np.clip(round(period / s.tracker.dt_s), 1, s.tracker.horizon))
+        ref, info = self.reference(context, branches)
+        return self._track(context, branches, ref, info, step, start)
+
+    def _turn_stalled(self, context: PlannerContext, aligning: bool, info: dict[str, Any]) -> bool:
+        """Return True when the final manoeuvre at a goal has stalled for ``stall_time_s``.
+
+        While the robot turns on the spot or settles near a goal that needs a stop, a flip
+        is considered only when neither the heading error nor the distance to the goal
+        has shrunk for ``stall_time_s``: a slow manoeuvre that progresses needs no flip.
+        """
+        if not aligning:
+            self._turn = None
+            return False
+        s = self.settings
+        err = abs(_wrap(float(info.get("yaw_ref_rad", 0.0)) - float(context.pose[2])))
+        dist = float(np.hypot(*(context.goal.xy - np.asarray(context.pose[:2]))))
+        if (
+            self._turn is None
+            or err < self._turn[1] - s.stall_progress_rad
+            or dist < self._turn[2] - s.stall_progress_m
+        ):
+            self._turn = (context.t_s, err, dist)
+            return False
+        return context.t_s - self._turn[0] >= s.stall_time_s - 1e-9
+
+    def _start_velocity(self, context: PlannerContext, branches: tuple[int, ...]) -> FloatArray:
+        """Return the tracker's start: the last command if it is still in the smooth set."""
+        robot = context.robot
+        for candidate in (context.last_command, context.velocity):
+            v = np.asarray(candidate, dtype=np.float64)
+            if v.shape == (3,) and np.all(np.isfinite(v)):
+                v = np.clip(v, -robot.max_body_velocity, robot.max_body_velocity)
+                if in_smooth_set(robot, v, branches, margin=-1e-4):
+                    return v
+        return np.zeros(3)
+
+    def _track(
+        self,
+        context: PlannerContext,
+        branches: tuple[int, ...],
+        ref: FloatArray,
+        info: dict[str, Any],
+        step: int,
+        start: float,
+    ) -> PlannerOutput:
+        assert self.tracker is not None and self.advisor is not None
+        s = self.settings
+        tracker = self.tracker
+        # a pending flip request: repeat it until the controller has switched
+        if self._request is not None:
+            wanted, since = self._request
+            if wanted == branches or context.t_s - since > s.flip_request_timeout_s:
+                self._request = None
+                tracker.reset()
+            else:
+                return self._flip_output(context, wanted, ref, info, start)
+        v0 = self._start_velocity(context, branches)
+        sol = tracker.solve(v0, ref, branches)
+        sol, collision = self._checked(context, v0, ref, branches, sol)
+        info = {**info, "collision": collision}
+        aligning = bool(info.get("near_stop_goal")) or (
+            info.get("speed_ref_m_s", math.inf) < s.align_speed_m_s
+        )
+        stalled = self._turn_stalled(context, aligning, info)
+        if s.flips and collision == "clear" and (not aligning or stalled):
+            # While the robot turns on the spot at a goal a flip waits until it is at rest
+            # (it comes to rest by itself when the turn stalls in the present set).
+            advice = self.advisor.advise(context.t_s, sol, ref, branches, v0)
+            info["flip_stay_cost"] = advice.stay_cost
+            info["flip_cost"] = advice.flip_cost
+            if advice.request is not None:
+                wanted = tuple(int(b) for b in advice.request)
+                self._request = (wanted, context.t_s)
+                return self._flip_output(context, wanted, ref, info, start)
+        command = sol.command if sol.fallback else sol.horizon[step - 1]
+        return PlannerOutput(
+            velocity=np.array(command, dtype=np.float64),
+            horizon=sol.horizon.copy(),
+            branches=None,
+            solve_time_s=time.perf_counter() - start,
+            info={
+                **info,
+                "status": sol.status,
+                "cost": sol.cost,
+                "piece": sol.piece_index,
+                "pieces_solved": sol.n_pieces_solved,
+                "tracker_time_s": sol.solve_time_s,
+                "fallbacks": tracker.fallbacks,
+            },
+        )
+
+    def _flip_output(
+        self,
+        context: PlannerContext,
+        wanted: tuple[int, ...],
+        ref: FloatArray,
+        info: dict[str, Any],
+        start: float,
+    ) -> PlannerOutput:
+        """Ask for ``wanted`` with a command that those branches realise and these do not."""
+        assert self.advisor is not None
+        pricing = self.advisor.tracker
+        sol = pricing.solve(np.zeros(3), ref, wanted, linearisation=ref, update_state=False)
+        # A command on the far side of the present set: the reference if the new branches
+        # realise it, else the priced plan's end (inside the new set).
+        v = ref[0] if in_smooth_set(context.robot, ref[0], wanted) else sol.horizon[-1]
+        return PlannerOutput(
+            velocity=np.array(v, dtype=np.float64),
+            horizon=sol.horizon.copy(),
+            branches=np.array(wanted, dtype=np.int8),
+            solve_time_s=time.perf_counter() - start,
+            info={**info, "status": "flip-request", "requested_branches": wanted},
+        )
+
+    def _checked(
+        self,
+        context: PlannerContext,
+        v0: FloatArray,
+        ref: FloatArray,
+        branches: tuple[int, ...],
+        sol: TrackerSolution,
+    ) -> tuple[TrackerSolution, str]:
+        """Check the predicted horizon against the costmap; slow down or stop before contact."""
+        assert self.tracker is not None
+        s = self.settings
+        dt = s.tracker.dt_s
+        pose = np.asarray(context.pose, dtype=np.float64)
+        need = context.footprint_radius_m + s.collision_margin_m
+
+        here = float(context.costmap.clearance_at(pose[None, :2])[0])
+
+        def clear(horizon: FloatArray, limit: float) -> bool:
+            poses = rollout_poses(pose, horizon, dt)
+            gap = context.costmap.clearance_at(poses[:, :2])
+            # moving away from an obstacle we are already too close to is allowed
+            return bool(np.all((gap >= limit) | (gap >= here + 1e-6)))
+
+        if clear(sol.horizon, need):
+            return sol, "clear"
+        # slower; the slowest try only has to avoid contact
+        for factor, gap in ((0.5, need), (0.2, context.footprint_radius_m)):
+            slower = self.tracker.solve(v0, ref * np.array([factor, factor, 1.0]), branches)
+            if clear(slower.horizon, gap):
+                self.collision_slowdowns += 1
+                return slower, "slowed"
+        self.collision_stops += 1
+        horizon = fallback_horizon(context.robot, v0, s.tracker.horizon, dt)
+        stop = TrackerSolution(
+            command=horizon[0].copy(),
+            horizon=horizon,
+            piece_index=sol.piece_index,
+            status="collision-stop",
+            cost=sol.cost,
+            solve_time_s=sol.solve_time_s,
+            n_pieces_solved=sol.n_pieces_solved,
+            fallback=True,
+            branches=sol.branches,
+        )
+        return stop, "stop"
+
+
+class DwaMpcPlanner(MpcPlanner):
+    """The ``dwa-mpc`` planner: the stock DWA's choice as the reference of the tracker.
+
+    Parameters
+    ----------
+    robot, backend, settings, label
+        See :class:`MpcPlanner`.
+    dwa_config
+        The paper configuration whose DWA supplies the reference (stock critics:
+        ``"baseline-1"``).
+    """
+
+    def __init__(
+        self,
+        robot: Robot | None = None,
+        backend: str = "osqp",
+        settings: MpcPlannerSettings | None = None,
+        label: str | None = None,
+        dwa_config: str = "baseline-1",
+    ) -> None:
+        self.dwa_config = dwa_config
+        self._dwa: Any = None
+        super().__init__(robot, backend, settings, label or "dwa-mpc")
+
+    def reset(self, robot: Robot) -> None:
+        """Forget all state; rebuild the DWA for a new robot."""
+        from mpc4wis.dwa_reference import make_config
+
+        if self._dwa is None or self._robot is not robot:
+            self._dwa = make_config(self.dwa_config, robot)[0]
+        else:
+            self._dwa.reset(robot)
+        super().reset(robot)
+
+    def reference(
+        self, context: PlannerContext, branches: tuple[int, ...]
+    ) -> tuple[FloatArray, dict[str, Any]]:
+        """Return the DWA's chosen velocity, held over the horizon."""
+        out = self._dwa.plan(context)
+        v = np.asarray(out.velocity, dtype=np.float64)
+        if v.shape != (3,) or not np.all(np.isfinite(v)):
+            v = np.zeros(3)
+        ref = np.tile(v, (self.settings.tracker.horizon, 1))
+        return ref, {"dwa_status": out.info.get("status"), "dwa_time_s": out.solve_time_s}
+
+
+def register_mpc_planners() -> None:
+    """Register ``mpc-osqp``, ``mpc-casadi`` and ``dwa-mpc`` with the runner's registry.
+
+    Each runs with the ``"sticky"`` controller policy (the planner keeps the velocity in
+    the smooth set; flips come only as requests).
+    """
+    from mpc4wis.sim.runner import register_planner
+
+    for name, spec in MPC_CONFIGS.items():
+        register_planner(
+            name, spec["factory"], policy="sticky", backend=spec["backend"], label=name
+        )

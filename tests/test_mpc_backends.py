@@ -1,0 +1,232 @@
+from dataclasses import replace
+
+import casadi
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+from mpc4wis.constraints import in_smooth_set, smooth_set
+from mpc4wis.errors import ConfigurationError
+from mpc4wis.model import Robot, contact_velocities
+from mpc4wis.mpc import (
+    CASADI_CONIC_SOLVERS,
+    CasadiTracker,
+    OsqpTracker,
+    TrackerSettings,
+    build_qp,
+)
+
+PAPER = Robot.paper()
+VMAX = PAPER.max_body_velocity
+#: Tight tolerances and polishing for parity (the defaults trade accuracy for time).
+PRECISE = TrackerSettings(eps_abs=1e-7, eps_rel=1e-7, polish=True, max_iter=100000)
+HYP = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
+branch_vectors = st.tuples(*[st.sampled_from([1, -1])] * 4)
+unit3 = st.tuples(*[st.floats(-1.0, 1.0)] * 3).map(np.array)
+
+
+@pytest.fixture(scope="module")
+def osqp_tracker() -> OsqpTracker:
+    return OsqpTracker(PAPER, PRECISE)
+
+
+@pytest.fixture(scope="module")
+def casadi_tracker() -> CasadiTracker:
+    return CasadiTracker(PAPER, PRECISE)
+
+
+def start_and_reference(branches, a, b, scale, drift):
+    v0 = a * VMAX * scale
+    assume(in_smooth_set(PAPER, v0, branches))
+    ref = b * VMAX + drift * np.linspace(0.0, 0.3, PRECISE.horizon)[:, None]
+    return v0, ref
+
+
+@HYP
+@given(branch_vectors, unit3, unit3, st.floats(0.0, 1.0), st.floats(-1.0, 1.0))
+def test_backends_agree_on_one_qp(osqp_tracker, casadi_tracker, branches, a, b, scale, drift):
+    v0, ref = start_and_reference(branches, a, b, scale, drift)
+    piece = next(p for p in smooth_set(PAPER, branches) if p.contains(v0))
+    qp = build_qp(PAPER, PRECISE, v0, ref, piece, ref)
+    x_o = osqp_tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
+    x_c = casadi_tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
+    assert x_o.ok and x_c.ok, (x_o.status, x_c.status)
+    f_o, f_c = qp.objective(x_o.x), qp.objective(x_c.x)
+    assert abs(f_o - f_c) <= 1e-4 * max(abs(f_c), 1e-3)
+    assert np.max(np.abs(x_o.x[:3] - x_c.x[:3])) <= 1e-3
+    assert qp.violation(x_o.x) <= 1e-5 and qp.violation(x_c.x) <= 1e-6
+
+
+@HYP
+@given(branch_vectors, unit3, unit3, st.floats(0.0, 1.0), st.floats(-1.0, 1.0))
+def test_backends_agree_on_a_tick(osqp_tracker, casadi_tracker, branches, a, b, scale, drift):
+    v0, ref = start_and_reference(branches, a, b, scale, drift)
+    lin = np.tile(v0, (PRECISE.horizon, 1))
+    so = osqp_tracker.solve(v0, ref, branches, lin, update_state=False)
+    sc = casadi_tracker.solve(v0, ref, branches, lin, update_state=False)
+    assert not so.fallback and not sc.fallback
+    assert abs(so.cost - sc.cost) <= 1e-4 * max(abs(sc.cost), 1e-3)
+    if so.piece_index == sc.piece_index:  # equal-cost pieces may hold different optima
+        assert np.max(np.abs(so.command - sc.command)) <= 1e-3
+
+
+def test_the_tick_solves_exactly_the_built_qp():
+    """What a backend is handed equals build_qp for the piece it solves."""
+    seen = []
+
+    class Spy(OsqpTracker):
+        def _solve_qp(self, q, lo, hi, data, warm, update_state):
+            seen.append((q.copy(), lo.copy(), hi.copy(), data.copy()))
+            return super()._solve_qp(q, lo, hi, data, warm, update_state)
+
+    tr = Spy(PAPER, TrackerSettings(steer_passes=1))
+    v0 = np.array([0.2, 0.05, 0.1])
+    ref = np.tile([0.3, 0.2, 0.4], (10, 1))
+    lin = np.tile([0.25, 0.1, 0.2], (10, 1))
+    sol = tr.solve(v0, ref, (1, 1, 1, 1), lin)
+    qp = build_qp(
+        PAPER, tr.settings, v0, ref, smooth_set(PAPER, (1, 1, 1, 1))[sol.piece_index], lin
+    )
+    assert any(
+        np.allclose(q, qp.q)
+        and np.allclose(lo, qp.l)
+        and np.allclose(hi, qp.u)
+        and np.allclose(d, qp.A.data)
+        for q, lo, hi, d in seen
+    )
+
+
+def test_osqp_is_set_up_once_and_only_updated():
+    tr = OsqpTracker(PAPER)
+    solver = tr._solver
+    v = np.zeros(3)
+    for k in range(20):
+        ref = np.array([0.3 * np.cos(0.1 * k), 0.3 * np.sin(0.1 * k), 0.2])
+        v = tr.solve(v, ref, (1, 1, 1, 1)).command
+    assert tr._solver is solver
+    assert tr.ticks == 20 and tr.fallbacks == 0
+    # warm starts make later ticks cheap: the last solve needed few iterations
+    assert solver._solver.info.iter <= 200
+
+
+def _plugin_settings(name):
+    return TrackerSettings(
+        casadi_solver=name, eps_abs=1e-8, eps_rel=1e-8, max_iter=20000, steer_passes=1
+    )
+
+
+@pytest.mark.parametrize("plugin", [p for p in CASADI_CONIC_SOLVERS if p != "qrqp"])
+def test_each_conic_plugin_matches_osqp(plugin):
+    if not casadi.has_conic(plugin):
+        pytest.skip(f"this CasADi build has no {plugin}")
+    osqp_tracker = OsqpTracker(PAPER, replace(PRECISE, steer_passes=1))
+    tr = CasadiTracker(PAPER, _plugin_settings(plugin))
+    v0 = np.array([0.25, 0.0, 0.1])
+    ref = np.tile([-0.1, 0.35, 0.5], (10, 1))
+    lin = np.tile(v0, (10, 1))
+    expected = osqp_tracker.solve(v0, ref, (1, 1, 1, 1), lin, update_state=False)
+    got = tr.solve(v0, ref, (1, 1, 1, 1), lin, update_state=False)
+    assert not got.fallback, got.status
+    assert got.cost == pytest.approx(expected.cost, rel=1e-4)
+    assert np.allclose(got.command, expected.command, atol=1e-3)
+
+
+def test_unknown_or_missing_plugin_is_refused():
+    with pytest.raises(ConfigurationError, match="casadi_solver"):
+        TrackerSettings(casadi_solver="nope")
+    with pytest.raises(ConfigurationError, match="method"):
+        CasadiTracker(PAPER, method="sqp-magic")
+
+
+def test_casadi_infeasible_start_falls_back():
+    robot = Robot.rectangular(max_body_accel=np.array([1e-4, 1e-4, 1e-4]))
+    tr = CasadiTracker(robot)
+    sol = tr.solve(np.array([-0.45, 0.0, 0.0]), np.zeros(3), (1, 1, 1, 1))
+    assert sol.fallback and tr.fallbacks == 1
+    assert np.all(np.isfinite(sol.command))
+
+
+def _exact_steps(v0, horizon, robot=PAPER):
+    u = contact_velocities(robot, np.vstack([v0, horizon]))
+    theta = np.arctan2(u[..., 1], u[..., 0])
+    return np.abs(np.angle(np.exp(1j * np.diff(theta, axis=0))))
+
+
+def test_nlp_keeps_the_exact_steering_rate():
+    tr = CasadiTracker(PAPER, method="nlp")
+    v0 = np.array([0.3, 0.0, 0.0])
+    ref = np.tile([0.0, 0.3, 0.8], (10, 1))  # wheels must turn by up to 140 deg
+    sol = tr.solve(v0, ref, (1, 1, 1, 1))
+    assert not sol.fallback, sol.status
+    limit = PAPER.max_steer_rate_rad_s * tr.settings.dt_s
+    assert np.max(_exact_steps(v0, sol.horizon)) <= limit + 1e-5
+    piece = smooth_set(PAPER, (1, 1, 1, 1))[sol.piece_index]
+    assert piece.contains(sol.horizon, margin=-1e-5).all()
+    # the QP relaxes what the NLP enforces: its optimum cannot be worse
+    qp = CasadiTracker(PAPER).solve(v0, ref, (1, 1, 1, 1), update_state=False)
+    assert qp.cost <= sol.cost + 1e-6
+
+
+def test_second_steering_pass_tightens_the_linearisation():
+    v0 = np.array([0.3, 0.0, 0.0])
+    ref = np.tile([0.05, 0.3, 0.3], (10, 1))
+    worst = []
+    for passes in (1, 3):
+        tr = CasadiTracker(PAPER, TrackerSettings(steer_passes=passes))
+        sol = tr.solve(v0, ref, (1, 1, 1, 1))
+        worst.append(float(np.max(_exact_steps(v0, sol.horizon[:1]))))
+    assert worst[1] <= worst[0] + 1e-9
+    assert worst[1] <= PAPER.max_steer_rate_rad_s * 0.05 * 1.05
+
+
+def test_hessian_passed_to_osqp_is_the_upper_triangle():
+    tr = OsqpTracker(PAPER)
+    upper = tr.layout.hessian_upper
+    assert sp.tril(upper, -1).nnz == 0
+    assert np.allclose((upper + sp.triu(upper, 1).T).toarray(), tr.layout.hessian.toarray())
+
+
+def test_osqp_public_api_path_gives_the_same_tick():
+    fast, public = OsqpTracker(PAPER, PRECISE), OsqpTracker(PAPER, PRECISE)
+    public._ext = None  # as with an osqp wrapper without the pybind object
+    v0 = np.array([0.2, 0.1, 0.0])
+    ref = np.tile([0.1, 0.35, 0.6], (10, 1))
+    a = fast.solve(v0, ref, (1, 1, 1, 1))
+    b = public.solve(v0, ref, (1, 1, 1, 1))
+    assert a.piece_index == b.piece_index
+    assert a.cost == pytest.approx(b.cost, rel=1e-6)
+    assert np.allclose(a.horizon, b.horizon, atol=1e-6)
+
+
+def _bench_parser():
+    import argparse
+
+    from mpc4wis import bench_cli
+
+    parser = argparse.ArgumentParser(prog="mpc4wis")
+    bench_cli.register(parser.add_subparsers(dest="command"))
+    return parser
+
+
+def test_bench_command_prints_json(capsys):
+    import json
+
+    args = _bench_parser().parse_args(
+        ["bench", "--json", "--ticks", "3", "--cases", "osqp-track-N10", "casadi-rest-N10"]
+    )
+    assert args.func(args) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["control_period_ms"] == 10.0 and report["machine"]["cpus"] >= 1
+    cases = {c["case"]: c for c in report["cases"]}
+    assert set(cases) == {"osqp-track-N10", "casadi-rest-N10"}
+    for c in cases.values():
+        assert 0 < c["p50_ms"] <= c["p99_ms"] <= c["max_ms"]
+        assert c["fallbacks"] == 0 and c["ticks"] == 3
+
+
+def test_bench_command_rejects_unknown_cases():
+    args = _bench_parser().parse_args(["bench", "--cases", "osqp-fast"])
+    with pytest.raises(ConfigurationError, match="--cases"):
+        args.func(args)

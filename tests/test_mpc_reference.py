@@ -1,0 +1,209 @@
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mpc4wis.constraints import in_smooth_set
+from mpc4wis.errors import ConfigurationError
+from mpc4wis.model import Robot
+from mpc4wis.mpc_reference import (
+    MPC_CONFIGS,
+    DwaMpcPlanner,
+    MpcPlanner,
+    MpcPlannerSettings,
+    PathPreview,
+    preferred_direction,
+    register_mpc_planners,
+    rollout_poses,
+)
+from mpc4wis.sim.interfaces import Goal, LocalPlanner, PlannerContext
+from mpc4wis.sim.world import Costmap, OccupancyGrid
+
+PAPER = Robot.paper()
+FORWARD = np.ones(4, dtype=np.int8)
+REVERSED = -FORWARD
+OPEN = Costmap(OccupancyGrid.empty((-5.0, -5.0, 5.0, 5.0), 0.05, border_m=0.1))
+AHEAD = Goal(4.0, 0.0, stop=True)
+
+
+def context(
+    pose=(0.0, 0.0, 0.0),
+    velocity=(0.0, 0.0, 0.0),
+    goal=AHEAD,
+    path=None,
+    branches=FORWARD,
+    costmap=OPEN,
+    t_s=0.0,
+):
+    pose = np.array(pose, dtype=float)
+    if path is None:
+        path = np.linspace(pose[:2], goal.xy, 40)
+    v = np.array(velocity, dtype=float)
+    return PlannerContext(
+        t_s=t_s,
+        pose=pose,
+        velocity=v,
+        last_command=v,
+        path=np.asarray(path, dtype=float),
+        goal=goal,
+        costmap=costmap,
+        robot=PAPER,
+        branches=np.asarray(branches, dtype=np.int8),
+    )
+
+
+def test_preferred_direction():
+    assert preferred_direction(PAPER, (1, 1, 1, 1)) == pytest.approx(0.0, abs=1e-9)
+    assert abs(abs(preferred_direction(PAPER, (-1, -1, -1, -1))) - math.pi) < 1e-9
+    lopsided = Robot.rectangular(steer_min_deg=-100, steer_max_deg=150)
+    assert preferred_direction(lopsided, (1, 1, 1, 1)) == pytest.approx(math.radians(25), abs=0.01)
+    assert preferred_direction(lopsided, (-1, -1, -1, -1)) == pytest.approx(
+        math.radians(25 - 180), abs=0.01
+    )
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    st.tuples(st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(-1.0, 1.0)),
+    st.floats(-math.pi, math.pi),
+)
+def test_rollout_integrates_body_velocities(v, yaw):
+    poses = rollout_poses(np.array([1.0, 2.0, yaw]), np.tile(v, (20, 1)), 0.05)
+    assert poses.shape == (20, 3)
+    assert poses[-1, 2] == pytest.approx(yaw + 20 * 0.05 * v[2])
+    travelled = np.sum(np.hypot(*np.diff(np.vstack([[1.0, 2.0], poses[:, :2]]), axis=0).T))
+    assert travelled == pytest.approx(math.hypot(v[0], v[1]) * 1.0, rel=1e-6, abs=1e-9)
+
+
+def test_path_preview_geometry():
+    path = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]])
+    geo = PathPreview(path)
+    assert geo.total == pytest.approx(4.0)
+    assert geo.project(np.array([1.0, 0.3])) == pytest.approx(1.0)
+    assert np.allclose(geo.point(3.0), [2.0, 1.0])
+    assert np.allclose(geo.point(10.0), [2.0, 2.0])
+    assert geo.curvature(0.0, 1.0) == 0.0
+    assert geo.curvature(1.5, 2.5) == pytest.approx((math.pi / 2) / 1.0)
+    assert PathPreview(np.array([[1.0, 1.0], [1.0, 1.0]])).total < 1e-6
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("lookahead_m", 0.0), ("min_speed_scale", 2.0), ("collision_margin_m", -1.0)],
+)
+def test_settings_are_checked(field, value):
+    with pytest.raises(ConfigurationError, match=field):
+        MpcPlannerSettings(**{field: value})
+
+
+def test_unknown_backend():
+    with pytest.raises(ConfigurationError, match="backend"):
+        MpcPlanner(PAPER, backend="cvx")
+
+
+@pytest.mark.parametrize("backend", ["osqp", "casadi"])
+def test_planner_output_is_finite_and_in_the_smooth_set(backend):
+    planner = MpcPlanner(PAPER, backend)
+    assert isinstance(planner, LocalPlanner)
+    v = np.zeros(3)
+    for k in range(15):
+        out = planner.plan(context(velocity=v, t_s=0.2 * k))
+        assert out.branches is None
+        assert np.all(np.isfinite(out.velocity))
+        assert in_smooth_set(PAPER, out.velocity, FORWARD, margin=-5e-4)
+        assert in_smooth_set(PAPER, out.horizon, FORWARD, margin=-5e-4).all()
+        v = out.velocity
+    assert v[0] > 0.3  # it drives towards the goal straight ahead
+    assert out.info["heading_policy"] == "smooth-set"
+
+
+def test_heading_policy_faces_the_direction_of_travel():
+    planner = MpcPlanner(PAPER)
+    # goal to the left, heading free: the reference turns the body towards it
+    out = planner.plan(context(goal=Goal(0.0, 3.0, stop=True)))
+    assert out.info["yaw_ref_rad"] == pytest.approx(math.pi / 2, abs=0.05)
+    # on reversed branches the robot backs towards it instead
+    planner.reset(PAPER)
+    out = planner.plan(context(goal=Goal(0.0, 3.0, stop=True), branches=REVERSED))
+    assert abs(out.info["yaw_ref_rad"] - (-math.pi / 2)) < 0.05
+
+
+def test_sideways_heading_is_held_when_the_set_allows_it():
+    planner = MpcPlanner(PAPER)
+    goal = Goal(0.0, 3.0, yaw_rad=0.0)  # move left, keep facing +x: 90 deg, inside 130
+    out = planner.plan(context(goal=goal, velocity=(0.0, 0.2, 0.0)))
+    assert out.info["heading_policy"] == "goal"
+    assert out.info["yaw_ref_rad"] == 0.0
+
+
+def test_an_obstacle_ahead_stops_the_robot():
+    grid = OccupancyGrid.empty((-5.0, -5.0, 5.0, 5.0), 0.05, border_m=0.1)
+    wall = Costmap(grid.with_rectangles([(1.2, -2.0, 1.4, 2.0)]))
+    # the goal lies behind the wall and the (bad) path goes straight through it
+    planner = MpcPlanner(PAPER)
+    pose, v = np.zeros(3), np.array([0.4, 0.0, 0.0])
+    for k in range(60):
+        out = planner.plan(context(pose=pose, velocity=v, costmap=wall, t_s=0.2 * k))
+        v = out.velocity
+        pose = rollout_poses(pose, np.tile(v, (4, 1)), 0.05)[-1]  # 0.2 s at the command
+        assert wall.clearance_at(pose[None, :2])[0] >= 0.3  # never in contact
+    assert np.linalg.norm(v[:2]) < 0.05
+    assert planner.collision_stops + planner.collision_slowdowns > 0
+
+
+def test_a_flip_is_requested_at_rest_when_the_goal_heading_needs_it():
+    planner = MpcPlanner(PAPER)
+    # drive 3 m in +x while facing -x: backwards, outside the forward set
+    goal = Goal(3.0, 0.0, yaw_rad=math.pi)
+    out = planner.plan(context(pose=(0.0, 0.0, math.pi), goal=goal))
+    assert out.branches is not None and tuple(out.branches) == (-1, -1, -1, -1)
+    assert not in_smooth_set(PAPER, out.velocity, FORWARD)
+    assert in_smooth_set(PAPER, out.velocity, REVERSED)
+    # the request is repeated until the controller has switched ...
+    again = planner.plan(context(pose=(0.0, 0.0, math.pi), goal=goal, t_s=0.2))
+    assert again.branches is not None
+    # ... and then the tracker drives on the new branches
+    done = planner.plan(context(pose=(0.0, 0.0, math.pi), goal=goal, branches=REVERSED, t_s=0.4))
+    assert done.branches is None and in_smooth_set(PAPER, done.velocity, REVERSED)
+
+
+def test_no_flips_when_disabled():
+    planner = MpcPlanner(PAPER, settings=MpcPlannerSettings(flips=False))
+    goal = Goal(3.0, 0.0, yaw_rad=math.pi)
+    out = planner.plan(context(pose=(0.0, 0.0, math.pi), goal=goal))
+    assert out.branches is None
+    assert in_smooth_set(PAPER, out.velocity, FORWARD, margin=-5e-4)
+
+
+def test_dwa_mpc_keeps_the_dwa_choice_in_the_smooth_set():
+    pytest.importorskip("mpc4wis.dwa_reference")
+    planner = DwaMpcPlanner(PAPER)
+    assert planner.name == "dwa-mpc"
+    v = np.zeros(3)
+    for k in range(5):
+        out = planner.plan(context(velocity=v, t_s=0.2 * k))
+        assert in_smooth_set(PAPER, out.velocity, FORWARD, margin=-5e-4)
+        v = out.velocity
+    assert v[0] > 0.0
+
+
+def test_registration():
+    from mpc4wis.sim.runner import make_planner, planner_names
+
+    register_mpc_planners()
+    assert set(MPC_CONFIGS) <= set(planner_names())
+    planner = make_planner("mpc-casadi", PAPER)
+    assert planner.name == "mpc-casadi"
+
+
+@pytest.mark.parametrize("scenario", ["rectangle", "figure-x", "figure-8", "maze"])
+def test_mpc_osqp_reaches_every_goal(scenario):
+    from mpc4wis.sim.runner import run_closed_loop
+
+    register_mpc_planners()
+    result = run_closed_loop(scenario, "mpc-osqp", "sticky", seed=1)
+    summary = result.summary()
+    assert result.reached, summary
+    assert summary["collisions"] == 0
