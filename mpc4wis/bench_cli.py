@@ -45,6 +45,7 @@ __all__ = [
     "BENCH_CASES",
     "CONTROL_PERIOD_MS",
     "BenchCase",
+    "dwa_bench_context",
     "machine_info",
     "make_ticker",
     "register",
@@ -147,8 +148,8 @@ def make_ticker(case: BenchCase, seed: int = 0) -> Callable[[], dict[str, Any]]:
     return tick
 
 
-def _dwa_ticker(robot: Any) -> Callable[[], dict[str, Any]]:
-    from mpc4wis.dwa_reference import make_config
+def dwa_bench_context(robot: Any) -> Any:
+    """Return the planner context of the ``dwa-cycle`` case: a corridor with an obstacle."""
     from mpc4wis.sim.interfaces import Goal, PlannerContext
     from mpc4wis.sim.world import Costmap, OccupancyGrid
 
@@ -156,7 +157,7 @@ def _dwa_ticker(robot: Any) -> Callable[[], dict[str, Any]]:
     grid = grid.with_walls([(1.0, 1.0, 6.0, 1.0)], thickness_m=0.2)
     grid = grid.with_circles([(2.0, -0.9, 0.3)])
     x = np.arange(0.0, 6.0, 0.05)
-    context = PlannerContext(
+    return PlannerContext(
         t_s=0.0,
         pose=np.array([0.0, 0.0, 0.1]),
         velocity=np.array([0.3, 0.05, 0.2]),
@@ -167,6 +168,12 @@ def _dwa_ticker(robot: Any) -> Callable[[], dict[str, Any]]:
         robot=robot,
         branches=np.ones(robot.n_wheels, dtype=np.int8),
     )
+
+
+def _dwa_ticker(robot: Any) -> Callable[[], dict[str, Any]]:
+    from mpc4wis.dwa_reference import make_config
+
+    context = dwa_bench_context(robot)
     planner, _ = make_config("aug-DWA-4", robot)
 
     def tick() -> dict[str, Any]:

@@ -1,0 +1,127 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 03 — Solver timing against the control budgets
+#
+# Per-tick time distributions of the OSQP and CasADi trackers and of one DWA cycle,
+# against the 10 ms control period (100 Hz) and the 200 ms planning period (5 Hz), and
+# how they grow with the horizon N and the number of DWA samples. The cases are those of
+# `mpc4wis bench` (see `mpc4wis/bench_cli.py`): `track` follows a reference inside the
+# smooth set, `boundary` rides the edge of the set, `rest` starts every tick from rest
+# (every piece is a candidate). Timings depend on the machine and its load: read ratios,
+# not absolute numbers, from a shared machine.
+
+# %% tags=["parameters"]
+import os
+
+SIZE = os.environ.get("MPC4WIS_NB_SIZE", "full")
+TICKS = 30 if SIZE == "ci" else 400
+HORIZONS = [5, 10] if SIZE == "ci" else [5, 10, 20, 30]
+DWA_GRIDS = [5, 9] if SIZE == "ci" else [5, 9, 13, 17]
+
+# %%
+import platform
+import time
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from mpc4wis.bench_cli import BENCH_CASES, CONTROL_PERIOD_MS, make_ticker
+
+
+def tick_times_ms(ticker, ticks: int, warmup: int = 10) -> np.ndarray:
+    """Time `ticks` calls of `ticker` after a few untimed ones, in [ms]."""
+    for _ in range(warmup):
+        ticker()
+    out = np.empty(ticks)
+    for i in range(ticks):
+        t0 = time.perf_counter()
+        ticker()
+        out[i] = (time.perf_counter() - t0) * 1e3
+    return out
+
+
+print(platform.processor() or platform.machine(), "-", os.cpu_count(), "cores")
+
+# %% [markdown]
+# ## Distributions at the default sizes
+
+# %%
+names = ["osqp-track-N10", "osqp-boundary-N10", "osqp-rest-N10", "casadi-track-N10",
+         "casadi-boundary-N10", "dwa-cycle"]  # fmt: skip
+samples = {name: tick_times_ms(make_ticker(BENCH_CASES[name]), TICKS) for name in names}
+fig, ax = plt.subplots(figsize=(9, 4))
+ax.boxplot(list(samples.values()), showfliers=True)
+ax.set_xticks(range(1, len(names) + 1), names, rotation=20)
+ax.axhline(CONTROL_PERIOD_MS, color="tab:red", ls="--", label="10 ms control period")
+ax.axhline(200.0, color="tab:purple", ls=":", label="200 ms planning period")
+ax.set_yscale("log")
+ax.set_ylabel("time per tick [ms]")
+ax.legend()
+fig.tight_layout()
+for name, ms in samples.items():
+    print(f"{name:>20}: p50 {np.percentile(ms, 50):7.3f} ms  p99 {np.percentile(ms, 99):7.3f} ms")
+
+# %% [markdown]
+# ## Growth with the horizon (tracker) and the samples (DWA)
+
+# %%
+from mpc4wis.model import Robot
+from mpc4wis.mpc import TrackerSettings, make_tracker
+
+robot = Robot.paper()
+
+
+def tracker_ticker(backend: str, horizon: int):
+    tracker = make_tracker(backend, robot, TrackerSettings(horizon=horizon))
+    rng = np.random.default_rng(0)
+    state = {"v": np.zeros(3)}
+
+    def tick():
+        ref = np.tile([0.35, 0.1 * rng.standard_normal(), 0.2], (horizon, 1))
+        sol = tracker.solve(state["v"], ref, (1,) * robot.n_wheels)
+        state["v"] = sol.command
+
+    return tick
+
+
+growth = {
+    backend: [np.median(tick_times_ms(tracker_ticker(backend, n), TICKS)) for n in HORIZONS]
+    for backend in ("osqp", "casadi")
+}
+
+# %%
+from mpc4wis.bench_cli import dwa_bench_context
+from mpc4wis.dwa.core import DwaSettings
+from mpc4wis.dwa_reference import make_config
+
+context = dwa_bench_context(robot)
+dwa_medians = []
+for n in DWA_GRIDS:
+    planner, _ = make_config("aug-DWA-4", robot, settings=DwaSettings(samples=(n, n, n)))
+    dwa_medians.append(np.median(tick_times_ms(lambda p=planner: p.plan(context), TICKS)))
+
+fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+for backend, med in growth.items():
+    a1.plot(HORIZONS, med, "o-", label=backend)
+a1.axhline(CONTROL_PERIOD_MS, color="tab:red", ls="--")
+a1.set_xlabel("horizon N")
+a1.set_ylabel("median time per tick [ms]")
+a1.legend()
+a2.plot([n**3 for n in DWA_GRIDS], dwa_medians, "o-", color="tab:green")
+a2.axhline(CONTROL_PERIOD_MS, color="tab:red", ls="--", label="10 ms")
+a2.set_xlabel("DWA samples per cycle")
+a2.set_ylabel("median cycle time [ms]")
+a2.legend()
+fig.tight_layout()
