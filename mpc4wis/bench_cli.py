@@ -34,6 +34,7 @@ import platform
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -277,6 +278,15 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.ticks < 1:
         raise ConfigurationError(f"--ticks: must be at least 1, got {args.ticks}")
     results = run_cases(args.cases, args.ticks)
+    if args.plot is not None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        from mpc4wis.plotting import plot_bench
+
+        fig = plot_bench(results, CONTROL_PERIOD_MS)
+        args.plot.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(args.plot, dpi=110)
     if args.json:
         print(
             json.dumps(
@@ -314,4 +324,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     )
     parser.add_argument("--ticks", type=int, default=300, help="timed ticks per case")
     parser.add_argument("--list", action="store_true", help="list the cases and exit")
+    parser.add_argument(
+        "--plot", type=Path, default=None, metavar="PNG", help="also draw p50/p99 per case"
+    )
     parser.set_defaults(func=_cmd_bench)

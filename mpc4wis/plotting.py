@@ -21,7 +21,13 @@ if TYPE_CHECKING:
     from mpc4wis.model import Robot
     from mpc4wis.sim.result import RunResult
 
-__all__ = ["plot_discontinuity_planes", "plot_planes_figure", "plot_region_map", "plot_run"]
+__all__ = [
+    "plot_bench",
+    "plot_discontinuity_planes",
+    "plot_planes_figure",
+    "plot_region_map",
+    "plot_run",
+]
 
 _WHEEL_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
 
@@ -262,3 +268,34 @@ def plot_run(result: RunResult, ax: Axes | None = None) -> Axes:
     )
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, framealpha=0.8)
     return ax
+
+
+# -- solver timing -----------------------------------------------------------------------
+def plot_bench(cases: list[dict[str, Any]], control_period_ms: float = 10.0) -> Figure:
+    """Draw p50 and p99 per benchmark case (log scale) against its target and the period.
+
+    Parameters
+    ----------
+    cases
+        The records of :func:`mpc4wis.bench_cli.run_cases`.
+    control_period_ms
+        The control period drawn as a red line in [ms].
+    """
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.6 * len(cases) + 2), 4.2))
+    x = np.arange(len(cases))
+    p50 = [c["p50_ms"] for c in cases]
+    p99 = [c["p99_ms"] for c in cases]
+    ax.bar(x - 0.2, p50, 0.4, label="p50", color="tab:blue")
+    ax.bar(x + 0.2, p99, 0.4, label="p99", color="tab:orange")
+    ax.scatter(x, [c["target_ms"] for c in cases], marker="_", s=400, color="k", label="target")
+    ax.axhline(
+        control_period_ms, color="tab:red", ls="--", label=f"{control_period_ms:g} ms period"
+    )
+    ax.set_xticks(x, [c["case"] for c in cases], rotation=60, ha="right", fontsize=8)
+    ax.set_yscale("log")
+    ax.set_ylabel("time per tick [ms]")
+    ax.legend(fontsize="small")
+    fig.tight_layout()
+    return fig
