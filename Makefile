@@ -13,10 +13,12 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e ".[dev]"
 	touch $@
 
+# The paper robot on the maze: the paper's baseline-2 and aug-DWA-2 beside our tracker.
 demo: $(STAMP)
 	$(BIN)/mpc4wis regions
 	$(BIN)/mpc4wis planes -o $(OUT)/planes.png
-	$(BIN)/mpc4wis simulate --scenario maze --planner follow --seed 0 -o $(OUT)/maze.png
+	$(BIN)/mpc4wis experiment --scenarios maze --configs baseline-2,aug-DWA-2,mpc-osqp \
+		--runs 1 --jobs 2 -o $(OUT)/demo
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
@@ -37,6 +39,13 @@ bench: $(STAMP)
 
 experiments: $(STAMP)
 	$(BIN)/pytest -m slow
+
+# The figures README embeds (docs/), regenerated from the commands that make them.
+figures: $(STAMP)
+	$(BIN)/mpc4wis planes -o docs/planes.png
+	$(BIN)/mpc4wis experiment --scenarios maze --configs baseline-2,aug-DWA-2,mpc-osqp \
+		--runs 1 --jobs 2 -o docs/maze
+	$(BIN)/mpc4wis bench --ticks 300 --plot docs/timing.png | tee docs/timing.txt
 
 clean:
 	rm -rf $(OUT) .pytest_cache .mypy_cache .ruff_cache .hypothesis
