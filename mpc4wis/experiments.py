@@ -53,6 +53,8 @@ __all__ = [
     "RunSpec",
     "SweepResult",
     "format_table",
+    "format_trends",
+    "paper_trends",
     "resolve_configs",
     "resolve_scenarios",
     "run_one",
@@ -423,6 +425,83 @@ def format_table(summary: dict[str, dict[str, dict[str, Any]]], title: str = "")
     return "\n".join(lines) + "\n"
 
 
+_AUGMENTED = ("aug-DWA-1", "aug-DWA-2", "aug-DWA-3", "aug-DWA-4")
+
+
+def paper_trends(summary: dict[str, dict[str, dict[str, Any]]]) -> list[dict[str, Any]]:
+    """Check the trends of the paper's Table II on the medians of a sweep's summary.
+
+    Per scenario: baseline-1 has more discontinuities than baseline-2; every aug-DWA
+    configuration has fewer than baseline-2 and a travel time no longer than
+    baseline-2's. A check whose configurations are missing from the sweep is left out.
+
+    Returns
+    -------
+    list of dict
+        ``{"scenario", "trend", "left", "right", "values", "ok"}`` per check, where
+        ``values`` are the two medians compared.
+    """
+    out: list[dict[str, Any]] = []
+
+    def check(scenario: str, trend: str, left: str, right: str, metric: str) -> None:
+        stats = summary[scenario]
+        if left not in stats or right not in stats:
+            return
+        a, b = stats[left][metric]["median"], stats[right][metric]["median"]
+        if a is None or b is None:
+            ok = False
+        elif trend == ">":
+            ok = a > b
+        elif trend == "<":
+            ok = a < b
+        else:
+            ok = a <= b
+        name = "discontinuities" if metric == "discontinuities" else "travel time"
+        out.append(
+            {
+                "scenario": scenario,
+                "trend": f"{left} {trend} {right} ({name})",
+                "left": left,
+                "right": right,
+                "values": (a, b),
+                "ok": bool(ok),
+            }
+        )
+
+    for scenario in summary:
+        check(scenario, ">", "baseline-1", "baseline-2", "discontinuities")
+        for aug in _AUGMENTED:
+            check(scenario, "<", aug, "baseline-2", "discontinuities")
+        for aug in _AUGMENTED:
+            check(scenario, "<=", aug, "baseline-2", "travel_time_s")
+    return out
+
+
+def format_trends(trends: Sequence[dict[str, Any]]) -> str:
+    """Return the checks of :func:`paper_trends` as a Markdown list, one line per scenario.
+
+    (a) baseline-1 > baseline-2, (b) aug-DWA-1..4 < baseline-2 (discontinuities),
+    (c) aug-DWA-1..4 <= baseline-2 (travel time); each with its medians.
+    """
+    groups: dict[str, dict[str, list[dict[str, Any]]]] = {}
+    for t in trends:
+        key = "a" if t["left"] == "baseline-1" else ("c" if "time" in t["trend"] else "b")
+        groups.setdefault(t["scenario"], {}).setdefault(key, []).append(t)
+    lines = []
+    labels = {"a": "baseline-1 > baseline-2", "b": "aug < baseline-2", "c": "aug time <= b-2"}
+    for scenario, checks in groups.items():
+        parts = []
+        for key in ("a", "b", "c"):
+            items = checks.get(key, [])
+            if not items:
+                continue
+            left = "/".join(_fmt(t["values"][0]) for t in items)
+            verdict = "holds" if all(t["ok"] for t in items) else "FAILS"
+            parts.append(f"{labels[key]}: {left} vs {_fmt(items[0]['values'][1])} {verdict}")
+        lines.append(f"- {scenario}: " + "; ".join(parts))
+    return "\n".join(lines) + ("\n" if lines else "")
+
+
 # ---------------------------------------------------------------------------------------
 # The sweep
 # ---------------------------------------------------------------------------------------
@@ -537,6 +616,9 @@ def run_sweep(
     ]
     summary = summarise(done)
     table = format_table(summary, "Discontinuity count and travel time")
+    trends = paper_trends(summary)
+    if trends:
+        table += "\nTrends of the paper's Table II (medians):\n\n" + format_trends(trends)
     sweep = SweepResult(records=done, summary=summary, table=table, results=kept)
     if out is not None:
         _write(out, sweep, specs, jobs, executor, time.perf_counter() - t0, figures)

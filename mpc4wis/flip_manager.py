@@ -134,8 +134,8 @@ class FlipSettings:
     Parameters
     ----------
     moving_speed_m_s
-        The robot moves when the fastest wheel's commanded or measured rim speed exceeds
-        this in [m/s]; below it a flip needs no stop (and is no event).
+        The robot moves when the fastest wheel's measured rim speed exceeds this in
+        [m/s]; below it a flip needs no stop (and is no event).
     flip_swing_rad
         A branch change whose steering target moves by more than this [rad] is a flip (a
         re-orientation); a smaller move is a drive reversal (see the module notes).
@@ -147,6 +147,13 @@ class FlipSettings:
     reposition_timeout_s
         REPOSITIONING ends after this long [s] even if a wheel has not arrived (a stuck
         wheel must not stall the robot for ever); counted in ``reposition_timeouts``.
+    align_drive
+        Scale each wheel's drive speed by ``max(0, cos(e))``, ``e`` the difference between
+        its commanded and its measured steering angle (the usual swerve-module practice):
+        a wheel still swinging towards its angle does not push the body the wrong way.
+        Without it a large steering swing at speed drives the body along the wheels'
+        transient angles, which odometry reports and a planner that centres its window
+        on odometry then follows.
     thrash_guard
         Enable the guard against flipping back and forth. The paper's baselines have none.
     thrash_max_flips
@@ -162,6 +169,7 @@ class FlipSettings:
     steer_tolerance_rad: float = 0.05
     stop_timeout_s: float = 1.0
     reposition_timeout_s: float = 3.0
+    align_drive: bool = True
     thrash_guard: bool = True
     thrash_max_flips: int = 3
     thrash_window_s: float = 10.0
@@ -186,10 +194,11 @@ class FlipSettings:
             raise ConfigurationError(
                 f"thrash_max_flips: must be an integer >= 1, got {self.thrash_max_flips!r}"
             )
-        if not isinstance(self.thrash_guard, bool):
-            raise ConfigurationError(
-                f"thrash_guard: expected True or False, got {self.thrash_guard!r}"
-            )
+        for key in ("thrash_guard", "align_drive"):
+            if not isinstance(getattr(self, key), bool):
+                raise ConfigurationError(
+                    f"{key}: expected True or False, got {getattr(self, key)!r}"
+                )
 
 
 # ---------------------------------------------------------------------------------------
@@ -482,10 +491,6 @@ class FlipManager:
             return target.copy()
         return current + delta / ratio
 
-    def _rim_speed(self, v: FloatArray) -> float:
-        ux, uy = self._kin.contact(v)
-        return float(np.max(np.hypot(ux, uy)))
-
     def _plan_branches(
         self, v: FloatArray, requested: IntArray | None
     ) -> tuple[FloatArray, FloatArray, IntArray, str]:
@@ -699,7 +704,7 @@ class FlipManager:
         self._speed_meas = speed_meas
         self._measured_ok = measured_ok
         steer, speed = self._dispatch(t_s, v, requested, steer_meas, invalid, dt_s)
-        return self._finish(steer, speed)
+        return self._finish(steer, speed, steer_meas if measured_ok else None)
 
     def _rim_measured(self) -> float:
         """Fastest measured rim speed of this tick in [m/s] (inf when unknown)."""
@@ -708,9 +713,13 @@ class FlipManager:
         return float(np.max(np.abs(self._speed_meas))) * self._kin.radius_m
 
     def _moving(self) -> bool:
-        """Return True when the commanded or measured motion exceeds ``moving_speed_m_s``."""
-        threshold = self.settings.moving_speed_m_s
-        return self._rim_measured() > threshold or self._rim_speed(self._commanded) > threshold
+        """Return True when a measured rim speed exceeds ``moving_speed_m_s``.
+
+        The robot's motion is what a flip would have to stop, so the measurement decides
+        (an unknown measurement counts as moving); a command the wheels have not yet
+        realised needs no stop: the flip manager drops it and repositions at rest.
+        """
+        return self._rim_measured() > self.settings.moving_speed_m_s
 
     def _dispatch(
         self,
@@ -801,8 +810,14 @@ class FlipManager:
         self._enter(FlipState.RESUMING, t_s)
         return steer, speed
 
-    def _finish(self, steer: FloatArray, speed: FloatArray) -> WheelCommand:
-        """Clip to the limits, scale to the wheel-speed limit, never emit NaN."""
+    def _finish(
+        self, steer: FloatArray, speed: FloatArray, steer_meas: FloatArray | None = None
+    ) -> WheelCommand:
+        """Clip to the limits, scale to the wheel-speed limit, never emit NaN.
+
+        With ``FlipSettings.align_drive`` and a measured angle, each wheel's speed is then
+        scaled by ``max(0, cos(steer - steer_meas))``.
+        """
         assert self._target is not None
         kin = self._kin
         if not math.isfinite(float(steer.sum()) + float(speed.sum())):  # pragma: no cover
@@ -814,6 +829,8 @@ class FlipManager:
             factor = self._max_w / peak
             speed = speed * factor
             self._commanded = self._commanded * factor
+        if steer_meas is not None and self.settings.align_drive:
+            speed = speed * np.maximum(np.cos(steer - steer_meas), 0.0)
         self._target = steer
         return WheelCommand(steer_rad=steer, speed_rad_s=speed)
 

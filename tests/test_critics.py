@@ -165,14 +165,58 @@ def test_simple_other_transitions_cost_the_maximum(preferred, present, candidate
     assert scored(critic, [candidate], velocity=present)[0] == pytest.approx(ALPHA)
 
 
-@pytest.mark.parametrize("mode", ["simple", "distance"])
-@pytest.mark.parametrize("present", [(0.0, 0.0, 0.0), (0.005, -0.005, 0.01)])
-def test_stationary_robot_may_use_every_region_for_free(mode, present):
-    critic = SwerveConstraintCritic(mode, (0,), stationary_threshold_m_s=0.02)
+@pytest.mark.parametrize("present", [(0.0, 0.0, 0.0), (0.005, -0.005, 0.01), (0.03, 0.0, 0.0)])
+def test_stationary_robot_may_enter_every_region(present):
     candidates = [region_velocity(r) for r in range(RMAP.n_regions)]
-    cost = scored(critic, candidates, velocity=present)
-    assert critic.stationary
+    # Simple scoring: every candidate is free.
+    simple = SwerveConstraintCritic("simple", (0,), stationary_threshold_m_s=0.05)
+    cost = scored(simple, candidates, velocity=present)
+    assert simple.stationary
     np.testing.assert_array_equal(cost, 0.0)
+    # Distance scoring lifts the transition rules but keeps eq. (12) of the candidate.
+    distance = SwerveConstraintCritic("distance", (0,), stationary_threshold_m_s=0.05)
+    cost = scored(distance, candidates, velocity=present)
+    assert distance.stationary and np.all(np.isfinite(cost))
+    d = distance_to_discontinuity(PAPER, np.array(candidates), "paper", yaw_weight_m=1.0)
+    np.testing.assert_allclose(cost, ALPHA * np.exp(-GAMMA * d))
+    off = SwerveConstraintCritic("distance", (0,), stationary_proximity=False)
+    np.testing.assert_array_equal(scored(off, candidates, velocity=present), 0.0)
+
+
+def test_stationary_needs_both_the_odometry_and_the_last_command_at_rest():
+    critic = SwerveConstraintCritic("simple", (0,), stationary_threshold_m_s=0.05)
+    # The robot has barely moved yet, but the planner already commands backwards driving.
+    cost = scored(critic, [BACKWARD], velocity=(0.01, 0.0, 0.0), last_command=(-0.3, 0.0, 0.0))
+    assert not critic.stationary
+    assert cost[0] == ALPHA / 2  # stays in region 1, non-preferred
+    scored(critic, [BACKWARD], velocity=(0.2, 0.0, 0.0), last_command=(0.0, 0.0, 0.0))
+    assert not critic.stationary  # still rolling
+    scored(critic, [BACKWARD], velocity=(0.04, 0.0, 0.0), last_command=(0.0, 0.0, 0.0))
+    assert critic.stationary
+
+
+@pytest.mark.parametrize("speed_m_s", [0.0, 0.02, 0.05, 0.07, 0.1, 0.2])
+def test_eq12_fades_out_at_low_speed(speed_m_s):
+    # Translation: every wheel's contact speed is the body speed.
+    v = np.array([speed_m_s, 0.0, 0.0])
+    critic = SwerveConstraintCritic("distance", (0,), stationary_threshold_m_s=0.05)
+    cost = scored(critic, [v], velocity=FORWARD)[0]
+    d = float(distance_to_discontinuity(PAPER, v, "paper", yaw_weight_m=1.0))
+    fade = min(max(speed_m_s / 0.05 - 1.0, 0.0), 1.0)
+    assert cost == pytest.approx(fade * ALPHA * math.exp(-GAMMA * d))
+    plain = SwerveConstraintCritic("distance", (0,), low_speed_fade=False)
+    assert scored(plain, [v], velocity=FORWARD)[0] == pytest.approx(ALPHA * math.exp(-GAMMA * d))
+
+
+@pytest.mark.parametrize("mode", ["simple", "distance"])
+def test_the_stop_never_changes_region(mode):
+    # From a non-preferred region, stopping is neither inadmissible nor a transition.
+    v2 = region_velocity(2)
+    critic = SwerveConstraintCritic(mode, (0,), alpha_swerve=ALPHA)
+    cost = scored(critic, [np.zeros(3), region_velocity(3)], velocity=v2)
+    assert RMAP.region_of(np.zeros(3)) == 0
+    assert cost[1] == np.inf  # a real transition into another non-preferred region
+    assert cost[0] == (ALPHA / 2 if mode == "simple" else 0.0)
 
 
 def test_simple_cost_function_matches_the_rules_table():
@@ -236,7 +280,7 @@ def test_distance_cost_with_the_exact_metric():
 
 
 def test_distance_cost_decays_with_distance_from_the_planes():
-    slow, fast = np.array([0.05, 0.0, 0.0]), np.array([0.5, 0.0, 0.0])
+    slow, fast = np.array([0.12, 0.0, 0.0]), np.array([0.5, 0.0, 0.0])
     critic = SwerveConstraintCritic("distance", (0,))
     cost = scored(critic, [slow, fast], velocity=FORWARD)
     assert 0 < cost[1] < cost[0] < ALPHA
@@ -419,6 +463,27 @@ def test_oscillation_critic_forbids_reversing_until_the_robot_moves():
     critic.reset()
     critic.prepare(dwa_context())
     np.testing.assert_array_equal(critic.score(trajectories(samples)), 0.0)
+
+
+def test_oscillation_critic_ignores_components_within_its_deadband():
+    critic = OscillationCritic(deadband=0.01)
+    critic.prepare(dwa_context())
+    critic.debrief(np.array([0.2, 0.0, 0.0]))
+    critic.prepare(dwa_context())
+    critic.debrief(np.array([-0.2, 0.0, 0.0]))  # forward (vx > 0) is now forbidden
+    critic.prepare(dwa_context(pose=(0.01, 0.0, 0.0)))
+    # A rotation in place sampled around a noisy, near-zero odometry is not "forward".
+    samples = [(0.004, -0.003, 0.5), (0.02, 0.0, 0.5), (-0.2, 0.0, 0.0)]
+    np.testing.assert_array_equal(critic.score(trajectories(samples)), [0.0, np.inf, 0.0])
+    strict = OscillationCritic(deadband=0.0)
+    strict.prepare(dwa_context())
+    strict.debrief(np.array([0.2, 0.0, 0.0]))
+    strict.prepare(dwa_context())
+    strict.debrief(np.array([-0.2, 0.0, 0.0]))
+    strict.prepare(dwa_context(pose=(0.01, 0.0, 0.0)))
+    assert strict.score(trajectories(samples))[0] == np.inf
+    with pytest.raises(ConfigurationError, match="deadband"):
+        OscillationCritic(deadband=-1.0)
 
 
 # -- registry and weights -----------------------------------------------------------------------

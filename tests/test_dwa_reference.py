@@ -358,6 +358,12 @@ def test_presets_follow_table_i(name):
     assert isinstance(config, Configuration)
     assert config.policy == policy and config.shortest_transition == (policy == "shortest")
     assert (config.scoring_mode, config.preferred_regions) == (mode, preferred)
+    # The paper's motion controller has no thrash guard; the wheels align before driving.
+    assert config.flip_settings.thrash_guard is False
+    assert config.flip_settings.align_drive is True
+    if mode is not None:
+        assert critic.present_velocity == "last_command"
+        assert critic.stationary_threshold_m_s == config.flip_settings.moving_speed_m_s
     clone = pickle.loads(pickle.dumps(config))
     built = clone.make_planner(PAPER)
     assert isinstance(built, DwaPlanner) and built.name == name

@@ -10,6 +10,8 @@ from mpc4wis.experiments import (
     RECORD_FIELDS,
     RunSpec,
     format_table,
+    format_trends,
+    paper_trends,
     resolve_configs,
     resolve_scenarios,
     run_one,
@@ -110,6 +112,41 @@ def test_table_layout_and_bold_winners():
     assert "**" not in by_config["baseline-2"]
     assert "**124.0**" in by_config["aug-DWA-2"] or "**124.0**" in by_config["aug-DWA-1"]
     assert "3/4" in by_config["aug-DWA-2"] and by_config["aug-DWA-2"].rstrip(" |").endswith("1")
+
+
+def trend_records(b1, b2, aug, aug_time, b2_time=130.0):
+    recs = []
+    for seed in range(3):
+        recs.append(record("maze", "baseline-1", seed, b1, 150.0))
+        recs.append(record("maze", "baseline-2", seed, b2, b2_time))
+        for k in range(4):
+            recs.append(record("maze", f"aug-DWA-{k + 1}", seed, aug, aug_time))
+    return recs
+
+
+@pytest.mark.parametrize(
+    ("b1", "b2", "aug", "aug_time", "failing"),
+    [
+        (12, 6, 2, 125.0, set()),
+        (6, 6, 2, 125.0, {"baseline-1 > baseline-2 (discontinuities)"}),
+        (12, 6, 6, 125.0, {f"aug-DWA-{k} < baseline-2 (discontinuities)" for k in range(1, 5)}),
+        (12, 6, 2, 131.0, {f"aug-DWA-{k} <= baseline-2 (travel time)" for k in range(1, 5)}),
+        (12, 6, 2, 130.0, set()),  # equal travel time is no longer
+    ],
+)
+def test_paper_trends_check_the_medians(b1, b2, aug, aug_time, failing):
+    trends = paper_trends(summarise(trend_records(b1, b2, aug, aug_time)))
+    assert len(trends) == 9
+    assert {t["trend"] for t in trends if not t["ok"]} == failing
+    text = format_trends(trends)
+    assert text.count("\n") == 1 and text.startswith("- maze: ")
+    assert ("FAILS" in text) == bool(failing)
+
+
+def test_paper_trends_skip_missing_configurations():
+    recs = [r for r in trend_records(12, 6, 2, 125.0) if r["config"] != "baseline-1"]
+    trends = paper_trends(summarise(recs))
+    assert len(trends) == 8 and all(t["ok"] for t in trends)
 
 
 # -- runs ---------------------------------------------------------------------------------------
@@ -232,3 +269,24 @@ def test_cli_runs_a_sweep(tmp_path, capsys):
     assert "| rectangle | baseline-1 |" in out and "2 runs (0 failed, 2 timed out)" in out
     data = json.loads((tmp_path / "results.json").read_text())
     assert [r["seed"] for r in data["runs"]] == [0, 1]
+
+
+@pytest.mark.slow
+def test_the_full_sweep_shows_the_papers_trends(tmp_path):
+    """The reproduction of Table II (``make experiments``): 4 scenarios x 6 configurations x
+    10 seeds, about 10 minutes on two cores. Medians in every scenario: baseline-1 has more
+    discontinuities than baseline-2, every aug-DWA configuration fewer, and no aug-DWA
+    configuration travels longer than baseline-2."""
+    sweep = run_sweep("all", "paper", runs=10, jobs=2, out_dir=tmp_path, figures=False)
+    check_records(sweep.records, list(SCENARIO_NAMES), PAPER_CONFIGS, 10)
+    assert all(r["status"] == "ok" for r in sweep.records), [
+        (r["scenario"], r["config"], r["seed"], r["status"])
+        for r in sweep.records
+        if r["status"] != "ok"
+    ]
+    trends = paper_trends(sweep.summary)
+    assert len(trends) == 9 * len(SCENARIO_NAMES)
+    assert all(t["ok"] for t in trends), format_trends(trends)
+    # Every scenario exercises the discontinuities (the paper: 3-8 for baseline-2).
+    for scenario in SCENARIO_NAMES:
+        assert sweep.summary[scenario]["baseline-2"]["discontinuities"]["median"] >= 2

@@ -213,6 +213,40 @@ def test_a_flip_at_rest_counts_but_is_no_event() -> None:
         assert states[-1] is FlipState.TRACKING
 
 
+@pytest.mark.parametrize("error_deg", [0.0, 30.0, 60.0, 89.0, 90.0, 120.0, 180.0])
+def test_align_drive_scales_each_wheel_by_the_cosine_of_its_steering_error(error_deg) -> None:
+    v = polar(0.3, 10.0)
+    aligned = MotionController(PAPER, "basic")
+    plain = MotionController(PAPER, "basic", FlipSettings(align_drive=False))
+    target = plain.step(0.0, v, np.zeros(4), np.zeros(4), DT)
+    measured = target.steer_rad.copy()
+    measured[1] -= math.radians(error_deg)  # wheel 1 lags behind its target
+    cmd = aligned.step(0.0, v, measured, np.zeros(4), DT)
+    np.testing.assert_allclose(cmd.steer_rad, target.steer_rad)
+    factor = max(0.0, math.cos(math.radians(error_deg)))
+    np.testing.assert_allclose(cmd.speed_rad_s[1], factor * target.speed_rad_s[1], atol=1e-12)
+    np.testing.assert_allclose(cmd.speed_rad_s[[0, 2, 3]], target.speed_rad_s[[0, 2, 3]])
+    # The commanded body velocity (the intention) is not scaled.
+    np.testing.assert_allclose(aligned.commanded_velocity, plain.commanded_velocity)
+
+
+def test_a_command_the_wheels_have_not_realised_needs_no_stop() -> None:
+    # The wheels stand still although the last command asked for 0.3 m/s (they are
+    # still steering towards it): a flip now needs no stop and is no event.
+    mc = MotionController(PAPER, "basic")
+    rest = np.zeros(4)
+    mc.step(0.0, polar(0.3, 120.0), np.full(4, math.radians(120.0)), rest, DT)
+    mc.step(DT, polar(0.3, 140.0), np.full(4, math.radians(120.0)), rest, DT)
+    assert mc.discontinuities == 0 and mc.wheel_flips == 4
+    assert mc.state is FlipState.REPOSITIONING
+    # Measured motion above moving_speed_m_s does need the stop.
+    mc = MotionController(PAPER, "basic")
+    moving = np.full(4, 0.3 / PAPER.wheel_radius_m)
+    mc.step(0.0, polar(0.3, 120.0), np.full(4, math.radians(120.0)), moving, DT)
+    mc.step(DT, polar(0.3, 140.0), np.full(4, math.radians(120.0)), moving, DT)
+    assert mc.discontinuities == 1 and mc.state is FlipState.STOPPING
+
+
 def test_driving_forward_then_backward_is_a_drive_reversal_not_a_flip() -> None:
     ramp = [polar(0.2 - 0.4 * k / 40, 0.0) for k in range(41)]
     seq = [polar(0.2, 0.0)] * 50 + ramp + [polar(0.2, 180.0)] * 50
@@ -300,7 +334,7 @@ def test_nan_command_is_a_counted_safe_stop() -> None:
 
 def test_wheel_speed_limit_scales_the_velocity_uniformly() -> None:
     robot = Robot.rectangular(max_wheel_speed_rad_s=4.0)
-    mc = MotionController(robot, "sticky")
+    mc = MotionController(robot, "sticky", FlipSettings(align_drive=False))
     v = np.array([0.5, 0.2, 1.0])
     _, commanded, outputs, _ = drive(mc, [v] * 5)
     assert np.max(np.abs(outputs[-1].speed_rad_s)) == pytest.approx(4.0)
@@ -347,6 +381,8 @@ def test_bad_configuration_is_refused() -> None:
         MotionController(PAPER, "greedy")
     with pytest.raises(ConfigurationError, match="thrash_max_flips"):
         FlipSettings(thrash_max_flips=0)
+    with pytest.raises(ConfigurationError, match="align_drive"):
+        FlipSettings(align_drive=1)  # type: ignore[arg-type]
     with pytest.raises(ConfigurationError, match="flip_swing_rad"):
         FlipSettings(flip_swing_rad=4.0)
     mc = MotionController(PAPER)

@@ -104,11 +104,37 @@ def test_the_maze_forces_every_manoeuvre_the_paper_lists() -> None:
     assert turns >= 6
 
 
+def test_the_figure_8_holds_the_heading_so_the_travel_turns_round_the_robot() -> None:
+    fig8 = load_scenario("figure-8")
+    assert all(g.yaw_rad == pytest.approx(math.pi / 2) for g in fig8.goals)
+    points = np.vstack([fig8.start_pose[:2], fig8.goal_positions_m])
+    chords = np.diff(points, axis=0)
+    # Direction of travel in the body frame (heading north) along each quarter loop.
+    body = np.degrees(np.arctan2(chords[:, 1], chords[:, 0])) - 90.0
+    body = (body + 180.0) % 360.0 - 180.0
+    # Each loop's quarters run along all four body diagonals: the velocity turns once
+    # round the robot and passes both rear diagonals, where the ±130° planes lie.
+    np.testing.assert_allclose(np.sort(body), [-135, -135, -45, -45, 45, 45, 135, 135], atol=1)
+    assert body[:4].tolist() != body[4:].tolist()  # the loops turn opposite ways
+
+
 def test_free_headings_are_none() -> None:
+    figure_x = load_scenario("figure-x")
+    assert [g.yaw_rad for g in figure_x.goals[:-1]] == [None] * 5
+    assert figure_x.goals[-1].yaw_rad == pytest.approx(math.radians(45.0))
+    assert figure_x.goals[0].yaw_tolerance_rad == pytest.approx(math.radians(20.0))
+
+
+def test_the_rectangle_holds_the_heading_so_two_legs_run_along_the_rear_diagonals() -> None:
     rectangle = load_scenario("rectangle")
-    assert [g.yaw_rad for g in rectangle.goals[:-1]] == [None, None, None]
-    assert rectangle.goals[-1].yaw_rad == 0.0
-    assert rectangle.goals[0].yaw_tolerance_rad == pytest.approx(math.radians(20.0))
+    heading = math.radians(45.0)
+    assert rectangle.start_pose[2] == pytest.approx(heading)
+    assert all(g.yaw_rad == pytest.approx(heading) for g in rectangle.goals)
+    points = np.vstack([rectangle.start_pose[:2], rectangle.goal_positions_m])
+    chords = np.diff(points, axis=0)
+    body = np.degrees(np.arctan2(chords[:, 1], chords[:, 0]) - heading)
+    body = (body + 180.0) % 360.0 - 180.0
+    np.testing.assert_allclose(body, [-45.0, 45.0, 135.0, -135.0], atol=1e-9)
 
 
 # -- jitter ----------------------------------------------------------------------------------

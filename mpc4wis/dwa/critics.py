@@ -261,6 +261,11 @@ class OscillationCritic(BaseCritic):
         Motion that resets the flags.
     x_only_threshold_m_s
         vy and wz flags are only set while |vx| is at most this.
+    deadband
+        Components smaller than this (m/s or rad/s) have no sign: they neither set a
+        flag nor violate one. Without it a grid sample of a window centred on a noisy,
+        near-zero odometry (vx = -0.001) counts as "backwards" and is forbidden, which
+        forbids every pure rotation in place after a forward motion.
     """
 
     default_name = "Oscillation"
@@ -272,11 +277,15 @@ class OscillationCritic(BaseCritic):
         x_only_threshold_m_s: float = 0.05,
         scale: float = 1.0,
         name: str | None = None,
+        deadband: float = 0.01,
     ) -> None:
         super().__init__(scale, name)
         self.reset_dist_m = float(reset_dist_m)
         self.reset_angle_rad = float(reset_angle_rad)
         self.x_only_threshold_m_s = float(x_only_threshold_m_s)
+        if not (math.isfinite(deadband) and deadband >= 0):
+            raise ConfigurationError(f"deadband: must be a finite number >= 0, got {deadband!r}")
+        self.deadband = float(deadband)
         self._sign = np.zeros(3)
         self._forbid_pos = np.zeros(3, dtype=bool)
         self._forbid_neg = np.zeros(3, dtype=bool)
@@ -299,7 +308,8 @@ class OscillationCritic(BaseCritic):
     def score(self, traj: Trajectories) -> FloatArray:
         """Return 0, or inf for commands that would oscillate."""
         v = traj.velocities
-        bad = np.any((self._forbid_pos & (v > 0.0)) | (self._forbid_neg & (v < 0.0)), axis=1)
+        eps = self.deadband
+        bad = np.any((self._forbid_pos & (v > eps)) | (self._forbid_neg & (v < -eps)), axis=1)
         return np.where(bad, np.inf, 0.0)
 
     def debrief(self, velocity: FloatArray) -> None:
@@ -308,7 +318,7 @@ class OscillationCritic(BaseCritic):
         axes = [0] if abs(v[0]) > self.x_only_threshold_m_s else [0, 1, 2]
         flipped = False
         for k in axes:
-            sign = float(np.sign(v[k]))
+            sign = float(np.sign(v[k])) if abs(v[k]) > self.deadband else 0.0
             if sign == 0.0:
                 continue
             if self._sign[k] != 0.0 and sign != self._sign[k]:

@@ -39,6 +39,7 @@ from mpc4wis.dwa.critics import BaseCritic, stock_critics
 from mpc4wis.dwa.planner import DwaPlanner
 from mpc4wis.dwa.swerve import SmoothnessCritic, SwerveConstraintCritic
 from mpc4wis.errors import ConfigurationError
+from mpc4wis.flip_manager import FlipSettings
 from mpc4wis.model import Robot
 
 __all__ = [
@@ -49,6 +50,7 @@ __all__ = [
     "configuration",
     "make_config",
     "make_planner",
+    "paper_flip_settings",
     "paper_swerve_scale",
 ]
 
@@ -205,6 +207,16 @@ class Configuration:
         return planner
 
 
+def paper_flip_settings() -> FlipSettings:
+    """Return the motion-controller settings of the paper's configurations.
+
+    The paper's motion controller stops and flips whenever a command needs it and has no
+    guard against flipping back and forth: the thrash guard is off, so baseline-1's
+    thrashing is measured rather than hidden. Everything else keeps the defaults.
+    """
+    return FlipSettings(thrash_guard=False)
+
+
 def configuration(
     name: str,
     settings: DwaSettings | None = None,
@@ -218,7 +230,7 @@ def configuration(
         name=name,
         planner_factory=factory,
         policy=policy,
-        flip_settings=flip_settings,
+        flip_settings=paper_flip_settings() if flip_settings is None else flip_settings,
         scoring_mode=mode,
         preferred_regions=preferred,
         extra=dict(swerve_params),

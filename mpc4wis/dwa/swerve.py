@@ -12,8 +12,11 @@ Reading of the paper used here (section IV-B, "Swerve-Constraint Critic"):
   ``metric="paper"``, the exact Euclidean distance for ``metric="exact"``), in preferred
   and non-preferred regions alike. The paper only defines this cost for transitions
   within one region; transitions between regions are scored as in simple mode.
-- *Stationary exception*: when the present velocity is (close to) zero, i.e. no wheel's
-  contact point moves faster than ``stationary_threshold_m_s``, every candidate is free.
+- *Stationary exception*: when the robot starts from rest, i.e. no wheel's contact point
+  moves faster than ``stationary_threshold_m_s`` in the odometry nor in the last
+  command, every region may be entered: the transition rules are lifted. In simple mode
+  every candidate is then free; in distance mode a candidate still costs eq. (12) (its
+  distance to the discontinuity set), so that the motion does not start on a plane.
 """
 
 from __future__ import annotations
@@ -45,6 +48,8 @@ ScoringMode = Literal["simple", "distance"]
 PresentSource = Literal["odometry", "last_command"]
 SCORING_MODES: tuple[str, ...] = ("simple", "distance")
 PRESENT_SOURCES: tuple[str, ...] = ("odometry", "last_command")
+#: Candidates whose wheels all move slower than this [m/s] are the stop.
+_STOP_SPEED_M_S = 1e-6
 
 
 def simple_swerve_cost(
@@ -127,10 +132,33 @@ class SwerveConstraintCritic(BaseCritic):
     gamma
         Decay rate γ of eq. (12) (paper: 20.0) per unit of ``d_min``.
     present_velocity
-        Where the present velocity comes from: ``"odometry"`` or ``"last_command"``.
+        Where the present velocity (whose region the transition rules start from) comes
+        from: ``"last_command"`` (default) or ``"odometry"``. The motion controller's
+        branches follow the commands, so the last command's region is the one a
+        candidate would leave; near a plane the odometry's region is decided by its
+        noise, and the transition rules then follow the noise from cycle to cycle
+        (measured: simple scoring rode a plane on figure-x and flipped 8-31 times).
     stationary_threshold_m_s
-        The robot counts as stationary while every wheel's contact speed is at most this
-        in [m/s].
+        The robot is starting from rest (the paper's "stationary or close-to-stationary
+        state") while every wheel's contact speed is at most this in [m/s] both in the
+        odometry and in the last command, whatever ``present_velocity`` says. The motion
+        controller flips a wheel without a stop when no measured rim speed exceeds its
+        ``moving_speed_m_s`` (0.05 m/s by default); with the same number here a
+        transition the exception allows never costs a stop.
+    stationary_proximity
+        In distance mode, keep eq. (12) for every candidate while stationary: the
+        exception lifts the transition rules (any region may be entered), but a
+        candidate next to a discontinuity plane still costs, so the motion does not
+        start on a plane that the first correction of the command would cross. False
+        makes every candidate free at rest (simple mode always is).
+    low_speed_fade
+        In distance mode, scale eq. (12) by ``clip(s / s0 - 1, 0, 1)``, ``s`` the
+        candidate's fastest contact speed and ``s0`` the stationary threshold. Every
+        plane passes through the origin, so eq. (12) tends to its maximum as the speed
+        goes to zero and would make stopping the most expensive command of all; but a
+        flip below ``s0`` needs no stop, so the cost fades out between ``2 s0`` and
+        ``s0``. (The stop itself never changes region: the controller keeps every
+        branch for it.)
     yaw_weight_m
         Metric weight of wz in [m/rad] for the distance (None = DistanceField's default:
         1.0 for ``paper``, the RMS wheel radius for ``exact``).
@@ -147,8 +175,10 @@ class SwerveConstraintCritic(BaseCritic):
         metric: str = "paper",
         alpha_swerve: float = 5.0,
         gamma: float = 20.0,
-        present_velocity: PresentSource = "odometry",
-        stationary_threshold_m_s: float = 0.02,
+        present_velocity: PresentSource = "last_command",
+        stationary_threshold_m_s: float = 0.05,
+        stationary_proximity: bool = True,
+        low_speed_fade: bool = True,
         yaw_weight_m: float | None = None,
         scale: float = 1.0,
         name: str | None = None,
@@ -179,6 +209,8 @@ class SwerveConstraintCritic(BaseCritic):
                 f"stationary_threshold_m_s: must be >= 0, got {stationary_threshold_m_s!r}"
             )
         self.stationary_threshold_m_s = float(stationary_threshold_m_s)
+        self.stationary_proximity = bool(stationary_proximity)
+        self.low_speed_fade = bool(low_speed_fade)
         self.yaw_weight_m = yaw_weight_m
         self._robot: Robot | None = None
         self._regions: RegionMap | None = None
@@ -203,7 +235,7 @@ class SwerveConstraintCritic(BaseCritic):
 
     @property
     def stationary(self) -> bool:
-        """True when this cycle's present velocity counts as stationary."""
+        """True when the robot starts from rest this cycle (the stationary exception)."""
         return self._stationary
 
     def prepare(self, context: DwaContext) -> None:
@@ -212,25 +244,50 @@ class SwerveConstraintCritic(BaseCritic):
         self._bind(context.robot)
         assert self._regions is not None
         present = _present(context, self.present_velocity)
-        speed = np.linalg.norm(contact_velocities(context.robot, present), axis=-1)
+        measured = _present(context, "odometry")
+        commanded = _present(context, "last_command")
+        speed = np.linalg.norm(
+            contact_velocities(context.robot, np.stack([measured, commanded])), axis=-1
+        )
         self._stationary = bool(np.max(speed) <= self.stationary_threshold_m_s)
         self._present_region = int(self._regions.region_of(present))
 
     def score(self, traj: Trajectories) -> FloatArray:
         """Return the swerve cost of every candidate (inf = inadmissible)."""
-        if self._stationary:
-            return np.zeros(traj.n_samples)
-        assert self._regions is not None
         v = traj.velocities
-        regions = traj.cached("regions", lambda: self._regions.region_of(v))  # type: ignore[union-attr]
+        assert self._regions is not None
+        speed = traj.cached("contact_speed", lambda: _max_contact_speed(self._robot, v))
+        if self._stationary:
+            if self.mode == "distance" and self.stationary_proximity:
+                return self._proximity(v, speed)
+            return np.zeros(traj.n_samples)
+        regions = np.array(
+            traj.cached("regions", lambda: self._regions.region_of(v))  # type: ignore[union-attr]
+        )
+        # The stop lies on every plane, yet the controller keeps every branch for it.
+        regions[speed <= _STOP_SPEED_M_S] = self._present_region
         cost = simple_swerve_cost(self._present_region, regions, self.preferred, self.alpha_swerve)
         if self.mode == "distance":
-            assert self._field is not None
             same = regions == self._present_region
             if np.any(same):
-                d = self._field.distance(v[same])
-                cost[same] = distance_swerve_cost(d, self.alpha_swerve, self.gamma)
+                cost[same] = self._proximity(v[same], speed[same])
         return cost
+
+    def _proximity(self, v: FloatArray, speed: FloatArray) -> FloatArray:
+        """Eq. (12) of every candidate, faded out at low speed (see ``low_speed_fade``)."""
+        assert self._field is not None
+        cost = distance_swerve_cost(self._field.distance(v), self.alpha_swerve, self.gamma)
+        if self.low_speed_fade:
+            s0 = max(self.stationary_threshold_m_s, 1e-9)
+            cost = cost * np.clip(speed / s0 - 1.0, 0.0, 1.0)
+        return cost
+
+
+def _max_contact_speed(robot: Robot | None, v: FloatArray) -> FloatArray:
+    """(S,) the fastest wheel's contact speed of every candidate in [m/s]."""
+    assert robot is not None
+    out: FloatArray = np.max(np.linalg.norm(contact_velocities(robot, v), axis=-1), axis=-1)
+    return out
 
 
 class SmoothnessCritic(BaseCritic):
