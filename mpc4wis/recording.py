@@ -37,6 +37,8 @@ from mpc4wis.errors import ConfigurationError
 __all__ = ["TOPICS", "McapRecorder", "read_mcap", "save_run_mcap"]
 
 FloatArray = NDArray[np.float64]
+#: A short vector: a sequence of numbers or a numpy array.
+Vector = Sequence[float] | NDArray[Any]
 
 _SEP = "=" * 80 + "\n"
 _TIME = "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"
@@ -106,12 +108,12 @@ def _vec(x: float, y: float, z: float) -> dict[str, float]:
     return {"x": float(x), "y": float(y), "z": float(z)}
 
 
-def _twist(v: Sequence[float]) -> dict[str, Any]:
+def _twist(v: Vector) -> dict[str, Any]:
     vx, vy, wz = (0.0 if not math.isfinite(float(c)) else float(c) for c in v)
     return {"linear": _vec(vx, vy, 0.0), "angular": _vec(0.0, 0.0, wz)}
 
 
-def _odometry(t_s: float, pose: Sequence[float], velocity: Sequence[float]) -> dict[str, Any]:
+def _odometry(t_s: float, pose: Vector, velocity: Vector) -> dict[str, Any]:
     x, y, yaw = (float(c) for c in pose)
     half = 0.5 * yaw
     return {
@@ -161,20 +163,20 @@ class McapRecorder:
         self._writer.write_message(topic, schema, message, log_time=log_time)
         self.counts[topic] += 1
 
-    def odometry(self, topic: str, t_s: float, pose: Sequence[float], v: Sequence[float]) -> None:
+    def odometry(self, topic: str, t_s: float, pose: Vector, v: Vector) -> None:
         """Write a nav_msgs/Odometry (pose ``(x, y, yaw)``, body velocity ``(vx, vy, wz)``)."""
         self._write(topic, t_s, _odometry(t_s, pose, v))
 
-    def twist(self, topic: str, t_s: float, v: Sequence[float]) -> None:
+    def twist(self, topic: str, t_s: float, v: Vector) -> None:
         """Write a geometry_msgs/Twist of the body velocity ``(vx, vy, wz)``."""
         self._write(topic, t_s, _twist(v))
 
     def joints(
         self,
         t_s: float,
-        steer_rad: Sequence[float],
-        steer_rate_rad_s: Sequence[float] | None,
-        speed_rad_s: Sequence[float],
+        steer_rad: Vector,
+        steer_rate_rad_s: Vector | None,
+        speed_rad_s: Vector,
     ) -> None:
         """Write the wheel joints as sensor_msgs/JointState."""
         rate = (
@@ -198,7 +200,7 @@ class McapRecorder:
         wheels: Sequence[int],
         from_branches: Sequence[int],
         to_branches: Sequence[int],
-        velocity: Sequence[float],
+        velocity: Vector,
         cause: str,
     ) -> None:
         """Write one discontinuity event."""

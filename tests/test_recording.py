@@ -53,3 +53,27 @@ def test_recorder_writes_events_with_their_fields(tmp_path) -> None:
     assert msgs[1].log_time_ns == 1_250_000_000
     assert list(ev.to_branches) == [1, -1] and ev.cause == "basic"
     assert set(TOPICS) >= {"/cmd_vel", "/discontinuity_events"}
+
+
+def test_can_loop_records_the_same_topics(tmp_path) -> None:
+    from mpc4wis.can.loop import default_controller, run_virtual
+    from mpc4wis.can.recording import LoopRecorder
+    from mpc4wis.can.sources import ScriptedSource, Segment
+    from mpc4wis.model import Robot
+
+    robot = Robot.paper()
+    controller = default_controller(robot)
+    path = tmp_path / "loop.mcap"
+    recorder = LoopRecorder(path, robot, controller)
+    source = ScriptedSource([Segment(0.6, vx=0.2), Segment(0.6, vx=-0.2, vy=0.15)])
+    try:
+        run = run_virtual(robot, source, controller=controller, cycle_hook=recorder)
+    finally:
+        recorder.close()
+    messages = list(read_mcap(path))
+    counts = recorder.counts
+    assert counts["/joint_states"] == counts["/localization/odom"] >= run.report.stats.cycles - 1
+    assert {m.topic for m in messages} >= {"/localization/odom", "/joint_states", "/cmd_vel"}
+    assert counts["/discontinuity_events"] == len(controller.events)
+    times = [m.log_time_ns for m in messages if m.topic == "/joint_states"]
+    assert times == sorted(times)

@@ -170,6 +170,13 @@ def register(subparsers: Any) -> None:
         help="log every frame (python-can Logger: .blf, .log, .asc)",
     )
     robot.add_argument(
+        "--record",
+        type=Path,
+        default=None,
+        metavar="RUN.mcap",
+        help="record odometry, joints, commands and events as MCAP (ROS 2 messages)",
+    )
+    robot.add_argument(
         "--policy",
         default="sticky",
         choices=("basic", "shortest", "sticky"),
@@ -319,13 +326,20 @@ def _cmd_robot(args: argparse.Namespace) -> int:
             "--interface virtual: nothing else is on an in-process virtual bus; add --simulate"
         )
     extra: dict[str, Any] = {}
+    controller = default_controller(robot, args.policy)
+    recorder = None
+    if args.record is not None:
+        from mpc4wis.can.recording import LoopRecorder
+
+        recorder = LoopRecorder(args.record, robot, controller)
     try:
         if args.interface == "virtual":
             result = run_virtual(
                 robot,
                 source,
                 can_settings=settings,
-                controller=default_controller(robot, args.policy),
+                controller=controller,
+                cycle_hook=recorder,
                 duration_s=args.duration_s,
                 loop_settings=loop_settings,
                 frame_log=args.log,
@@ -343,11 +357,7 @@ def _cmd_robot(args: argparse.Namespace) -> int:
                 drives = DriveBus(bus, settings, frame_log=args.log, own_bus=True)
                 try:
                     loop = CanLoop(
-                        robot,
-                        drives,
-                        default_controller(robot, args.policy),
-                        source,
-                        loop_settings,
+                        robot, drives, controller, source, loop_settings, cycle_hook=recorder
                     )
                     report = loop.run(args.duration_s)
                 finally:
@@ -361,6 +371,9 @@ def _cmd_robot(args: argparse.Namespace) -> int:
     finally:
         if udp is not None:
             udp.close()
+        if recorder is not None:
+            recorder.close()
+            extra["recording"] = str(args.record)
     if args.json:
         print(json.dumps({**report.to_dict(), **extra}, indent=2))
     else:

@@ -1010,6 +1010,7 @@ def run_virtual(
     channel: str | None = None,
     physics: Any = None,
     tracker: Tracker | None = None,
+    cycle_hook: Callable[[CycleInfo], None] | None = None,
 ) -> VirtualRun:
     """Run the loop against simulated drives on a python-can virtual bus in this process."""
     import can
@@ -1034,6 +1035,7 @@ def run_virtual(
             source,
             loop_settings,
             tracker=tracker,
+            cycle_hook=cycle_hook,
         )
         report = loop.run(duration_s)
         time.sleep(2 * settings.encoder_period_s)
