@@ -564,12 +564,13 @@ class Plant:
         if duty_noise is not None and np.abs(demand / self._no_load_rad_s + duty_noise).max() > 1:
             return None
         theta = zs[:, 0]
-        if (theta <= self._lo).any() or (theta >= self._hi).any():
+        if ((theta <= self._lo) | (theta >= self._hi)).any():
             return None
         if np.abs(zs[:, 1]).max() > max_rate:
             return None
         thetas = np.concatenate([z0[:1], theta])
-        if np.abs(np.diff(thetas, axis=0)).max() > max_rate * d.dt_s:
+        # Plain slicing: np.diff's Python wrapper costs more than the arithmetic here.
+        if np.abs(thetas[1:] - thetas[:-1]).max() > max_rate * d.dt_s:
             return None
         self._z = zs[-1].copy()
         return thetas
