@@ -10,10 +10,15 @@ smooth set of the present branch vector:
   robot and along the lookahead (slower near obstacles), by a braking curve towards
   goals that need a stop and a passing speed at the others. The horizon previews the path:
   sample k drives towards the carrot of the arc position the robot will have reached.
-- **Heading policy.** A goal's yaw is honoured when it has one. Otherwise the body turns so
-  that the direction of travel is the translation *deepest inside the present smooth set*
-  (straight ahead on forward branches, straight back on reversed ones), which keeps every
-  wheel far from its steering limits and makes flips unnecessary.
+- **Heading policy.** Along a leg the body turns so that the direction of travel is the
+  translation *deepest inside the present smooth set* (straight ahead on forward
+  branches, straight back on reversed ones), unless the goal's heading already keeps it
+  deep; early enough before a goal with a heading it turns to the heading inside the
+  goal's tolerance that keeps the travel deepest, while moving. The way round is the one
+  along which the body direction of travel never crosses the set's gap (the travel's
+  turn along the path minus the body direction's unwrapped change); where the travel
+  lies past the edge, the robot slows down and turns nearly on the spot. So a fixed
+  heading held at every goal (the rectangle, the figure-8) needs no flip.
 - **Collision check.** The planned horizon is rolled out from the pose and checked against
   the costmap's clearance; when a predicted pose comes closer than the footprint plus a
   margin, the reference speed is cut and the tracker re-run; if that does not help the
@@ -91,8 +96,9 @@ class MpcPlannerSettings:
     lookahead_time_s
         The carrot distance grows as speed × this [s].
     max_speed_m_s
-        Largest translational speed in [m/s]; None = the smaller of the robot's vx and vy
-        limits.
+        Largest translational speed in [m/s]; None = the robot's per-axis vx and vy
+        limits along the present body direction of travel (up to √2 × vx along the body
+        diagonals, as the DWA's velocity box allows).
     max_yaw_rate_rad_s
         Largest yaw rate of the reference in [rad/s]; None = the robot's wz limit.
     lateral_accel_m_s2
@@ -138,6 +144,20 @@ class MpcPlannerSettings:
         heading (now and one lookahead on) keeps every wheel at least this far [rad] from
         its steering limits on the present branches; otherwise it follows the smooth-set
         heading policy.
+    goal_yaw_window
+        Near a goal with a heading the robot aims at the heading within this fraction of
+        the goal's yaw tolerance that keeps the direction of travel deepest in the present
+        set (a goal with a stop: at most 0.9 × ``settle_fraction``, so it settles without
+        a turn at rest).
+    goal_yaw_rate_fraction
+        The turn to a goal's heading starts ``goal_yaw_distance_m`` plus the distance
+        covered at the present speed while turning at this fraction of the yaw-rate limit
+        before the goal.
+    turn_slow_rad, turn_clearance_rad
+        While moving, a turn larger than ``turn_slow_rad`` [rad] whose present direction
+        of travel lies closer than ``turn_clearance_rad`` [rad] to (or past) the edge of
+        the present set scales the reference speed down in proportion (to 0 past the
+        edge): the robot turns nearly on the spot there instead of asking for a flip.
     flips
         Let the flip advisor request flips (False: always stay on the present branches).
     flip_request_timeout_s
@@ -169,6 +189,10 @@ class MpcPlannerSettings:
     stall_progress_m: float = 0.02
     settle_fraction: float = 0.4
     heading_clearance_rad: float = 0.6
+    goal_yaw_window: float = 0.6
+    goal_yaw_rate_fraction: float = 0.7
+    turn_slow_rad: float = 0.5
+    turn_clearance_rad: float = 0.1
     flips: bool = True
     flip_request_timeout_s: float = 4.0
 
@@ -192,12 +216,20 @@ class MpcPlannerSettings:
             "max_speed_m_s",
             "max_yaw_rate_rad_s",
             "brake_accel_m_s2",
+            "goal_yaw_window",
+            "goal_yaw_rate_fraction",
+            "turn_slow_rad",
+            "turn_clearance_rad",
         ):
             value = getattr(self, key)
             if value is None:
                 continue
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ConfigurationError(f"{key}: must be a positive finite number, got {value!r}")
+        if self.goal_yaw_window > 1.0:
+            raise ConfigurationError(
+                f"goal_yaw_window: must lie in (0, 1], got {self.goal_yaw_window!r}"
+            )
         if self.min_speed_scale > 1.0:
             raise ConfigurationError(
                 f"min_speed_scale: must lie in (0, 1], got {self.min_speed_scale!r}"
@@ -226,6 +258,13 @@ def _clearance(robot: Robot, branches: tuple[int, ...], angles: FloatArray) -> F
         rel = np.remainder(theta - centre + math.pi, 2.0 * math.pi) - math.pi
         out = np.minimum(out, 0.5 * (hi - lo) - np.abs(rel))
     return out
+
+
+def _box_speed(robot: Robot, body_rad: float) -> float:
+    """Return the largest translational speed [m/s] along a body direction within the box."""
+    vx, vy = float(robot.max_body_velocity[0]), float(robot.max_body_velocity[1])
+    c, s = abs(math.cos(body_rad)), abs(math.sin(body_rad))
+    return min(vx / c if c > 1e-9 else math.inf, vy / s if s > 1e-9 else math.inf)
 
 
 @lru_cache(maxsize=256)
@@ -402,8 +441,14 @@ class MpcPlanner:
             remaining = max(remaining, to_goal)
         speed_now = float(np.hypot(*np.asarray(context.last_command, dtype=np.float64)[:2]))
         lookahead = max(s.lookahead_m, speed_now * s.lookahead_time_s)
-        # -- speed regulation (curvature, clearance, goals)
+        # -- speed regulation (box limits, curvature, clearance, goals)
         speed = self._v_max
+        if s.max_speed_m_s is None:
+            # the per-axis limits allow more than vx_max along the body diagonals
+            ahead_xy = geo.point(s_here + lookahead) - xy
+            if float(np.hypot(*ahead_xy)) > 1e-6:
+                body = math.atan2(ahead_xy[1], ahead_xy[0]) - yaw
+                speed = _box_speed(context.robot, body)
         kappa = geo.curvature(s_here, s_here + lookahead)
         if kappa > 1e-9:
             speed = min(speed, math.sqrt(s.lateral_accel_m_s2 / kappa))
@@ -443,23 +488,47 @@ class MpcPlanner:
             travels.append(math.atan2(ahead[1], ahead[0]))
         moving = dist > 0.2 and speed > 0
         assert self.advisor is not None
-        at_rest = self.advisor.at_rest(np.asarray(context.last_command, dtype=np.float64))
-        if goal.yaw_rad is not None and (
-            not moving
-            or at_rest
-            or (to_goal < s.goal_yaw_distance_m and not goal.stop)
-            or float(np.min(_clearance(context.robot, branches, np.array(travels) - goal.yaw_rad)))
+        last = np.asarray(context.last_command, dtype=np.float64)
+        at_rest = self.advisor.at_rest(last)
+        robot = context.robot
+        # a goal that needs a stop settles within settle_fraction of its tolerance
+        fraction = (
+            min(s.goal_yaw_window, 0.9 * s.settle_fraction) if goal.stop else s.goal_yaw_window
+        )
+        window = fraction * float(goal.yaw_tolerance_rad)
+        yaw_window = yaw
+        near_goal = False
+        if goal.yaw_rad is not None:
+            # the heading inside the goal's tolerance window that keeps the direction of
+            # travel deepest in the set (at rest: the nearest one)
+            offsets = np.linspace(-window, window, 9)
+            candidates = float(goal.yaw_rad) + offsets
+            if moving and not at_rest:
+                depth = _clearance(robot, branches, travel - candidates)
+                depth = depth - 1e-3 * np.abs(offsets)
+                yaw_window = float(candidates[int(np.argmax(depth))])
+            else:
+                # at rest: the goal's heading itself (before a leg a flip to the branches
+                # that travel deepest at it costs no stop now; a stop goal settles at it)
+                yaw_window = float(goal.yaw_rad)
+            # start turning early enough to arrive at the heading at the present speed
+            turn_time = abs(_wrap(yaw_window - yaw)) / (s.goal_yaw_rate_fraction * self._w_max)
+            near_goal = to_goal < max(
+                s.goal_yaw_distance_m, s.goal_yaw_distance_m + speed_now * turn_time
+            )
+        if goal.yaw_rad is not None and (near_goal or not moving or at_rest):
+            yaw_ref = yaw_window
+            policy = "goal"
+        elif (
+            goal.yaw_rad is not None
+            and float(np.min(_clearance(robot, branches, np.array(travels) - goal.yaw_rad)))
             >= s.heading_clearance_rad
         ):
-            # The goal's heading: when travelling at that heading keeps the wheels inside
-            # the present smooth set (e.g. sideways along a corridor); at rest, where a
-            # flip to the branches that hold it costs no stop (the flip advisor asks for it
-            # at once); near a goal passed without a stop. A goal with a stop is reached
-            # on the smooth-set heading and the turn to its heading follows at rest.
+            # travelling at the goal's heading keeps the wheels deep inside the set
             yaw_ref = float(goal.yaw_rad)
             policy = "goal"
         elif moving:
-            yaw_ref = _wrap(travel - preferred_direction(context.robot, branches))
+            yaw_ref = _wrap(travel - preferred_direction(robot, branches))
             policy = "smooth-set"
         else:
             yaw_ref = yaw
@@ -477,19 +546,40 @@ class MpcPlanner:
         if dist < 1e-6:
             unit[:] = 0.0
         ref = np.zeros((n, 3))
-        # The way round: while translating, turn the way whose sweep keeps the direction
-        # of travel inside the present smooth set (the short way may cross its gap).
+        # The way round: while translating, turn the way that keeps the direction of
+        # travel inside the present smooth set. With the robot moving, its direction of
+        # travel turns (along the path) from the present one to the carrot's while the
+        # body direction of travel must not cross the set's gap: the yaw change is the
+        # travel's turn minus the body direction's change, unwrapped inside the set.
         turn = _wrap(yaw_ref - yaw)
+        speed_last = float(np.hypot(last[0], last[1]))
         if moving and abs(turn) > s.yaw_deadband_rad:
-            other = turn - math.copysign(2.0 * math.pi, turn)
-            frac = np.linspace(0.0, 1.0, 25)
+            if speed_last > s.align_speed_m_s:
+                body_now = math.atan2(last[1], last[0])
+                body_ref = _wrap(travel - yaw_ref)
+                pref = preferred_direction(robot, branches)
+                # body angles relative to the set's centre, unwrapped (no gap crossing)
+                d_body = _wrap(body_ref - pref) - _wrap(body_now - pref)
+                d_travel = _wrap(travel - (yaw + body_now))
+                topo = d_travel - d_body
+                if abs(_wrap(topo - turn)) < 1e-6:
+                    turn = topo
+            else:
+                other = turn - math.copysign(2.0 * math.pi, turn)
+                frac = np.linspace(0.0, 1.0, 25)
 
-            def sweep(total: float) -> float:
-                body = travel - (yaw + frac * total)
-                return float(np.min(_clearance(context.robot, branches, body)))
+                def sweep(total: float) -> float:
+                    body = travel - (yaw + frac * total)
+                    return float(np.min(_clearance(robot, branches, body)))
 
-            if sweep(turn) < 0.0 and sweep(other) > sweep(turn):
-                turn = other
+                if sweep(turn) < 0.0 and sweep(other) > sweep(turn):
+                    turn = other
+            if abs(turn) > s.turn_slow_rad and not at_rest:
+                # the direction of travel lies at or past the edge of the present set and
+                # a large turn brings it back inside: translate only as far as the set
+                # allows (at its edge the robot turns nearly on the spot)
+                depth_now = float(_clearance(robot, branches, np.array([travel - yaw]))[0])
+                speed *= float(np.clip(depth_now / s.turn_clearance_rad, 0.0, 1.0))
         yaw_goal = yaw + turn
         yaw_k = yaw
         for j in range(n):

@@ -468,7 +468,10 @@ def test_candidate_branches():
         candidate_branches(PAPER, back, FORWARD, mode="some")
 
 
-def test_best_branches_prices_the_reverse_set(tracker):
+def test_best_branches_prices_the_reverse_set():
+    # a fresh tracker: the shared one's warm start (left by the hypothesis tests) moves
+    # the first command by up to ~1e-4
+    tracker = OsqpTracker(PAPER, SETTINGS)
     back = np.array([-0.3, 0.0, 0.0])
     best = best_branches(tracker, back, FORWARD)
     assert best is not None and best.branches == BACKWARD

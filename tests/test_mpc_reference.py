@@ -91,7 +91,13 @@ def test_path_preview_geometry():
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("lookahead_m", 0.0), ("min_speed_scale", 2.0), ("collision_margin_m", -1.0)],
+    [
+        ("lookahead_m", 0.0),
+        ("min_speed_scale", 2.0),
+        ("collision_margin_m", -1.0),
+        ("goal_yaw_window", 1.5),
+        ("turn_clearance_rad", 0.0),
+    ],
 )
 def test_settings_are_checked(field, value):
     with pytest.raises(ConfigurationError, match=field):
@@ -136,6 +142,34 @@ def test_sideways_heading_is_held_when_the_set_allows_it():
     out = planner.plan(context(goal=goal, velocity=(0.0, 0.2, 0.0)))
     assert out.info["heading_policy"] == "goal"
     assert out.info["yaw_ref_rad"] == 0.0
+
+
+def test_a_turn_at_a_corner_keeps_the_travel_inside_the_set():
+    # moving west at yaw 60 deg (body direction 120 deg, near the 130 deg limit) when the
+    # path turns south: the short way round (clockwise) would sweep the direction of
+    # travel through the rear gap; the planner turns anticlockwise and slows down
+    planner = MpcPlanner(PAPER)
+    yaw = math.radians(60.0)
+    body = math.radians(120.0)
+    west = (0.4 * math.cos(body), 0.4 * math.sin(body), 0.0)
+    out = planner.plan(context(pose=(0.0, 0.0, yaw), velocity=west, goal=Goal(0.0, -3.0)))
+    assert out.info["heading_policy"] == "smooth-set"
+    ref, _ = planner.reference(
+        context(pose=(0.0, 0.0, yaw), velocity=west, goal=Goal(0.0, -3.0)), (1, 1, 1, 1)
+    )
+    assert ref[0, 2] > 0.5
+    assert np.hypot(ref[0, 0], ref[0, 1]) < 0.1
+
+
+def test_diagonal_travel_uses_the_per_axis_limits():
+    planner = MpcPlanner(PAPER)
+    yaw = math.pi / 4  # travel along +x is along the body's front-right diagonal
+    goal = Goal(5.0, 0.0, yaw_rad=yaw)
+    out = planner.plan(context(pose=(0.0, 0.0, yaw), goal=goal, velocity=(0.3, -0.3, 0.0)))
+    assert out.info["speed_ref_m_s"] == pytest.approx(0.5 * math.sqrt(2.0), rel=0.02)
+    capped = MpcPlanner(PAPER, settings=MpcPlannerSettings(max_speed_m_s=0.5))
+    out = capped.plan(context(pose=(0.0, 0.0, yaw), goal=goal, velocity=(0.3, -0.3, 0.0)))
+    assert out.info["speed_ref_m_s"] <= 0.5 + 1e-9
 
 
 def test_an_obstacle_ahead_stops_the_robot():
@@ -207,3 +241,5 @@ def test_mpc_osqp_reaches_every_goal(scenario):
     summary = result.summary()
     assert result.reached, summary
     assert summary["collisions"] == 0
+    # the heading policy turns the body so that no goal needs a flip
+    assert summary["discontinuities"] == 0, summary
