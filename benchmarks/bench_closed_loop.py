@@ -7,6 +7,7 @@ The target of issue 3 is at least 50x real time (DESIGN.md asks >= 20x).
 
 from __future__ import annotations
 
+import statistics
 import sys
 import time
 
@@ -35,23 +36,29 @@ def test_closed_loop_real_time_factor(benchmark, scenario: str) -> None:
     )
 
 
-def main() -> int:
-    """Print the real-time factor of one follower run per scenario."""
+def main(repeats: int = 5) -> int:
+    """Print the real-time factor per scenario: median and best of ``repeats`` runs.
+
+    The machines here are shared: one run can be slowed by a neighbour by 2x, so the table
+    reports the median (typical) and the best (least disturbed) of several seeded runs.
+    """
     _run("rectangle")  # warm caches (imports, c2d, region maps)
-    worst = float("inf")
+    worst_median = float("inf")
     for name in SCENARIO_NAMES:
-        t0, c0 = time.perf_counter(), time.process_time()
-        result = _run(name)
-        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-        factor = result.sim_time_s / wall
-        worst = min(worst, factor)
+        factors = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            result = _run(name)
+            factors.append(result.sim_time_s / (time.perf_counter() - t0))
+        median = statistics.median(factors)
+        worst_median = min(worst_median, median)
         print(
-            f"{name:>10}: {result.sim_time_s:6.1f} s simulated in {wall:5.2f} s wall = "
-            f"{factor:5.1f}x real time ({result.sim_time_s / cpu:5.1f}x per CPU second, "
-            f"reached={result.reached})"
+            f"{name:>10}: {result.sim_time_s:6.1f} s simulated; real-time factor median "
+            f"{median:5.1f}x, best {max(factors):5.1f}x, worst {min(factors):5.1f}x over "
+            f"{repeats} runs (reached={result.reached})"
         )
-    print(f"worst: {worst:.1f}x (target {TARGET_FACTOR:.0f}x)")
-    return 0 if worst >= TARGET_FACTOR else 1
+    print(f"lowest median: {worst_median:.1f}x (target {TARGET_FACTOR:.0f}x)")
+    return 0 if worst_median >= TARGET_FACTOR else 1
 
 
 if __name__ == "__main__":
