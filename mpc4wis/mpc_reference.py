@@ -60,6 +60,9 @@ from mpc4wis.mpc import (
 )
 from mpc4wis.sim.interfaces import PlannerContext, PlannerOutput
 
+# The configurations live with the runner's registry (one table); re-exported here.
+from mpc4wis.sim.runner import MPC_CONFIGS, register_mpc_planners
+
 __all__ = [
     "MPC_CONFIGS",
     "DwaMpcPlanner",
@@ -72,13 +75,6 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
-
-#: The configurations this module registers, and their factory arguments.
-MPC_CONFIGS: dict[str, dict[str, Any]] = {
-    "mpc-osqp": {"factory": "mpc4wis.mpc_reference:MpcPlanner", "backend": "osqp"},
-    "mpc-casadi": {"factory": "mpc4wis.mpc_reference:MpcPlanner", "backend": "casadi"},
-    "dwa-mpc": {"factory": "mpc4wis.mpc_reference:DwaMpcPlanner", "backend": "osqp"},
-}
 
 
 @dataclass(frozen=True)
@@ -827,17 +823,3 @@ class DwaMpcPlanner(MpcPlanner):
             v = np.zeros(3)
         ref = np.tile(v, (self.settings.tracker.horizon, 1))
         return ref, {"dwa_status": out.info.get("status"), "dwa_time_s": out.solve_time_s}
-
-
-def register_mpc_planners() -> None:
-    """Register ``mpc-osqp``, ``mpc-casadi`` and ``dwa-mpc`` with the runner's registry.
-
-    Each runs with the ``"sticky"`` controller policy (the planner keeps the velocity in
-    the smooth set; flips come only as requests).
-    """
-    from mpc4wis.sim.runner import register_planner
-
-    for name, spec in MPC_CONFIGS.items():
-        register_planner(
-            name, spec["factory"], policy="sticky", backend=spec["backend"], label=name
-        )

@@ -183,28 +183,23 @@ def make_planner(name: str, robot: Robot) -> LocalPlanner:
 
 
 register_planner("follow", "mpc4wis.sim.follower:PathFollower")
-# The tracker configurations (issue: MPC velocity tracker); factories load OSQP/CasADi lazily.
-register_planner(
-    "mpc-osqp",
-    "mpc4wis.mpc_reference:MpcPlanner",
-    policy="sticky",
-    backend="osqp",
-    label="mpc-osqp",
-)
-register_planner(
-    "mpc-casadi",
-    "mpc4wis.mpc_reference:MpcPlanner",
-    policy="sticky",
-    backend="casadi",
-    label="mpc-casadi",
-)
-register_planner(
-    "dwa-mpc",
-    "mpc4wis.mpc_reference:DwaMpcPlanner",
-    policy="sticky",
-    backend="osqp",
-    label="dwa-mpc",
-)
+#: The tracker configurations (MPC velocity tracker); the factories load OSQP/CasADi lazily.
+MPC_CONFIGS: dict[str, dict[str, str]] = {
+    "mpc-osqp": {"factory": "mpc4wis.mpc_reference:MpcPlanner", "backend": "osqp"},
+    "mpc-casadi": {"factory": "mpc4wis.mpc_reference:MpcPlanner", "backend": "casadi"},
+    "dwa-mpc": {"factory": "mpc4wis.mpc_reference:DwaMpcPlanner", "backend": "osqp"},
+}
+
+
+def register_mpc_planners() -> None:
+    """Register :data:`MPC_CONFIGS` (sticky policy: flips come only as requests)."""
+    for name, spec in MPC_CONFIGS.items():
+        register_planner(
+            name, spec["factory"], policy="sticky", backend=spec["backend"], label=name
+        )
+
+
+register_mpc_planners()
 
 
 # ---------------------------------------------------------------------------------------
