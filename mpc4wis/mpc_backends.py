@@ -30,6 +30,7 @@ from mpc4wis.model import BRANCH_FORWARD, BRANCH_REVERSED, Robot
 from mpc4wis.mpc_problem import (
     QpLayout,
     TrackerSettings,
+    box_halfspace_distance2,
     check_horizon,
     check_velocity,
     qp_layout,
@@ -184,13 +185,14 @@ class PieceSet:
             self.values[p] = layout.piece_values(piece.A)
         self._flat = self.rows.reshape(n_p * m_p, 3)
         self._pad = np.where(self.real, 0.0, np.inf)  # (P, m_p)
-        # 1 / (a^T Q_k^{-1} a) per row and step, for the lower bounds (0 on padding rows)
-        norm = np.einsum("pmj,kj->pmk", self.rows**2, 1.0 / layout.step_weights)
-        self._inv_norm = np.where(self.real[..., None], 1.0 / np.maximum(norm, 1e-300), 0.0)
         self._reach = np.where(
             self.real, np.abs(self.rows) @ (robot.max_body_accel * layout.settings.dt_s), 0.0
         )
         self._real_rows = [np.flatnonzero(r) for r in self.real]
+        self._steps = np.arange(1, layout.settings.horizon + 1, dtype=np.float64)
+        self._accel_step = robot.max_body_accel * layout.settings.dt_s
+        self._vmax = robot.max_body_velocity
+        self._weights = layout.step_weights
 
     def __len__(self) -> int:
         return len(self.pieces)
@@ -203,21 +205,55 @@ class PieceSet:
         out: FloatArray = np.min((self._flat @ v).reshape(n_p, m_p) + self._pad, axis=1)
         return out
 
-    def reference_terms(self, ref: FloatArray) -> tuple[FloatArray, FloatArray]:
+    def reference_terms(
+        self, ref: FloatArray, v0: FloatArray, margin: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
         """Return the reference's depth in each piece (P,) and a cost lower bound (P,).
 
-        The depth is ``min_k min_rows A r_k``. Every row's half-space contains the piece,
-        so the cost of step k is at least the weighted squared distance of ``r_k`` to the
-        half-space ``a·v >= 0``: ``(a·r_k)^2 / (a^T Q_k^{-1} a)`` when ``a·r_k < 0`` (the
-        smoothness term is non-negative): the bound sums the largest such term per step.
+        Parameters
+        ----------
+        ref
+            (N, 3) reference horizon.
+        v0
+            (3,) start velocity.
+        margin
+            (P, N) depth each piece's rows ask of ``v_k``.
+
+        Notes
+        -----
+        The depth is ``min_k min_rows A r_k``. The bound: from ``v_0`` the accel and
+        velocity limits keep ``v_k`` in the box ``B_k = [v_0 - k·a·dt, v_0 + k·a·dt] ∩
+        [-v_max, v_max]``, and every row's half-space ``a·v >= margin_k`` contains the
+        piece, so the tracking cost of step k is at least the largest, over the rows, weighted
+        squared distance of ``r_k`` to ``B_k`` cut by that half-space
+        (:func:`~mpc4wis.mpc_problem.box_halfspace_distance2`); the smoothness term is
+        non-negative. The bound sums these over the steps; a piece whose bound is no better
+        than the best cost found cannot win. Unlike the distance to the half-spaces alone,
+        it counts the time needed to reach the reference, which dominates the cost of a
+        start from rest.
         """
         n_p, m_p = self.real.shape
         if m_p == 0 or n_p == 0:
             return np.full(n_p, np.inf), np.zeros(n_p)
         proj = (self._flat @ ref.T).reshape(n_p, m_p, -1)  # (P, m_p, N)
         depth = np.min(np.min(proj, axis=2) + self._pad, axis=1)
-        outside = np.minimum(proj, 0.0)
-        bound = np.sum(np.max(outside * outside * self._inv_norm, axis=1), axis=1)
+        reach = self._steps[:, None] * self._accel_step  # (N, 3)
+        upper = np.minimum(v0 + reach, self._vmax)
+        lower = np.minimum(np.maximum(v0 - reach, -self._vmax), upper)
+        w = self._weights
+        box = np.sum(w * (np.clip(ref, lower, upper) - ref) ** 2, axis=-1)  # (N,)
+        cut = box_halfspace_distance2(
+            ref[None, None],
+            lower[None, None],
+            upper[None, None],
+            w[None, None],
+            self.rows[:, :, None, :],
+            np.broadcast_to(margin[:, None, :], (n_p, m_p, ref.shape[0])),
+        )  # (P, m_p, N)
+        # an empty cut (only from rounding: the hold trajectory is feasible) keeps the box
+        cut = np.where(self.real[..., None] & np.isfinite(cut), cut, 0.0)
+        per_step = np.maximum(np.max(cut, axis=1), box[None, :])
+        bound = np.sum(per_step, axis=1)
         return depth, bound * (1.0 - 1e-9)
 
     def reachable(self, depth0: FloatArray) -> FloatArray:
@@ -278,9 +314,13 @@ class Tracker(ABC):
         self.settings = settings if settings is not None else TrackerSettings()
         self.layout = qp_layout(robot, self.settings, max_piece_rows(robot))
         self._piece_sets: OrderedDict[tuple[int, ...], PieceSet] = OrderedDict()
-        self._warm: dict[
-            tuple[tuple[int, ...], int], tuple[FloatArray, FloatArray | None, int]
-        ] = {}
+        # per piece: its last solution, dual and the tick that produced it (unshifted)
+        self._warm: dict[_WarmKey, tuple[FloatArray, FloatArray | None, int]] = {}
+        # the last tick's chosen solution and dual (unshifted), and its branch vector
+        self._last_raw: tuple[FloatArray, FloatArray | None, tuple[int, ...]] | None = None
+        self._piece_rows = slice(
+            self.layout.blocks["piece"].start, self.layout.blocks["piece"].stop
+        )
         self._a_matrix = self.layout.matrix(np.zeros(self.layout.nnz))
         #: Rows of A whose violation is checked (a backend with exact rows narrows it).
         self._checked_rows = self.layout.n_rows
@@ -293,6 +333,7 @@ class Tracker(ABC):
     def reset(self) -> None:
         """Forget warm starts, the previous horizon and the counters."""
         self._warm.clear()
+        self._last_raw = None
         self.fallbacks = 0
         self.ticks = 0
         self.pieces_solved = 0
@@ -312,30 +353,57 @@ class Tracker(ABC):
         return found
 
     def _warm_start(
-        self, wkey: tuple[tuple[int, ...], int]
+        self,
+        wkey: _WarmKey,
+        shift: int,
+        donor: tuple[FloatArray, FloatArray | None] | None,
     ) -> tuple[FloatArray, FloatArray | None] | None:
-        """Return the warm start of a piece.
+        """Return the primal and dual warm start of a piece.
 
-        Its own last solution when that is from the previous tick, else the previous
-        tick's chosen horizon (primal only), else its own older solution or None.
+        ADMM gains little from a primal guess alone; the dual carries the active set. In
+        order of preference: the piece's own solution of the previous tick, moved ``shift``
+        steps on; a solution of another piece in this tick (``donor``); the previous
+        tick's chosen solution moved on; the piece's own older solution. Duals taken from
+        another piece keep every row but the piece rows (those belong to their piece).
         """
         own = self._warm.get(wkey)
         if own is not None and own[2] == self.ticks - 1:
-            return own[0], own[1]
-        last = self.last
-        if last is not None and not last.fallback:
-            x = last.horizon.reshape(-1)
-            return np.concatenate([x[3:], x[-3:]]), None
-        return None if own is None else (own[0], own[1])
+            return self._shifted(own[0], own[1], shift)
+        if donor is not None:
+            return donor[0], self._without_piece_duals(donor[1])
+        last = self._last_raw
+        if last is not None:
+            x, y = self._shifted(last[0], last[1], shift)
+            return x, self._without_piece_duals(y)
+        if own is None:
+            return None
+        steps = shift * max(self.ticks - own[2], 1)
+        return self._shifted(own[0], own[1], steps)
 
-    def default_linearisation(self, v0: FloatArray, branches: tuple[int, ...]) -> FloatArray:
-        """Return the previous horizon shifted by one step, or ``v_0`` held when none."""
+    def _shifted(
+        self, x: FloatArray, y: FloatArray | None, steps: int
+    ) -> tuple[FloatArray, FloatArray | None]:
+        layout = self.layout
+        x_out = x[layout.shift_index(steps, rows=False)]
+        y_out = None if y is None else y[layout.shift_index(steps, rows=True)]
+        return x_out, y_out
+
+    def _without_piece_duals(self, y: FloatArray | None) -> FloatArray | None:
+        if y is None:
+            return None
+        out = y.copy()
+        out[self._piece_rows] = 0.0
+        return out
+
+    def default_linearisation(
+        self, v0: FloatArray, branches: tuple[int, ...], shift_steps: int = 1
+    ) -> FloatArray:
+        """Return the previous horizon moved ``shift_steps`` on, or ``v_0`` held when none."""
         n_h = self.settings.horizon
         last = self.last
         if last is None or last.fallback or last.branches != branches:
             return np.tile(v0, (n_h, 1))
-        out = np.empty_like(last.horizon)
-        out[:-1], out[-1] = last.horizon[1:], last.horizon[-1]
+        out: FloatArray = last.horizon[np.minimum(np.arange(n_h) + shift_steps, n_h - 1)]
         return out
 
     # -- the tick -------------------------------------------------------------------------
@@ -347,6 +415,7 @@ class Tracker(ABC):
         linearisation: ArrayLike | None = None,
         *,
         update_state: bool = True,
+        shift_steps: int = 1,
     ) -> TrackerSolution:
         """Track ``reference`` from ``v0`` inside the smooth set of ``branches``.
 
@@ -364,6 +433,10 @@ class Tracker(ABC):
         update_state
             False evaluates without touching the counters, warm starts or :attr:`last`
             (used to price alternative branch vectors).
+        shift_steps
+            Horizon steps of ``dt_s`` since the previous tick (a tracker called every
+            0.2 s with ``dt_s = 0.05`` passes 4): the warm starts and the default
+            linearisation move on by this many steps.
 
         Returns
         -------
@@ -375,10 +448,11 @@ class Tracker(ABC):
         -----
         Pieces worth solving are those that contain ``v0`` (within
         ``piece_tolerance_m_s``; when none does, those it can enter in one step). They are
-        solved in the order of a lower bound of their cost; a piece whose bound is no
-        better than the best cost found is skipped (``prune_bound``), and the loop ends at
-        the first solution with no active piece row (``early_exit``: it is then optimal
-        for the whole smooth set). Every accepted solution is checked against the rows
+        solved in the order of a lower bound of their cost; the loop ends at the first
+        piece whose bound is no better than the best cost found, within ``piece_gap``
+        (``prune_bound``), or at the first solution with no active piece row
+        (``early_exit``: it is then optimal for the whole smooth set). Every accepted
+        solution is checked against the rows
         (``feasibility_tolerance``); the command is clipped to the accel and velocity
         limits exactly.
 
@@ -392,8 +466,10 @@ class Tracker(ABC):
         key = _branch_key(self.robot, branches)
         v0_ = check_velocity(v0, "v0")
         ref = check_horizon(reference, s.horizon, "reference")
+        if not (isinstance(shift_steps, int) and shift_steps >= 0):
+            raise ConfigurationError(f"shift_steps: must be an integer >= 0, got {shift_steps!r}")
         lin = (
-            self.default_linearisation(v0_, key)
+            self.default_linearisation(v0_, key, shift_steps)
             if linearisation is None
             else check_horizon(linearisation, s.horizon, "linearisation")
         )
@@ -403,7 +479,10 @@ class Tracker(ABC):
         if candidates.size == 0:
             # v_0 is outside the smooth set: try the pieces it could enter in one step.
             candidates = np.flatnonzero(pieces.reachable(depth0) >= 0.0)
-        ref_depth, bound = pieces.reference_terms(ref)
+        speed = np.linalg.norm(ref, axis=-1)
+        target = s.margin_m_s * np.minimum(1.0, speed / s.margin_ramp_m_s)
+        margins = np.minimum(target[None, :], np.maximum(depth0, 0.0)[:, None])  # (P, N)
+        ref_depth, bound = pieces.reference_terms(ref, v0_, margins)
         order = candidates[np.lexsort((-ref_depth[candidates], bound[candidates]))]
 
         q, _ = layout.cost_vector(v0_, ref)
@@ -412,24 +491,24 @@ class Tracker(ABC):
         if s.steer_rate_linearisation:
             layout.set_steer(base_data, base_lo, base_hi, v0_, lin)
         block = layout.blocks["piece"]
-        speed = np.linalg.norm(ref, axis=-1)
-        target = s.margin_m_s * np.minimum(1.0, speed / s.margin_ramp_m_s)
 
-        best: tuple[float, int, FloatArray, str] | None = None
+        best: tuple[float, int, FloatArray, str, FloatArray | None] | None = None
+        donor: tuple[FloatArray, FloatArray | None] | None = None
+        gap_floor = math.inf
         solved, reasons = 0, []
         for p in order.tolist():
-            if s.prune_bound and best is not None and bound[p] >= best[0]:
-                continue  # this piece cannot beat the best one found
+            if s.prune_bound and best is not None and bound[p] >= gap_floor:
+                break  # neither this piece nor a later one (higher bounds) can win
             if s.max_pieces and solved >= s.max_pieces and best is not None:
                 break
             data = base_data.copy()
             data[block.data_index] = pieces.values[p]
             lo = base_lo.copy()
-            margin = np.minimum(target, max(float(depth0[p]), 0.0))
-            piece_lo = np.where(pieces.real[p][None, :], margin[:, None], -np.inf)
+            piece_lo = np.where(pieces.real[p][None, :], margins[p][:, None], -np.inf)
             lo[block.start : block.stop] = piece_lo.reshape(-1)
             wkey = (key, int(pieces.indices[p]))
-            raw = self._solve_qp(q, lo, base_hi, data, self._warm_start(wkey), update_state)
+            warm = self._warm_start(wkey, shift_steps, donor)
+            raw = self._solve_qp(q, lo, base_hi, data, warm, update_state)
             solved += 1
             x = raw.x
             if x is None or not raw.ok or not np.all(np.isfinite(x)):
@@ -448,11 +527,12 @@ class Tracker(ABC):
                 continue
             horizon = x.reshape(s.horizon, 3)
             if update_state:
-                shifted = np.concatenate([x[3:], x[-3:]])
-                self._warm[wkey] = (shifted, raw.dual, self.ticks)
+                self._warm[wkey] = (x, raw.dual, self.ticks)
             cost = layout.cost(v0_, ref, horizon)
             if best is None or cost < best[0]:
-                best = (cost, p, horizon, raw.status)
+                best = (cost, p, horizon, raw.status, raw.dual)
+                donor = (x, raw.dual)
+                gap_floor = cost * (1.0 - s.piece_gap) - s.piece_gap_abs
             if s.early_exit:
                 slack = (ax[block.start : block.stop] - lo[block.start : block.stop]).reshape(
                     s.horizon, -1
@@ -462,6 +542,9 @@ class Tracker(ABC):
         if best is not None and s.steer_rate_linearisation and s.steer_passes > 1:
             best, extra = self._relinearise(best, pieces, key, v0_, ref, q, target, depth0)
             solved += extra
+            if update_state:
+                wkey = (key, int(pieces.indices[best[1]]))
+                self._warm[wkey] = (best[2].reshape(-1).copy(), best[4], self.ticks)
         if best is None:
             reason = (
                 "infeasible"
@@ -485,7 +568,7 @@ class Tracker(ABC):
                 branches=key,
             )
         else:
-            cost, p, horizon, status = best
+            cost, p, horizon, status, _ = best
             step = self.robot.max_body_accel * s.dt_s
             vmax = self.robot.max_body_velocity
             command = np.clip(np.clip(horizon[0], v0_ - step, v0_ + step), -vmax, vmax)
@@ -501,6 +584,7 @@ class Tracker(ABC):
                 branches=key,
             )
         if update_state:
+            self._last_raw = None if best is None else (best[2].reshape(-1).copy(), best[4], key)
             self.ticks += 1
             self.pieces_solved += solved
             self.fallbacks += int(solution.fallback)
@@ -509,7 +593,7 @@ class Tracker(ABC):
 
     def _relinearise(
         self,
-        best: tuple[float, int, FloatArray, str],
+        best: tuple[float, int, FloatArray, str, FloatArray | None],
         pieces: PieceSet,
         key: tuple[int, ...],
         v0: FloatArray,
@@ -517,17 +601,17 @@ class Tracker(ABC):
         q: FloatArray,
         target: FloatArray,
         depth0: FloatArray,
-    ) -> tuple[tuple[float, int, FloatArray, str], int]:
+    ) -> tuple[tuple[float, int, FloatArray, str, FloatArray | None], int]:
         """Re-solve the chosen piece with the steering rows linearised about its solution.
 
         Sequential QP on the chosen piece (``steer_passes - 1`` more passes): each pass
         linearises the steering-rate rows about the last pass's horizon, which tightens
         them where the first linearisation was poor. A pass that fails keeps the last good
-        horizon.
+        horizon. Each pass is warm-started from the last one, primal and dual.
         """
         s, layout = self.settings, self.layout
         block = layout.blocks["piece"]
-        _, p, horizon, status = best
+        _, p, horizon, status, dual = best
         margin = np.minimum(target, max(float(depth0[p]), 0.0))
         piece_lo = np.where(pieces.real[p][None, :], margin[:, None], -np.inf).reshape(-1)
         passes = 0
@@ -538,7 +622,7 @@ class Tracker(ABC):
             data[block.data_index] = pieces.values[p]
             lo[block.start : block.stop] = piece_lo
             x0 = horizon.reshape(-1)
-            raw = self._solve_qp(q, lo, hi, data, (x0, None), False)
+            raw = self._solve_qp(q, lo, hi, data, (x0, dual), False)
             passes += 1
             x = raw.x
             if x is None or not raw.ok or not np.all(np.isfinite(x)):
@@ -553,10 +637,10 @@ class Tracker(ABC):
                 break
             moved = float(np.max(np.abs(x - x0)))
             horizon = x.reshape(s.horizon, 3)
-            status = raw.status
+            status, dual = raw.status, raw.dual
             if moved < s.active_tolerance_m_s:
                 break
-        return (layout.cost(v0, ref, horizon), p, horizon, status), passes
+        return (layout.cost(v0, ref, horizon), p, horizon, status, dual), passes
 
     @abstractmethod
     def _solve_qp(

@@ -675,7 +675,7 @@ class MpcPlanner:
             else:
                 return self._flip_output(context, wanted, ref, info, start)
         v0 = self._start_velocity(context, branches)
-        sol = tracker.solve(v0, ref, branches)
+        sol = tracker.solve(v0, ref, branches, shift_steps=step)
         sol, collision = self._checked(context, v0, ref, branches, sol)
         info = {**info, "collision": collision}
         aligning = bool(info.get("near_stop_goal")) or (
@@ -759,7 +759,10 @@ class MpcPlanner:
             return sol, "clear"
         # slower; the slowest try only has to avoid contact
         for factor, gap in ((0.5, need), (0.2, context.footprint_radius_m)):
-            slower = self.tracker.solve(v0, ref * np.array([factor, factor, 1.0]), branches)
+            # a re-solve at the same instant: the warm starts need no shift
+            slower = self.tracker.solve(
+                v0, ref * np.array([factor, factor, 1.0]), branches, shift_steps=0
+            )
             if clear(slower.horizon, gap):
                 self.collision_slowdowns += 1
                 return slower, "slowed"
