@@ -1,11 +1,12 @@
-"""The MPC velocity tracker: one problem, two backends, and the flip decision.
+"""The MPC velocity tracker: one problem, three solver backends, and the flip decision.
 
 Where the paper penalises crossings of the discontinuity planes inside a sampling planner,
 the tracker keeps the velocity inside the smooth set of the present branch vector *by
 construction*: the smooth set is a union of convex cones (:func:`mpc4wis.constraints.
 smooth_set`), and one convex QP per cone keeps every planned velocity inside it
 (:mod:`mpc4wis.mpc_problem`). The tracker solves the pieces worth solving and keeps the
-best (:class:`~mpc4wis.mpc_backends.Tracker`); a failed tick decelerates safely.
+best (:class:`~mpc4wis.mpc_backends.Tracker`) on OSQP, CasADi or DAQP (:data:`BACKENDS`); a
+failed tick decelerates safely.
 
 A flip (stop, re-orient wheels, resume) is the one way out of a smooth set. The tracker
 prices it: :func:`best_branches` evaluates the tracking cost of other branch vectors from
@@ -45,6 +46,7 @@ from mpc4wis.mpc_backends import (
     fallback_horizon,
     max_piece_rows,
 )
+from mpc4wis.mpc_daqp import DaqpTracker
 from mpc4wis.mpc_problem import (
     CASADI_CONIC_SOLVERS,
     QpLayout,
@@ -59,6 +61,7 @@ __all__ = [
     "CASADI_CONIC_SOLVERS",
     "BranchCandidate",
     "CasadiTracker",
+    "DaqpTracker",
     "FlipAdvice",
     "FlipAdvisor",
     "FlipAdvisorSettings",
@@ -82,11 +85,15 @@ FloatArray = NDArray[np.float64]
 
 #: Tracker backends by name. The solver package of a backend is imported when the backend
 #: is constructed, so importing this module needs neither OSQP nor CasADi.
-BACKENDS: dict[str, type[Tracker]] = {"osqp": OsqpTracker, "casadi": CasadiTracker}
+BACKENDS: dict[str, type[Tracker]] = {
+    "osqp": OsqpTracker,
+    "casadi": CasadiTracker,
+    "daqp": DaqpTracker,
+}
 
 
 def make_tracker(backend: str, robot: Robot, settings: TrackerSettings | None = None) -> Tracker:
-    """Return a tracker of the named backend (``"osqp"`` or ``"casadi"``)."""
+    """Return a tracker of the named backend (``"osqp"``, ``"casadi"`` or ``"daqp"``)."""
     cls = BACKENDS.get(backend)
     if cls is None:
         raise ConfigurationError(

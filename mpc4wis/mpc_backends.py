@@ -30,7 +30,6 @@ from mpc4wis.model import BRANCH_FORWARD, BRANCH_REVERSED, Robot
 from mpc4wis.mpc_problem import (
     QpLayout,
     TrackerSettings,
-    box_halfspace_distance2,
     check_horizon,
     check_velocity,
     qp_layout,
@@ -76,6 +75,9 @@ class TrackerSolution:
         True when no solve succeeded and ``horizon`` is the safe deceleration.
     branches
         The branch vector whose smooth set was used.
+    truncated
+        True when ``time_budget_s`` cut the tick short: pieces or steering passes were
+        left unsolved, or a solve stopped at the time limit with a feasible iterate.
     """
 
     command: FloatArray
@@ -87,6 +89,7 @@ class TrackerSolution:
     n_pieces_solved: int
     fallback: bool
     branches: tuple[int, ...]
+    truncated: bool = False
 
 
 @dataclass(frozen=True)
@@ -185,6 +188,9 @@ class PieceSet:
             self.values[p] = layout.piece_values(piece.A)
         self._flat = self.rows.reshape(n_p * m_p, 3)
         self._pad = np.where(self.real, 0.0, np.inf)  # (P, m_p)
+        # 1 / (a^T Q_k^{-1} a) per row and step, for the lower bounds (0 on padding rows)
+        norm = np.einsum("pmj,kj->pmk", self.rows**2, 1.0 / layout.step_weights)
+        self._inv_norm = np.where(self.real[..., None], 1.0 / np.maximum(norm, 1e-300), 0.0)
         self._reach = np.where(
             self.real, np.abs(self.rows) @ (robot.max_body_accel * layout.settings.dt_s), 0.0
         )
@@ -221,39 +227,30 @@ class PieceSet:
 
         Notes
         -----
-        The depth is ``min_k min_rows A r_k``. The bound: from ``v_0`` the accel and
-        velocity limits keep ``v_k`` in the box ``B_k = [v_0 - k·a·dt, v_0 + k·a·dt] ∩
-        [-v_max, v_max]``, and every row's half-space ``a·v >= margin_k`` contains the
-        piece, so the tracking cost of step k is at least the largest, over the rows, weighted
-        squared distance of ``r_k`` to ``B_k`` cut by that half-space
-        (:func:`~mpc4wis.mpc_problem.box_halfspace_distance2`); the smoothness term is
-        non-negative. The bound sums these over the steps; a piece whose bound is no better
-        than the best cost found cannot win. Unlike the distance to the half-spaces alone,
-        it counts the time needed to reach the reference, which dominates the cost of a
-        start from rest.
+        The depth is ``min_k min_rows A r_k``. The bound sums two lower bounds of the
+        tracking cost of each step k, whichever is larger (the smoothness term is
+        non-negative): every row's half-space ``a·v >= margin_k`` contains the piece, so
+        the cost is at least the weighted squared distance of ``r_k`` to it,
+        ``(a·r_k - margin_k)^2 / (a^T Q_k^{-1} a)`` when ``a·r_k < margin_k``; and the
+        accel and velocity limits keep ``v_k`` in the box ``[v_0 - k·a·dt, v_0 + k·a·dt]
+        ∩ [-v_max, v_max]``, so it is at least the distance of ``r_k`` to that box (the
+        time needed to reach the reference, which dominates from rest). The exact
+        distance to the box cut by each half-space is tighter still, but measured on the
+        timing cases it saved 0.14 solves per cold tick for more time than those solves
+        took.
         """
         n_p, m_p = self.real.shape
         if m_p == 0 or n_p == 0:
             return np.full(n_p, np.inf), np.zeros(n_p)
         proj = (self._flat @ ref.T).reshape(n_p, m_p, -1)  # (P, m_p, N)
         depth = np.min(np.min(proj, axis=2) + self._pad, axis=1)
+        outside = np.minimum(proj - margin[:, None, :], 0.0)
+        half = np.max(outside * outside * self._inv_norm, axis=1)  # (P, N)
         reach = self._steps[:, None] * self._accel_step  # (N, 3)
         upper = np.minimum(v0 + reach, self._vmax)
         lower = np.minimum(np.maximum(v0 - reach, -self._vmax), upper)
-        w = self._weights
-        box = np.sum(w * (np.clip(ref, lower, upper) - ref) ** 2, axis=-1)  # (N,)
-        cut = box_halfspace_distance2(
-            ref[None, None],
-            lower[None, None],
-            upper[None, None],
-            w[None, None],
-            self.rows[:, :, None, :],
-            np.broadcast_to(margin[:, None, :], (n_p, m_p, ref.shape[0])),
-        )  # (P, m_p, N)
-        # an empty cut (only from rounding: the hold trajectory is feasible) keeps the box
-        cut = np.where(self.real[..., None] & np.isfinite(cut), cut, 0.0)
-        per_step = np.maximum(np.max(cut, axis=1), box[None, :])
-        bound = np.sum(per_step, axis=1)
+        box = np.sum(self._weights * (np.clip(ref, lower, upper) - ref) ** 2, axis=-1)
+        bound = np.sum(np.maximum(half, box[None, :]), axis=1)
         return depth, bound * (1.0 - 1e-9)
 
     def reachable(self, depth0: FloatArray) -> FloatArray:
@@ -298,6 +295,8 @@ class Tracker(ABC):
     ----------
     fallbacks
         Number of ticks that ended in the safe deceleration.
+    truncations
+        Number of ticks cut short by ``time_budget_s``.
     ticks
         Number of :meth:`solve` calls that updated the state.
     pieces_solved
@@ -325,6 +324,7 @@ class Tracker(ABC):
         #: Rows of A whose violation is checked (a backend with exact rows narrows it).
         self._checked_rows = self.layout.n_rows
         self.fallbacks = 0
+        self.truncations = 0
         self.ticks = 0
         self.pieces_solved = 0
         self.last: TrackerSolution | None = None
@@ -335,6 +335,7 @@ class Tracker(ABC):
         self._warm.clear()
         self._last_raw = None
         self.fallbacks = 0
+        self.truncations = 0
         self.ticks = 0
         self.pieces_solved = 0
         self.last = None
@@ -353,40 +354,28 @@ class Tracker(ABC):
         return found
 
     def _warm_start(
-        self,
-        wkey: _WarmKey,
-        shift: int,
-        donor: tuple[FloatArray, FloatArray | None] | None,
+        self, wkey: _WarmKey, donor: tuple[FloatArray, FloatArray | None] | None
     ) -> tuple[FloatArray, FloatArray | None] | None:
         """Return the primal and dual warm start of a piece.
 
         ADMM gains little from a primal guess alone; the dual carries the active set. In
-        order of preference: the piece's own solution of the previous tick, moved ``shift``
-        steps on; a solution of another piece in this tick (``donor``); the previous
-        tick's chosen solution moved on; the piece's own older solution. Duals taken from
-        another piece keep every row but the piece rows (those belong to their piece).
+        order of preference: the piece's own solution of the previous tick; a solution of
+        another piece in this tick (``donor``); the previous tick's chosen solution; the
+        piece's own older solution. Duals taken from another piece keep every row but the
+        piece rows (those belong to their piece). Solutions are not moved on by the
+        elapsed steps: measured on the timing cases, that converged slower (OSQP
+        iterations per tick 73 against 21 when riding the boundary, 29 against 15 when
+        tracking), as the references change little from one tick to the next.
         """
         own = self._warm.get(wkey)
         if own is not None and own[2] == self.ticks - 1:
-            return self._shifted(own[0], own[1], shift)
+            return own[0], own[1]
         if donor is not None:
             return donor[0], self._without_piece_duals(donor[1])
         last = self._last_raw
         if last is not None:
-            x, y = self._shifted(last[0], last[1], shift)
-            return x, self._without_piece_duals(y)
-        if own is None:
-            return None
-        steps = shift * max(self.ticks - own[2], 1)
-        return self._shifted(own[0], own[1], steps)
-
-    def _shifted(
-        self, x: FloatArray, y: FloatArray | None, steps: int
-    ) -> tuple[FloatArray, FloatArray | None]:
-        layout = self.layout
-        x_out = x[layout.shift_index(steps, rows=False)]
-        y_out = None if y is None else y[layout.shift_index(steps, rows=True)]
-        return x_out, y_out
+            return last[0], self._without_piece_duals(last[1])
+        return None if own is None else (own[0], own[1])
 
     def _without_piece_duals(self, y: FloatArray | None) -> FloatArray | None:
         if y is None:
@@ -435,8 +424,8 @@ class Tracker(ABC):
             (used to price alternative branch vectors).
         shift_steps
             Horizon steps of ``dt_s`` since the previous tick (a tracker called every
-            0.2 s with ``dt_s = 0.05`` passes 4): the warm starts and the default
-            linearisation move on by this many steps.
+            0.2 s with ``dt_s = 0.05`` passes 4): the default
+            linearisation moves on by this many steps.
 
         Returns
         -------
@@ -495,8 +484,17 @@ class Tracker(ABC):
         best: tuple[float, int, FloatArray, str, FloatArray | None] | None = None
         donor: tuple[FloatArray, FloatArray | None] | None = None
         gap_floor = math.inf
-        solved, reasons = 0, []
+        best_steer_free = False
+        steer_block = layout.blocks.get("steer")
+        steer_rows = (
+            slice(0, 0) if steer_block is None else slice(steer_block.start, steer_block.stop)
+        )
+        solved, reasons, truncated = 0, [], False
         for p in order.tolist():
+            left = self._time_left(start)
+            if best is not None and left is not None and left <= 0.0:
+                truncated = True
+                break
             if s.prune_bound and best is not None and bound[p] >= gap_floor:
                 break  # neither this piece nor a later one (higher bounds) can win
             if s.max_pieces and solved >= s.max_pieces and best is not None:
@@ -507,9 +505,12 @@ class Tracker(ABC):
             piece_lo = np.where(pieces.real[p][None, :], margins[p][:, None], -np.inf)
             lo[block.start : block.stop] = piece_lo.reshape(-1)
             wkey = (key, int(pieces.indices[p]))
-            warm = self._warm_start(wkey, shift_steps, donor)
-            raw = self._solve_qp(q, lo, base_hi, data, warm, update_state)
+            warm = self._warm_start(wkey, donor)
+            raw = self._solve_qp(
+                q, lo, base_hi, data, warm, update_state, time_limit_s=_limit(left)
+            )
             solved += 1
+            truncated |= raw.status == "time_limit"
             x = raw.x
             if x is None or not raw.ok or not np.all(np.isfinite(x)):
                 reasons.append(raw.status)
@@ -529,8 +530,12 @@ class Tracker(ABC):
             if update_state:
                 self._warm[wkey] = (x, raw.dual, self.ticks)
             cost = layout.cost(v0_, ref, horizon)
-            if best is None or cost < best[0]:
+            # a tie (within solver accuracy) keeps the piece tried first, whichever solver
+            if best is None or cost < best[0] - _TIE * max(abs(best[0]), 1.0):
                 best = (cost, p, horizon, raw.status, raw.dual)
+                best_steer_free = "steer" in layout.blocks and _within(
+                    ax, lo, base_hi, steer_rows, -s.active_tolerance_m_s
+                )
                 donor = (x, raw.dual)
                 gap_floor = cost * (1.0 - s.piece_gap) - s.piece_gap_abs
             if s.early_exit:
@@ -540,7 +545,10 @@ class Tracker(ABC):
                 if slack.size == 0 or float(np.min(slack)) > s.active_tolerance_m_s:
                     break
         if best is not None and s.steer_rate_linearisation and s.steer_passes > 1:
-            best, extra = self._relinearise(best, pieces, key, v0_, ref, q, target, depth0)
+            best, extra, cut = self._relinearise(
+                best, pieces, key, v0_, ref, q, target, depth0, best_steer_free, start
+            )
+            truncated |= cut
             solved += extra
             if update_state:
                 wkey = (key, int(pieces.indices[best[1]]))
@@ -566,6 +574,7 @@ class Tracker(ABC):
                 n_pieces_solved=solved,
                 fallback=True,
                 branches=key,
+                truncated=truncated,
             )
         else:
             cost, p, horizon, status, _ = best
@@ -582,12 +591,14 @@ class Tracker(ABC):
                 n_pieces_solved=solved,
                 fallback=False,
                 branches=key,
+                truncated=truncated,
             )
         if update_state:
             self._last_raw = None if best is None else (best[2].reshape(-1).copy(), best[4], key)
             self.ticks += 1
             self.pieces_solved += solved
             self.fallbacks += int(solution.fallback)
+            self.truncations += int(truncated)
             self.last = solution
         return solution
 
@@ -601,29 +612,45 @@ class Tracker(ABC):
         q: FloatArray,
         target: FloatArray,
         depth0: FloatArray,
-    ) -> tuple[tuple[float, int, FloatArray, str, FloatArray | None], int]:
+        steer_free: bool,
+        start: float,
+    ) -> tuple[tuple[float, int, FloatArray, str, FloatArray | None], int, bool]:
         """Re-solve the chosen piece with the steering rows linearised about its solution.
 
         Sequential QP on the chosen piece (``steer_passes - 1`` more passes): each pass
         linearises the steering-rate rows about the last pass's horizon, which tightens
         them where the first linearisation was poor. A pass that fails keeps the last good
         horizon. Each pass is warm-started from the last one, primal and dual.
+
+        A pass is skipped, exactly, when no steering row of the last pass was active at its
+        solution (``steer_free``) and the solution satisfies the new rows: it is then
+        optimal without steering rows, so also with the new ones. This spares the solve in
+        most ticks (and always from rest, where every row is on the singular line).
         """
         s, layout = self.settings, self.layout
         block = layout.blocks["piece"]
+        steer = slice(layout.blocks["steer"].start, layout.blocks["steer"].stop)
         _, p, horizon, status, dual = best
         margin = np.minimum(target, max(float(depth0[p]), 0.0))
         piece_lo = np.where(pieces.real[p][None, :], margin[:, None], -np.inf).reshape(-1)
-        passes = 0
+        passes, truncated = 0, False
         for _ in range(s.steer_passes - 1):
+            left = self._time_left(start)
+            if left is not None and left <= 0.0:
+                truncated = True
+                break
             lo, hi = layout.base_bounds(v0)
             data = layout.base_data()
             layout.set_steer(data, lo, hi, v0, horizon)
             data[block.data_index] = pieces.values[p]
             lo[block.start : block.stop] = piece_lo
             x0 = horizon.reshape(-1)
-            raw = self._solve_qp(q, lo, hi, data, (x0, dual), False)
+            self._a_matrix.data[:] = data
+            if steer_free and _within(self._a_matrix @ x0, lo, hi, steer, 1e-9):
+                break
+            raw = self._solve_qp(q, lo, hi, data, (x0, dual), False, time_limit_s=_limit(left))
             passes += 1
+            truncated |= raw.status == "time_limit"
             x = raw.x
             if x is None or not raw.ok or not np.all(np.isfinite(x)):
                 break
@@ -638,9 +665,15 @@ class Tracker(ABC):
             moved = float(np.max(np.abs(x - x0)))
             horizon = x.reshape(s.horizon, 3)
             status, dual = raw.status, raw.dual
+            steer_free = _within(ax, lo, hi, steer, -s.active_tolerance_m_s)
             if moved < s.active_tolerance_m_s:
                 break
-        return (layout.cost(v0, ref, horizon), p, horizon, status, dual), passes
+        return (layout.cost(v0, ref, horizon), p, horizon, status, dual), passes, truncated
+
+    def _time_left(self, start: float) -> float | None:
+        """Return the time left of ``time_budget_s`` in [s] (None: no budget)."""
+        budget = self.settings.time_budget_s
+        return None if budget is None else budget - (time.perf_counter() - start)
 
     @abstractmethod
     def _solve_qp(
@@ -651,8 +684,32 @@ class Tracker(ABC):
         data: FloatArray,
         warm: tuple[FloatArray, FloatArray | None] | None,
         update_state: bool,
+        time_limit_s: float | None = None,
     ) -> _Raw:
-        """Solve the layout's QP with these vectors and A values; never raise on failure."""
+        """Solve the layout's QP with these vectors and A values; never raise on failure.
+
+        ``time_limit_s`` asks the solver to stop within that time in [s] (None: no limit);
+        a solver that stops there returns its iterate with status ``"time_limit"`` (the
+        tracker's feasibility check decides whether it is used). Solvers without such a
+        limit ignore it.
+        """
+
+
+#: Relative cost difference below which two pieces tie.
+_TIE = 1e-6
+
+
+def _limit(left: float | None) -> float | None:
+    """Return the solver time limit for ``left`` seconds of budget (a floor of 10 µs)."""
+    return None if left is None else max(left, 1e-5)
+
+
+def _within(ax: FloatArray, lo: FloatArray, hi: FloatArray, rows: slice, tol: float) -> bool:
+    """Return True when ``lo - tol <= ax <= hi + tol`` on ``rows``.
+
+    A negative ``tol`` asks for that much slack on both sides: no row active.
+    """
+    return bool(np.all(ax[rows] >= lo[rows] - tol) and np.all(ax[rows] <= hi[rows] + tol))
 
 
 def _branch_key(robot: Robot, branches: ArrayLike) -> tuple[int, ...]:
@@ -674,6 +731,10 @@ def _branch_key(robot: Robot, branches: ArrayLike) -> tuple[int, ...]:
 # ---------------------------------------------------------------------------------------
 # OSQP
 # ---------------------------------------------------------------------------------------
+#: OSQP's default time limit (none, in effect) in [s].
+_NO_TIME_LIMIT = 1e10
+
+
 class OsqpTracker(Tracker):
     """The tracker on OSQP: one solver set up once, then ``update`` + warm start per QP.
 
@@ -705,6 +766,8 @@ class OsqpTracker(Tracker):
         # The last iterate at the iteration limit is kept when it passes the tracker's
         # feasibility check (it is then near-optimal; the check rejects it otherwise).
         self._max_iter = osqp.SolverStatus.OSQP_MAX_ITER_REACHED
+        self._time_limit = osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED
+        self._time_limited = False
         self._infeasible = (
             osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE,
             osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
@@ -757,6 +820,7 @@ class OsqpTracker(Tracker):
         data: FloatArray,
         warm: tuple[FloatArray, FloatArray | None] | None,
         update_state: bool,
+        time_limit_s: float | None = None,
     ) -> _Raw:
         x0, y0 = (self._zeros_x, self._zeros_y) if warm is None else warm
         if y0 is None:
@@ -767,6 +831,10 @@ class OsqpTracker(Tracker):
         if warm is None:
             # a cold solve starts from the set-up rho, not one adapted to another problem
             self._solver.update_settings(rho=self._rho0)
+        if time_limit_s is not None or self._time_limited:
+            # OSQP counts the data update and the solve against its time limit
+            self._solver.update_settings(time_limit=time_limit_s or _NO_TIME_LIMIT)
+            self._time_limited = time_limit_s is not None
         if ext is not None:
             big = self._infinity
             ext.update_data_vec(q, np.maximum(lo, -big), np.minimum(hi, big))
@@ -784,10 +852,12 @@ class OsqpTracker(Tracker):
             res = self._solver.solve(raise_error=False)
             info, solution = res.info, res
         status = info.status_val
-        if status in (self._solved, self._inaccurate, self._max_iter):
-            name = {self._solved: "solved", self._inaccurate: "solved_inaccurate"}.get(
-                status, "max_iter"
-            )
+        if status in (self._solved, self._inaccurate, self._max_iter, self._time_limit):
+            name = {
+                self._solved: "solved",
+                self._inaccurate: "solved_inaccurate",
+                self._time_limit: "time_limit",
+            }.get(status, "max_iter")
             return _Raw(np.array(solution.x), name, True, np.array(solution.y))
         name = "infeasible" if status in self._infeasible else str(info.status)
         return _Raw(None, name, False)
@@ -880,7 +950,10 @@ class CasadiTracker(Tracker):
         data: FloatArray,
         warm: tuple[FloatArray, FloatArray | None] | None,
         update_state: bool,
+        time_limit_s: float | None = None,
     ) -> _Raw:
+        # CasADi's conic plugins take no per-call time limit: only the piece loop keeps
+        # to the tracker's time budget.
         ca = self._ca
         args: dict[str, Any] = {
             "h": self._h,

@@ -63,7 +63,6 @@ __all__ = [
     "QpLayout",
     "QpProblem",
     "TrackerSettings",
-    "box_halfspace_distance2",
     "build_qp",
     "qp_layout",
 ]
@@ -160,6 +159,14 @@ class TrackerSettings:
     feasibility_tolerance
         Largest constraint violation accepted from a solver before the solve counts as
         failed (in the units of each row, all near unit scale).
+    time_budget_s
+        Wall-time budget of one tick in [s], or None (no budget). With a budget, no
+        further piece or steering pass is started once it is spent (the best solution so
+        far is kept), and OSQP and DAQP get the time left as their time limit (an
+        iterate stopped there is used when it passes the feasibility check, else the tick
+        decelerates safely). It bounds the tick time in a real-time loop, at the price of
+        results that depend on the machine's speed: leave it None in simulations that
+        must be reproducible.
     """
 
     horizon: int = 10
@@ -188,6 +195,7 @@ class TrackerSettings:
     check_termination: int = 5
     casadi_solver: str = "daqp"
     feasibility_tolerance: float = 1e-3
+    time_budget_s: float | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and self.horizon >= 1):
@@ -207,6 +215,13 @@ class TrackerSettings:
             value = getattr(self, key)
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigurationError(f"{key}: must be a finite number >= 0, got {value!r}")
+        budget = self.time_budget_s
+        if budget is not None and not (
+            isinstance(budget, int | float) and math.isfinite(budget) and budget > 0
+        ):
+            raise ConfigurationError(
+                f"time_budget_s: must be None or a positive finite number, got {budget!r}"
+            )
         if self.piece_gap >= 1.0:
             raise ConfigurationError(f"piece_gap: must be below 1, got {self.piece_gap!r}")
         _positive_triple(self.tracking_weight, "tracking_weight", strict=True)
@@ -396,7 +411,6 @@ class QpLayout:
         self._base_data = self._base_values[order]
         self._base_data.setflags(write=False)
         self._base_l, self._base_u = self._constant_bounds()
-        self._shift_cache: dict[tuple[int, bool], IntArray] = {}
 
     # -- structure ------------------------------------------------------------------------
     def base_data(self) -> FloatArray:
@@ -417,31 +431,6 @@ class QpLayout:
     def indptr(self) -> NDArray[np.int32]:
         """CSC column pointers of A (a copy)."""
         return self._indptr.copy()
-
-    def shift_index(self, steps: int, rows: bool) -> IntArray:
-        """Return the gather index that moves a horizon vector ``steps`` steps earlier.
-
-        ``x[index]`` (``rows=False``: a primal vector of 3N) or ``y[index]``
-        (``rows=True``: a dual vector of the rows, every block step-major) is the vector of
-        the horizon that starts ``steps`` steps later, its tail held at the last step: a
-        warm start for a tick taken ``steps`` steps after the one that produced it.
-        """
-        n_h = self.settings.horizon
-        steps = int(min(max(steps, 0), n_h))
-        key = (steps, rows)
-        cached = self._shift_cache.get(key)
-        if cached is not None:
-            return cached
-        source = np.minimum(np.arange(n_h) + steps, n_h - 1)
-        spans = [(b.start, b.stop) for b in self.blocks.values()] if rows else [(0, self.n_vars)]
-        parts = []
-        for start, stop in spans:
-            per = (stop - start) // n_h
-            parts.append(start + (source[:, None] * per + np.arange(per)).reshape(-1))
-        index = np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, np.int64)
-        index.setflags(write=False)
-        self._shift_cache[key] = index
-        return index
 
     def matrix(self, data: FloatArray) -> sp.csc_matrix:
         """Return A as a CSC matrix with the given data (explicit zeros kept)."""
@@ -680,67 +669,6 @@ def qp_layout(robot: Robot, settings: TrackerSettings, piece_rows: int) -> QpLay
             _LAYOUTS.clear()
         layout = _LAYOUTS[key] = QpLayout(robot, settings, piece_rows)
     return layout
-
-
-def box_halfspace_distance2(
-    point: FloatArray,
-    lower: FloatArray,
-    upper: FloatArray,
-    weight: FloatArray,
-    normal: FloatArray,
-    offset: FloatArray,
-) -> FloatArray:
-    r"""Return the squared weighted distance of points to boxes cut by half-spaces.
-
-    For every broadcast element, ``min sum_i w_i (v_i - p_i)^2`` subject to
-    ``lower <= v <= upper`` and ``normal·v >= offset``, or ``inf`` when that set is empty.
-
-    Parameters
-    ----------
-    point, lower, upper, weight, normal
-        Arrays broadcasting to a common shape ``(..., 3)``; ``weight > 0``,
-        ``lower <= upper``.
-    offset
-        Array broadcasting to that shape without its last axis.
-
-    Notes
-    -----
-    The minimiser is ``v(λ) = clip(p + λ a / (2w), lower, upper)`` with the smallest
-    ``λ >= 0`` for which ``a·v(λ) >= offset``: ``a·v(λ)`` is non-decreasing and piecewise
-    linear with a kink where a coordinate reaches a face of the box, so λ follows from the
-    kinks (two per coordinate) by linear interpolation, with no iteration.
-    """
-    shape = np.broadcast_shapes(
-        point.shape, lower.shape, upper.shape, weight.shape, normal.shape, (*offset.shape, 1)
-    )
-    p, lo, hi = (np.broadcast_to(x, shape) for x in (point, lower, upper))
-    w, a = np.broadcast_to(weight, shape), np.broadcast_to(normal, shape)
-    b = np.broadcast_to(offset, shape[:-1])
-    c = a / (2.0 * w)
-    moving = c != 0.0
-    safe = np.where(moving, c, 1.0)
-    to_lo = np.where(moving, (lo - p) / safe, 0.0)
-    to_hi = np.where(moving, (hi - p) / safe, 0.0)
-    kinks = np.concatenate([np.zeros((*shape[:-1], 1)), to_lo, to_hi], axis=-1)
-    kinks = np.sort(np.maximum(kinks, 0.0), axis=-1)  # (..., 7)
-    v = np.clip(
-        p[..., None, :] + kinks[..., :, None] * c[..., None, :],
-        lo[..., None, :],
-        hi[..., None, :],
-    )
-    g = np.einsum("...j,...kj->...k", a, v)  # a·v at every kink, non-decreasing
-    reached = g >= b[..., None]
-    first = np.argmax(reached, axis=-1)
-    i1 = np.maximum(first, 1)[..., None]
-    i0 = i1 - 1
-    g0, g1 = np.take_along_axis(g, i0, -1)[..., 0], np.take_along_axis(g, i1, -1)[..., 0]
-    l0, l1 = np.take_along_axis(kinks, i0, -1)[..., 0], np.take_along_axis(kinks, i1, -1)[..., 0]
-    rise = g1 - g0
-    lam = l0 + (b - g0) * (l1 - l0) / np.where(rise > 0.0, rise, 1.0)
-    lam = np.where(first == 0, 0.0, np.clip(lam, l0, l1))
-    best = np.clip(p + lam[..., None] * c, lo, hi)
-    out: FloatArray = np.sum(w * (best - p) ** 2, axis=-1)
-    return np.where(reached[..., -1], out, np.inf)
 
 
 def check_velocity(v: ArrayLike, name: str) -> FloatArray:

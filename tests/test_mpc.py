@@ -6,7 +6,6 @@ import pytest
 import scipy.sparse as sp
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
-from scipy.optimize import minimize
 
 from mpc4wis.constraints import in_smooth_set, smooth_set
 from mpc4wis.errors import ConfigurationError
@@ -29,7 +28,6 @@ from mpc4wis.mpc import (
     qp_layout,
 )
 from mpc4wis.mpc_backends import _Raw
-from mpc4wis.mpc_problem import box_halfspace_distance2
 
 PAPER = Robot.paper()
 SETTINGS = TrackerSettings()
@@ -86,6 +84,10 @@ def assert_within_limits(v0, horizon, tol=TOL):
         ("steer_passes", 0),
         ("max_pieces", -1),
         ("casadi_solver", "cplex-not-here"),
+        ("time_budget_s", 0.0),
+        ("time_budget_s", math.inf),
+        ("piece_gap", 1.0),
+        ("piece_gap", -0.1),
     ],
 )
 def test_settings_reject_bad_values(field, value):
@@ -96,7 +98,7 @@ def test_settings_reject_bad_values(field, value):
 def test_unknown_backend_is_refused():
     with pytest.raises(ConfigurationError, match="backend"):
         make_tracker("gurobi", PAPER)
-    assert set(BACKENDS) == {"osqp", "casadi"}
+    assert set(BACKENDS) == {"osqp", "casadi", "daqp"}
 
 
 def test_max_piece_rows_counts_limited_wheels():
@@ -247,64 +249,6 @@ def test_lower_bound_never_exceeds_a_piece_cost(branches, a, b, scale, drift):
         assert bound[p] <= qp.objective(raw.x) + 1e-6
 
 
-def _box_cut_by_slsqp(p, lo, hi, w, a, b):
-    res = minimize(
-        lambda v: np.sum(w * (v - p) ** 2),
-        np.clip(p, lo, hi),
-        jac=lambda v: 2 * w * (v - p),
-        bounds=list(zip(lo, hi, strict=True)),
-        constraints=[{"type": "ineq", "fun": lambda v: a @ v - b, "jac": lambda v: a}],
-        method="SLSQP",
-        options={"ftol": 1e-14, "maxiter": 500},
-    )
-    assert res.success
-    return res.fun
-
-
-@HYP
-@given(
-    st.lists(st.floats(-2, 2), min_size=3, max_size=3),
-    st.lists(st.floats(-1, 0), min_size=3, max_size=3),
-    st.lists(st.floats(0, 2), min_size=3, max_size=3),
-    st.lists(st.floats(0.1, 2), min_size=3, max_size=3),
-    st.lists(st.sampled_from([-1.0, -0.3, 0.0, 0.5, 1.0]), min_size=3, max_size=3),
-    st.floats(-1, 1),
-)
-def test_box_halfspace_distance_is_the_projection(p, lo, width, w, a, b):
-    p, lo, w, a = (np.array(x) for x in (p, lo, w, a))
-    hi = lo + np.array(width)
-    got = box_halfspace_distance2(p, lo, hi, w, a, np.array(b))
-    if a @ np.where(a > 0, hi, lo) < b - 1e-9:  # the cut box is empty
-        assert np.isinf(got)
-    elif a @ np.where(a > 0, hi, lo) > b + 1e-6:
-        assert got == pytest.approx(_box_cut_by_slsqp(p, lo, hi, w, a, b), abs=1e-6)
-
-
-def test_box_halfspace_distance_broadcasts():
-    p = np.zeros((4, 1, 3))
-    lo, hi = -np.ones(3), np.ones(3)
-    a = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])[None]  # (1, 2, 3)
-    out = box_halfspace_distance2(p, lo, hi, np.ones(3), a, np.array([0.5]))
-    assert out.shape == (4, 2)
-    assert np.allclose(out, 0.25)
-
-
-@pytest.mark.parametrize("rows", [False, True])
-@pytest.mark.parametrize("steps", [0, 1, 3, 10, 25])
-def test_shift_index_moves_every_block_by_whole_steps(rows, steps):
-    layout = qp_layout(PAPER, SETTINGS, 4)
-    n_h = SETTINGS.horizon
-    spans = [(b.start, b.stop) for b in layout.blocks.values()] if rows else [(0, layout.n_vars)]
-    size = layout.n_rows if rows else layout.n_vars
-    values = np.arange(size, dtype=np.float64)
-    moved = values[layout.shift_index(steps, rows)]
-    for start, stop in spans:
-        per = (stop - start) // n_h
-        block, out = values[start:stop].reshape(n_h, per), moved[start:stop].reshape(n_h, per)
-        for k in range(n_h):
-            assert np.array_equal(out[k], block[min(k + steps, n_h - 1)])
-
-
 # ---------------------------------------------------------------------------------------
 # The tracker
 # ---------------------------------------------------------------------------------------
@@ -413,7 +357,7 @@ class _FailingTracker(Tracker):
 
     backend = "failing"
 
-    def _solve_qp(self, q, lo, hi, data, warm, update_state):
+    def _solve_qp(self, q, lo, hi, data, warm, update_state, time_limit_s=None):
         return _Raw(None, "failed (test double)", False)
 
 

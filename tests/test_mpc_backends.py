@@ -14,14 +14,20 @@ from mpc4wis.mpc import (
     CASADI_CONIC_SOLVERS,
     CasadiTracker,
     OsqpTracker,
+    Tracker,
     TrackerSettings,
     build_qp,
+    make_tracker,
+    max_piece_rows,
+    qp_layout,
 )
 
 PAPER = Robot.paper()
 VMAX = PAPER.max_body_velocity
 #: Tight tolerances and polishing for parity (the defaults trade accuracy for time).
-PRECISE = TrackerSettings(eps_abs=1e-7, eps_rel=1e-7, polish=True, max_iter=100000)
+PRECISE = TrackerSettings(
+    eps_abs=1e-7, eps_rel=1e-7, polish=True, max_iter=100000, piece_gap=0.0, piece_gap_abs=0.0
+)
 HYP = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
 branch_vectors = st.tuples(*[st.sampled_from([1, -1])] * 4)
 unit3 = st.tuples(*[st.floats(-1.0, 1.0)] * 3).map(np.array)
@@ -32,9 +38,10 @@ def osqp_tracker() -> OsqpTracker:
     return OsqpTracker(PAPER, PRECISE)
 
 
-@pytest.fixture(scope="module")
-def casadi_tracker() -> CasadiTracker:
-    return CasadiTracker(PAPER, PRECISE)
+@pytest.fixture(scope="module", params=["casadi", "daqp"])
+def other_tracker(request) -> Tracker:
+    """The backends checked against OSQP: CasADi (daqp plugin) and DAQP directly."""
+    return make_tracker(request.param, PAPER, PRECISE)
 
 
 def start_and_reference(branches, a, b, scale, drift):
@@ -46,12 +53,12 @@ def start_and_reference(branches, a, b, scale, drift):
 
 @HYP
 @given(branch_vectors, unit3, unit3, st.floats(0.0, 1.0), st.floats(-1.0, 1.0))
-def test_backends_agree_on_one_qp(osqp_tracker, casadi_tracker, branches, a, b, scale, drift):
+def test_backends_agree_on_one_qp(osqp_tracker, other_tracker, branches, a, b, scale, drift):
     v0, ref = start_and_reference(branches, a, b, scale, drift)
     piece = next(p for p in smooth_set(PAPER, branches) if p.contains(v0))
     qp = build_qp(PAPER, PRECISE, v0, ref, piece, ref)
     x_o = osqp_tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
-    x_c = casadi_tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
+    x_c = other_tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
     assert x_o.ok and x_c.ok, (x_o.status, x_c.status)
     f_o, f_c = qp.objective(x_o.x), qp.objective(x_c.x)
     assert abs(f_o - f_c) <= 1e-4 * max(abs(f_c), 1e-3)
@@ -61,11 +68,11 @@ def test_backends_agree_on_one_qp(osqp_tracker, casadi_tracker, branches, a, b, 
 
 @HYP
 @given(branch_vectors, unit3, unit3, st.floats(0.0, 1.0), st.floats(-1.0, 1.0))
-def test_backends_agree_on_a_tick(osqp_tracker, casadi_tracker, branches, a, b, scale, drift):
+def test_backends_agree_on_a_tick(osqp_tracker, other_tracker, branches, a, b, scale, drift):
     v0, ref = start_and_reference(branches, a, b, scale, drift)
     lin = np.tile(v0, (PRECISE.horizon, 1))
     so = osqp_tracker.solve(v0, ref, branches, lin, update_state=False)
-    sc = casadi_tracker.solve(v0, ref, branches, lin, update_state=False)
+    sc = other_tracker.solve(v0, ref, branches, lin, update_state=False)
     assert not so.fallback and not sc.fallback
     assert abs(so.cost - sc.cost) <= 1e-4 * max(abs(sc.cost), 1e-3)
     if so.piece_index == sc.piece_index:  # equal-cost pieces may hold different optima
@@ -77,9 +84,9 @@ def test_the_tick_solves_exactly_the_built_qp():
     seen = []
 
     class Spy(OsqpTracker):
-        def _solve_qp(self, q, lo, hi, data, warm, update_state):
+        def _solve_qp(self, q, lo, hi, data, warm, update_state, time_limit_s=None):
             seen.append((q.copy(), lo.copy(), hi.copy(), data.copy()))
-            return super()._solve_qp(q, lo, hi, data, warm, update_state)
+            return super()._solve_qp(q, lo, hi, data, warm, update_state, time_limit_s)
 
     tr = Spy(PAPER, TrackerSettings(steer_passes=1))
     v0 = np.array([0.2, 0.05, 0.1])
@@ -230,3 +237,79 @@ def test_bench_command_rejects_unknown_cases():
     args = _bench_parser().parse_args(["bench", "--cases", "osqp-fast"])
     with pytest.raises(ConfigurationError, match="--cases"):
         args.func(args)
+
+
+# ---------------------------------------------------------------------------------------
+# Time budget, DAQP, steering passes
+# ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("backend", ["osqp", "daqp", "casadi"])
+def test_a_spent_time_budget_keeps_the_tick_safe(backend):
+    tracker = make_tracker(backend, PAPER, TrackerSettings(time_budget_s=1e-9))
+    step = PAPER.max_body_accel * tracker.settings.dt_s
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        ref = rng.uniform(-1.0, 1.0, 3) * VMAX
+        sol = tracker.solve(np.zeros(3), ref, (1, 1, 1, 1))
+        assert sol.truncated or sol.n_pieces_solved <= 1
+        assert np.all(np.isfinite(sol.horizon))
+        assert np.all(np.abs(sol.command) <= step + 1e-9)
+    assert tracker.truncations > 0
+
+
+@pytest.mark.parametrize("backend", ["osqp", "daqp"])
+def test_an_ample_time_budget_changes_nothing(backend):
+    free = make_tracker(backend, PAPER, TrackerSettings())
+    budget = make_tracker(backend, PAPER, TrackerSettings(time_budget_s=10.0))
+    rng = np.random.default_rng(4)
+    v = np.zeros(3)
+    for _ in range(15):
+        ref = rng.uniform(-1.0, 1.0, 3) * VMAX
+        a, b = free.solve(v, ref, (1, 1, 1, 1)), budget.solve(v, ref, (1, 1, 1, 1))
+        assert not b.truncated
+        assert np.array_equal(a.horizon, b.horizon)
+        v = a.command
+    assert budget.truncations == 0
+
+
+def test_osqp_stops_at_its_time_limit():
+    tracker = OsqpTracker(PAPER, TrackerSettings(eps_abs=1e-12, eps_rel=1e-12, max_iter=10**6))
+    qp = build_qp(PAPER, tracker.settings, np.zeros(3), VMAX, smooth_set(PAPER, (1,) * 4)[0])
+    raw = tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False, time_limit_s=1e-5)
+    assert raw.status in ("time_limit", "solved")
+    again = tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
+    assert again.status != "time_limit"  # the limit is lifted for the next solve
+
+
+def test_daqp_reports_a_missing_package(monkeypatch):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_daqp(name, *args, **kwargs):
+        if name == "daqp":
+            raise ImportError("no daqp here")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_daqp)
+    with pytest.raises(ConfigurationError, match="pip install"):
+        make_tracker("daqp", PAPER)
+
+
+@HYP
+@given(branch_vectors, unit3, unit3, st.floats(0.0, 1.0), st.floats(-1.0, 1.0))
+def test_a_skipped_steering_pass_leaves_an_optimum_of_the_new_rows(branches, a, b, scale, drift):
+    v0, ref = start_and_reference(branches, a, b, scale, drift)
+    one = replace(PRECISE, steer_passes=1, prune_bound=False, early_exit=False, max_pieces=1)
+    two = replace(one, steer_passes=2)
+    first = OsqpTracker(PAPER, one).solve(v0, ref, branches, update_state=False)
+    second = OsqpTracker(PAPER, two).solve(v0, ref, branches, update_state=False)
+    assume(not first.fallback and first.piece_index == second.piece_index)
+    if second.n_pieces_solved == 1:  # the pass was skipped: the first solution stands
+        assert np.array_equal(first.horizon, second.horizon)
+        layout = qp_layout(PAPER, two, max_piece_rows(PAPER))
+        values, lo, hi = layout.steer_rows(v0, first.horizon)
+        data = layout.base_data()
+        data[layout.blocks["steer"].data_index] = values
+        rows = layout.matrix(data) @ first.horizon.reshape(-1)
+        steer = rows[layout.blocks["steer"].start : layout.blocks["steer"].stop]
+        assert np.all(steer >= lo - 1e-6) and np.all(steer <= hi + 1e-6)

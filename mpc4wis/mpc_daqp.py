@@ -1,0 +1,117 @@
+"""The tracker on DAQP, a dual active-set solver for small dense QPs.
+
+The tracker QP is small (3N variables, a few hundred rows) and its optimum has many active
+rows when the robot starts from rest (the accel ramp, the piece boundary). ADMM (OSQP)
+then needs hundreds of iterations from a cold start, where an active-set method needs a
+few dozen cheap ones: this backend is for loops where cold ticks (starts, flips, pricing
+alternative branch vectors) must fit the control period too. It solves the same QP as the
+other backends (:mod:`mpc4wis.mpc_problem`): the velocity rows go in as simple bounds,
+rows without a finite bound (padding of the piece block, steering rows on the singular
+line) are dropped, and every solve starts cold.
+
+Uses the ``daqp`` package (a dependency of mpc4wis).
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mpc4wis.errors import ConfigurationError
+from mpc4wis.model import Robot
+from mpc4wis.mpc_backends import Tracker, _Raw
+from mpc4wis.mpc_problem import TrackerSettings
+
+__all__ = ["DaqpTracker"]
+
+FloatArray = NDArray[np.float64]
+
+#: DAQP's infinity: bounds beyond it are absent.
+_DAQP_INF = 1e30
+#: DAQP's exit flag for a solve stopped at its time limit.
+_TIME_LIMIT = -7
+
+
+class DaqpTracker(Tracker):
+    """The tracker on DAQP (dense dual active-set).
+
+    Parameters
+    ----------
+    robot, settings
+        See :class:`~mpc4wis.mpc_backends.Tracker`; ``max_iter`` bounds DAQP's
+        iterations.
+    **daqp_settings
+        Extra DAQP settings (e.g. ``primal_tol=1e-6``); see the DAQP documentation.
+
+    Raises
+    ------
+    ConfigurationError
+        When the ``daqp`` package is not installed.
+    """
+
+    backend: ClassVar[str] = "daqp"
+
+    def __init__(
+        self, robot: Robot, settings: TrackerSettings | None = None, **daqp_settings: Any
+    ) -> None:
+        super().__init__(robot, settings)
+        try:
+            import daqp
+        except ImportError as exc:  # an optional backend
+            raise ConfigurationError(
+                'backend "daqp": the daqp package is not installed; pip install "daqp>=0.11"'
+            ) from exc
+        self._solve = daqp.solve
+        layout = self.layout
+        self._h = np.ascontiguousarray(layout.hessian.toarray())
+        vel = layout.blocks["velocity"]
+        # the velocity rows are the identity in layout order: simple bounds on x
+        self._vel = np.arange(vel.start, vel.stop)
+        self._general = np.setdiff1d(np.arange(layout.n_rows), self._vel)
+        self._settings = {"iter_limit": self.settings.max_iter, **daqp_settings}
+
+    def _solve_qp(
+        self,
+        q: FloatArray,
+        lo: FloatArray,
+        hi: FloatArray,
+        data: FloatArray,
+        warm: tuple[FloatArray, FloatArray | None] | None,
+        update_state: bool,
+        time_limit_s: float | None = None,
+    ) -> _Raw:
+        self._a_matrix.data[:] = data
+        a_full = self._a_matrix.toarray()
+        rows = self._general[np.isfinite(lo[self._general]) | np.isfinite(hi[self._general])]
+        # simple bounds first, then the general rows (DAQP's convention)
+        index = np.concatenate([self._vel, rows])
+        upper = np.minimum(hi[index], _DAQP_INF)
+        lower = np.maximum(lo[index], -_DAQP_INF)
+        a = np.ascontiguousarray(a_full[rows])
+        sense = np.zeros(index.size, dtype=np.intc)
+        # No warm start: measured on the timing cases, DAQP started from the previous
+        # dual's active set took more iterations than from an empty one (the cold start
+        # of a dual active-set method is the unconstrained optimum, already close here).
+        del warm
+        try:
+            x, _, flag, info = self._solve(
+                self._h,
+                q,
+                a,
+                upper,
+                lower,
+                sense,
+                time_limit=0.0 if time_limit_s is None else time_limit_s,
+                **self._settings,
+            )
+        except (ValueError, RuntimeError) as exc:
+            return _Raw(None, f"error: {exc}", False)
+        if flag <= 0:
+            # a dual method's iterate is not primal feasible before the end: nothing to keep
+            names = {-1: "infeasible", _TIME_LIMIT: "time_limit"}
+            return _Raw(None, names.get(flag, f"failed (exitflag {flag})"), False)
+        full = np.zeros(self.layout.n_rows)
+        full[index] = np.asarray(info["lam"], dtype=np.float64)
+        return _Raw(np.asarray(x, dtype=np.float64), "solved", True, full)
