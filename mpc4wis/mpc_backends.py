@@ -13,10 +13,12 @@ a backend is constructed.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from abc import ABC, abstractmethod
 from collections import OrderedDict
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -317,6 +319,9 @@ class Tracker(ABC):
         self._warm: dict[_WarmKey, tuple[FloatArray, FloatArray | None, int]] = {}
         # the last tick's chosen solution and dual (unshifted), and its branch vector
         self._last_raw: tuple[FloatArray, FloatArray | None, tuple[int, ...]] | None = None
+        # per piece: its last solution and dual from an evaluation (update_state=False),
+        # kept apart so that pricing alternatives never disturbs the tracking state
+        self._eval_warm: dict[_WarmKey, tuple[FloatArray, FloatArray | None]] = {}
         self._piece_rows = slice(
             self.layout.blocks["piece"].start, self.layout.blocks["piece"].stop
         )
@@ -333,12 +338,35 @@ class Tracker(ABC):
     def reset(self) -> None:
         """Forget warm starts, the previous horizon and the counters."""
         self._warm.clear()
+        self._eval_warm.clear()
         self._last_raw = None
         self.fallbacks = 0
         self.truncations = 0
         self.ticks = 0
         self.pieces_solved = 0
         self.last = None
+
+    def prepare(self, branch_vectors: Iterable[ArrayLike] | None = None) -> int:
+        """Build the pieces of branch vectors up front; return how many are ready.
+
+        A branch vector's pieces are found once, by a linear program per candidate cone
+        (tens of ms); :meth:`solve` does it on first use. A real-time loop calls this
+        before it starts so that no tick pays for it (the first pricing of an alternative
+        branch vector would). ``None`` prepares every vector of up to eight wheels.
+        """
+        if branch_vectors is None:
+            n_w = self.robot.n_wheels
+            if n_w > 8:
+                raise ConfigurationError(
+                    f"branch_vectors: {n_w} wheels have {2**n_w} branch vectors; name the "
+                    "ones to prepare"
+                )
+            branch_vectors = itertools.product((BRANCH_FORWARD, BRANCH_REVERSED), repeat=n_w)
+        count = 0
+        for branches in branch_vectors:
+            self.piece_set(branches)
+            count += 1
+        return count
 
     def piece_set(self, branches: ArrayLike) -> PieceSet:
         """Return the (cached) :class:`PieceSet` of a branch vector."""
@@ -354,7 +382,10 @@ class Tracker(ABC):
         return found
 
     def _warm_start(
-        self, wkey: _WarmKey, donor: tuple[FloatArray, FloatArray | None] | None
+        self,
+        wkey: _WarmKey,
+        donor: tuple[FloatArray, FloatArray | None] | None,
+        evaluation: bool = False,
     ) -> tuple[FloatArray, FloatArray | None] | None:
         """Return the primal and dual warm start of a piece.
 
@@ -365,8 +396,14 @@ class Tracker(ABC):
         piece rows (those belong to their piece). Solutions are not moved on by the
         elapsed steps: measured on the timing cases, that converged slower (OSQP
         iterations per tick 73 against 21 when riding the boundary, 29 against 15 when
-        tracking), as the references change little from one tick to the next.
+        tracking), as the references change little from one tick to the next. An
+        evaluation (``evaluation``: pricing a branch vector from rest) first tries the
+        piece's own last evaluation.
         """
+        if evaluation:
+            found = self._eval_warm.get(wkey)
+            if found is not None:
+                return found
         own = self._warm.get(wkey)
         if own is not None and own[2] == self.ticks - 1:
             return own[0], own[1]
@@ -418,10 +455,11 @@ class Tracker(ABC):
             (N_wheels,) present branch vector, +1 forward / -1 reversed.
         linearisation
             (N, 3) linearisation horizon of the steering-rate rows; by default the
-            previous solution shifted by one step.
+            previous solution moved on by ``shift_steps``.
         update_state
-            False evaluates without touching the counters, warm starts or :attr:`last`
-            (used to price alternative branch vectors).
+            False evaluates without touching the counters, the tracking warm starts or
+            :attr:`last` (used to price alternative branch vectors); its solutions are
+            kept only as warm starts of later evaluations.
         shift_steps
             Horizon steps of ``dt_s`` since the previous tick (a tracker called every
             0.2 s with ``dt_s = 0.05`` passes 4): the default
@@ -505,7 +543,7 @@ class Tracker(ABC):
             piece_lo = np.where(pieces.real[p][None, :], margins[p][:, None], -np.inf)
             lo[block.start : block.stop] = piece_lo.reshape(-1)
             wkey = (key, int(pieces.indices[p]))
-            warm = self._warm_start(wkey, donor)
+            warm = self._warm_start(wkey, donor, evaluation=not update_state)
             raw = self._solve_qp(
                 q, lo, base_hi, data, warm, update_state, time_limit_s=_limit(left)
             )
@@ -529,6 +567,8 @@ class Tracker(ABC):
             horizon = x.reshape(s.horizon, 3)
             if update_state:
                 self._warm[wkey] = (x, raw.dual, self.ticks)
+            else:
+                self._eval_warm[wkey] = (x, raw.dual)
             cost = layout.cost(v0_, ref, horizon)
             # a tie (within solver accuracy) keeps the piece tried first, whichever solver
             if best is None or cost < best[0] - _TIE * max(abs(best[0]), 1.0):

@@ -401,6 +401,9 @@ class MpcPlanner:
         if self._robot is not robot or self.tracker is None:
             self.tracker = make_tracker(self.backend, robot, s.tracker)
             pricing = make_tracker(self.backend, robot, s.tracker)
+            if s.flips and robot.n_wheels <= 8:
+                # every branch vector may be priced: find their pieces now, not in a tick
+                pricing.prepare()
             self.advisor = FlipAdvisor(pricing, s.flip)
         else:
             self.tracker.reset()

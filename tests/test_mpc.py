@@ -576,3 +576,27 @@ def test_a_crawling_branch_is_left_but_a_fast_boundary_ride_is_kept(tracker):
 def test_flip_advisor_settings_are_checked(field, value):
     with pytest.raises(ConfigurationError, match=field):
         FlipAdvisorSettings(**{field: value})
+
+
+def test_prepare_builds_every_branch_vector_once():
+    tracker = make_tracker("osqp", PAPER)
+    assert tracker.prepare() == 2**PAPER.n_wheels
+    assert tracker.prepare([(1, 1, 1, 1)]) == 1
+    sets = [tracker.piece_set(b) for b in itertools.product((1, -1), repeat=4)]
+    assert all(
+        tracker.piece_set(b) is s
+        for b, s in zip(itertools.product((1, -1), repeat=4), sets, strict=True)
+    )
+
+
+def test_prepare_refuses_to_enumerate_many_wheels():
+    angles = np.linspace(0.0, 2.0 * np.pi, 9, endpoint=False)
+    robot = Robot(
+        wheel_positions_m=0.3 * np.stack([np.cos(angles), np.sin(angles)], axis=-1),
+        steer_min_rad=np.full(9, -np.radians(130.0)),
+        steer_max_rad=np.full(9, np.radians(130.0)),
+    )
+    tracker = make_tracker("osqp", robot)
+    with pytest.raises(ConfigurationError, match="branch_vectors"):
+        tracker.prepare()
+    assert tracker.prepare([(1,) * 9]) == 1
