@@ -1,4 +1,4 @@
-"""Benchmarks of one MPC tracker tick (OSQP and CasADi, N = 10 and 20) and the DWA cycle.
+"""Benchmarks of one MPC tracker tick (OSQP, CasADi, DAQP; N = 10 and 20) and the DWA cycle.
 
 Run with ``make bench`` (pytest-benchmark) or, for p50 / p99 per case::
 

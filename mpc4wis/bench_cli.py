@@ -21,7 +21,13 @@ so that warm starts work as they do in a run:
 plus ``dwa-cycle``, one cycle of the paper's DWA planner (aug-DWA-4), when
 :mod:`mpc4wis.dwa_reference` is available. Figures are p50 / p99 / max in ms against the
 10 ms control period and the targets of DESIGN.md (OSQP 1 ms p99, CasADi 8 ms p99, DWA
-10 ms median).
+10 ms median; DAQP, our third backend, is held to OSQP's target).
+
+The host may be shared: every case runs in ``rounds`` rounds, the cases taking turns, and
+p50 / p99 are the medians over the rounds (``p99_range`` gives the lowest and highest
+round), ``max`` the largest tick of all. ``budget_ms`` sets the tracker's time budget
+(:attr:`~mpc4wis.mpc_problem.TrackerSettings.time_budget_s`); ``truncated`` counts the
+ticks it cut short.
 """
 
 from __future__ import annotations
@@ -90,7 +96,7 @@ class BenchCase:
 
 def _cases() -> tuple[BenchCase, ...]:
     out = []
-    for backend, target in (("osqp", 1.0), ("casadi", 8.0)):
+    for backend, target in (("osqp", 1.0), ("casadi", 8.0), ("daqp", 1.0)):
         for kind in ("track", "boundary", "rest", "all"):
             for n in (10, 20):
                 out.append(BenchCase(f"{backend}-{kind}-N{n}", backend, kind, n, target))
@@ -116,8 +122,13 @@ def _reference(kind: str, k: int, horizon: int, dt_s: float) -> FloatArray:
     return np.stack([speed * np.cos(ang), speed * np.sin(ang), wz], axis=-1)
 
 
-def make_ticker(case: BenchCase, seed: int = 0) -> Callable[[], dict[str, Any]]:
-    """Return a callable that runs the next tick of the case and reports on it."""
+def make_ticker(
+    case: BenchCase, seed: int = 0, budget_ms: float | None = None
+) -> Callable[[], dict[str, Any]]:
+    """Return a callable that runs the next tick of the case and reports on it.
+
+    ``budget_ms`` is the tracker's time budget per tick in [ms] (None: no budget).
+    """
     from mpc4wis.model import Robot
 
     robot = Robot.paper()
@@ -125,7 +136,8 @@ def make_ticker(case: BenchCase, seed: int = 0) -> Callable[[], dict[str, Any]]:
         return _dwa_ticker(robot)
     from mpc4wis.mpc import TrackerSettings, make_tracker
 
-    settings = TrackerSettings(horizon=case.horizon)
+    budget = None if budget_ms is None else budget_ms * 1e-3
+    settings = TrackerSettings(horizon=case.horizon, time_budget_s=budget)
     if case.kind == "all":
         settings = replace(settings, early_exit=False, prune_contained=False, prune_bound=False)
     tracker = make_tracker(case.backend, robot, settings)
@@ -144,7 +156,11 @@ def make_ticker(case: BenchCase, seed: int = 0) -> Callable[[], dict[str, Any]]:
             sol = tracker.solve(v, ref, branches)
             v = sol.command
         k += 1
-        return {"pieces": sol.n_pieces_solved, "fallback": sol.fallback}
+        return {
+            "pieces": sol.n_pieces_solved,
+            "fallback": sol.fallback,
+            "truncated": sol.truncated,
+        }
 
     return tick
 
@@ -179,42 +195,52 @@ def _dwa_ticker(robot: Any) -> Callable[[], dict[str, Any]]:
 
     def tick() -> dict[str, Any]:
         out = planner.plan(context)
-        return {"pieces": 0, "fallback": out.info.get("status") != "ok"}
+        return {"pieces": 0, "fallback": out.info.get("status") != "ok", "truncated": False}
 
     return tick
 
 
-def run_case(case: BenchCase, ticks: int = 300, warmup: int = 20) -> dict[str, Any]:
-    """Time ``ticks`` ticks of a case after ``warmup`` untimed ones; return the figures."""
-    tick = make_ticker(case)
-    for _ in range(warmup):
-        tick()
+def _time_ticks(tick: Callable[[], dict[str, Any]], ticks: int) -> dict[str, Any]:
+    """Run ``ticks`` ticks; return their times in [ms] and what they reported."""
     times = np.empty(ticks)
     pieces = np.empty(ticks)
-    fallbacks = 0
+    fallbacks = truncated = 0
     for i in range(ticks):
         t0 = time.perf_counter()
         info = tick()
         times[i] = time.perf_counter() - t0
         pieces[i] = info["pieces"]
         fallbacks += int(info["fallback"])
-    ms = times * 1e3
+        truncated += int(info["truncated"])
+    return {"ms": times * 1e3, "pieces": pieces, "fallbacks": fallbacks, "truncated": truncated}
+
+
+def _summary(
+    case: BenchCase, rounds: list[dict[str, Any]], budget_ms: float | None
+) -> dict[str, Any]:
+    p50 = [float(np.percentile(r["ms"], 50)) for r in rounds]
+    p99 = [float(np.percentile(r["ms"], 99)) for r in rounds]
     stats = {
-        "p50_ms": float(np.percentile(ms, 50)),
-        "p99_ms": float(np.percentile(ms, 99)),
-        "max_ms": float(np.max(ms)),
+        "p50_ms": float(np.median(p50)),
+        "p99_ms": float(np.median(p99)),
+        "max_ms": float(max(np.max(r["ms"]) for r in rounds)),
     }
+    pieces = np.concatenate([r["pieces"] for r in rounds])
     measured = stats["p99_ms" if case.target_stat == "p99" else "p50_ms"]
     return {
         "case": case.name,
         "backend": case.backend,
         "kind": case.kind,
         "horizon": case.horizon,
-        "ticks": ticks,
+        "ticks": int(sum(r["ms"].size for r in rounds)),
+        "rounds": len(rounds),
         **{k: round(v, 4) for k, v in stats.items()},
+        "p99_range_ms": [round(min(p99), 4), round(max(p99), 4)],
         "pieces_mean": round(float(np.mean(pieces)), 3),
         "pieces_max": int(np.max(pieces)),
-        "fallbacks": fallbacks,
+        "fallbacks": int(sum(r["fallbacks"] for r in rounds)),
+        "truncated": int(sum(r["truncated"] for r in rounds)),
+        "budget_ms": budget_ms if case.backend != "dwa" else None,
         "target_ms": case.target_ms,
         "target_stat": case.target_stat,
         "meets_target": bool(measured <= case.target_ms),
@@ -222,24 +248,70 @@ def run_case(case: BenchCase, ticks: int = 300, warmup: int = 20) -> dict[str, A
     }
 
 
-def run_cases(names: Sequence[str] | None = None, ticks: int = 300) -> list[dict[str, Any]]:
-    """Run the named cases (all by default) and return one result per case."""
+def run_case(
+    case: BenchCase,
+    ticks: int = 300,
+    warmup: int = 20,
+    rounds: int = 1,
+    budget_ms: float | None = None,
+) -> dict[str, Any]:
+    """Time ``rounds`` rounds of ``ticks`` ticks of a case after ``warmup`` untimed ones."""
+    return run_cases([case.name], ticks, rounds, budget_ms, warmup)[0]
+
+
+def run_cases(
+    names: Sequence[str] | None = None,
+    ticks: int = 300,
+    rounds: int = 1,
+    budget_ms: float | None = None,
+    warmup: int = 20,
+    progress: bool = False,
+) -> list[dict[str, Any]]:
+    """Run the named cases (all by default), taking turns per round; one result per case.
+
+    Parameters
+    ----------
+    names
+        Case names (see :data:`BENCH_CASES`); None runs them all.
+    ticks
+        Timed ticks per case and round.
+    rounds
+        Rounds; the cases take turns so that a busy spell of a shared host spreads over
+        all of them, and each figure is the median over the rounds.
+    budget_ms
+        The trackers' time budget per tick in [ms] (None: none).
+    warmup
+        Untimed ticks per case before the first round (warm starts and caches).
+    progress
+        Show a progress bar (tqdm) on stderr.
+    """
     chosen = list(BENCH_CASES) if not names else list(names)
     unknown = [n for n in chosen if n not in BENCH_CASES]
     if unknown:
         raise ConfigurationError(
             f"--cases: unknown case(s) {unknown}; choose from {', '.join(BENCH_CASES)}"
         )
-    out = []
-    for name in chosen:
-        case = BENCH_CASES[name]
-        if case.backend == "dwa":
-            try:
-                import mpc4wis.dwa_reference  # noqa: F401
-            except ImportError:
-                continue
-        out.append(run_case(case, ticks))
-    return out
+    if rounds < 1 or ticks < 1:
+        raise ConfigurationError(f"rounds and ticks: must be >= 1, got {rounds} and {ticks}")
+    cases = [BENCH_CASES[n] for n in chosen]
+    if any(c.backend == "dwa" for c in cases):
+        try:
+            import mpc4wis.dwa_reference  # noqa: F401
+        except ImportError:
+            cases = [c for c in cases if c.backend != "dwa"]
+    tickers = {c.name: make_ticker(c, budget_ms=budget_ms) for c in cases}
+    for tick in tickers.values():
+        for _ in range(warmup):
+            tick()
+    results: dict[str, list[dict[str, Any]]] = {c.name: [] for c in cases}
+    from tqdm import tqdm
+
+    with tqdm(total=rounds * len(cases), disable=not progress, unit="case", leave=False) as bar:
+        for _ in range(rounds):
+            for c in cases:
+                results[c.name].append(_time_ticks(tickers[c.name], ticks))
+                bar.update()
+    return [_summary(c, results[c.name], budget_ms) for c in cases]
 
 
 def machine_info() -> dict[str, Any]:
@@ -277,7 +349,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         return 0
     if args.ticks < 1:
         raise ConfigurationError(f"--ticks: must be at least 1, got {args.ticks}")
-    results = run_cases(args.cases, args.ticks)
+    if args.rounds < 1:
+        raise ConfigurationError(f"--rounds: must be at least 1, got {args.rounds}")
+    if args.budget_ms is not None and not (math.isfinite(args.budget_ms) and args.budget_ms > 0):
+        raise ConfigurationError(f"--budget-ms: must be a positive number, got {args.budget_ms}")
+    results = run_cases(
+        args.cases, args.ticks, args.rounds, args.budget_ms, progress=not args.json
+    )
     if args.plot is not None:
         import matplotlib
 
@@ -293,22 +371,30 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                 {
                     "machine": machine_info(),
                     "control_period_ms": CONTROL_PERIOD_MS,
+                    "rounds": args.rounds,
+                    "budget_ms": args.budget_ms,
                     "cases": results,
                 }
             )
         )
         return 0
-    print(f"one tick per case, {args.ticks} ticks, control period {CONTROL_PERIOD_MS:g} ms")
+    budget = "none" if args.budget_ms is None else f"{args.budget_ms:g} ms"
     print(
-        f"{'case':<20} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'pieces':>7} "
-        f"{'fallb':>5}  target"
+        f"one tick per case: {args.rounds} rounds of {args.ticks} ticks (medians over the "
+        f"rounds), control period {CONTROL_PERIOD_MS:g} ms, time budget {budget}"
+    )
+    print(f"machine: {_cpu_name()}, {os.cpu_count()} cpus")
+    print(
+        f"{'case':<20} {'p50 ms':>8} {'p99 ms':>8} {'p99 range':>15} {'max ms':>8} "
+        f"{'pieces':>7} {'fallb':>5} {'trunc':>5}  target"
     )
     for r in results:
         verdict = "ok" if r["meets_target"] else "MISSED"
+        lo, hi = r["p99_range_ms"]
         print(
-            f"{r['case']:<20} {r['p50_ms']:>8.3f} {r['p99_ms']:>8.3f} {r['max_ms']:>8.3f} "
-            f"{r['pieces_mean']:>7.2f} {r['fallbacks']:>5}  {r['target_stat']} <= "
-            f"{r['target_ms']:g} ms {verdict}"
+            f"{r['case']:<20} {r['p50_ms']:>8.3f} {r['p99_ms']:>8.3f} {lo:>7.3f}-{hi:<7.3f} "
+            f"{r['max_ms']:>8.3f} {r['pieces_mean']:>7.2f} {r['fallbacks']:>5} "
+            f"{r['truncated']:>5}  {r['target_stat']} <= {r['target_ms']:g} ms {verdict}"
         )
     return 0
 
@@ -322,7 +408,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     parser.add_argument(
         "--cases", nargs="+", metavar="CASE", help="cases to run (default: all; see --list)"
     )
-    parser.add_argument("--ticks", type=int, default=300, help="timed ticks per case")
+    parser.add_argument("--ticks", type=int, default=300, help="timed ticks per case and round")
+    parser.add_argument(
+        "--rounds", type=int, default=5, help="rounds, the cases taking turns (medians)"
+    )
+    parser.add_argument(
+        "--budget-ms",
+        type=float,
+        default=None,
+        metavar="MS",
+        help="the trackers' time budget per tick (default: none)",
+    )
     parser.add_argument("--list", action="store_true", help="list the cases and exit")
     parser.add_argument(
         "--plot", type=Path, default=None, metavar="PNG", help="also draw p50/p99 per case"

@@ -276,7 +276,7 @@ def plot_run(result: RunResult, ax: Axes | None = None) -> Axes:
 
 # -- solver timing -----------------------------------------------------------------------
 def plot_bench(cases: list[dict[str, Any]], control_period_ms: float = 10.0) -> Figure:
-    """Draw p50 and p99 per benchmark case (log scale) against its target and the period.
+    """Draw p50, p99 and max per benchmark case (log scale) against its target and the period.
 
     Parameters
     ----------
@@ -292,7 +292,21 @@ def plot_bench(cases: list[dict[str, Any]], control_period_ms: float = 10.0) -> 
     p50 = [c["p50_ms"] for c in cases]
     p99 = [c["p99_ms"] for c in cases]
     ax.bar(x - 0.2, p50, 0.4, label="p50", color="tab:blue")
-    ax.bar(x + 0.2, p99, 0.4, label="p99", color="tab:orange")
+    spread = None
+    if all("p99_range_ms" in c for c in cases):  # lowest and highest round
+        spread = np.array(
+            [
+                [c["p99_ms"] - c["p99_range_ms"][0], c["p99_range_ms"][1] - c["p99_ms"]]
+                for c in cases
+            ]
+        ).T
+    ax.bar(
+        x + 0.2, p99, 0.4, yerr=spread, capsize=2, label="p99 (rounds: range)", color="tab:orange"
+    )
+    if all("max_ms" in c for c in cases):
+        ax.scatter(
+            x + 0.2, [c["max_ms"] for c in cases], marker="x", s=14, color="0.3", label="max"
+        )
     ax.scatter(x, [c["target_ms"] for c in cases], marker="_", s=400, color="k", label="target")
     ax.axhline(
         control_period_ms, color="tab:red", ls="--", label=f"{control_period_ms:g} ms period"

@@ -220,17 +220,40 @@ def _bench_parser():
 def test_bench_command_prints_json(capsys):
     import json
 
+    cases = ["osqp-track-N10", "casadi-rest-N10", "daqp-rest-N10"]
     args = _bench_parser().parse_args(
-        ["bench", "--json", "--ticks", "3", "--cases", "osqp-track-N10", "casadi-rest-N10"]
+        ["bench", "--json", "--ticks", "3", "--rounds", "2", "--cases", *cases]
     )
     assert args.func(args) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["control_period_ms"] == 10.0 and report["machine"]["cpus"] >= 1
-    cases = {c["case"]: c for c in report["cases"]}
-    assert set(cases) == {"osqp-track-N10", "casadi-rest-N10"}
-    for c in cases.values():
-        assert 0 < c["p50_ms"] <= c["p99_ms"] <= c["max_ms"]
-        assert c["fallbacks"] == 0 and c["ticks"] == 3
+    assert report["rounds"] == 2 and report["budget_ms"] is None
+    by_name = {c["case"]: c for c in report["cases"]}
+    assert set(by_name) == set(cases)
+    for c in by_name.values():
+        assert 0 < c["p50_ms"] <= c["max_ms"] and c["p99_ms"] <= c["max_ms"]
+        lo, hi = c["p99_range_ms"]
+        assert lo <= c["p99_ms"] <= hi <= c["max_ms"]
+        assert c["fallbacks"] == 0 and c["ticks"] == 6 and c["truncated"] == 0
+
+
+def test_bench_budget_is_passed_to_the_trackers(capsys):
+    import json
+
+    flags = ["--json", "--ticks", "5", "--rounds", "1", "--budget-ms", "1e-6"]
+    args = _bench_parser().parse_args(["bench", *flags, "--cases", "osqp-rest-N10"])
+    assert args.func(args) == 0
+    (case,) = json.loads(capsys.readouterr().out)["cases"]
+    assert case["budget_ms"] == 1e-6 and case["truncated"] > 0
+
+
+@pytest.mark.parametrize(
+    ("flag", "value"), [("--rounds", "0"), ("--ticks", "0"), ("--budget-ms", "-1")]
+)
+def test_bench_command_checks_its_numbers(flag, value):
+    args = _bench_parser().parse_args(["bench", flag, value, "--cases", "osqp-track-N10"])
+    with pytest.raises(ConfigurationError, match=flag):
+        args.func(args)
 
 
 def test_bench_command_rejects_unknown_cases():
