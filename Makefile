@@ -36,6 +36,8 @@ notebooks: $(STAMP)
 bench: $(STAMP)
 	mkdir -p $(OUT)
 	$(BIN)/pytest benchmarks --benchmark-only --benchmark-json=$(OUT)/bench.json -p no:randomly
+	$(BIN)/mpc4wis bench --json > $(OUT)/timing.json
+	$(BIN)/python benchmarks/bench_budget.py --json $(OUT)/budget.json
 
 experiments: $(STAMP)
 	$(BIN)/pytest -m slow
@@ -45,7 +47,8 @@ figures: $(STAMP)
 	$(BIN)/mpc4wis planes -o docs/planes.png
 	$(BIN)/mpc4wis experiment --scenarios maze --configs baseline-2,aug-DWA-2,mpc-osqp \
 		--runs 1 --jobs 2 -o docs/maze
-	$(BIN)/mpc4wis bench --ticks 300 --plot docs/timing.png | tee docs/timing.txt
+	$(BIN)/mpc4wis bench --ticks 300 --rounds 5 --plot docs/timing.png | tee docs/timing.txt
+	$(BIN)/python benchmarks/bench_budget.py --ticks 300 | tee docs/budget.txt
 
 clean:
 	rm -rf $(OUT) .pytest_cache .mypy_cache .ruff_cache .hypothesis

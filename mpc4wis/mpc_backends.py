@@ -530,8 +530,8 @@ class Tracker(ABC):
         solved, reasons, truncated = 0, [], False
         for p in order.tolist():
             left = self._time_left(start)
-            if best is not None and left is not None and left <= 0.0:
-                truncated = True
+            if solved and left is not None and left <= 0.0:
+                truncated = True  # with nothing usable yet, the tick decelerates
                 break
             if s.prune_bound and best is not None and bound[p] >= gap_floor:
                 break  # neither this piece nor a later one (higher bounds) can win

@@ -162,11 +162,12 @@ class TrackerSettings:
     time_budget_s
         Wall-time budget of one tick in [s], or None (no budget). With a budget, no
         further piece or steering pass is started once it is spent (the best solution so
-        far is kept), and OSQP and DAQP get the time left as their time limit (an
-        iterate stopped there is used when it passes the feasibility check, else the tick
-        decelerates safely). It bounds the tick time in a real-time loop, at the price of
-        results that depend on the machine's speed: leave it None in simulations that
-        must be reproducible.
+        far is kept; with none, the tick decelerates safely), and OSQP and DAQP get the
+        time left as their time limit (an iterate stopped there is used when it passes the
+        feasibility check). A tick can overrun the budget by one solver call's fixed
+        cost (a few tenths of a ms here). It bounds the tick time in a real-time loop, at
+        the price of results that depend on the machine's speed: leave it None in
+        simulations that must be reproducible.
     """
 
     horizon: int = 10

@@ -1,8 +1,8 @@
 """Local planners on the MPC tracker: a path follower's reference, tracked in the smooth set.
 
-:class:`MpcPlanner` (configurations ``mpc-osqp`` and ``mpc-casadi``) turns the global path
-into a reference horizon and lets the tracker (:mod:`mpc4wis.mpc`) follow it inside the
-smooth set of the present branch vector:
+:class:`MpcPlanner` (configurations ``mpc-osqp``, ``mpc-casadi``, ``mpc-daqp``) turns the
+global path into a reference horizon and lets the tracker (:mod:`mpc4wis.mpc`) follow it
+inside the smooth set of the present branch vector:
 
 - **Reference.** A carrot on the global path ``lookahead`` ahead of the robot (the
   lookahead grows with speed); the speed is regulated like Nav2's Regulated Pure
@@ -360,7 +360,7 @@ class PathPreview:
 
 
 class MpcPlanner:
-    """The ``mpc-osqp`` / ``mpc-casadi`` local planner (see the module notes).
+    """The ``mpc-osqp`` / ``mpc-casadi`` / ``mpc-daqp`` local planner (see the module notes).
 
     Parameters
     ----------

@@ -187,6 +187,7 @@ register_planner("follow", "mpc4wis.sim.follower:PathFollower")
 MPC_CONFIGS: dict[str, dict[str, str]] = {
     "mpc-osqp": {"factory": "mpc4wis.mpc_reference:MpcPlanner", "backend": "osqp"},
     "mpc-casadi": {"factory": "mpc4wis.mpc_reference:MpcPlanner", "backend": "casadi"},
+    "mpc-daqp": {"factory": "mpc4wis.mpc_reference:MpcPlanner", "backend": "daqp"},
     "dwa-mpc": {"factory": "mpc4wis.mpc_reference:DwaMpcPlanner", "backend": "osqp"},
 }
 
