@@ -478,8 +478,8 @@ class Tracker(ABC):
         solved in the order of a lower bound of their cost; the loop ends at the first
         piece whose bound is no better than the best cost found, within ``piece_gap``
         (``prune_bound``), or at the first solution with no active piece row
-        (``early_exit``: it is then optimal for the whole smooth set). Every accepted
-        solution is checked against the rows
+        (``early_exit``: it is then optimal for the whole smooth set), or when
+        ``time_budget_s`` is spent. Every accepted solution is checked against the rows
         (``feasibility_tolerance``); the command is clipped to the accel and velocity
         limits exactly.
 

@@ -5,6 +5,8 @@
 #     text_representation:
 #       extension: .py
 #       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -14,13 +16,13 @@
 # %% [markdown]
 # # 03 — Solver timing against the control budgets
 #
-# Per-tick time distributions of the OSQP and CasADi trackers and of one DWA cycle,
+# Per-tick time distributions of the OSQP, CasADi and DAQP trackers and of one DWA cycle,
 # against the 10 ms control period (100 Hz) and the 200 ms planning period (5 Hz), and
 # how they grow with the horizon N and the number of DWA samples. The cases are those of
 # `mpc4wis bench` (see `mpc4wis/bench_cli.py`): `track` follows a reference inside the
 # smooth set, `boundary` rides the edge of the set, `rest` starts every tick from rest
-# (every piece is a candidate). Timings depend on the machine and its load: read ratios,
-# not absolute numbers, from a shared machine.
+# (every piece is a candidate, warm starts are of little use). Timings depend on the machine
+# and its load: read ratios, not absolute numbers, from a shared machine.
 
 # %% tags=["parameters"]
 import os
@@ -59,7 +61,7 @@ print(platform.processor() or platform.machine(), "-", os.cpu_count(), "cores")
 
 # %%
 names = ["osqp-track-N10", "osqp-boundary-N10", "osqp-rest-N10", "casadi-track-N10",
-         "casadi-boundary-N10", "dwa-cycle"]  # fmt: skip
+         "casadi-boundary-N10", "daqp-track-N10", "daqp-rest-N10", "dwa-cycle"]  # fmt: skip
 samples = {name: tick_times_ms(make_ticker(BENCH_CASES[name]), TICKS) for name in names}
 fig, ax = plt.subplots(figsize=(9, 4))
 ax.boxplot(list(samples.values()), showfliers=True)
@@ -98,7 +100,7 @@ def tracker_ticker(backend: str, horizon: int):
 
 growth = {
     backend: [np.median(tick_times_ms(tracker_ticker(backend, n), TICKS)) for n in HORIZONS]
-    for backend in ("osqp", "casadi")
+    for backend in ("osqp", "casadi", "daqp")
 }
 
 # %%
@@ -125,3 +127,47 @@ a2.set_xlabel("DWA samples per cycle")
 a2.set_ylabel("median cycle time [ms]")
 a2.legend()
 fig.tight_layout()
+
+# %% [markdown]
+# ## Cold ticks under a time budget
+#
+# From rest, OSQP's ADMM needs hundreds of iterations (a dual active-set method such as
+# DAQP, a few dozen). `TrackerSettings.time_budget_s` bounds the tick: no further piece is
+# started once it is spent and the solvers get the time left as their limit. The price is
+# ticks cut short (`truncated`): fewer pieces compared, or a safe deceleration. For the
+# cost of each budget in tracking cost, run `python benchmarks/bench_budget.py`.
+
+# %%
+budget_rows = {}
+rng = np.random.default_rng(1)
+refs = rng.uniform(-1.0, 1.0, (TICKS + 10, 3)) * robot.max_body_velocity
+for backend in ("osqp", "daqp"):
+    for budget_ms in (None, 1.0):
+        tracker = make_tracker(
+            backend,
+            robot,
+            TrackerSettings(time_budget_s=None if budget_ms is None else 1e-3 * budget_ms),
+        )
+        times, cut = [], 0
+        for i, ref in enumerate(refs):
+            t0 = time.perf_counter()
+            sol = tracker.solve(np.zeros(3), ref, (1,) * robot.n_wheels)
+            if i >= 10:
+                times.append((time.perf_counter() - t0) * 1e3)
+                cut += sol.truncated
+        label = f"{backend}, {'no budget' if budget_ms is None else f'{budget_ms:g} ms budget'}"
+        budget_rows[label] = (np.array(times), cut / TICKS)
+
+fig, ax = plt.subplots(figsize=(8, 3.5))
+ax.boxplot([t for t, _ in budget_rows.values()], showfliers=True)
+ax.set_xticks(range(1, len(budget_rows) + 1), list(budget_rows), rotation=15)
+ax.axhline(1.0, color="k", ls=":", label="1 ms")
+ax.set_yscale("log")
+ax.set_ylabel("cold tick from rest [ms]")
+ax.legend()
+fig.tight_layout()
+for label, (t, share) in budget_rows.items():
+    print(
+        f"{label:>24}: p50 {np.median(t):6.3f} ms  p99 {np.percentile(t, 99):6.3f} ms  "
+        f"max {t.max():6.3f} ms  cut short {share:.0%}"
+    )
