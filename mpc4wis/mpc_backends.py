@@ -104,6 +104,47 @@ class _Raw:
     dual: FloatArray | None = None
 
 
+@dataclass(frozen=True)
+class _Best:
+    """The best piece solution of a tick so far."""
+
+    cost: float
+    piece: int  # index into the PieceSet
+    horizon: FloatArray
+    status: str
+    dual: FloatArray | None
+    steer_free: bool  # no steering row active at the solution
+
+
+class _Tick:
+    """What one tick knows before it solves: start, candidates in order, bounds, counters."""
+
+    def __init__(
+        self,
+        start: float,
+        key: tuple[int, ...],
+        v0: FloatArray,
+        ref: FloatArray,
+        pieces: PieceSet,
+        s: TrackerSettings,
+    ) -> None:
+        self.start, self.key, self.v0, self.ref, self.pieces = start, key, v0, ref, pieces
+        self.depth0 = pieces.depth(v0)
+        candidates = np.flatnonzero(self.depth0 >= -s.piece_tolerance_m_s)
+        if candidates.size == 0:
+            # v_0 is outside the smooth set: try the pieces it could enter in one step.
+            candidates = np.flatnonzero(pieces.reachable(self.depth0) >= 0.0)
+        speed = np.linalg.norm(ref, axis=-1)
+        target = s.margin_m_s * np.minimum(1.0, speed / s.margin_ramp_m_s)
+        # the depth asked of each piece's rows: never more than v_0 has (module notes)
+        self.margins = np.minimum(target[None, :], np.maximum(self.depth0, 0.0)[:, None])
+        ref_depth, self.bound = pieces.reference_terms(ref, v0, self.margins)
+        self.order = candidates[np.lexsort((-ref_depth[candidates], self.bound[candidates]))]
+        self.solved = 0
+        self.truncated = False
+        self.reasons: list[str] = []
+
+
 def max_piece_rows(robot: Robot) -> int:
     """Return the largest row count a smooth-set piece of ``robot`` can have.
 
@@ -500,161 +541,151 @@ class Tracker(ABC):
             if linearisation is None
             else check_horizon(linearisation, s.horizon, "linearisation")
         )
-        pieces = self.piece_set(key)
-        depth0 = pieces.depth(v0_)
-        candidates = np.flatnonzero(depth0 >= -s.piece_tolerance_m_s)
-        if candidates.size == 0:
-            # v_0 is outside the smooth set: try the pieces it could enter in one step.
-            candidates = np.flatnonzero(pieces.reachable(depth0) >= 0.0)
-        speed = np.linalg.norm(ref, axis=-1)
-        target = s.margin_m_s * np.minimum(1.0, speed / s.margin_ramp_m_s)
-        margins = np.minimum(target[None, :], np.maximum(depth0, 0.0)[:, None])  # (P, N)
-        ref_depth, bound = pieces.reference_terms(ref, v0_, margins)
-        order = candidates[np.lexsort((-ref_depth[candidates], bound[candidates]))]
-
+        tick = _Tick(start, key, v0_, ref, self.piece_set(key), s)
         q, _ = layout.cost_vector(v0_, ref)
         base_lo, base_hi = layout.base_bounds(v0_)
         base_data = layout.base_data()
         if s.steer_rate_linearisation:
             layout.set_steer(base_data, base_lo, base_hi, v0_, lin)
-        block = layout.blocks["piece"]
 
-        best: tuple[float, int, FloatArray, str, FloatArray | None] | None = None
-        donor: tuple[FloatArray, FloatArray | None] | None = None
+        best: _Best | None = None
         gap_floor = math.inf
-        best_steer_free = False
-        steer_block = layout.blocks.get("steer")
-        steer_rows = (
-            slice(0, 0) if steer_block is None else slice(steer_block.start, steer_block.stop)
-        )
-        solved, reasons, truncated = 0, [], False
-        for p in order.tolist():
+        for p in tick.order.tolist():
             left = self._time_left(start)
-            if solved and left is not None and left <= 0.0:
-                truncated = True  # with nothing usable yet, the tick decelerates
+            if tick.solved and left is not None and left <= 0.0:
+                tick.truncated = True  # with nothing usable yet, the tick decelerates
                 break
-            if s.prune_bound and best is not None and bound[p] >= gap_floor:
+            if s.prune_bound and best is not None and tick.bound[p] >= gap_floor:
                 break  # neither this piece nor a later one (higher bounds) can win
-            if s.max_pieces and solved >= s.max_pieces and best is not None:
+            if s.max_pieces and tick.solved >= s.max_pieces and best is not None:
                 break
-            data = base_data.copy()
-            data[block.data_index] = pieces.values[p]
-            lo = base_lo.copy()
-            piece_lo = np.where(pieces.real[p][None, :], margins[p][:, None], -np.inf)
-            lo[block.start : block.stop] = piece_lo.reshape(-1)
-            wkey = (key, int(pieces.indices[p]))
+            data, lo = self._piece_problem(tick, p, base_data, base_lo)
+            wkey = (key, int(tick.pieces.indices[p]))
+            donor = None if best is None else (best.horizon.reshape(-1), best.dual)
             warm = self._warm_start(wkey, donor, evaluation=not update_state)
-            raw = self._solve_qp(
-                q, lo, base_hi, data, warm, update_state, time_limit_s=_limit(left)
-            )
-            solved += 1
-            truncated |= raw.status == "time_limit"
-            x = raw.x
-            if x is None or not raw.ok or not np.all(np.isfinite(x)):
-                reasons.append(raw.status)
+            raw = self._solve_qp(q, lo, base_hi, data, warm, update_state, _limit(left))
+            accepted = self._accept(tick, raw, data, lo, base_hi)
+            if accepted is None:
                 continue
-            self._a_matrix.data[:] = data
-            ax = self._a_matrix @ x
-            n_chk = self._checked_rows
-            viol = max(
-                float(np.max(lo[:n_chk] - ax[:n_chk])),
-                float(np.max(ax[:n_chk] - base_hi[:n_chk])),
-                0.0,
-            )
-            if viol > s.feasibility_tolerance:
-                reasons.append(f"{raw.status} (violation {viol:.2g})")
-                continue
-            horizon = x.reshape(s.horizon, 3)
+            x, ax = accepted
             if update_state:
                 self._warm[wkey] = (x, raw.dual, self.ticks)
             else:
                 self._eval_warm[wkey] = (x, raw.dual)
+            horizon = x.reshape(s.horizon, 3)
             cost = layout.cost(v0_, ref, horizon)
             # a tie (within solver accuracy) keeps the piece tried first, whichever solver
-            if best is None or cost < best[0] - _TIE * max(abs(best[0]), 1.0):
-                best = (cost, p, horizon, raw.status, raw.dual)
-                best_steer_free = "steer" in layout.blocks and _within(
-                    ax, lo, base_hi, steer_rows, -s.active_tolerance_m_s
+            if best is None or cost < best.cost - _TIE * max(abs(best.cost), 1.0):
+                best = _Best(
+                    cost, p, horizon, raw.status, raw.dual, self._steer_free(ax, lo, base_hi)
                 )
-                donor = (x, raw.dual)
                 gap_floor = cost * (1.0 - s.piece_gap) - s.piece_gap_abs
-            if s.early_exit:
-                slack = (ax[block.start : block.stop] - lo[block.start : block.stop]).reshape(
-                    s.horizon, -1
-                )[:, pieces._real_rows[p]]
-                if slack.size == 0 or float(np.min(slack)) > s.active_tolerance_m_s:
-                    break
+            if s.early_exit and self._no_active_piece_row(tick, p, ax, lo):
+                break
         if best is not None and s.steer_rate_linearisation and s.steer_passes > 1:
-            best, extra, cut = self._relinearise(
-                best, pieces, key, v0_, ref, q, target, depth0, best_steer_free, start
-            )
-            truncated |= cut
-            solved += extra
+            best = self._relinearise(tick, best, q)
             if update_state:
-                wkey = (key, int(pieces.indices[best[1]]))
-                self._warm[wkey] = (best[2].reshape(-1).copy(), best[4], self.ticks)
+                wkey = (key, int(tick.pieces.indices[best.piece]))
+                self._warm[wkey] = (best.horizon.reshape(-1).copy(), best.dual, self.ticks)
+        solution = self._solution(tick, best)
+        if update_state:
+            self._last_raw = (
+                None if best is None else (best.horizon.reshape(-1).copy(), best.dual, key)
+            )
+            self.ticks += 1
+            self.pieces_solved += tick.solved
+            self.fallbacks += int(solution.fallback)
+            self.truncations += int(tick.truncated)
+            self.last = solution
+        return solution
+
+    # -- the parts of a tick ---------------------------------------------------------------
+    def _piece_problem(
+        self, tick: _Tick, p: int, base_data: FloatArray, base_lo: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Return fresh A values and lower bounds with piece ``p``'s rows and margins."""
+        block = self.layout.blocks["piece"]
+        data = base_data.copy()
+        data[block.data_index] = tick.pieces.values[p]
+        lo = base_lo.copy()
+        piece_lo = np.where(tick.pieces.real[p][None, :], tick.margins[p][:, None], -np.inf)
+        lo[block.start : block.stop] = piece_lo.reshape(-1)
+        return data, lo
+
+    def _accept(
+        self, tick: _Tick, raw: _Raw, data: FloatArray, lo: FloatArray, hi: FloatArray
+    ) -> tuple[FloatArray, FloatArray] | None:
+        """Count a solve; return its ``(x, A x)`` if usable, else note why and return None."""
+        tick.solved += 1
+        tick.truncated |= raw.status == "time_limit"
+        x = raw.x
+        if x is None or not raw.ok or not np.all(np.isfinite(x)):
+            tick.reasons.append(raw.status)
+            return None
+        self._a_matrix.data[:] = data
+        ax: FloatArray = self._a_matrix @ x
+        n = self._checked_rows
+        viol = max(float(np.max(lo[:n] - ax[:n])), float(np.max(ax[:n] - hi[:n])), 0.0)
+        if viol > self.settings.feasibility_tolerance:
+            tick.reasons.append(f"{raw.status} (violation {viol:.2g})")
+            return None
+        return x, ax
+
+    def _steer_free(self, ax: FloatArray, lo: FloatArray, hi: FloatArray) -> bool:
+        """Return True when no steering row is active at ``ax`` (or there are none)."""
+        block = self.layout.blocks.get("steer")
+        if block is None:
+            return True
+        rows = slice(block.start, block.stop)
+        return _within(ax, lo, hi, rows, -self.settings.active_tolerance_m_s)
+
+    def _no_active_piece_row(self, tick: _Tick, p: int, ax: FloatArray, lo: FloatArray) -> bool:
+        """Return True when no real row of piece ``p`` is active at ``ax`` (early exit)."""
+        block = self.layout.blocks["piece"]
+        slack = (ax[block.start : block.stop] - lo[block.start : block.stop]).reshape(
+            self.settings.horizon, -1
+        )[:, tick.pieces._real_rows[p]]
+        return bool(slack.size == 0 or float(np.min(slack)) > self.settings.active_tolerance_m_s)
+
+    def _solution(self, tick: _Tick, best: _Best | None) -> TrackerSolution:
+        """Return the tick's solution: the best horizon, or the safe deceleration."""
+        s, pieces = self.settings, tick.pieces
         if best is None:
+            reasons = tick.reasons
             reason = (
                 "infeasible"
                 if reasons and all("infeasible" in r for r in reasons)
                 else ("no piece reachable" if not reasons else "failed: " + reasons[0])
             )
-            horizon = fallback_horizon(self.robot, v0_, s.horizon, s.dt_s)
-            inside = np.flatnonzero(depth0 >= -s.piece_tolerance_m_s)
+            horizon = fallback_horizon(self.robot, tick.v0, s.horizon, s.dt_s)
+            inside = np.flatnonzero(tick.depth0 >= -s.piece_tolerance_m_s)
             piece_index = (
-                int(pieces.indices[inside[np.argmax(depth0[inside])]]) if inside.size else -1
+                int(pieces.indices[inside[np.argmax(tick.depth0[inside])]]) if inside.size else -1
             )
-            solution = TrackerSolution(
-                command=horizon[0].copy(),
-                horizon=horizon,
-                piece_index=piece_index,
-                status=f"fallback: {reason}",
-                cost=layout.cost(v0_, ref, horizon),
-                solve_time_s=time.perf_counter() - start,
-                n_pieces_solved=solved,
-                fallback=True,
-                branches=key,
-                truncated=truncated,
-            )
+            command, status = horizon[0].copy(), f"fallback: {reason}"
+            cost = self.layout.cost(tick.v0, tick.ref, horizon)
         else:
-            cost, p, horizon, status, _ = best
             step = self.robot.max_body_accel * s.dt_s
             vmax = self.robot.max_body_velocity
-            command = np.clip(np.clip(horizon[0], v0_ - step, v0_ + step), -vmax, vmax)
-            solution = TrackerSolution(
-                command=command,
-                horizon=horizon.copy(),
-                piece_index=int(pieces.indices[p]),
-                status=status,
-                cost=cost,
-                solve_time_s=time.perf_counter() - start,
-                n_pieces_solved=solved,
-                fallback=False,
-                branches=key,
-                truncated=truncated,
+            command = np.clip(
+                np.clip(best.horizon[0], tick.v0 - step, tick.v0 + step), -vmax, vmax
             )
-        if update_state:
-            self._last_raw = None if best is None else (best[2].reshape(-1).copy(), best[4], key)
-            self.ticks += 1
-            self.pieces_solved += solved
-            self.fallbacks += int(solution.fallback)
-            self.truncations += int(truncated)
-            self.last = solution
-        return solution
+            horizon, piece_index = best.horizon.copy(), int(pieces.indices[best.piece])
+            status, cost = best.status, best.cost
+        return TrackerSolution(
+            command=command,
+            horizon=horizon,
+            piece_index=piece_index,
+            status=status,
+            cost=cost,
+            solve_time_s=time.perf_counter() - tick.start,
+            n_pieces_solved=tick.solved,
+            fallback=best is None,
+            branches=tick.key,
+            truncated=tick.truncated,
+        )
 
-    def _relinearise(
-        self,
-        best: tuple[float, int, FloatArray, str, FloatArray | None],
-        pieces: PieceSet,
-        key: tuple[int, ...],
-        v0: FloatArray,
-        ref: FloatArray,
-        q: FloatArray,
-        target: FloatArray,
-        depth0: FloatArray,
-        steer_free: bool,
-        start: float,
-    ) -> tuple[tuple[float, int, FloatArray, str, FloatArray | None], int, bool]:
+    def _relinearise(self, tick: _Tick, best: _Best, q: FloatArray) -> _Best:
         """Re-solve the chosen piece with the steering rows linearised about its solution.
 
         Sequential QP on the chosen piece (``steer_passes - 1`` more passes): each pass
@@ -668,47 +699,39 @@ class Tracker(ABC):
         most ticks (and always from rest, where every row is on the singular line).
         """
         s, layout = self.settings, self.layout
-        block = layout.blocks["piece"]
         steer = slice(layout.blocks["steer"].start, layout.blocks["steer"].stop)
-        _, p, horizon, status, dual = best
-        margin = np.minimum(target, max(float(depth0[p]), 0.0))
-        piece_lo = np.where(pieces.real[p][None, :], margin[:, None], -np.inf).reshape(-1)
-        passes, truncated = 0, False
         for _ in range(s.steer_passes - 1):
-            left = self._time_left(start)
+            left = self._time_left(tick.start)
             if left is not None and left <= 0.0:
-                truncated = True
+                tick.truncated = True
                 break
-            lo, hi = layout.base_bounds(v0)
-            data = layout.base_data()
-            layout.set_steer(data, lo, hi, v0, horizon)
-            data[block.data_index] = pieces.values[p]
-            lo[block.start : block.stop] = piece_lo
-            x0 = horizon.reshape(-1)
+            base_lo, hi = layout.base_bounds(tick.v0)
+            base_data = layout.base_data()
+            layout.set_steer(base_data, base_lo, hi, tick.v0, best.horizon)
+            data, lo = self._piece_problem(tick, best.piece, base_data, base_lo)
+            x0 = best.horizon.reshape(-1)
             self._a_matrix.data[:] = data
-            if steer_free and _within(self._a_matrix @ x0, lo, hi, steer, 1e-9):
+            if best.steer_free and _within(self._a_matrix @ x0, lo, hi, steer, 1e-9):
                 break
-            raw = self._solve_qp(q, lo, hi, data, (x0, dual), False, time_limit_s=_limit(left))
-            passes += 1
-            truncated |= raw.status == "time_limit"
-            x = raw.x
-            if x is None or not raw.ok or not np.all(np.isfinite(x)):
+            raw = self._solve_qp(q, lo, hi, data, (x0, best.dual), False, _limit(left))
+            accepted = self._accept(tick, raw, data, lo, hi)
+            if accepted is None:
+                tick.reasons.pop()  # the last good horizon stands
                 break
-            self._a_matrix.data[:] = data
-            ax = self._a_matrix @ x
-            n_chk = self._checked_rows
-            viol = max(
-                float(np.max(lo[:n_chk] - ax[:n_chk])), float(np.max(ax[:n_chk] - hi[:n_chk]))
-            )
-            if viol > s.feasibility_tolerance:
-                break
+            x, ax = accepted
             moved = float(np.max(np.abs(x - x0)))
             horizon = x.reshape(s.horizon, 3)
-            status, dual = raw.status, raw.dual
-            steer_free = _within(ax, lo, hi, steer, -s.active_tolerance_m_s)
+            best = _Best(
+                layout.cost(tick.v0, tick.ref, horizon),
+                best.piece,
+                horizon,
+                raw.status,
+                raw.dual,
+                self._steer_free(ax, lo, hi),
+            )
             if moved < s.active_tolerance_m_s:
                 break
-        return (layout.cost(v0, ref, horizon), p, horizon, status, dual), passes, truncated
+        return best
 
     def _time_left(self, start: float) -> float | None:
         """Return the time left of ``time_budget_s`` in [s] (None: no budget)."""
