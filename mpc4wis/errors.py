@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Iterable
+
 __all__ = [
     "BusFaultError",
     "ConfigurationError",
     "InfeasibleProblemError",
     "Mpc4wisError",
     "SolverError",
+    "check_fields",
+    "check_non_negative",
+    "check_positive",
 ]
 
 
@@ -29,3 +35,62 @@ class SolverError(Mpc4wisError):
 
 class BusFaultError(Mpc4wisError):
     """A CAN bus or drive fault (stale feedback, axis error, bus error)."""
+
+
+def _number(value: object) -> float | None:
+    """Return ``value`` as a finite float, or None when it is not a finite real number."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    out = float(value)
+    return out if math.isfinite(out) else None
+
+
+def check_positive(value: object, name: str) -> float:
+    """Return ``value`` as a float, or raise :class:`ConfigurationError` naming ``name``.
+
+    ``value`` must be a finite real number above zero.
+    """
+    out = _number(value)
+    if out is None or out <= 0.0:
+        raise ConfigurationError(f"{name}: must be a positive finite number, got {value!r}")
+    return out
+
+
+def check_non_negative(value: object, name: str) -> float:
+    """Return ``value`` as a float, or raise :class:`ConfigurationError` naming ``name``.
+
+    ``value`` must be a finite real number at or above zero.
+    """
+    out = _number(value)
+    if out is None or out < 0.0:
+        raise ConfigurationError(f"{name}: must be a finite number >= 0, got {value!r}")
+    return out
+
+
+def check_fields(
+    obj: object,
+    positive: Iterable[str] = (),
+    non_negative: Iterable[str] = (),
+    *,
+    optional: bool = False,
+    prefix: str = "",
+) -> None:
+    """Check attributes of a settings object with :func:`check_positive` / ``_non_negative``.
+
+    Parameters
+    ----------
+    obj
+        The object (typically a frozen settings dataclass in its ``__post_init__``).
+    positive, non_negative
+        Attribute names that must be positive, or at least zero.
+    optional
+        Skip attributes that are None (an optional setting left unset).
+    prefix
+        Put before each name in a message (e.g. ``"[can]."`` for a TOML table).
+    """
+    for names, check in ((positive, check_positive), (non_negative, check_non_negative)):
+        for key in names:
+            value = getattr(obj, key)
+            if optional and value is None:
+                continue
+            check(value, prefix + key)

@@ -67,7 +67,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mpc4wis.constraints import smooth_set
-from mpc4wis.errors import ConfigurationError
+from mpc4wis.errors import ConfigurationError, check_fields
 from mpc4wis.model import SINGULAR_SPEED_M_S, Robot, WheelCommand
 
 __all__ = [
@@ -176,17 +176,17 @@ class FlipSettings:
     thrash_hold_s: float = 5.0
 
     def __post_init__(self) -> None:
-        for key in (
-            "moving_speed_m_s",
-            "steer_tolerance_rad",
-            "stop_timeout_s",
-            "reposition_timeout_s",
-            "thrash_window_s",
-            "thrash_hold_s",
-        ):
-            value = getattr(self, key)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ConfigurationError(f"{key}: must be a positive finite number, got {value!r}")
+        check_fields(
+            self,
+            positive=(
+                "moving_speed_m_s",
+                "steer_tolerance_rad",
+                "stop_timeout_s",
+                "reposition_timeout_s",
+                "thrash_window_s",
+                "thrash_hold_s",
+            ),
+        )
         swing = self.flip_swing_rad
         if not (isinstance(swing, int | float) and 0.0 < swing < math.pi):
             raise ConfigurationError(f"flip_swing_rad: must lie in (0, π), got {swing!r}")

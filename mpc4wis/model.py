@@ -22,7 +22,7 @@ import numpy as np
 import tomli_w
 from numpy.typing import ArrayLike, NDArray
 
-from mpc4wis.errors import ConfigurationError
+from mpc4wis.errors import ConfigurationError, check_fields
 
 __all__ = [
     "BRANCH_FORWARD",
@@ -154,10 +154,9 @@ class Robot:
                 f"{math.degrees(self.steer_range_rad[i]):.1f} deg is under 180 deg, so some "
                 "velocities are unreachable; widen the range or pass allow_narrow_range=True"
             )
-        for key in ("wheel_radius_m", "max_wheel_speed_rad_s", "max_steer_rate_rad_s"):
-            value = getattr(self, key)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ConfigurationError(f"{key}: must be a positive finite number, got {value!r}")
+        check_fields(
+            self, positive=("wheel_radius_m", "max_wheel_speed_rad_s", "max_steer_rate_rad_s")
+        )
         for key in ("max_body_velocity", "max_body_accel"):
             if np.any(getattr(self, key) <= 0):
                 raise ConfigurationError(f"{key}: every limit must be positive")

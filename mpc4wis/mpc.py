@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mpc4wis.errors import ConfigurationError
+from mpc4wis.errors import ConfigurationError, check_fields
 from mpc4wis.model import (
     Robot,
     branches_from_wheel_state,
@@ -276,19 +276,19 @@ class FlipAdvisorSettings:
     candidates: str = "ik"
 
     def __post_init__(self) -> None:
-        for key in (
-            "stop_time_s",
-            "reposition_time_s",
-            "weight",
-            "hold_time_s",
-            "rest_speed_m_s",
-            "min_gain",
-            "min_gain_abs",
-            "mixed_penalty",
-        ):
-            value = getattr(self, key)
-            if not (math.isfinite(value) and value >= 0):
-                raise ConfigurationError(f"{key}: must be a finite number >= 0, got {value!r}")
+        check_fields(
+            self,
+            non_negative=(
+                "stop_time_s",
+                "reposition_time_s",
+                "weight",
+                "hold_time_s",
+                "rest_speed_m_s",
+                "min_gain",
+                "min_gain_abs",
+                "mixed_penalty",
+            ),
+        )
         if not (math.isfinite(self.amortisation_time_s) and self.amortisation_time_s > 0):
             raise ConfigurationError(
                 "amortisation_time_s: must be a positive finite time, got "

@@ -55,7 +55,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from mpc4wis.constraints import HalfSpaces
-from mpc4wis.errors import ConfigurationError
+from mpc4wis.errors import ConfigurationError, check_fields
 from mpc4wis.model import Robot
 
 __all__ = [
@@ -201,21 +201,21 @@ class TrackerSettings:
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and self.horizon >= 1):
             raise ConfigurationError(f"horizon: must be an integer >= 1, got {self.horizon!r}")
-        for key in ("dt_s", "margin_ramp_m_s", "steer_singular_speed_m_s", "eps_abs", "eps_rel"):
-            value = getattr(self, key)
-            if not (math.isfinite(value) and value > 0):
-                raise ConfigurationError(f"{key}: must be a positive finite number, got {value!r}")
-        for key in (
-            "margin_m_s",
-            "piece_gap",
-            "piece_gap_abs",
-            "piece_tolerance_m_s",
-            "active_tolerance_m_s",
-            "feasibility_tolerance",
-        ):
-            value = getattr(self, key)
-            if not (math.isfinite(value) and value >= 0):
-                raise ConfigurationError(f"{key}: must be a finite number >= 0, got {value!r}")
+        check_fields(
+            self,
+            positive=("dt_s", "margin_ramp_m_s", "steer_singular_speed_m_s", "eps_abs", "eps_rel"),
+        )
+        check_fields(
+            self,
+            non_negative=(
+                "margin_m_s",
+                "piece_gap",
+                "piece_gap_abs",
+                "piece_tolerance_m_s",
+                "active_tolerance_m_s",
+                "feasibility_tolerance",
+            ),
+        )
         budget = self.time_budget_s
         if budget is not None and not (
             isinstance(budget, int | float) and math.isfinite(budget) and budget > 0

@@ -46,7 +46,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mpc4wis.constraints import in_smooth_set
-from mpc4wis.errors import ConfigurationError
+from mpc4wis.errors import ConfigurationError, check_fields
 from mpc4wis.model import Robot
 from mpc4wis.mpc import (
     BACKENDS,
@@ -193,35 +193,34 @@ class MpcPlannerSettings:
     flip_request_timeout_s: float = 4.0
 
     def __post_init__(self) -> None:
-        for key in (
-            "stall_time_s",
-            "stall_progress_rad",
-            "stall_progress_m",
-            "settle_fraction",
-            "lookahead_m",
-            "lookahead_time_s",
-            "lateral_accel_m_s2",
-            "slow_clearance_m",
-            "min_speed_scale",
-            "passing_speed_m_s",
-            "position_gain_1_s",
-            "yaw_gain_1_s",
-            "stop_radius_m",
-            "yaw_deadband_rad",
-            "flip_request_timeout_s",
-            "max_speed_m_s",
-            "max_yaw_rate_rad_s",
-            "brake_accel_m_s2",
-            "goal_yaw_window",
-            "goal_yaw_rate_fraction",
-            "turn_slow_rad",
-            "turn_clearance_rad",
-        ):
-            value = getattr(self, key)
-            if value is None:
-                continue
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ConfigurationError(f"{key}: must be a positive finite number, got {value!r}")
+        check_fields(
+            self,
+            positive=(
+                "stall_time_s",
+                "stall_progress_rad",
+                "stall_progress_m",
+                "settle_fraction",
+                "lookahead_m",
+                "lookahead_time_s",
+                "lateral_accel_m_s2",
+                "slow_clearance_m",
+                "min_speed_scale",
+                "passing_speed_m_s",
+                "position_gain_1_s",
+                "yaw_gain_1_s",
+                "stop_radius_m",
+                "yaw_deadband_rad",
+                "flip_request_timeout_s",
+                "max_speed_m_s",
+                "max_yaw_rate_rad_s",
+                "brake_accel_m_s2",
+                "goal_yaw_window",
+                "goal_yaw_rate_fraction",
+                "turn_slow_rad",
+                "turn_clearance_rad",
+            ),
+            optional=True,
+        )
         if self.goal_yaw_window > 1.0:
             raise ConfigurationError(
                 f"goal_yaw_window: must lie in (0, 1], got {self.goal_yaw_window!r}"

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mpc4wis.errors import ConfigurationError
+from mpc4wis.errors import ConfigurationError, check_fields
 from mpc4wis.model import Robot
 
 __all__ = ["AxisConfig", "CanSettings", "load_can_settings"]
@@ -166,22 +166,21 @@ class CanSettings:
                 f"steer_node_ids / drive_node_ids: node id(s) {dup} are used twice; "
                 "give every axis its own node id"
             )
-        for key in (
-            "control_rate_hz",
-            "encoder_period_s",
-            "heartbeat_period_s",
-            "feedback_timeout_s",
-            "heartbeat_timeout_s",
-            "drive_watchdog_s",
-            "arm_timeout_s",
-            "stop_timeout_s",
-            "error_window_s",
-        ):
-            value = getattr(self, key)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ConfigurationError(
-                    f"[can].{key}: must be a positive finite number, got {value!r}"
-                )
+        check_fields(
+            self,
+            positive=(
+                "control_rate_hz",
+                "encoder_period_s",
+                "heartbeat_period_s",
+                "feedback_timeout_s",
+                "heartbeat_timeout_s",
+                "drive_watchdog_s",
+                "arm_timeout_s",
+                "stop_timeout_s",
+                "error_window_s",
+            ),
+            prefix="[can].",
+        )
         if self.stop_decel_m_s2 is not None and not (
             math.isfinite(self.stop_decel_m_s2) and self.stop_decel_m_s2 > 0
         ):

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mpc4wis.errors import ConfigurationError
+from mpc4wis.errors import ConfigurationError, check_non_negative, check_positive
 
 if TYPE_CHECKING:
     from mpc4wis.model import Robot
@@ -36,16 +36,6 @@ WindowCenter = Literal["odometry", "last_command"]
 def wrap_angle(angle: ArrayLike) -> FloatArray:
     """Wrap angles to [-π, π)."""
     return np.asarray((np.asarray(angle, dtype=np.float64) + math.pi) % (2.0 * math.pi) - math.pi)
-
-
-def _positive(value: float, name: str) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-        raise ConfigurationError(f"{name}: must be a positive finite number, got {value!r}")
-
-
-def _nonnegative(value: float, name: str) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-        raise ConfigurationError(f"{name}: must be a finite number >= 0, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -157,7 +147,7 @@ class DwaSettings:
             "path_spacing_m",
             "goal_heading_activation_m",
         ):
-            _positive(getattr(self, key), key)
+            check_positive(getattr(self, key), key)
         for key in (
             "prune_search_m",
             "path_distance_scale",
@@ -170,7 +160,7 @@ class DwaSettings:
             "oscillation_reset_dist_m",
             "oscillation_reset_angle_rad",
         ):
-            _nonnegative(getattr(self, key), key)
+            check_non_negative(getattr(self, key), key)
         if self.sim_dt_s > self.sim_time_s:
             raise ConfigurationError(
                 f"sim_dt_s: the rollout step ({self.sim_dt_s}) exceeds sim_time_s "
@@ -192,7 +182,7 @@ class DwaSettings:
                         f"got {value!r}"
                     )
         if self.max_speed_xy_m_s is not None:
-            _positive(self.max_speed_xy_m_s, "max_speed_xy_m_s")
+            check_positive(self.max_speed_xy_m_s, "max_speed_xy_m_s")
         if self.window_center not in ("odometry", "last_command"):
             raise ConfigurationError(
                 f"window_center: expected 'odometry' or 'last_command', got {self.window_center!r}"

@@ -32,7 +32,7 @@ from mpc4wis.constraints import METRICS, DistanceField, RegionMap, region_map
 from mpc4wis.dwa.context import DwaContext
 from mpc4wis.dwa.core import Trajectories
 from mpc4wis.dwa.critics import BaseCritic
-from mpc4wis.errors import ConfigurationError
+from mpc4wis.errors import ConfigurationError, check_positive
 from mpc4wis.model import Robot, contact_velocities
 
 __all__ = [
@@ -96,12 +96,6 @@ def smoothness_cost(
         np.asarray(proposed, dtype=np.float64) - np.asarray(present, dtype=np.float64), axis=-1
     )
     return np.asarray(alpha_smoothness * np.minimum(dv / dv_max, 1.0))
-
-
-def _check_positive(value: float, name: str) -> float:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-        raise ConfigurationError(f"{name}: must be a positive finite number, got {value!r}")
-    return float(value)
 
 
 def _present(context: DwaContext, source: str) -> FloatArray:
@@ -201,8 +195,8 @@ class SwerveConstraintCritic(BaseCritic):
         self.mode = mode
         self.preferred = pref
         self.metric = metric
-        self.alpha_swerve = _check_positive(alpha_swerve, "alpha_swerve")
-        self.gamma = _check_positive(gamma, "gamma")
+        self.alpha_swerve = check_positive(alpha_swerve, "alpha_swerve")
+        self.gamma = check_positive(gamma, "gamma")
         self.present_velocity = present_velocity
         if not (math.isfinite(stationary_threshold_m_s) and stationary_threshold_m_s >= 0):
             raise ConfigurationError(
@@ -317,8 +311,8 @@ class SmoothnessCritic(BaseCritic):
         name: str | None = None,
     ) -> None:
         super().__init__(scale, name)
-        self.alpha_smoothness = _check_positive(alpha_smoothness, "alpha_smoothness")
-        self.dv_max = _check_positive(dv_max, "dv_max")
+        self.alpha_smoothness = check_positive(alpha_smoothness, "alpha_smoothness")
+        self.dv_max = check_positive(dv_max, "dv_max")
         if present_velocity not in PRESENT_SOURCES:
             raise ConfigurationError(
                 f"present_velocity: expected one of {PRESENT_SOURCES}, got {present_velocity!r}"

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from mpc4wis.errors import ConfigurationError
+from mpc4wis.errors import ConfigurationError, check_fields
 from mpc4wis.model import Robot
 from mpc4wis.sim.interfaces import PlannerContext, PlannerOutput
 
@@ -71,23 +71,22 @@ class FollowerSettings:
     yaw_deadband_rad: float = 0.03
 
     def __post_init__(self) -> None:
-        for key in (
-            "lookahead_m",
-            "lateral_accel_m_s2",
-            "passing_speed_m_s",
-            "position_gain_1_s",
-            "yaw_gain_1_s",
-            "stop_radius_m",
-            "yaw_deadband_rad",
-            "max_speed_m_s",
-            "max_yaw_rate_rad_s",
-            "brake_accel_m_s2",
-        ):
-            value = getattr(self, key)
-            if value is None:
-                continue
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ConfigurationError(f"{key}: must be a positive finite number, got {value!r}")
+        check_fields(
+            self,
+            positive=(
+                "lookahead_m",
+                "lateral_accel_m_s2",
+                "passing_speed_m_s",
+                "position_gain_1_s",
+                "yaw_gain_1_s",
+                "stop_radius_m",
+                "yaw_deadband_rad",
+                "max_speed_m_s",
+                "max_yaw_rate_rad_s",
+                "brake_accel_m_s2",
+            ),
+            optional=True,
+        )
 
 
 class PathFollower:

@@ -30,7 +30,7 @@ import control
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mpc4wis.errors import ConfigurationError
+from mpc4wis.errors import ConfigurationError, check_fields
 from mpc4wis.model import Robot, WheelCommand
 
 __all__ = ["Plant", "PlantSettings", "PlantState"]
@@ -111,35 +111,35 @@ class PlantSettings:
     linear_fast_path: bool = True
 
     def __post_init__(self) -> None:
-        for key in (
-            "physics_dt_s",
-            "steer_motor_mech_time_constant_s",
-            "steer_motor_elec_time_constant_s",
-            "steer_no_load_speed_factor",
-            "steer_kp_1_s",
-            "steer_derivative_filter_s",
-            "drive_time_constant_s",
-        ):
-            value = getattr(self, key)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ConfigurationError(f"{key}: must be a positive finite number, got {value!r}")
+        check_fields(
+            self,
+            positive=(
+                "physics_dt_s",
+                "steer_motor_mech_time_constant_s",
+                "steer_motor_elec_time_constant_s",
+                "steer_no_load_speed_factor",
+                "steer_kp_1_s",
+                "steer_derivative_filter_s",
+                "drive_time_constant_s",
+            ),
+        )
         if self.physics_dt_s > 0.01:
             raise ConfigurationError(
                 f"physics_dt_s: {self.physics_dt_s} s is too coarse for the actuator models; "
                 "use 0.001-0.002 s"
             )
-        for key in (
-            "steer_ki_1_s2",
-            "steer_kd",
-            "steer_duty_noise_std",
-            "drive_speed_noise_std_rad_s",
-            "slip_longitudinal_std",
-            "slip_lateral_std",
-            "slip_floor_m_s",
-        ):
-            value = getattr(self, key)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-                raise ConfigurationError(f"{key}: must be a finite number >= 0, got {value!r}")
+        check_fields(
+            self,
+            non_negative=(
+                "steer_ki_1_s2",
+                "steer_kd",
+                "steer_duty_noise_std",
+                "drive_speed_noise_std_rad_s",
+                "slip_longitudinal_std",
+                "slip_lateral_std",
+                "slip_floor_m_s",
+            ),
+        )
         accel = self.drive_max_accel_m_s2
         if accel is not None and not (math.isfinite(accel) and accel > 0):
             raise ConfigurationError(

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from mpc4wis.errors import ConfigurationError, InfeasibleProblemError, SolverError
+from mpc4wis.errors import ConfigurationError, InfeasibleProblemError, SolverError, check_fields
 from mpc4wis.flip_manager import CONTROLLER_POLICIES, FlipSettings, MotionController
 from mpc4wis.model import Robot, forward_kinematics
 from mpc4wis.sim.global_planner import GlobalPlanner
@@ -239,10 +239,9 @@ class RunSettings:
                 f"odometry_noise_std: expected 3 finite values >= 0, got {self.odometry_noise_std}"
             )
         object.__setattr__(self, "odometry_noise_std", std)
-        for key in ("footprint_radius_m", "rest_speed_m_s", "rest_yaw_rate_rad_s"):
-            value = getattr(self, key)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ConfigurationError(f"{key}: must be a positive finite number, got {value!r}")
+        check_fields(
+            self, positive=("footprint_radius_m", "rest_speed_m_s", "rest_yaw_rate_rad_s")
+        )
         if not isinstance(self.localisation, LocalisationNoise):
             raise ConfigurationError(
                 f"localisation: expected a LocalisationNoise, got {type(self.localisation)!r}"

@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
-from mpc4wis.errors import ConfigurationError
+from mpc4wis.errors import ConfigurationError, check_non_negative, check_positive
 
 __all__ = [
     "Costmap",
@@ -32,20 +32,6 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 Interpolation = Literal["nearest", "bilinear"]
-
-
-def _positive(value: float, name: str) -> float:
-    """Return ``value`` as a float after checking that it is positive and finite."""
-    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-        raise ConfigurationError(f"{name}: must be a positive finite number, got {value!r}")
-    return float(value)
-
-
-def _nonnegative(value: float, name: str) -> float:
-    """Return ``value`` as a float after checking that it is finite and >= 0."""
-    if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-        raise ConfigurationError(f"{name}: must be a finite number >= 0, got {value!r}")
-    return float(value)
 
 
 def _points(xy_m: ArrayLike, name: str = "xy_m") -> FloatArray:
@@ -87,7 +73,7 @@ class OccupancyGrid:
         origin.setflags(write=False)
         object.__setattr__(self, "occupied", occ)
         object.__setattr__(self, "origin_m", origin)
-        object.__setattr__(self, "resolution_m", _positive(self.resolution_m, "resolution_m"))
+        object.__setattr__(self, "resolution_m", check_positive(self.resolution_m, "resolution_m"))
 
     # -- geometry --------------------------------------------------------------------------
     @property
@@ -154,11 +140,11 @@ class OccupancyGrid:
             raise ConfigurationError(
                 f"bounds_m: need finite x_min < x_max and y_min < y_max, got {list(bounds_m)!r}"
             )
-        res = _positive(resolution_m, "resolution_m")
+        res = check_positive(resolution_m, "resolution_m")
         w = max(2, math.ceil((x1 - x0) / res - 1e-9))
         h = max(2, math.ceil((y1 - y0) / res - 1e-9))
         grid = cls(np.zeros((h, w), dtype=bool), res, np.array([x0, y0]))
-        border = _nonnegative(border_m, "border_m")
+        border = check_non_negative(border_m, "border_m")
         if border > 0:
             grid = grid.with_rectangles(
                 [
@@ -244,7 +230,7 @@ class OccupancyGrid:
 
         A cell is occupied when its centre is within ``thickness_m / 2`` of the segment.
         """
-        half = 0.5 * _positive(thickness_m, "thickness_m")
+        half = 0.5 * check_positive(thickness_m, "thickness_m")
         half = max(half, 0.5 * self.resolution_m)
         occ = self.occupied.copy()
         h, w = self.shape
@@ -301,14 +287,14 @@ class Costmap:
     ) -> None:
         if not isinstance(grid, OccupancyGrid):
             raise ConfigurationError(f"grid: expected an OccupancyGrid, got {type(grid)!r}")
-        self.robot_radius_m = _nonnegative(robot_radius_m, "robot_radius_m")
-        self.inflation_radius_m = _positive(inflation_radius_m, "inflation_radius_m")
+        self.robot_radius_m = check_non_negative(robot_radius_m, "robot_radius_m")
+        self.inflation_radius_m = check_positive(inflation_radius_m, "inflation_radius_m")
         if self.inflation_radius_m <= self.robot_radius_m:
             raise ConfigurationError(
                 f"inflation_radius_m: must exceed robot_radius_m ({self.robot_radius_m}), got "
                 f"{self.inflation_radius_m}; raise it"
             )
-        self.cost_scaling_1_m = _positive(cost_scaling_1_m, "cost_scaling_1_m")
+        self.cost_scaling_1_m = check_positive(cost_scaling_1_m, "cost_scaling_1_m")
         if interpolation not in ("nearest", "bilinear"):
             raise ConfigurationError(
                 f"interpolation: expected 'nearest' or 'bilinear', got {interpolation!r}"
@@ -432,7 +418,7 @@ class Costmap:
             raise ConfigurationError(
                 f"pose_or_poses: expected shape (..., 3) or (..., 2), got {pts.shape}"
             )
-        radius = _nonnegative(footprint_radius_m, "footprint_radius_m")
+        radius = check_non_negative(footprint_radius_m, "footprint_radius_m")
         clearance = self.clearance_at(pts[..., :2], "bilinear")
         return np.asarray(clearance < radius, dtype=bool)
 
@@ -471,8 +457,8 @@ class LocalisationNoise:
 
     def __post_init__(self) -> None:
         for key in ("xy_std_m", "yaw_std_rad", "bias_xy_std_m", "bias_yaw_std_rad"):
-            _nonnegative(getattr(self, key), key)
-        _positive(self.bias_time_constant_s, "bias_time_constant_s")
+            check_non_negative(getattr(self, key), key)
+        check_positive(self.bias_time_constant_s, "bias_time_constant_s")
 
     @classmethod
     def none(cls) -> LocalisationNoise:
