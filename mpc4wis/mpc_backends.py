@@ -363,6 +363,7 @@ class Tracker(ABC):
         # per piece: its last solution and dual from an evaluation (update_state=False),
         # kept apart so that pricing alternatives never disturbs the tracking state
         self._eval_warm: dict[_WarmKey, tuple[FloatArray, FloatArray | None]] = {}
+        self._last_v0 = np.zeros(3)  # the start of the last tick
         self._piece_rows = slice(
             self.layout.blocks["piece"].start, self.layout.blocks["piece"].stop
         )
@@ -465,10 +466,21 @@ class Tracker(ABC):
     def default_linearisation(
         self, v0: FloatArray, branches: tuple[int, ...], shift_steps: int = 1
     ) -> FloatArray:
-        """Return the previous horizon moved ``shift_steps`` on, or ``v_0`` held when none."""
+        """Return the previous horizon moved ``shift_steps`` on, or ``v_0`` held.
+
+        The previous horizon is used only while it still describes the motion: when the
+        start ``v_0`` is not (within a tenth of an accel step per axis) the velocity that
+        horizon planned for now, e.g. after a stop or a new start, the steering rows are
+        linearised about ``v_0`` held instead.
+        """
         n_h = self.settings.horizon
         last = self.last
         if last is None or last.fallback or last.branches != branches:
+            return np.tile(v0, (n_h, 1))
+        # what the last tick planned for this instant: its start, or step ``shift_steps``
+        now = self._last_v0 if shift_steps == 0 else last.horizon[min(shift_steps, n_h) - 1]
+        step = self.robot.max_body_accel * self.settings.dt_s
+        if np.any(np.abs(now - v0) > 0.1 * step):
             return np.tile(v0, (n_h, 1))
         out: FloatArray = last.horizon[np.minimum(np.arange(n_h) + shift_steps, n_h - 1)]
         return out
@@ -592,6 +604,7 @@ class Tracker(ABC):
             self._last_raw = (
                 None if best is None else (best.horizon.reshape(-1).copy(), best.dual, key)
             )
+            self._last_v0 = v0_
             self.ticks += 1
             self.pieces_solved += tick.solved
             self.fallbacks += int(solution.fallback)

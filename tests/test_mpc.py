@@ -600,3 +600,24 @@ def test_prepare_refuses_to_enumerate_many_wheels():
     with pytest.raises(ConfigurationError, match="branch_vectors"):
         tracker.prepare()
     assert tracker.prepare([(1,) * 9]) == 1
+
+
+def test_default_linearisation_follows_the_plan_only_while_it_holds():
+    tracker = make_tracker("osqp", PAPER)
+    br = (1, 1, 1, 1)
+    v0 = np.array([0.2, 0.05, 0.1])
+    sol = tracker.solve(v0, np.array([0.3, 0.05, 0.2]), br)
+    held = np.tile(np.zeros(3), (SETTINGS.horizon, 1))
+    # on plan: the next start is the planned velocity, the horizon moves on by a step
+    moved = tracker.default_linearisation(sol.horizon[0], br, 1)
+    assert np.array_equal(moved[:-1], sol.horizon[1:]) and np.array_equal(
+        moved[-1], sol.horizon[-1]
+    )
+    # a re-solve at the same instant and start keeps the plan as it is
+    assert np.array_equal(tracker.default_linearisation(v0, br, 0), sol.horizon)
+    # off plan (the robot stopped): linearise about the start held
+    assert np.array_equal(tracker.default_linearisation(np.zeros(3), br, 1), held)
+    assert np.array_equal(tracker.default_linearisation(np.zeros(3), br, 0), held)
+    # another branch vector never reuses the plan
+    other = tracker.default_linearisation(sol.horizon[0], (1, 1, 1, -1), 1)
+    assert np.array_equal(other, np.tile(sol.horizon[0], (SETTINGS.horizon, 1)))
