@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Iterable
+
+import numpy as np
 
 __all__ = [
     "BusFaultError",
@@ -38,8 +41,11 @@ class BusFaultError(Mpc4wisError):
 
 
 def _number(value: object) -> float | None:
-    """Return ``value`` as a finite float, or None when it is not a finite real number."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
+    """Return ``value`` as a finite float, or None when it is not a finite real number.
+
+    Python and numpy reals count; booleans (``numpy.bool_`` included) do not.
+    """
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
         return None
     out = float(value)
     return out if math.isfinite(out) else None

@@ -1,14 +1,15 @@
-"""The MPC tracker's solver backends behind one interface: OSQP and CasADi.
+"""The MPC tracker's solver backends behind one interface: OSQP and CasADi (DAQP beside).
 
 :class:`Tracker` does everything that does not depend on the solver: it picks the convex
 pieces of the smooth set worth solving, builds the per-tick vectors of the QP
-(:mod:`mpc4wis.mpc_problem`), keeps the best piece, checks every solution, and falls back
-to a safe deceleration when no piece yields a usable one. A backend only solves one QP of
-the fixed layout: :class:`OsqpTracker` sets OSQP up once and then only calls
-``update(q=, l=, u=, Ax=)``, ``warm_start`` and ``solve``; :class:`CasadiTracker` solves the
-same QP through a CasADi ``conic`` plugin, or (``method="nlp"``) the nonlinear problem with
-exact steering-rate constraints through ``nlpsol``/IPOPT. Solver packages are imported when
-a backend is constructed.
+(:mod:`mpc4wis.mpc_problem`), keeps the best piece, checks every solution, keeps to the
+time budget, and falls back to a safe deceleration when no piece yields a usable one. A
+backend only solves one QP of the fixed layout: :class:`OsqpTracker` sets OSQP up once and
+then per QP only updates ``(q, l, u, Ax)``, the warm start and (for a cold start or a
+time limit) its settings before ``solve``; :class:`CasadiTracker` solves the same QP
+through a CasADi ``conic`` plugin, or (``method="nlp"``) the nonlinear problem with exact
+steering-rate constraints through ``nlpsol``/IPOPT; :class:`~mpc4wis.mpc_daqp.DaqpTracker`
+(its own module) through DAQP. Solver packages are imported when a backend is constructed.
 """
 
 from __future__ import annotations
@@ -65,8 +66,9 @@ class TrackerSolution:
         Index of the piece used in ``smooth_set(robot, branches)``, or -1 when none (a
         fallback from a velocity outside the smooth set).
     status
-        ``"solved"``, ``"solved_inaccurate"``, ``"max_iter"`` (OSQP: the last iterate passed
-        the feasibility check) or, for a fallback, ``"fallback: <reason>"``.
+        ``"solved"``, ``"solved_inaccurate"``, ``"max_iter"`` or ``"time_limit"`` (OSQP: the
+        last iterate at the iteration or time limit passed the feasibility check) or, for a
+        fallback, ``"fallback: <reason>"``.
     cost
         Full tracking cost J of ``horizon`` (tracking + smoothness + terminal).
     solve_time_s
@@ -122,13 +124,15 @@ class _Tick:
     def __init__(
         self,
         start: float,
+        budget_start: float,
         key: tuple[int, ...],
         v0: FloatArray,
         ref: FloatArray,
         pieces: PieceSet,
         s: TrackerSettings,
     ) -> None:
-        self.start, self.key, self.v0, self.ref, self.pieces = start, key, v0, ref, pieces
+        self.start, self.budget_start = start, budget_start
+        self.key, self.v0, self.ref, self.pieces = key, v0, ref, pieces
         self.depth0 = pieces.depth(v0)
         candidates = np.flatnonzero(self.depth0 >= -s.piece_tolerance_m_s)
         if candidates.size == 0:
@@ -553,7 +557,10 @@ class Tracker(ABC):
             if linearisation is None
             else check_horizon(linearisation, s.horizon, "linearisation")
         )
-        tick = _Tick(start, key, v0_, ref, self.piece_set(key), s)
+        pieces = self.piece_set(key)
+        # The budget starts once the pieces exist: building a branch vector's pieces is a
+        # one-off set-up that prepare() moves out of the loop.
+        tick = _Tick(start, time.perf_counter(), key, v0_, ref, pieces, s)
         q, _ = layout.cost_vector(v0_, ref)
         base_lo, base_hi = layout.base_bounds(v0_)
         base_data = layout.base_data()
@@ -563,13 +570,13 @@ class Tracker(ABC):
         best: _Best | None = None
         gap_floor = math.inf
         for p in tick.order.tolist():
-            left = self._time_left(start)
-            if tick.solved and left is not None and left <= 0.0:
-                tick.truncated = True  # with nothing usable yet, the tick decelerates
-                break
             if s.prune_bound and best is not None and tick.bound[p] >= gap_floor:
                 break  # neither this piece nor a later one (higher bounds) can win
             if s.max_pieces and tick.solved >= s.max_pieces and best is not None:
+                break
+            left = self._time_left(tick)
+            if tick.solved and left is not None and left <= 0.0:
+                tick.truncated = True  # with nothing usable yet, the tick decelerates
                 break
             data, lo = self._piece_problem(tick, p, base_data, base_lo)
             wkey = (key, int(tick.pieces.indices[p]))
@@ -586,8 +593,9 @@ class Tracker(ABC):
                 self._eval_warm[wkey] = (x, raw.dual)
             horizon = x.reshape(s.horizon, 3)
             cost = layout.cost(v0_, ref, horizon)
-            # a tie (within solver accuracy) keeps the piece tried first, whichever solver
-            if best is None or cost < best.cost - _TIE * max(abs(best.cost), 1.0):
+            # a tie (closer than solver accuracy at tight tolerances) keeps the piece tried
+            # first, so that backends solved that accurately choose alike
+            if best is None or cost < best.cost - (_TIE_REL * abs(best.cost) + _TIE_ABS):
                 best = _Best(
                     cost, p, horizon, raw.status, raw.dual, self._steer_free(ax, lo, base_hi)
                 )
@@ -714,10 +722,6 @@ class Tracker(ABC):
         s, layout = self.settings, self.layout
         steer = slice(layout.blocks["steer"].start, layout.blocks["steer"].stop)
         for _ in range(s.steer_passes - 1):
-            left = self._time_left(tick.start)
-            if left is not None and left <= 0.0:
-                tick.truncated = True
-                break
             base_lo, hi = layout.base_bounds(tick.v0)
             base_data = layout.base_data()
             layout.set_steer(base_data, base_lo, hi, tick.v0, best.horizon)
@@ -725,6 +729,10 @@ class Tracker(ABC):
             x0 = best.horizon.reshape(-1)
             self._a_matrix.data[:] = data
             if best.steer_free and _within(self._a_matrix @ x0, lo, hi, steer, 1e-9):
+                break
+            left = self._time_left(tick)
+            if left is not None and left <= 0.0:
+                tick.truncated = True
                 break
             raw = self._solve_qp(q, lo, hi, data, (x0, best.dual), False, _limit(left))
             accepted = self._accept(tick, raw, data, lo, hi)
@@ -746,10 +754,10 @@ class Tracker(ABC):
                 break
         return best
 
-    def _time_left(self, start: float) -> float | None:
+    def _time_left(self, tick: _Tick) -> float | None:
         """Return the time left of ``time_budget_s`` in [s] (None: no budget)."""
         budget = self.settings.time_budget_s
-        return None if budget is None else budget - (time.perf_counter() - start)
+        return None if budget is None else budget - (time.perf_counter() - tick.budget_start)
 
     @abstractmethod
     def _solve_qp(
@@ -771,8 +779,8 @@ class Tracker(ABC):
         """
 
 
-#: Relative cost difference below which two pieces tie.
-_TIE = 1e-6
+#: Cost difference below which two pieces tie: relative and absolute part.
+_TIE_REL, _TIE_ABS = 1e-6, 1e-5
 
 
 def _limit(left: float | None) -> float | None:

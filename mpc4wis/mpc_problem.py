@@ -165,7 +165,10 @@ class TrackerSettings:
         far is kept; with none, the tick decelerates safely), and OSQP and DAQP get the
         time left as their time limit (an iterate stopped there is used when it passes the
         feasibility check). A tick can overrun the budget by one solver call's fixed
-        cost (a few tenths of a ms here). It bounds the tick time in a real-time loop, at
+        cost (a few tenths of a ms here); CasADi takes no per-call limit, so its ticks can
+        overrun by a whole solve. The one-off construction of a branch vector's pieces on
+        its first use is not counted
+        (:meth:`~mpc4wis.mpc_backends.Tracker.prepare` does it up front). It bounds the tick time in a real-time loop, at
         the price of results that depend on the machine's speed: leave it None in
         simulations that must be reproducible.
     """
@@ -216,13 +219,7 @@ class TrackerSettings:
                 "feasibility_tolerance",
             ),
         )
-        budget = self.time_budget_s
-        if budget is not None and not (
-            isinstance(budget, int | float) and math.isfinite(budget) and budget > 0
-        ):
-            raise ConfigurationError(
-                f"time_budget_s: must be None or a positive finite number, got {budget!r}"
-            )
+        check_fields(self, positive=("time_budget_s",), optional=True)
         if self.piece_gap >= 1.0:
             raise ConfigurationError(f"piece_gap: must be below 1, got {self.piece_gap!r}")
         _positive_triple(self.tracking_weight, "tracking_weight", strict=True)

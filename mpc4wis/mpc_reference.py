@@ -401,8 +401,10 @@ class MpcPlanner:
             self.tracker = make_tracker(self.backend, robot, s.tracker)
             pricing = make_tracker(self.backend, robot, s.tracker)
             if s.flips and robot.n_wheels <= 8:
-                # every branch vector may be priced: find their pieces now, not in a tick
+                # every branch vector may be priced and, after a flip, tracked: find their
+                # pieces now, not in a tick
                 pricing.prepare()
+                self.tracker.prepare()
             self.advisor = FlipAdvisor(pricing, s.flip)
         else:
             self.tracker.reset()

@@ -1,6 +1,7 @@
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import pytest
 
 from mpc4wis.errors import (
@@ -26,13 +27,17 @@ def test_configuration_errors_are_value_errors():
     assert issubclass(ConfigurationError, ValueError)
 
 
-@pytest.mark.parametrize("value", [1, 0.5, 1e-300, 1e300])
+@pytest.mark.parametrize(
+    "value", [1, 0.5, 1e-300, 1e300, np.float64(0.2), np.float32(0.2), np.int64(3)]
+)
 def test_check_positive_accepts_and_returns_floats(value):
     out = check_positive(value, "x")
     assert out == value and isinstance(out, float)
 
 
-@pytest.mark.parametrize("value", [0, 0.0, -1.0, math.nan, math.inf, -math.inf, "1", None, True])
+@pytest.mark.parametrize(
+    "value", [0, 0.0, -1.0, math.nan, math.inf, -math.inf, "1", None, True, np.bool_(True)]
+)
 def test_check_positive_names_the_field(value):
     with pytest.raises(ConfigurationError, match=r"^speed_m_s: must be a positive finite number"):
         check_positive(value, "speed_m_s")
@@ -43,7 +48,7 @@ def test_check_non_negative_accepts_zero(value):
     assert check_non_negative(value, "x") == value
 
 
-@pytest.mark.parametrize("value", [-1e-12, math.nan, math.inf, "0"])
+@pytest.mark.parametrize("value", [-1e-12, math.nan, math.inf, "0", None, False, np.float64(-1)])
 def test_check_non_negative_refuses(value):
     with pytest.raises(ConfigurationError, match=r"^gap: must be a finite number >= 0"):
         check_non_negative(value, "gap")

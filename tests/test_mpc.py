@@ -580,13 +580,12 @@ def test_flip_advisor_settings_are_checked(field, value):
 
 def test_prepare_builds_every_branch_vector_once():
     tracker = make_tracker("osqp", PAPER)
+    before = len(tracker._piece_sets)
     assert tracker.prepare() == 2**PAPER.n_wheels
+    assert before < len(tracker._piece_sets) == 2**PAPER.n_wheels
+    built = dict(tracker._piece_sets)
     assert tracker.prepare([(1, 1, 1, 1)]) == 1
-    sets = [tracker.piece_set(b) for b in itertools.product((1, -1), repeat=4)]
-    assert all(
-        tracker.piece_set(b) is s
-        for b, s in zip(itertools.product((1, -1), repeat=4), sets, strict=True)
-    )
+    assert all(tracker.piece_set(key) is ps for key, ps in built.items())  # not rebuilt
 
 
 def test_prepare_refuses_to_enumerate_many_wheels():

@@ -18,8 +18,6 @@ from mpc4wis.mpc import (
     TrackerSettings,
     build_qp,
     make_tracker,
-    max_piece_rows,
-    qp_layout,
 )
 
 PAPER = Robot.paper()
@@ -42,6 +40,16 @@ def osqp_tracker() -> OsqpTracker:
 def other_tracker(request) -> Tracker:
     """The backends checked against OSQP: CasADi (daqp plugin) and DAQP directly."""
     return make_tracker(request.param, PAPER, PRECISE)
+
+
+@pytest.fixture(scope="module")
+def osqp_tick() -> OsqpTracker:
+    return OsqpTracker(PAPER, replace(PRECISE, steer_passes=1))
+
+
+@pytest.fixture(scope="module", params=["casadi", "daqp"])
+def other_tick(request) -> Tracker:
+    return make_tracker(request.param, PAPER, replace(PRECISE, steer_passes=1))
 
 
 def start_and_reference(branches, a, b, scale, drift):
@@ -68,11 +76,15 @@ def test_backends_agree_on_one_qp(osqp_tracker, other_tracker, branches, a, b, s
 
 @HYP
 @given(branch_vectors, unit3, unit3, st.floats(0.0, 1.0), st.floats(-1.0, 1.0))
-def test_backends_agree_on_a_tick(osqp_tracker, other_tracker, branches, a, b, scale, drift):
+def test_backends_agree_on_a_tick(osqp_tick, other_tick, branches, a, b, scale, drift):
+    # One steering pass: a second one is a different QP for each backend (linearised about
+    # its own first solution), which would compare two problems, not two solvers.
     v0, ref = start_and_reference(branches, a, b, scale, drift)
     lin = np.tile(v0, (PRECISE.horizon, 1))
-    so = osqp_tracker.solve(v0, ref, branches, lin, update_state=False)
-    sc = other_tracker.solve(v0, ref, branches, lin, update_state=False)
+    for tracker in (osqp_tick, other_tick):
+        tracker.reset()  # no warm start carried over from another example
+    so = osqp_tick.solve(v0, ref, branches, lin, update_state=False)
+    sc = other_tick.solve(v0, ref, branches, lin, update_state=False)
     assert not so.fallback and not sc.fallback
     assert abs(so.cost - sc.cost) <= 1e-4 * max(abs(sc.cost), 1e-3)
     if so.piece_index == sc.piece_index:  # equal-cost pieces may hold different optima
@@ -267,16 +279,31 @@ def test_bench_command_rejects_unknown_cases():
 # ---------------------------------------------------------------------------------------
 @pytest.mark.parametrize("backend", ["osqp", "daqp", "casadi"])
 def test_a_spent_time_budget_keeps_the_tick_safe(backend):
-    tracker = make_tracker(backend, PAPER, TrackerSettings(time_budget_s=1e-9))
-    step = PAPER.max_body_accel * tracker.settings.dt_s
+    free = make_tracker(backend, PAPER, TrackerSettings())
+    spent = make_tracker(backend, PAPER, TrackerSettings(time_budget_s=1e-9))
+    step = PAPER.max_body_accel * spent.settings.dt_s
     rng = np.random.default_rng(3)
-    for _ in range(20):
+    more = 0
+    for _ in range(40):
+        v0 = rng.uniform(-0.6, 0.6, 3) * VMAX
+        if not in_smooth_set(PAPER, v0, (1, 1, 1, 1)):
+            v0 = np.zeros(3)
         ref = rng.uniform(-1.0, 1.0, 3) * VMAX
-        sol = tracker.solve(np.zeros(3), ref, (1, 1, 1, 1))
-        assert sol.truncated or sol.n_pieces_solved <= 1
-        assert np.all(np.isfinite(sol.horizon))
-        assert np.all(np.abs(sol.command) <= step + 1e-9)
-    assert tracker.truncations > 0
+        a = free.solve(v0, ref, (1, 1, 1, 1), update_state=False)
+        b = spent.solve(v0, ref, (1, 1, 1, 1), update_state=False)
+        # one QP at most; cut short whenever the free tick needed more (or the one solve
+        # stopped at the limit), and otherwise the free tick's result
+        assert b.n_pieces_solved <= 1
+        if a.n_pieces_solved > 1:
+            assert b.truncated
+            more += 1
+        elif not b.truncated:
+            assert not b.fallback and b.piece_index == a.piece_index
+            assert abs(b.cost - a.cost) <= 1e-3 * max(abs(a.cost), 1e-2)
+        assert np.all(np.isfinite(b.horizon))
+        assert np.all(np.abs(b.command - v0) <= step + 1e-9)
+        assert np.all(np.abs(b.command) <= VMAX + 1e-9)
+    assert more > 0  # the sequence did exercise the budget
 
 
 @pytest.mark.parametrize("backend", ["osqp", "daqp"])
@@ -298,7 +325,7 @@ def test_osqp_stops_at_its_time_limit():
     tracker = OsqpTracker(PAPER, TrackerSettings(eps_abs=1e-12, eps_rel=1e-12, max_iter=10**6))
     qp = build_qp(PAPER, tracker.settings, np.zeros(3), VMAX, smooth_set(PAPER, (1,) * 4)[0])
     raw = tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False, time_limit_s=1e-5)
-    assert raw.status in ("time_limit", "solved")
+    assert raw.status == "time_limit"
     again = tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
     assert again.status != "time_limit"  # the limit is lifted for the next solve
 
@@ -327,12 +354,12 @@ def test_a_skipped_steering_pass_leaves_an_optimum_of_the_new_rows(branches, a, 
     first = OsqpTracker(PAPER, one).solve(v0, ref, branches, update_state=False)
     second = OsqpTracker(PAPER, two).solve(v0, ref, branches, update_state=False)
     assume(not first.fallback and first.piece_index == second.piece_index)
-    if second.n_pieces_solved == 1:  # the pass was skipped: the first solution stands
-        assert np.array_equal(first.horizon, second.horizon)
-        layout = qp_layout(PAPER, two, max_piece_rows(PAPER))
-        values, lo, hi = layout.steer_rows(v0, first.horizon)
-        data = layout.base_data()
-        data[layout.blocks["steer"].data_index] = values
-        rows = layout.matrix(data) @ first.horizon.reshape(-1)
-        steer = rows[layout.blocks["steer"].start : layout.blocks["steer"].stop]
-        assert np.all(steer >= lo - 1e-6) and np.all(steer <= hi + 1e-6)
+    assume(second.n_pieces_solved == 1)  # the second pass was skipped
+    assert np.array_equal(first.horizon, second.horizon)
+    # solving the skipped pass (rows linearised about the first solution) does no better
+    piece = smooth_set(PAPER, branches)[first.piece_index]
+    qp = build_qp(PAPER, two, v0, ref, piece, first.horizon)
+    exact = make_tracker("daqp", PAPER, two)._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
+    assert exact.ok
+    assert qp.violation(first.horizon.reshape(-1)) <= 1e-6
+    assert qp.objective(exact.x) >= qp.objective(first.horizon.reshape(-1)) - 1e-6
