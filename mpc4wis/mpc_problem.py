@@ -167,10 +167,10 @@ class TrackerSettings:
         feasibility check). A tick can overrun the budget by one solver call's fixed
         cost (a few tenths of a ms here); CasADi takes no per-call limit, so its ticks can
         overrun by a whole solve. The one-off construction of a branch vector's pieces on
-        its first use is not counted
-        (:meth:`~mpc4wis.mpc_backends.Tracker.prepare` does it up front). It bounds the tick time in a real-time loop, at
-        the price of results that depend on the machine's speed: leave it None in
-        simulations that must be reproducible.
+        its first use is not counted (:meth:`~mpc4wis.mpc_backends.Tracker.prepare` does
+        it up front). The budget bounds the tick time in a real-time loop, at the price of
+        results that depend on the machine's speed: leave it None in simulations that
+        must be reproducible.
     """
 
     horizon: int = 10
