@@ -479,15 +479,25 @@ class Tracker(ABC):
         """
         n_h = self.settings.horizon
         last = self.last
-        if last is None or last.fallback or last.branches != branches:
-            return np.tile(v0, (n_h, 1))
-        # what the last tick planned for this instant: its start, or step ``shift_steps``
-        now = self._last_v0 if shift_steps == 0 else last.horizon[min(shift_steps, n_h) - 1]
-        step = self.robot.max_body_accel * self.settings.dt_s
-        if np.any(np.abs(now - v0) > 0.1 * step):
+        if last is None or not self.on_plan(v0, branches, shift_steps):
             return np.tile(v0, (n_h, 1))
         out: FloatArray = last.horizon[np.minimum(np.arange(n_h) + shift_steps, n_h - 1)]
         return out
+
+    def on_plan(self, v0: FloatArray, branches: tuple[int, ...], shift_steps: int = 1) -> bool:
+        """Return True when ``v0`` is what the last tick planned for now (same branches).
+
+        Within a tenth of an accel step per axis of the last plan's velocity for this
+        instant (its start for ``shift_steps == 0``). False after a stop, a jump of the
+        start or a change of branch vector: the tick then starts cold.
+        """
+        last = self.last
+        if last is None or last.fallback or last.branches != branches:
+            return False
+        n_h = self.settings.horizon
+        now = self._last_v0 if shift_steps == 0 else last.horizon[min(shift_steps, n_h) - 1]
+        step = self.robot.max_body_accel * self.settings.dt_s
+        return bool(np.all(np.abs(now - v0) <= 0.1 * step))
 
     # -- the tick -------------------------------------------------------------------------
     def solve(
@@ -557,6 +567,7 @@ class Tracker(ABC):
             if linearisation is None
             else check_horizon(linearisation, s.horizon, "linearisation")
         )
+        running = update_state and self.on_plan(v0_, key, shift_steps)
         pieces = self.piece_set(key)
         # The budget starts once the pieces exist: building a branch vector's pieces is a
         # one-off set-up that prepare() moves out of the loop.
@@ -582,8 +593,9 @@ class Tracker(ABC):
             wkey = (key, int(tick.pieces.indices[p]))
             donor = None if best is None else (best.horizon.reshape(-1), best.dual)
             warm = self._warm_start(wkey, donor, evaluation=not update_state)
-            raw = self._solve_qp(q, lo, base_hi, data, warm, update_state, _limit(left))
-            accepted = self._accept(tick, raw, data, lo, base_hi)
+            raw, accepted = self._solve_piece(
+                tick, q, data, lo, base_hi, warm, update_state, running and self._is_running(wkey)
+            )
             if accepted is None:
                 continue
             x, ax = accepted
@@ -621,6 +633,58 @@ class Tracker(ABC):
         return solution
 
     # -- the parts of a tick ---------------------------------------------------------------
+    def _solve_piece(
+        self,
+        tick: _Tick,
+        q: FloatArray,
+        data: FloatArray,
+        lo: FloatArray,
+        hi: FloatArray,
+        warm: tuple[FloatArray, FloatArray | None] | None,
+        update_state: bool,
+        running: bool,
+    ) -> tuple[_Raw, tuple[FloatArray, FloatArray] | None]:
+        """Solve one piece's QP; return the solver's answer and ``(x, A x)`` if usable.
+
+        With ``lazy_wheel_rows``, a piece that is not ``running`` (the tick is not on the
+        last plan, or the piece has no solution of its own from the previous tick) is
+        solved first without the wheel-speed rows: the velocity box implies them for most
+        velocities, and their near-parallel pairs slow a cold ADMM down. Only a solution
+        that exceeds one of them by more than ``active_tolerance_m_s`` is solved again
+        with them, warm-started. A relaxed optimum that satisfies the rows is the optimum
+        with them, so this is exact. A running piece keeps the rows (measured: its warm
+        start then converges in fewer iterations with them than without).
+        """
+        s = self.settings
+        block = self.layout.blocks["wheel"]
+        lazy = s.lazy_wheel_rows and not running and block.stop > block.start
+        wheel = slice(block.start, block.stop)
+        if lazy:
+            lo_r, hi_r = lo.copy(), hi.copy()
+            lo_r[wheel], hi_r[wheel] = -np.inf, np.inf
+            raw = self._solve_qp(
+                q, lo_r, hi_r, data, warm, update_state, _limit(self._time_left(tick))
+            )
+            accepted = self._accept(tick, raw, data, lo_r, hi_r)
+            if accepted is None:
+                return raw, None
+            x, ax = accepted
+            if _within(ax, lo, hi, wheel, s.active_tolerance_m_s):
+                return raw, accepted
+            left = self._time_left(tick)
+            if left is not None and left <= 0.0:
+                tick.truncated = True
+                tick.reasons.append("time budget spent before the wheel-speed rows")
+                return raw, None
+            warm = (x, raw.dual)
+        raw = self._solve_qp(q, lo, hi, data, warm, update_state, _limit(self._time_left(tick)))
+        return raw, self._accept(tick, raw, data, lo, hi)
+
+    def _is_running(self, wkey: _WarmKey) -> bool:
+        """Return True when the piece has its own solution of the previous tick."""
+        own = self._warm.get(wkey)
+        return own is not None and own[2] == self.ticks - 1
+
     def _piece_problem(
         self, tick: _Tick, p: int, base_data: FloatArray, base_lo: FloatArray
     ) -> tuple[FloatArray, FloatArray]:

@@ -113,6 +113,12 @@ class TrackerSettings:
         Add the linearised steering-rate rows.
     steer_singular_speed_m_s
         Contact speed below which a wheel's steering row is skipped (singular line).
+    lazy_wheel_rows
+        Solve a piece without a warm start of its own first without the wheel-speed rows,
+        and add them only when its solution breaks one (exact: a relaxed optimum that
+        satisfies them is the optimum with them). The velocity box implies the rows for
+        most velocities, and their near-parallel pairs slow a cold ADMM down (measured
+        from rest: OSQP p99 630 iterations per QP with the rows, 175 without).
     steer_passes
         QP solves per tick for the steering rows: 1 linearises about the previous
         solution only (a real-time iteration); each further pass re-linearises about the
@@ -183,6 +189,7 @@ class TrackerSettings:
     wheel_polygon_sides: int = 8
     steer_rate_linearisation: bool = True
     steer_singular_speed_m_s: float = 0.02
+    lazy_wheel_rows: bool = True
     steer_passes: int = 2
     piece_tolerance_m_s: float = 1e-4
     early_exit: bool = True

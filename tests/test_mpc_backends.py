@@ -100,21 +100,25 @@ def test_the_tick_solves_exactly_the_built_qp():
             seen.append((q.copy(), lo.copy(), hi.copy(), data.copy()))
             return super()._solve_qp(q, lo, hi, data, warm, update_state, time_limit_s)
 
-    tr = Spy(PAPER, TrackerSettings(steer_passes=1))
     v0 = np.array([0.2, 0.05, 0.1])
     ref = np.tile([0.3, 0.2, 0.4], (10, 1))
     lin = np.tile([0.25, 0.1, 0.2], (10, 1))
-    sol = tr.solve(v0, ref, (1, 1, 1, 1), lin)
-    qp = build_qp(
-        PAPER, tr.settings, v0, ref, smooth_set(PAPER, (1, 1, 1, 1))[sol.piece_index], lin
-    )
-    assert any(
-        np.allclose(q, qp.q)
-        and np.allclose(lo, qp.l)
-        and np.allclose(hi, qp.u)
-        and np.allclose(d, qp.A.data)
-        for q, lo, hi, d in seen
-    )
+    for lazy in (False, True):
+        seen.clear()
+        tr = Spy(PAPER, TrackerSettings(steer_passes=1, lazy_wheel_rows=lazy))
+        sol = tr.solve(v0, ref, (1, 1, 1, 1), lin)
+        piece = smooth_set(PAPER, (1, 1, 1, 1))[sol.piece_index]
+        qp = build_qp(PAPER, tr.settings, v0, ref, piece, lin)
+        if lazy:  # a cold tick: the first solve leaves the wheel-speed rows out
+            wheel = slice(tr.layout.blocks["wheel"].start, tr.layout.blocks["wheel"].stop)
+            qp.l[wheel], qp.u[wheel] = -np.inf, np.inf
+        assert any(
+            np.allclose(q, qp.q)
+            and np.allclose(lo, qp.l)
+            and np.allclose(hi, qp.u)
+            and np.allclose(d, qp.A.data)
+            for q, lo, hi, d in seen
+        )
 
 
 def test_osqp_is_set_up_once_and_only_updated():
@@ -363,3 +367,31 @@ def test_a_skipped_steering_pass_leaves_an_optimum_of_the_new_rows(branches, a, 
     assert exact.ok
     assert qp.violation(first.horizon.reshape(-1)) <= 1e-6
     assert qp.objective(exact.x) >= qp.objective(first.horizon.reshape(-1)) - 1e-6
+
+
+@HYP
+@given(branch_vectors, unit3, unit3, st.floats(0.0, 1.0), st.floats(-1.0, 1.0))
+def test_lazy_wheel_rows_change_nothing(branches, a, b, scale, drift):
+    v0, ref = start_and_reference(branches, a, b, scale, drift)
+    ref = 1.4 * ref  # also references the wheel-speed rows cut off
+    one = replace(PRECISE, steer_passes=1)
+    lazy = make_tracker("daqp", PAPER, one).solve(v0, ref, branches, update_state=False)
+    full = make_tracker("daqp", PAPER, replace(one, lazy_wheel_rows=False)).solve(
+        v0, ref, branches, update_state=False
+    )
+    assert lazy.fallback == full.fallback
+    assert abs(lazy.cost - full.cost) <= 1e-6 * max(abs(full.cost), 1.0)
+    layout = make_tracker("daqp", PAPER, one).layout
+    assert np.all(np.abs(lazy.horizon @ layout.wheel_rows.T) <= layout.wheel_bound_m_s + 1e-4)
+
+
+def test_lazy_wheel_rows_resolve_when_a_row_is_broken():
+    # a fast diagonal with yaw from rest: the box allows it, the wheel-speed disc does not
+    tracker = make_tracker("osqp", PAPER, TrackerSettings(steer_passes=1))
+    layout = tracker.layout
+    ref = np.array([0.5, 0.5, 1.0])
+    assert np.any(np.abs(layout.wheel_rows @ ref) > layout.wheel_bound_m_s)
+    sol = tracker.solve(np.zeros(3), np.tile(ref, (layout.settings.horizon, 1)), (1, 1, 1, 1))
+    assert not sol.fallback
+    assert sol.n_pieces_solved >= 2  # the relaxed solve, then the one with the rows
+    assert np.all(np.abs(sol.horizon @ layout.wheel_rows.T) <= layout.wheel_bound_m_s + 1e-3)
