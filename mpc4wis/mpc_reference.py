@@ -751,18 +751,21 @@ class MpcPlanner:
         pose = np.asarray(context.pose, dtype=np.float64)
         need = context.footprint_radius_m + s.collision_margin_m
 
-        here = float(context.costmap.clearance_at(pose[None, :2])[0])
+        # Bilinear: the nearest cell's clearance moves in steps of half a cell, and a slow
+        # approach can stay on one step until contact (seen in the maze).
+        here = float(context.costmap.clearance_at(pose[None, :2], "bilinear")[0])
 
         def clear(horizon: FloatArray, limit: float) -> bool:
             poses = rollout_poses(pose, horizon, dt)
-            gap = context.costmap.clearance_at(poses[:, :2])
+            gap = context.costmap.clearance_at(poses[:, :2], "bilinear")
             # moving away from an obstacle we are already too close to is allowed
             return bool(np.all((gap >= limit) | (gap >= here + 1e-6)))
 
         if clear(sol.horizon, need):
             return sol, "clear"
-        # slower; the slowest try only has to avoid contact
-        for factor, gap in ((0.5, need), (0.2, context.footprint_radius_m)):
+        # slower; the slowest try keeps half the margin (the pose is an estimate)
+        slowest = context.footprint_radius_m + 0.5 * s.collision_margin_m
+        for factor, gap in ((0.5, need), (0.2, slowest)):
             # a re-solve at the same instant: the warm starts need no shift
             slower = self.tracker.solve(
                 v0, ref * np.array([factor, factor, 1.0]), branches, shift_steps=0
