@@ -187,6 +187,26 @@ def test_an_obstacle_ahead_stops_the_robot():
     assert planner.collision_stops + planner.collision_slowdowns > 0
 
 
+@pytest.mark.parametrize("start_x", [0.78, 0.80, 0.83])
+def test_a_slow_approach_to_a_wall_keeps_half_the_margin(start_x):
+    # Start inside the margin (footprint + 5 cm) and creep on: the slowest try must stop
+    # with half the margin left, wherever the pose falls on the costmap's cells.
+    grid = OccupancyGrid.empty((-5.0, -5.0, 5.0, 5.0), 0.05, border_m=0.1)
+    wall = Costmap(grid.with_rectangles([(1.2, -2.0, 1.4, 2.0)]))
+    settings = MpcPlannerSettings()
+    planner = MpcPlanner(PAPER, settings=settings)
+    pose, v = np.array([start_x, 0.0, 0.0]), np.array([0.05, 0.0, 0.0])
+    ctx = context(pose=pose, velocity=v, costmap=wall)
+    floor = ctx.footprint_radius_m + 0.5 * settings.collision_margin_m
+    start = float(wall.clearance_at(pose[None, :2], "bilinear")[0])
+    for k in range(80):
+        out = planner.plan(context(pose=pose, velocity=v, costmap=wall, t_s=0.2 * k))
+        v = out.velocity
+        pose = rollout_poses(pose, np.tile(v, (4, 1)), 0.05)[-1]
+        gap = float(wall.clearance_at(pose[None, :2], "bilinear")[0])
+        assert gap >= min(floor, start) - 0.005
+
+
 def test_a_flip_is_requested_at_rest_when_the_goal_heading_needs_it():
     planner = MpcPlanner(PAPER)
     # drive 3 m in +x while facing -x: backwards, outside the forward set
