@@ -11,7 +11,7 @@ class DiscMap:
         self.r = robot_radius_m
         self.big_r = inflation_radius_m
 
-    def clearance_at(self, xy):
+    def clearance_at(self, xy, interpolation=None):  # exact: no interpolation to pick
         xy = np.asarray(xy, dtype=float)
         if self.discs.shape[0] == 0:
             return np.full(xy.shape[:-1], 10.0)

@@ -8,7 +8,7 @@ the CAN loop call every planner through the :class:`LocalPlanner` protocol.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -56,8 +56,14 @@ class Goal:
 class CostmapLike(Protocol):
     """What a local planner needs of a costmap (implemented by ``mpc4wis.sim.world.Costmap``)."""
 
-    def clearance_at(self, xy_m: FloatArray) -> FloatArray:
-        """Return the distance [m] from each point (..., 2) to the nearest obstacle cell."""
+    def clearance_at(
+        self, xy_m: FloatArray, interpolation: Literal["nearest", "bilinear"] | None = None
+    ) -> FloatArray:
+        """Return the distance [m] from each point (..., 2) to the nearest obstacle cell.
+
+        ``interpolation`` picks how a grid map reads between cells (None: its default);
+        a map with exact distances may ignore it.
+        """
         ...
 
     def cost_at(self, xy_m: FloatArray) -> FloatArray:
