@@ -42,6 +42,7 @@ __all__ = [
     "Metric",
     "RegionMap",
     "branches_from_wheel_state",
+    "check_branches",
     "constraint_matrix",
     "distance_to_discontinuity",
     "edge_directions",
@@ -243,7 +244,11 @@ def _wheel_options(robot: Robot, branches: Sequence[int]) -> list[list[FloatArra
     return options
 
 
-def _check_branches(robot: Robot, branches: ArrayLike) -> tuple[int, ...]:
+def check_branches(robot: Robot, branches: ArrayLike) -> tuple[int, ...]:
+    """Return a branch vector as a tuple of ints, or raise :class:`ConfigurationError`.
+
+    ``branches`` must hold one entry per wheel, each +1 (forward) or -1 (reversed).
+    """
     br = np.asarray(branches).reshape(-1)
     if br.shape != (robot.n_wheels,) or not np.all(np.isin(br, (BRANCH_FORWARD, BRANCH_REVERSED))):
         raise ConfigurationError(
@@ -273,7 +278,7 @@ def smooth_set(robot: Robot, branches: ArrayLike) -> list[HalfSpaces]:
     list of HalfSpaces
         Pieces ``A v >= 0``, deepest first. Cached per (robot, branches).
     """
-    return list(_smooth_set_cached(robot, _check_branches(robot, branches)))
+    return list(_smooth_set_cached(robot, check_branches(robot, branches)))
 
 
 @lru_cache(maxsize=4096)
@@ -294,7 +299,7 @@ def in_smooth_set(
     This evaluates the wedges directly (no pieces): every wheel's contact direction must
     lie within its branch's wedge, with ``margin`` on the plane rows.
     """
-    br = np.asarray(_check_branches(robot, branches), dtype=np.float64)
+    br = np.asarray(check_branches(robot, branches), dtype=np.float64)
     v = np.asarray(v, dtype=np.float64)
     b = constraint_matrix(robot)
     n = robot.n_wheels

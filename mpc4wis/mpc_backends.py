@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import nnls
 
-from mpc4wis.constraints import HalfSpaces, smooth_set
+from mpc4wis.constraints import HalfSpaces, check_branches, smooth_set
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.model import BRANCH_FORWARD, BRANCH_REVERSED, Robot
 from mpc4wis.mpc_problem import (
@@ -477,9 +477,13 @@ class Tracker(ABC):
         horizon planned for now, e.g. after a stop or a new start, the steering rows are
         linearised about ``v_0`` held instead.
         """
+        return self._moved_plan(v0, self.on_plan(v0, branches, shift_steps), shift_steps)
+
+    def _moved_plan(self, v0: FloatArray, planned: bool, shift_steps: int) -> FloatArray:
+        """Return the last horizon moved ``shift_steps`` on when ``planned``, else v0 held."""
         n_h = self.settings.horizon
         last = self.last
-        if last is None or not self.on_plan(v0, branches, shift_steps):
+        if last is None or not planned:
             return np.tile(v0, (n_h, 1))
         out: FloatArray = last.horizon[np.minimum(np.arange(n_h) + shift_steps, n_h - 1)]
         return out
@@ -562,21 +566,19 @@ class Tracker(ABC):
         ref = check_horizon(reference, s.horizon, "reference")
         if not (isinstance(shift_steps, int) and shift_steps >= 0):
             raise ConfigurationError(f"shift_steps: must be an integer >= 0, got {shift_steps!r}")
+        planned = self.on_plan(v0_, key, shift_steps)
         lin = (
-            self.default_linearisation(v0_, key, shift_steps)
+            self._moved_plan(v0_, planned, shift_steps)
             if linearisation is None
             else check_horizon(linearisation, s.horizon, "linearisation")
         )
-        running = update_state and self.on_plan(v0_, key, shift_steps)
+        running = update_state and planned
         pieces = self.piece_set(key)
         # The budget starts once the pieces exist: building a branch vector's pieces is a
         # one-off set-up that prepare() moves out of the loop.
         tick = _Tick(start, time.perf_counter(), key, v0_, ref, pieces, s)
         q, _ = layout.cost_vector(v0_, ref)
-        base_lo, base_hi = layout.base_bounds(v0_)
-        base_data = layout.base_data()
-        if s.steer_rate_linearisation:
-            layout.set_steer(base_data, base_lo, base_hi, v0_, lin)
+        base_data, base_lo, base_hi = self._base_problem(v0_, lin)
 
         best: _Best | None = None
         gap_floor = math.inf
@@ -685,6 +687,17 @@ class Tracker(ABC):
         own = self._warm.get(wkey)
         return own is not None and own[2] == self.ticks - 1
 
+    def _base_problem(
+        self, v0: FloatArray, linearisation: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Return A's values and ``l, u`` of every block but the piece, for ``v_0``."""
+        layout = self.layout
+        lo, hi = layout.base_bounds(v0)
+        data = layout.base_data()
+        if self.settings.steer_rate_linearisation:
+            layout.set_steer(data, lo, hi, v0, linearisation)
+        return data, lo, hi
+
     def _piece_problem(
         self, tick: _Tick, p: int, base_data: FloatArray, base_lo: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
@@ -786,9 +799,7 @@ class Tracker(ABC):
         s, layout = self.settings, self.layout
         steer = slice(layout.blocks["steer"].start, layout.blocks["steer"].stop)
         for _ in range(s.steer_passes - 1):
-            base_lo, hi = layout.base_bounds(tick.v0)
-            base_data = layout.base_data()
-            layout.set_steer(base_data, base_lo, hi, tick.v0, best.horizon)
+            base_data, base_lo, hi = self._base_problem(tick.v0, best.horizon)
             data, lo = self._piece_problem(tick, best.piece, base_data, base_lo)
             x0 = best.horizon.reshape(-1)
             self._a_matrix.data[:] = data
@@ -861,19 +872,14 @@ def _within(ax: FloatArray, lo: FloatArray, hi: FloatArray, rows: slice, tol: fl
 
 
 def _branch_key(robot: Robot, branches: ArrayLike) -> tuple[int, ...]:
+    # every tick passes its branch vector: a valid tuple skips the numpy check
     if (
         isinstance(branches, tuple)
         and len(branches) == robot.n_wheels
         and all(b in (BRANCH_FORWARD, BRANCH_REVERSED) for b in branches)
     ):
         return tuple(int(b) for b in branches)
-    br = np.asarray(branches).reshape(-1)
-    if br.shape != (robot.n_wheels,) or not np.all(np.isin(br, (BRANCH_FORWARD, BRANCH_REVERSED))):
-        raise ConfigurationError(
-            f"branches: expected {robot.n_wheels} entries of +1 (forward) or -1 (reversed), "
-            f"got {np.asarray(branches).tolist()}"
-        )
-    return tuple(int(b) for b in br)
+    return check_branches(robot, branches)
 
 
 # ---------------------------------------------------------------------------------------

@@ -41,6 +41,7 @@ from mpc4wis.dwa.swerve import SmoothnessCritic, SwerveConstraintCritic
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.flip_manager import FlipSettings
 from mpc4wis.model import Robot
+from mpc4wis.paper import PAPER_CONFIG_IDS
 
 __all__ = [
     "PAPER_CONFIGS",
@@ -54,14 +55,8 @@ __all__ = [
     "paper_swerve_scale",
 ]
 
-PAPER_CONFIGS: tuple[str, ...] = (
-    "baseline-1",
-    "baseline-2",
-    "aug-DWA-1",
-    "aug-DWA-2",
-    "aug-DWA-3",
-    "aug-DWA-4",
-)
+#: The configurations of the paper's Table I, in its order (one list: :mod:`mpc4wis.paper`).
+PAPER_CONFIGS: tuple[str, ...] = PAPER_CONFIG_IDS
 
 #: The paper's critic parameters (section V).
 PAPER_PARAMETERS: dict[str, float] = {
