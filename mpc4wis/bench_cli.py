@@ -17,6 +17,12 @@ so that warm starts work as they do in a run:
 ``all``
     as ``rest`` but with every piece of the smooth set solved (no pruning, no early exit):
     the literal "all pieces" worst case.
+``closed-loop``
+    the tracker's own calls in a closed-loop run of ``mpc-<backend>`` on the figure-8
+    scenario (:data:`REPLAY_SCENARIO`, seed 0, planner at 5 Hz, so four 50 ms steps pass
+    between ticks), recorded once and replayed in order into a fresh tracker: the ticks
+    the robot really asks for, with the references, branch vectors, shifts and stops of
+    a run. Recording runs the scenario once per backend and horizon (seconds).
 
 plus ``dwa-cycle``, one cycle of the paper's DWA planner (aug-DWA-4), when
 :mod:`mpc4wis.dwa_reference` is available. Figures are p50 / p99 / max in ms against the
@@ -33,6 +39,7 @@ ticks it cut short.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -51,10 +58,12 @@ from mpc4wis.errors import ConfigurationError
 __all__ = [
     "BENCH_CASES",
     "CONTROL_PERIOD_MS",
+    "REPLAY_SCENARIO",
     "BenchCase",
     "dwa_bench_context",
     "machine_info",
     "make_ticker",
+    "record_tracker_calls",
     "register",
     "run_case",
     "run_cases",
@@ -97,7 +106,7 @@ class BenchCase:
 def _cases() -> tuple[BenchCase, ...]:
     out = []
     for backend, target in (("osqp", 1.0), ("casadi", 8.0), ("daqp", 1.0)):
-        for kind in ("track", "boundary", "rest", "all"):
+        for kind in ("track", "boundary", "rest", "all", "closed-loop"):
             for n in (10, 20):
                 out.append(BenchCase(f"{backend}-{kind}-N{n}", backend, kind, n, target))
     out.append(BenchCase("dwa-cycle", "dwa", "cycle", 0, 10.0, "p50"))
@@ -127,7 +136,10 @@ def make_ticker(
 ) -> Callable[[], dict[str, Any]]:
     """Return a callable that runs the next tick of the case and reports on it.
 
-    ``budget_ms`` is the tracker's time budget per tick in [ms] (None: no budget).
+    The report holds the tick's time in [s] (``seconds``: the tracker's ``solve`` call
+    or the planner's ``plan`` call only, not the making of the test reference), the
+    pieces solved, and whether the tick fell back or was cut short. ``budget_ms`` is the
+    tracker's time budget per tick in [ms] (None: no budget).
     """
     from mpc4wis.model import Robot
 
@@ -138,8 +150,16 @@ def make_ticker(
 
     budget = None if budget_ms is None else budget_ms * 1e-3
     settings = TrackerSettings(horizon=case.horizon, time_budget_s=budget)
+    if case.kind == "closed-loop":
+        return _replay_ticker(case, robot, settings)
     if case.kind == "all":
-        settings = replace(settings, early_exit=False, prune_contained=False, prune_bound=False)
+        settings = replace(
+            settings,
+            early_exit=False,
+            prune_contained=False,
+            prune_bound=False,
+            prune_dominated=False,
+        )
     tracker = make_tracker(case.backend, robot, settings)
     branches = (1,) * robot.n_wheels
     rng = np.random.default_rng(seed)
@@ -149,14 +169,115 @@ def make_ticker(
     def tick() -> dict[str, Any]:
         nonlocal k, v
         if case.kind in ("rest", "all"):
+            v = np.zeros(3)
             ref = rng.uniform(-1.0, 1.0, 3) * robot.max_body_velocity
-            sol = tracker.solve(np.zeros(3), ref, branches)
         else:
             ref = _reference(case.kind, k, settings.horizon, settings.dt_s)
-            sol = tracker.solve(v, ref, branches)
+        # the tick is the tracker's call; making up the test reference is not timed
+        t0 = time.perf_counter()
+        sol = tracker.solve(v, ref, branches)
+        elapsed = time.perf_counter() - t0
+        if case.kind not in ("rest", "all"):
             v = sol.command
         k += 1
         return {
+            "seconds": elapsed,
+            "pieces": sol.n_pieces_solved,
+            "fallback": sol.fallback,
+            "truncated": sol.truncated,
+        }
+
+    return tick
+
+
+#: Scenario whose tracker calls the ``closed-loop`` cases replay.
+REPLAY_SCENARIO = "figure-8"
+
+
+@functools.lru_cache(maxsize=16)
+def record_tracker_calls(
+    backend: str, horizon: int, scenario: str = REPLAY_SCENARIO, seed: int = 0
+) -> tuple[dict[str, Any], ...]:
+    """Return the calls of the tracker of ``mpc-<backend>`` in one closed-loop run, in order.
+
+    Each call is a dict of the keyword arguments of :meth:`~mpc4wis.mpc.Tracker.solve`
+    (``v0``, ``reference``, ``branches``, ``linearisation``, ``update_state``,
+    ``shift_steps``), so that ``tracker.solve(**call)`` repeats it. Only the tracking
+    tracker is recorded, not the one that prices branch vectors. Cached per arguments.
+    """
+    from mpc4wis.model import Robot
+    from mpc4wis.mpc import TrackerSettings
+    from mpc4wis.mpc_reference import MpcPlanner, MpcPlannerSettings
+    from mpc4wis.sim.runner import run_closed_loop
+
+    calls: list[dict[str, Any]] = []
+
+    class _Recording(MpcPlanner):
+        def reset(self, robot: Robot) -> None:
+            super().reset(robot)
+            tracker = self.tracker
+            assert tracker is not None
+            solve = tracker.solve
+
+            def recorded(
+                v0: Any,
+                reference: Any,
+                branches: Any,
+                linearisation: Any = None,
+                *,
+                update_state: bool = True,
+                shift_steps: int = 1,
+            ) -> Any:
+                calls.append(
+                    {
+                        "v0": np.array(v0, dtype=np.float64),
+                        "reference": np.array(reference, dtype=np.float64),
+                        "branches": tuple(int(b) for b in np.asarray(branches).ravel()),
+                        "linearisation": None
+                        if linearisation is None
+                        else np.array(linearisation, dtype=np.float64),
+                        "update_state": update_state,
+                        "shift_steps": shift_steps,
+                    }
+                )
+                return solve(
+                    v0,
+                    reference,
+                    branches,
+                    linearisation,
+                    update_state=update_state,
+                    shift_steps=shift_steps,
+                )
+
+            tracker.solve = recorded  # type: ignore[method-assign]
+
+    settings = MpcPlannerSettings(tracker=TrackerSettings(horizon=horizon))
+    run_closed_loop(scenario, _Recording(backend=backend, settings=settings), seed=seed)
+    if not calls:
+        raise ConfigurationError(f"{scenario}: the run made no tracker call to replay")
+    return tuple(calls)
+
+
+def _replay_ticker(case: BenchCase, robot: Any, settings: Any) -> Callable[[], dict[str, Any]]:
+    """Return a ticker that replays a closed-loop run's tracker calls (restarting at the end)."""
+    from mpc4wis.mpc import make_tracker
+
+    calls = record_tracker_calls(case.backend, case.horizon)
+    tracker = make_tracker(case.backend, robot, settings)
+    tracker.prepare()  # as the planner does
+    i = 0
+
+    def tick() -> dict[str, Any]:
+        nonlocal i
+        if i and i % len(calls) == 0:
+            tracker.reset()  # a new run
+        call = calls[i % len(calls)]
+        i += 1
+        t0 = time.perf_counter()
+        sol = tracker.solve(**call)
+        elapsed = time.perf_counter() - t0
+        return {
+            "seconds": elapsed,
             "pieces": sol.n_pieces_solved,
             "fallback": sol.fallback,
             "truncated": sol.truncated,
@@ -194,8 +315,15 @@ def _dwa_ticker(robot: Any) -> Callable[[], dict[str, Any]]:
     planner, _ = make_config("aug-DWA-4", robot)
 
     def tick() -> dict[str, Any]:
+        t0 = time.perf_counter()
         out = planner.plan(context)
-        return {"pieces": 0, "fallback": out.info.get("status") != "ok", "truncated": False}
+        elapsed = time.perf_counter() - t0
+        return {
+            "seconds": elapsed,
+            "pieces": 0,
+            "fallback": out.info.get("status") != "ok",
+            "truncated": False,
+        }
 
     return tick
 
@@ -206,9 +334,8 @@ def _time_ticks(tick: Callable[[], dict[str, Any]], ticks: int) -> dict[str, Any
     pieces = np.empty(ticks)
     fallbacks = truncated = 0
     for i in range(ticks):
-        t0 = time.perf_counter()
         info = tick()
-        times[i] = time.perf_counter() - t0
+        times[i] = info["seconds"]
         pieces[i] = info["pieces"]
         fallbacks += int(info["fallback"])
         truncated += int(info["truncated"])

@@ -19,7 +19,7 @@ import math
 import time
 from abc import ABC, abstractmethod
 from collections import OrderedDict
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -142,11 +142,28 @@ class _Tick:
         target = s.margin_m_s * np.minimum(1.0, speed / s.margin_ramp_m_s)
         # the depth asked of each piece's rows: never more than v_0 has (module notes)
         self.margins = np.minimum(target[None, :], np.maximum(self.depth0, 0.0)[:, None])
-        ref_depth, self.bound = pieces.reference_terms(ref, v0, self.margins)
-        self.order = candidates[np.lexsort((-ref_depth[candidates], self.bound[candidates]))]
+        self.candidates = candidates
+        self.bound: FloatArray | None = None  # (P,) cost lower bounds, once ranked
         self.solved = 0
         self.truncated = False
         self.reasons: list[str] = []
+
+    def order(self, first: int | None = None) -> Iterator[int]:
+        """Yield the candidates: ``first`` (if one), then the rest by cost lower bound.
+
+        The bounds are computed only when a second piece is asked for: a running tick
+        that tries last tick's piece first usually ends there (early exit), and the
+        bounds are a third of such a tick's bookkeeping.
+        """
+        if first is not None and first in self.candidates:
+            yield first
+        else:
+            first = None
+        ref_depth, self.bound = self.pieces.reference_terms(self.ref, self.v0, self.margins)
+        cand = self.candidates
+        for p in cand[np.lexsort((-ref_depth[cand], self.bound[cand]))].tolist():
+            if p != first:
+                yield p
 
 
 def max_piece_rows(robot: Robot) -> int:
@@ -241,7 +258,13 @@ class PieceSet:
         self._reach = np.where(
             self.real, np.abs(self.rows) @ (robot.max_body_accel * layout.settings.dt_s), 0.0
         )
-        self._real_rows = [np.flatnonzero(r) for r in self.real]
+        # _shared[p, i, q]: row i of piece p is also a row of piece q (the same half-space)
+        same = np.all(
+            np.abs(self.rows[:, :, None, None, :] - self.rows[None, None, :, :, :]) <= 1e-12,
+            axis=-1,
+        )
+        same &= self.real[:, :, None, None] & self.real[None, None, :, :]
+        self._shared = np.any(same, axis=3)
         self._steps = np.arange(1, layout.settings.horizon + 1, dtype=np.float64)
         self._accel_step = robot.max_body_accel * layout.settings.dt_s
         self._vmax = robot.max_body_velocity
@@ -299,6 +322,35 @@ class PieceSet:
         box = np.sum(self._weights * (np.clip(ref, lower, upper) - ref) ** 2, axis=-1)
         bound = np.sum(np.maximum(half, box[None, :]), axis=1)
         return depth, bound * (1.0 - 1e-9)
+
+    def dominated(
+        self, p: int, active: NDArray[np.bool_], margins: FloatArray
+    ) -> NDArray[np.bool_]:
+        """Return (P,) True for the pieces that cannot cost less than piece ``p``'s optimum.
+
+        Parameters
+        ----------
+        p
+            The solved piece.
+        active
+            (N, m_p) True where a row of piece ``p`` is active at its solution (step k,
+            row i; False on padding rows).
+        margins
+            (P, N) depth each piece's rows ask of ``v_k``.
+
+        Notes
+        -----
+        Piece ``p``'s optimum is also optimal with only its active rows (its other
+        multipliers are zero), a relaxation of every piece ``q`` that has each active
+        row and asks at least the same depth at the active steps: no such ``q`` costs
+        less. With no active row every piece is dominated (the early exit).
+        """
+        rows = np.any(active, axis=0)
+        steps = np.any(active, axis=1)
+        has_rows = np.all(self._shared[p][rows], axis=0)
+        deeper = np.all(margins[:, steps] >= margins[p, steps][None, :], axis=1)
+        out: NDArray[np.bool_] = has_rows & deeper
+        return out
 
     def reachable(self, depth0: FloatArray) -> FloatArray:
         """Return an upper bound of each piece's depth after one step from ``v_0`` (P,).
@@ -582,8 +634,16 @@ class Tracker(ABC):
 
         best: _Best | None = None
         gap_floor = math.inf
-        for p in tick.order.tolist():
-            if s.prune_bound and best is not None and tick.bound[p] >= gap_floor:
+        skip = np.zeros(len(pieces), dtype=bool)  # pieces a solved piece dominates
+        for p in tick.order(self._last_piece(key) if running else None):
+            if skip[p]:
+                continue
+            if (
+                s.prune_bound
+                and best is not None
+                and tick.bound is not None
+                and tick.bound[p] >= gap_floor
+            ):
                 break  # neither this piece nor a later one (higher bounds) can win
             if s.max_pieces and tick.solved >= s.max_pieces and best is not None:
                 break
@@ -614,8 +674,11 @@ class Tracker(ABC):
                     cost, p, horizon, raw.status, raw.dual, self._steer_free(ax, lo, base_hi)
                 )
                 gap_floor = cost * (1.0 - s.piece_gap) - s.piece_gap_abs
-            if s.early_exit and self._no_active_piece_row(tick, p, ax, lo):
-                break
+            active = self._active_piece_rows(tick, p, ax, lo)
+            if s.early_exit and not np.any(active):
+                break  # optimal without the smooth set, so for every piece
+            if s.prune_dominated:
+                skip |= pieces.dominated(p, active, tick.margins)
         if best is not None and s.steer_rate_linearisation and s.steer_passes > 1:
             best = self._relinearise(tick, best, q)
             if update_state:
@@ -682,6 +745,14 @@ class Tracker(ABC):
         raw = self._solve_qp(q, lo, hi, data, warm, update_state, _limit(self._time_left(tick)))
         return raw, self._accept(tick, raw, data, lo, hi)
 
+    def _last_piece(self, key: tuple[int, ...]) -> int | None:
+        """Return the position in ``piece_set(key)`` of the last tick's piece, if any."""
+        last = self.last
+        if last is None or last.fallback or last.branches != key:
+            return None
+        where = np.flatnonzero(self.piece_set(key).indices == last.piece_index)
+        return int(where[0]) if where.size else None
+
     def _is_running(self, wkey: _WarmKey) -> bool:
         """Return True when the piece has its own solution of the previous tick."""
         own = self._warm.get(wkey)
@@ -737,13 +808,18 @@ class Tracker(ABC):
         rows = slice(block.start, block.stop)
         return _within(ax, lo, hi, rows, -self.settings.active_tolerance_m_s)
 
-    def _no_active_piece_row(self, tick: _Tick, p: int, ax: FloatArray, lo: FloatArray) -> bool:
-        """Return True when no real row of piece ``p`` is active at ``ax`` (early exit)."""
+    def _active_piece_rows(
+        self, tick: _Tick, p: int, ax: FloatArray, lo: FloatArray
+    ) -> NDArray[np.bool_]:
+        """Return (N, m_p) True where a real row of piece ``p`` is active at ``ax``."""
         block = self.layout.blocks["piece"]
         slack = (ax[block.start : block.stop] - lo[block.start : block.stop]).reshape(
             self.settings.horizon, -1
-        )[:, tick.pieces._real_rows[p]]
-        return bool(slack.size == 0 or float(np.min(slack)) > self.settings.active_tolerance_m_s)
+        )
+        out: NDArray[np.bool_] = (slack <= self.settings.active_tolerance_m_s) & tick.pieces.real[
+            p
+        ]
+        return out
 
     def _solution(self, tick: _Tick, best: _Best | None) -> TrackerSolution:
         """Return the tick's solution: the best horizon, or the safe deceleration."""
@@ -799,6 +875,8 @@ class Tracker(ABC):
         s, layout = self.settings, self.layout
         steer = slice(layout.blocks["steer"].start, layout.blocks["steer"].stop)
         for _ in range(s.steer_passes - 1):
+            if best.steer_free and layout.steer_within_step(tick.v0, best.horizon):
+                break  # the skip below, found without building the rows
             base_data, base_lo, hi = self._base_problem(tick.v0, best.horizon)
             data, lo = self._piece_problem(tick, best.piece, base_data, base_lo)
             x0 = best.horizon.reshape(-1)
@@ -909,7 +987,10 @@ class OsqpTracker(Tracker):
     backend: ClassVar[str] = "osqp"
 
     def __init__(
-        self, robot: Robot, settings: TrackerSettings | None = None, **osqp_settings: Any
+        self,
+        robot: Robot,
+        settings: TrackerSettings | None = None,
+        **osqp_settings: Any,
     ) -> None:
         super().__init__(robot, settings)
         import osqp

@@ -141,6 +141,13 @@ class TrackerSettings:
         :meth:`~mpc4wis.mpc_backends.PieceSet.reference_terms`) is no better than the best
         piece solved so far, within the gap below (pieces are tried in the order of their
         bounds, so the tick then ends).
+    prune_dominated
+        Skip the pieces a solved piece dominates: those that have every piece row
+        active at its solution, with margins at least as deep. Its solution is then
+        optimal with only those active rows, a relaxation of each such piece, which
+        therefore cannot cost less (exact; ``early_exit`` is the case of no active row).
+        Overlapping pieces share faces, and an optimum on a shared face would otherwise
+        be confirmed by solving every piece that has it.
     piece_gap, piece_gap_abs
         Relative and absolute optimality gap of that pruning, as in branch and bound: a
         piece is skipped when its bound is at least ``best·(1 - piece_gap) -
@@ -196,6 +203,7 @@ class TrackerSettings:
     max_pieces: int = 0
     prune_contained: bool = True
     prune_bound: bool = True
+    prune_dominated: bool = True
     piece_gap: float = 0.02
     piece_gap_abs: float = 1e-3
     active_tolerance_m_s: float = 1e-4
@@ -616,6 +624,23 @@ class QpLayout:
         lo = np.where(active, (-limit - offset) * inv, -np.inf).reshape(-1)
         hi = np.where(active, (limit - offset) * inv, np.inf).reshape(-1)
         return values, lo, hi
+
+    def steer_within_step(self, v0: FloatArray, horizon: FloatArray) -> bool:
+        """Return True when no wheel turns by more than one steering step per step.
+
+        Along ``v_0, v_1..v_N`` (``horizon`` (N, 3)), pairs with a wheel on its singular
+        line at either end excepted (their rows are dropped). The steering rows
+        linearised about ``horizon`` then hold at ``horizon`` itself: there each row's
+        value is the wrapped angle change (θ is homogeneous of degree 0, so
+        ``∇θ(v̄)·v̄ = 0``), and its bounds allow at least one step either way.
+        """
+        mx, my = self._mx, self._my
+        ux = np.concatenate([mx @ v0, (horizon @ mx.T).reshape(-1)]).reshape(-1, mx.shape[0])
+        uy = np.concatenate([my @ v0, (horizon @ my.T).reshape(-1)]).reshape(-1, mx.shape[0])
+        ok = ux * ux + uy * uy > self._singular2
+        theta = np.arctan2(uy, ux)
+        dtheta = np.remainder(theta[1:] - theta[:-1] + math.pi, 2.0 * math.pi) - math.pi
+        return bool(np.all((np.abs(dtheta) <= self._steer_step) | ~(ok[1:] & ok[:-1])))
 
     def assemble(
         self,

@@ -1,5 +1,6 @@
 import itertools
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -203,6 +204,40 @@ def test_steering_rows_linearise_the_wheel_angle(points):
             assert 0.5 * (hi[j] - lo[j]) >= inv * limit - 1e-9
 
 
+@HYP
+@given(unit3, unit3, st.floats(0.0, 0.5), st.floats(0.0, 0.3))
+def test_a_horizon_within_one_steering_step_satisfies_its_own_rows(a, b, speed, turn):
+    # a slow turn of the velocity direction: within a step or beyond it, as drawn
+    layout = qp_layout(PAPER, SETTINGS, 4)
+    v0 = a * VMAX * speed
+    t = np.arange(1, SETTINGS.horizon + 1)[:, None]
+    horizon = v0 + turn * t * (b * VMAX - v0) / SETTINGS.horizon
+    values, lo, hi = layout.steer_rows(v0, horizon)
+    block = layout.blocks["steer"]
+    data = np.zeros(layout.nnz)
+    data[block.data_index] = values
+    rows = layout.matrix(data)[block.start : block.stop] @ horizon.reshape(-1)
+    holds = bool(np.all((rows >= lo - 1e-9) & (rows <= hi + 1e-9)))
+    if layout.steer_within_step(v0, horizon):
+        assert holds  # a sufficient test: True only when the rows hold
+    theta = np.arctan2(
+        *np.moveaxis(contact_velocities(PAPER, np.vstack([v0, horizon])), -1, 0)[::-1]
+    )
+    change = np.abs(np.angle(np.exp(1j * np.diff(theta, axis=0))))
+    moving = np.linalg.norm(contact_velocities(PAPER, np.vstack([v0, horizon])), axis=-1) > 0.02
+    fast = change > PAPER.max_steer_rate_rad_s * SETTINGS.dt_s
+    if np.any(fast & moving[1:] & moving[:-1]):
+        assert not layout.steer_within_step(v0, horizon)
+
+
+def test_a_fast_turn_is_not_within_one_steering_step():
+    layout = qp_layout(PAPER, SETTINGS, 4)
+    v0 = np.array([0.3, 0.0, 0.0])
+    horizon = np.tile([0.0, 0.3, 0.0], (SETTINGS.horizon, 1))  # a quarter turn in one step
+    assert not layout.steer_within_step(v0, horizon)
+    assert layout.steer_within_step(v0, np.tile(v0, (SETTINGS.horizon, 1)))
+
+
 def test_singular_wheels_have_no_steering_row():
     layout = qp_layout(PAPER, SETTINGS, 4)
     # rotation about wheel 0's axis: wheel 0 is on its singular line
@@ -247,6 +282,78 @@ def test_lower_bound_never_exceeds_a_piece_cost(branches, a, b, scale, drift):
         raw = exhaustive._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
         assert raw.ok
         assert bound[p] <= qp.objective(raw.x) + 1e-6
+
+
+@HYP
+@given(branch_vectors, unit3, unit3, st.floats(0.0, 1.0), st.floats(-1.0, 1.0))
+def test_a_dominated_piece_never_costs_less(branches, a, b, scale, drift):
+    v0, _ = velocity_in_set(branches, a, scale)
+    assume(np.all(np.abs(v0) <= VMAX))
+    ref = 1.5 * b * VMAX + drift * np.linspace(0, 0.3, SETTINGS.horizon)[:, None]
+    exact = CasadiTracker(PAPER, TrackerSettings(casadi_solver="daqp"))
+    ps = exact.piece_set(branches)
+    margins = np.stack([exact.layout.piece_margins(p.A, v0, ref)[:, 0] for p in ps.pieces])
+    block = exact.layout.blocks["piece"]
+    costs, actives = {}, {}
+    for p, piece in enumerate(ps.pieces):
+        if not piece.contains(v0, margin=-1e-9):
+            continue
+        qp = build_qp(PAPER, exact.settings, v0, ref, piece, None)
+        raw = exact._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
+        assert raw.ok
+        slack = (qp.A @ raw.x - qp.l)[block.start : block.stop].reshape(SETTINGS.horizon, -1)
+        costs[p] = qp.objective(raw.x)
+        actives[p] = (slack <= 1e-7) & ps.real[p]
+    for p, active in actives.items():
+        dominated = ps.dominated(p, active, margins)
+        assert dominated[p]  # a piece dominates itself
+        for q in np.flatnonzero(dominated):
+            if q in costs:
+                assert costs[q] >= costs[p] - 1e-6 * max(1.0, abs(costs[p]))
+
+
+@pytest.mark.parametrize("ref", [[0.137, -0.23, -0.918], [-0.075, 0.12, 0.99]])
+def test_dominance_spares_solves_from_rest(ref):
+    # a turn on the spot: the optimum lies on a face that several pieces share
+    exact = TrackerSettings(piece_gap=0.0, piece_gap_abs=0.0, steer_passes=1)
+    args = (np.zeros(3), np.array(ref), FORWARD)
+    with_it = make_tracker("daqp", PAPER, exact).solve(*args, update_state=False)
+    without = make_tracker("daqp", PAPER, replace(exact, prune_dominated=False)).solve(
+        *args, update_state=False
+    )
+    assert with_it.n_pieces_solved < without.n_pieces_solved
+    assert with_it.cost == pytest.approx(without.cost, rel=1e-9)
+    assert np.allclose(with_it.horizon, without.horizon, atol=1e-9)
+
+
+def test_with_no_active_row_every_piece_is_dominated():
+    ps = PieceSet(PAPER, FORWARD, qp_layout(PAPER, SETTINGS, 4))
+    none = np.zeros((SETTINGS.horizon, ps.real.shape[1]), dtype=bool)
+    margins = np.zeros((len(ps), SETTINGS.horizon))
+    assert np.all(ps.dominated(0, none, margins))
+    # a row only piece 0 has, active: nothing else is dominated by it
+    shared = ps._shared[0]
+    own = [i for i in np.flatnonzero(ps.real[0]) if shared[i].sum() == 1]
+    if own:
+        active = none.copy()
+        active[3, own[0]] = True
+        assert np.flatnonzero(ps.dominated(0, active, margins)).tolist() == [0]
+
+
+@HYP
+@given(branch_vectors, unit3, unit3, st.floats(0.0, 1.0), st.floats(-1.0, 1.0))
+def test_dominance_pruning_keeps_the_optimum(branches, a, b, scale, drift):
+    v0, _ = velocity_in_set(branches, a, scale)
+    assume(np.all(np.abs(v0) <= VMAX))
+    ref = 1.5 * b * VMAX + drift * np.linspace(0, 0.3, SETTINGS.horizon)[:, None]
+    exact = TrackerSettings(piece_gap=0.0, piece_gap_abs=0.0, steer_passes=1)
+    with_it = make_tracker("daqp", PAPER, exact).solve(v0, ref, branches, update_state=False)
+    without = make_tracker("daqp", PAPER, replace(exact, prune_dominated=False)).solve(
+        v0, ref, branches, update_state=False
+    )
+    assert with_it.fallback == without.fallback
+    assert with_it.cost == pytest.approx(without.cost, rel=1e-6, abs=1e-9)
+    assert with_it.n_pieces_solved <= without.n_pieces_solved
 
 
 # ---------------------------------------------------------------------------------------

@@ -253,6 +253,18 @@ def test_bench_command_prints_json(capsys):
         assert c["fallbacks"] == 0 and c["ticks"] == 6 and c["truncated"] == 0
 
 
+def test_closed_loop_case_replays_the_run_it_recorded():
+    from mpc4wis.bench_cli import BENCH_CASES, make_ticker, record_tracker_calls
+
+    calls = record_tracker_calls("daqp", 10)
+    assert len(calls) > 100 and any(c["shift_steps"] == 4 for c in calls)
+    tick = make_ticker(BENCH_CASES["daqp-closed-loop-N10"])
+    reports = [tick() for _ in range(len(calls) + 3)]  # wraps round: a new run
+    assert all(r["seconds"] > 0.0 and not r["fallback"] for r in reports)
+    # the replay repeats the run: the same pieces are solved in the same ticks
+    assert [r["pieces"] for r in reports[:3]] == [r["pieces"] for r in reports[-3:]]
+
+
 def test_bench_budget_is_passed_to_the_trackers(capsys):
     import json
 
