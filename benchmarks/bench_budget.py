@@ -1,10 +1,17 @@
 """What a tick time budget costs: truncated ticks and tracking-cost loss per budget.
 
-Cold ticks from rest (every piece of the smooth set is a candidate, warm starts are of
-little use) are where a budget binds. The same seeded sequence of such ticks is given to
-an unbudgeted tracker and to trackers with budgets; per budget the table gives the tick
-times, the share of ticks cut short or decelerating, and the relative cost increase over
-the unbudgeted tick. Run::
+Two kinds of ticks, where a budget binds:
+
+``rest``
+    cold ticks from rest with random references (every piece of the smooth set is a
+    candidate, warm starts are of little use);
+``closed-loop``
+    the tracker's calls of a closed-loop figure-8 run of ``mpc-<backend>``
+    (:func:`mpc4wis.bench_cli.record_tracker_calls`), replayed: the ticks a robot asks for.
+
+The same sequence of ticks is given to an unbudgeted tracker and to trackers with
+budgets; per budget the table gives the tick times, the share of ticks cut short or
+decelerating, and the relative cost increase over the unbudgeted tick. Run::
 
     .venv/bin/python benchmarks/bench_budget.py [--ticks 300] [--json results/budget.json]
 
@@ -22,7 +29,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from mpc4wis.bench_cli import machine_info
+from mpc4wis.bench_cli import machine_info, record_tracker_calls
 from mpc4wis.model import Robot
 from mpc4wis.mpc import TrackerSettings, make_tracker
 
@@ -36,13 +43,35 @@ def rest_references(robot: Robot, ticks: int, seed: int = 0) -> np.ndarray:
     return out
 
 
+def tick_calls(backend: str, horizon: int, kind: str, ticks: int) -> list[dict[str, Any] | None]:
+    """Return ``ticks`` keyword sets of ``Tracker.solve`` (None: reset the tracker first)."""
+    robot = Robot.paper()
+    if kind == "rest":
+        branches = (1,) * robot.n_wheels
+        return [
+            {"v0": np.zeros(3), "reference": ref, "branches": branches}
+            for ref in rest_references(robot, ticks)
+        ]
+    recorded = record_tracker_calls(backend, horizon)
+    out: list[dict[str, Any] | None] = []
+    while len(out) < ticks:
+        if out:
+            out.append(None)  # a new run
+        out.extend(recorded)
+    return out[:ticks]
+
+
 def run(
-    backend: str, horizon: int, ticks: int, budgets_ms: tuple[float, ...] = BUDGETS_MS
+    backend: str,
+    horizon: int,
+    ticks: int,
+    budgets_ms: tuple[float, ...] = BUDGETS_MS,
+    kind: str = "rest",
 ) -> list[dict[str, Any]]:
     """Return one record per budget (None first: no budget) for one backend and horizon."""
     robot = Robot.paper()
-    refs = rest_references(robot, ticks + 20)
-    branches = (1,) * robot.n_wheels
+    warmup = 20
+    calls = tick_calls(backend, horizon, kind, ticks + warmup)
     trackers = {
         b: make_tracker(
             backend,
@@ -51,28 +80,37 @@ def run(
         )
         for b in (None, *budgets_ms)
     }
-    costs = {b: np.empty(ticks) for b in trackers}
-    times = {b: np.empty(ticks) for b in trackers}
-    flags = {b: np.zeros((ticks, 2), dtype=bool) for b in trackers}
-    zero = np.zeros(3)
-    for i, ref in enumerate(refs):
+    for tracker in trackers.values():
+        tracker.prepare()
+    n = sum(c is not None for c in calls) - warmup
+    costs = {b: np.empty(n) for b in trackers}
+    times = {b: np.empty(n) for b in trackers}
+    flags = {b: np.zeros((n, 2), dtype=bool) for b in trackers}
+    i = 0
+    for call in calls:
+        if call is None:
+            for tracker in trackers.values():
+                tracker.reset()
+            continue
         for b, tracker in trackers.items():  # the budgets take turns on each tick
             t0 = time.perf_counter()
-            sol = tracker.solve(zero, ref, branches)
+            sol = tracker.solve(**call)
             elapsed = time.perf_counter() - t0
-            if i >= 20:  # warm-up ticks untimed
-                j = i - 20
+            if i >= warmup:  # warm-up ticks untimed
+                j = i - warmup
                 costs[b][j], times[b][j] = sol.cost, elapsed * 1e3
                 flags[b][j] = (sol.truncated, sol.fallback)
+        i += 1
     out = []
     for b in trackers:
         loss = (costs[b] - costs[None]) / np.maximum(np.abs(costs[None]), 1e-9)
         out.append(
             {
+                "kind": kind,
                 "backend": backend,
                 "horizon": horizon,
                 "budget_ms": b,
-                "ticks": ticks,
+                "ticks": n,
                 "p50_ms": round(float(np.percentile(times[b], 50)), 4),
                 "p99_ms": round(float(np.percentile(times[b], 99)), 4),
                 "max_ms": round(float(np.max(times[b])), 4),
@@ -104,23 +142,25 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--ticks", type=int, default=300)
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--kinds", nargs="+", default=["rest", "closed-loop"])
     args = parser.parse_args()
     records = []
     print(
-        f"{'backend':<7} {'N':>3} {'budget':>7} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>7} "
-        f"{'cut':>6} {'decel':>6} {'loss p50':>9} {'loss p99':>9} {'loss max':>9}"
+        f"{'kind':<11} {'backend':<7} {'N':>3} {'budget':>7} {'p50 ms':>7} {'p99 ms':>7} "
+        f"{'max ms':>7} {'cut':>6} {'decel':>6} {'loss p50':>9} {'loss p99':>9} {'loss max':>9}"
     )
-    for backend in ("osqp", "daqp"):
-        for horizon in (10, 20):
-            for r in run(backend, horizon, args.ticks):
-                records.append(r)
-                budget = "none" if r["budget_ms"] is None else f"{r['budget_ms']:g} ms"
-                print(
-                    f"{backend:<7} {horizon:>3} {budget:>7} {r['p50_ms']:>7.3f} "
-                    f"{r['p99_ms']:>7.3f} {r['max_ms']:>7.3f} {r['truncated_share']:>6.1%} "
-                    f"{r['fallback_share']:>6.1%} {r['cost_loss_p50']:>9.2%} "
-                    f"{r['cost_loss_p99']:>9.2%} {r['cost_loss_max']:>9.2%}"
-                )
+    for kind in args.kinds:
+        for backend in ("osqp", "daqp"):
+            for horizon in (10, 20):
+                for r in run(backend, horizon, args.ticks, kind=kind):
+                    records.append(r)
+                    budget = "none" if r["budget_ms"] is None else f"{r['budget_ms']:g} ms"
+                    print(
+                        f"{kind:<11} {backend:<7} {horizon:>3} {budget:>7} {r['p50_ms']:>7.3f} "
+                        f"{r['p99_ms']:>7.3f} {r['max_ms']:>7.3f} {r['truncated_share']:>6.1%} "
+                        f"{r['fallback_share']:>6.1%} {r['cost_loss_p50']:>9.2%} "
+                        f"{r['cost_loss_p99']:>9.2%} {r['cost_loss_max']:>9.2%}"
+                    )
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"machine": machine_info(), "records": records}))

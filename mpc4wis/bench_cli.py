@@ -472,7 +472,7 @@ def _cpu_name() -> str:
 def _cmd_bench(args: argparse.Namespace) -> int:
     if args.list:
         for name, case in BENCH_CASES.items():
-            print(f"{name:<20} target {case.target_stat} <= {case.target_ms:g} ms")
+            print(f"{name:<22} target {case.target_stat} <= {case.target_ms:g} ms")
         return 0
     if args.ticks < 1:
         raise ConfigurationError(f"--ticks: must be at least 1, got {args.ticks}")
@@ -512,14 +512,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     )
     print(f"machine: {_cpu_name()}, {os.cpu_count()} cpus")
     print(
-        f"{'case':<20} {'p50 ms':>8} {'p99 ms':>8} {'p99 range':>15} {'max ms':>8} "
+        f"{'case':<22} {'p50 ms':>8} {'p99 ms':>8} {'p99 range':>15} {'max ms':>8} "
         f"{'pieces':>7} {'fallb':>5} {'trunc':>5}  target"
     )
     for r in results:
         verdict = "ok" if r["meets_target"] else "MISSED"
         lo, hi = r["p99_range_ms"]
         print(
-            f"{r['case']:<20} {r['p50_ms']:>8.3f} {r['p99_ms']:>8.3f} {lo:>7.3f}-{hi:<7.3f} "
+            f"{r['case']:<22} {r['p50_ms']:>8.3f} {r['p99_ms']:>8.3f} {lo:>7.3f}-{hi:<7.3f} "
             f"{r['max_ms']:>8.3f} {r['pieces_mean']:>7.2f} {r['fallbacks']:>5} "
             f"{r['truncated']:>5}  {r['target_stat']} <= {r['target_ms']:g} ms {verdict}"
         )

@@ -19,7 +19,7 @@ import math
 import time
 from abc import ABC, abstractmethod
 from collections import OrderedDict
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -142,28 +142,11 @@ class _Tick:
         target = s.margin_m_s * np.minimum(1.0, speed / s.margin_ramp_m_s)
         # the depth asked of each piece's rows: never more than v_0 has (module notes)
         self.margins = np.minimum(target[None, :], np.maximum(self.depth0, 0.0)[:, None])
-        self.candidates = candidates
-        self.bound: FloatArray | None = None  # (P,) cost lower bounds, once ranked
+        ref_depth, self.bound = pieces.reference_terms(ref, v0, self.margins)
+        self.order = candidates[np.lexsort((-ref_depth[candidates], self.bound[candidates]))]
         self.solved = 0
         self.truncated = False
         self.reasons: list[str] = []
-
-    def order(self, first: int | None = None) -> Iterator[int]:
-        """Yield the candidates: ``first`` (if one), then the rest by cost lower bound.
-
-        The bounds are computed only when a second piece is asked for: a running tick
-        that tries last tick's piece first usually ends there (early exit), and the
-        bounds are a third of such a tick's bookkeeping.
-        """
-        if first is not None and first in self.candidates:
-            yield first
-        else:
-            first = None
-        ref_depth, self.bound = self.pieces.reference_terms(self.ref, self.v0, self.margins)
-        cand = self.candidates
-        for p in cand[np.lexsort((-ref_depth[cand], self.bound[cand]))].tolist():
-            if p != first:
-                yield p
 
 
 def max_piece_rows(robot: Robot) -> int:
@@ -635,15 +618,10 @@ class Tracker(ABC):
         best: _Best | None = None
         gap_floor = math.inf
         skip = np.zeros(len(pieces), dtype=bool)  # pieces a solved piece dominates
-        for p in tick.order(self._last_piece(key) if running else None):
+        for p in tick.order.tolist():
             if skip[p]:
                 continue
-            if (
-                s.prune_bound
-                and best is not None
-                and tick.bound is not None
-                and tick.bound[p] >= gap_floor
-            ):
+            if s.prune_bound and best is not None and tick.bound[p] >= gap_floor:
                 break  # neither this piece nor a later one (higher bounds) can win
             if s.max_pieces and tick.solved >= s.max_pieces and best is not None:
                 break
@@ -744,14 +722,6 @@ class Tracker(ABC):
             warm = (x, raw.dual)
         raw = self._solve_qp(q, lo, hi, data, warm, update_state, _limit(self._time_left(tick)))
         return raw, self._accept(tick, raw, data, lo, hi)
-
-    def _last_piece(self, key: tuple[int, ...]) -> int | None:
-        """Return the position in ``piece_set(key)`` of the last tick's piece, if any."""
-        last = self.last
-        if last is None or last.fallback or last.branches != key:
-            return None
-        where = np.flatnonzero(self.piece_set(key).indices == last.piece_index)
-        return int(where[0]) if where.size else None
 
     def _is_running(self, wkey: _WarmKey) -> bool:
         """Return True when the piece has its own solution of the previous tick."""

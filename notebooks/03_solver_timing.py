@@ -46,12 +46,8 @@ def tick_times_ms(ticker, ticks: int, warmup: int = 10) -> np.ndarray:
     """Time `ticks` calls of `ticker` after a few untimed ones, in [ms]."""
     for _ in range(warmup):
         ticker()
-    out = np.empty(ticks)
-    for i in range(ticks):
-        t0 = time.perf_counter()
-        ticker()
-        out[i] = (time.perf_counter() - t0) * 1e3
-    return out
+    # each report carries the time of the tracker's call alone (not the test reference)
+    return np.array([ticker()["seconds"] * 1e3 for _ in range(ticks)])
 
 
 print(platform.processor() or platform.machine(), "-", os.cpu_count(), "cores")
