@@ -21,8 +21,10 @@
 # how they grow with the horizon N and the number of DWA samples. The cases are those of
 # `mpc4wis bench` (see `mpc4wis/bench_cli.py`): `track` follows a reference inside the
 # smooth set, `boundary` rides the edge of the set, `rest` starts every tick from rest
-# (every piece is a candidate, warm starts are of little use). Timings depend on the machine
-# and its load: read ratios, not absolute numbers, from a shared machine.
+# (every piece is a candidate, warm starts are of little use), `closed-loop` replays the
+# tracker's own calls of a closed-loop figure-8 run (the ticks a robot asks for; the first
+# use records the run, a few seconds). Timings depend on the machine and its load: read
+# ratios, not absolute numbers, from a shared machine.
 
 # %% tags=["parameters"]
 import os
@@ -43,11 +45,20 @@ from mpc4wis.bench_cli import BENCH_CASES, CONTROL_PERIOD_MS, make_ticker
 
 
 def tick_times_ms(ticker, ticks: int, warmup: int = 10) -> np.ndarray:
-    """Time `ticks` calls of `ticker` after a few untimed ones, in [ms]."""
+    """Time `ticks` calls of `ticker` after a few untimed ones, in [ms].
+
+    A bench ticker reports the time of the tracker's call alone (`seconds`, not the making
+    of its test reference); any other callable is timed whole.
+    """
     for _ in range(warmup):
         ticker()
-    # each report carries the time of the tracker's call alone (not the test reference)
-    return np.array([ticker()["seconds"] * 1e3 for _ in range(ticks)])
+    out = np.empty(ticks)
+    for i in range(ticks):
+        t0 = time.perf_counter()
+        report = ticker()
+        elapsed = time.perf_counter() - t0
+        out[i] = 1e3 * (report["seconds"] if isinstance(report, dict) else elapsed)
+    return out
 
 
 print(platform.processor() or platform.machine(), "-", os.cpu_count(), "cores")
@@ -56,8 +67,9 @@ print(platform.processor() or platform.machine(), "-", os.cpu_count(), "cores")
 # ## Distributions at the default sizes
 
 # %%
-names = ["osqp-track-N10", "osqp-boundary-N10", "osqp-rest-N10", "casadi-track-N10",
-         "casadi-boundary-N10", "daqp-track-N10", "daqp-rest-N10", "dwa-cycle"]  # fmt: skip
+names = ["osqp-track-N10", "osqp-boundary-N10", "osqp-rest-N10", "osqp-closed-loop-N10",
+         "casadi-track-N10", "casadi-boundary-N10", "daqp-track-N10", "daqp-rest-N10",
+         "daqp-closed-loop-N10", "dwa-cycle"]  # fmt: skip
 samples = {name: tick_times_ms(make_ticker(BENCH_CASES[name]), TICKS) for name in names}
 fig, ax = plt.subplots(figsize=(9, 4))
 ax.boxplot(list(samples.values()), showfliers=True)
