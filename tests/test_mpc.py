@@ -265,45 +265,55 @@ def test_pruned_pieces_cover_the_smooth_set(branches, vs):
     assert len(pieces) <= len(smooth_set(PAPER, branches))
 
 
-@HYP
-@given(branch_vectors, unit3, unit3, st.floats(0.0, 1.0), st.floats(-1.0, 1.0))
-def test_lower_bound_never_exceeds_a_piece_cost(branches, a, b, scale, drift):
+def start_and_reference(branches, a, b, scale, drift):
+    """A start in the smooth set and within the box, and a drifting reference horizon."""
     v0, _ = velocity_in_set(branches, a, scale)
     assume(np.all(np.abs(v0) <= VMAX))
-    ref = b * VMAX + drift * np.linspace(0, 0.3, SETTINGS.horizon)[:, None]
-    exhaustive = CasadiTracker(PAPER, TrackerSettings(casadi_solver="daqp"))
-    ps = exhaustive.piece_set(branches)
-    margins = np.stack([exhaustive.layout.piece_margins(p.A, v0, ref)[:, 0] for p in ps.pieces])
-    _, bound = ps.reference_terms(ref, v0, margins)
-    for p, piece in enumerate(ps.pieces):
-        if not piece.contains(v0, margin=-1e-9):
-            continue
-        qp = build_qp(PAPER, exhaustive.settings, v0, ref, piece, None)
-        raw = exhaustive._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
-        assert raw.ok
-        assert bound[p] <= qp.objective(raw.x) + 1e-6
+    return v0, b * VMAX + drift * np.linspace(0, 0.3, SETTINGS.horizon)[:, None]
 
 
-@HYP
-@given(branch_vectors, unit3, unit3, st.floats(0.0, 1.0), st.floats(-1.0, 1.0))
-def test_a_dominated_piece_never_costs_less(branches, a, b, scale, drift):
-    v0, _ = velocity_in_set(branches, a, scale)
-    assume(np.all(np.abs(v0) <= VMAX))
-    ref = 1.5 * b * VMAX + drift * np.linspace(0, 0.3, SETTINGS.horizon)[:, None]
+def exact_piece_optima(branches, v0, ref):
+    """Solve every piece that contains ``v0`` exactly (DAQP).
+
+    Returns the piece set, the (P, N) margins, and per solved piece its optimal cost and
+    the (N, m_p) mask of its active rows.
+    """
     exact = CasadiTracker(PAPER, TrackerSettings(casadi_solver="daqp"))
     ps = exact.piece_set(branches)
     margins = np.stack([exact.layout.piece_margins(p.A, v0, ref)[:, 0] for p in ps.pieces])
-    block = exact.layout.blocks["piece"]
-    costs, actives = {}, {}
+    out = {}
     for p, piece in enumerate(ps.pieces):
         if not piece.contains(v0, margin=-1e-9):
             continue
         qp = build_qp(PAPER, exact.settings, v0, ref, piece, None)
         raw = exact._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
         assert raw.ok
-        slack = (qp.A @ raw.x - qp.l)[block.start : block.stop].reshape(SETTINGS.horizon, -1)
-        costs[p] = qp.objective(raw.x)
-        actives[p] = (slack <= 1e-7) & ps.real[p]
+        m = piece.A.shape[0]
+        block = qp_layout(PAPER, exact.settings, m).blocks["piece"]
+        slack = (qp.A @ raw.x - qp.l)[block.start : block.stop].reshape(SETTINGS.horizon, m)
+        active = np.zeros((SETTINGS.horizon, ps.real.shape[1]), dtype=bool)
+        active[:, :m] = slack <= 1e-7
+        out[p] = (qp.objective(raw.x), active)
+    return ps, margins, out
+
+
+@HYP
+@given(branch_vectors, unit3, unit3, st.floats(0.0, 1.0), st.floats(-1.0, 1.0))
+def test_lower_bound_never_exceeds_a_piece_cost(branches, a, b, scale, drift):
+    v0, ref = start_and_reference(branches, a, b, scale, drift)
+    ps, margins, optima = exact_piece_optima(branches, v0, ref)
+    _, bound = ps.reference_terms(ref, v0, margins)
+    for p, (cost, _) in optima.items():
+        assert bound[p] <= cost + 1e-6
+
+
+@HYP
+@given(branch_vectors, unit3, unit3, st.floats(0.0, 1.0), st.floats(-1.0, 1.0))
+def test_a_dominated_piece_never_costs_less(branches, a, b, scale, drift):
+    v0, ref = start_and_reference(branches, a, 1.5 * b, scale, drift)  # also outside the set
+    ps, margins, optima = exact_piece_optima(branches, v0, ref)
+    costs = {p: cost for p, (cost, _) in optima.items()}
+    actives = {p: active for p, (_, active) in optima.items()}
     for p, active in actives.items():
         dominated = ps.dominated(p, active, margins)
         assert dominated[p]  # a piece dominates itself
@@ -343,9 +353,7 @@ def test_with_no_active_row_every_piece_is_dominated():
 @HYP
 @given(branch_vectors, unit3, unit3, st.floats(0.0, 1.0), st.floats(-1.0, 1.0))
 def test_dominance_pruning_keeps_the_optimum(branches, a, b, scale, drift):
-    v0, _ = velocity_in_set(branches, a, scale)
-    assume(np.all(np.abs(v0) <= VMAX))
-    ref = 1.5 * b * VMAX + drift * np.linspace(0, 0.3, SETTINGS.horizon)[:, None]
+    v0, ref = start_and_reference(branches, a, 1.5 * b, scale, drift)  # also outside the set
     exact = TrackerSettings(piece_gap=0.0, piece_gap_abs=0.0, steer_passes=1)
     with_it = make_tracker("daqp", PAPER, exact).solve(v0, ref, branches, update_state=False)
     without = make_tracker("daqp", PAPER, replace(exact, prune_dominated=False)).solve(
