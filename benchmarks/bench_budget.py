@@ -44,7 +44,7 @@ def rest_references(robot: Robot, ticks: int, seed: int = 0) -> np.ndarray:
 
 
 def tick_calls(backend: str, horizon: int, kind: str, ticks: int) -> list[dict[str, Any] | None]:
-    """Return ``ticks`` keyword sets of ``Tracker.solve`` (None: reset the tracker first)."""
+    """Return at least ``ticks`` keyword sets of ``Tracker.solve`` (None: reset the tracker)."""
     robot = Robot.paper()
     if kind == "rest":
         branches = (1,) * robot.n_wheels
@@ -52,13 +52,15 @@ def tick_calls(backend: str, horizon: int, kind: str, ticks: int) -> list[dict[s
             {"v0": np.zeros(3), "reference": ref, "branches": branches}
             for ref in rest_references(robot, ticks)
         ]
-    recorded = record_tracker_calls(backend, horizon)
+    recorded = [
+        None if c is None else dict(c) for c in record_tracker_calls(backend, horizon).calls
+    ]
     out: list[dict[str, Any] | None] = []
-    while len(out) < ticks:
+    while sum(c is not None for c in out) < ticks:
         if out:
             out.append(None)  # a new run
-        out.extend(recorded)
-    return out[:ticks]
+        out.extend(recorded)  # None where the planner reset the tracker (after a flip)
+    return out
 
 
 def run(

@@ -1,7 +1,7 @@
 """Compare the OSQP tracker's tick times of this checkout against another one, alternately.
 
 A shared host drifts by tens of per cent within minutes, so two versions are timed in
-turns: the other checkout, then this one, ``--runs`` times, each run a fresh process that
+turns (``--runs`` times each, alternating which goes first), each run a fresh process that
 times ``tracker.solve`` alone (three rounds of 300 ticks per case). The cases are those of
 ``mpc4wis bench`` (``track``, ``boundary``, ``rest``) plus the closed-loop replay, whose
 calls this checkout records once and both replay. Prints the medians over the runs of
@@ -47,7 +47,7 @@ def _reference(kind: str, k: int, horizon: int, dt_s: float) -> np.ndarray:
     return np.stack([speed * np.cos(ang), speed * np.sin(ang), wz], axis=-1)
 
 
-def _ticker(kind: str, horizon: int, calls: list[dict[str, Any]]) -> Callable[[], float]:
+def _ticker(kind: str, horizon: int, calls: list[dict[str, Any] | None]) -> Callable[[], float]:
     from mpc4wis.model import Robot
     from mpc4wis.mpc import TrackerSettings, make_tracker
 
@@ -61,9 +61,15 @@ def _ticker(kind: str, horizon: int, calls: list[dict[str, Any]]) -> Callable[[]
         k = state["k"]
         state["k"] += 1
         if kind == "closed-loop":
-            if k and k % len(calls) == 0:
-                tracker.reset()
-            kwargs = calls[k % len(calls)]
+            while True:
+                if k and k % len(calls) == 0:
+                    tracker.reset()  # a new run
+                kwargs = calls[k % len(calls)]
+                if kwargs is not None:
+                    break
+                tracker.reset()  # the planner reset it here (after a flip)
+                k = state["k"]
+                state["k"] += 1
         elif kind == "rest":
             ref = rng.uniform(-1.0, 1.0, 3) * robot.max_body_velocity
             kwargs = {"v0": np.zeros(3), "reference": ref, "branches": (1,) * 4}
@@ -112,10 +118,14 @@ def main() -> int:
     here = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory() as tmp:
         calls_file = Path(tmp) / "calls.pkl"
-        calls_file.write_bytes(pickle.dumps(list(record_tracker_calls("osqp", 10))))
+        run = record_tracker_calls("osqp", 10)
+        calls = [None if c is None else dict(c) for c in run.calls]
+        calls_file.write_bytes(pickle.dumps(calls))
         results: dict[str, list[dict[str, list[float]]]] = {"other": [], "this": []}
-        for _ in range(args.runs):
-            for label, tree in (("other", args.base.resolve()), ("this", here)):
+        trees = [("other", args.base.resolve()), ("this", here)]
+        for run_index in range(args.runs):
+            # alternate which goes first, so that a drifting host favours neither
+            for label, tree in trees if run_index % 2 == 0 else trees[::-1]:
                 env = {**os.environ, "PYTHONPATH": str(tree)}
                 out = subprocess.run(
                     [sys.executable, str(Path(__file__).resolve()), "--worker", str(calls_file)],

@@ -45,7 +45,8 @@ import math
 import os
 import platform
 import time
-from collections.abc import Callable, Sequence
+import types
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -60,6 +61,7 @@ __all__ = [
     "CONTROL_PERIOD_MS",
     "REPLAY_SCENARIO",
     "BenchCase",
+    "RecordedRun",
     "dwa_bench_context",
     "machine_info",
     "make_ticker",
@@ -194,32 +196,68 @@ def make_ticker(
 REPLAY_SCENARIO = "figure-8"
 
 
+@dataclass(frozen=True)
+class RecordedRun:
+    """The tracker's calls in one closed-loop run, in order, and what the run got back.
+
+    Attributes
+    ----------
+    calls
+        One entry per event: a read-only mapping of the keyword arguments of
+        :meth:`~mpc4wis.mpc.Tracker.solve` (``v0``, ``reference``, ``branches``,
+        ``linearisation``, ``update_state``, ``shift_steps``; arrays read-only), so that
+        ``tracker.solve(**call)`` repeats it, or None where the planner reset the tracker
+        (after a flip).
+    costs
+        The cost of each call's solution in the run (None at the resets): a faithful
+        replay into a fresh tracker returns the same.
+    """
+
+    calls: tuple[Mapping[str, Any] | None, ...]
+    costs: tuple[float | None, ...]
+
+    @property
+    def n_solves(self) -> int:
+        """Number of solve calls (resets not counted)."""
+        return sum(c is not None for c in self.calls)
+
+
+def _frozen(arr: Any) -> FloatArray | None:
+    if arr is None:
+        return None
+    out = np.array(arr, dtype=np.float64)
+    out.setflags(write=False)
+    return out
+
+
 @functools.lru_cache(maxsize=16)
 def record_tracker_calls(
     backend: str, horizon: int, scenario: str = REPLAY_SCENARIO, seed: int = 0
-) -> tuple[dict[str, Any], ...]:
-    """Return the calls of the tracker of ``mpc-<backend>`` in one closed-loop run, in order.
+) -> RecordedRun:
+    """Return the calls of the tracker of ``mpc-<backend>`` in one closed-loop run.
 
-    Each call is a dict of the keyword arguments of :meth:`~mpc4wis.mpc.Tracker.solve`
-    (``v0``, ``reference``, ``branches``, ``linearisation``, ``update_state``,
-    ``shift_steps``), so that ``tracker.solve(**call)`` repeats it. Only the tracking
-    tracker is recorded, not the one that prices branch vectors. Cached per arguments.
+    Only the tracking tracker is recorded (its ``solve`` calls and the planner's resets
+    of it), not the one that prices branch vectors. Cached per arguments; the result is
+    read-only.
     """
     from mpc4wis.model import Robot
     from mpc4wis.mpc import TrackerSettings
     from mpc4wis.mpc_reference import MpcPlanner, MpcPlannerSettings
     from mpc4wis.sim.runner import run_closed_loop
 
-    calls: list[dict[str, Any]] = []
+    calls: list[Mapping[str, Any] | None] = []
+    costs: list[float | None] = []
 
     class _Recording(MpcPlanner):
         def reset(self, robot: Robot) -> None:
             super().reset(robot)
             tracker = self.tracker
             assert tracker is not None
-            solve = tracker.solve
+            if getattr(tracker, "_recorded", False):
+                return  # already wrapped (a reset with the same robot keeps the tracker)
+            solve, reset = tracker.solve, tracker.reset
 
-            def recorded(
+            def recorded_solve(
                 v0: Any,
                 reference: Any,
                 branches: Any,
@@ -228,51 +266,54 @@ def record_tracker_calls(
                 update_state: bool = True,
                 shift_steps: int = 1,
             ) -> Any:
-                calls.append(
-                    {
-                        "v0": np.array(v0, dtype=np.float64),
-                        "reference": np.array(reference, dtype=np.float64),
-                        "branches": tuple(int(b) for b in np.asarray(branches).ravel()),
-                        "linearisation": None
-                        if linearisation is None
-                        else np.array(linearisation, dtype=np.float64),
-                        "update_state": update_state,
-                        "shift_steps": shift_steps,
-                    }
-                )
-                return solve(
-                    v0,
-                    reference,
-                    branches,
-                    linearisation,
-                    update_state=update_state,
-                    shift_steps=shift_steps,
-                )
+                call: dict[str, Any] = {
+                    "v0": _frozen(v0),
+                    "reference": _frozen(reference),
+                    "branches": tuple(int(b) for b in np.asarray(branches).ravel()),
+                    "linearisation": _frozen(linearisation),
+                    "update_state": update_state,
+                    "shift_steps": shift_steps,
+                }
+                sol = solve(**call)
+                calls.append(types.MappingProxyType(call))
+                costs.append(float(sol.cost))
+                return sol
 
-            tracker.solve = recorded  # type: ignore[method-assign]
+            def recorded_reset() -> None:
+                calls.append(None)
+                costs.append(None)
+                reset()
+
+            tracker.solve = recorded_solve  # type: ignore[method-assign]
+            tracker.reset = recorded_reset  # type: ignore[method-assign]
+            tracker._recorded = True  # type: ignore[attr-defined]
 
     settings = MpcPlannerSettings(tracker=TrackerSettings(horizon=horizon))
     run_closed_loop(scenario, _Recording(backend=backend, settings=settings), seed=seed)
-    if not calls:
+    if not any(c is not None for c in calls):
         raise ConfigurationError(f"{scenario}: the run made no tracker call to replay")
-    return tuple(calls)
+    return RecordedRun(tuple(calls), tuple(costs))
 
 
 def _replay_ticker(case: BenchCase, robot: Any, settings: Any) -> Callable[[], dict[str, Any]]:
     """Return a ticker that replays a closed-loop run's tracker calls (restarting at the end)."""
     from mpc4wis.mpc import make_tracker
 
-    calls = record_tracker_calls(case.backend, case.horizon)
+    calls = record_tracker_calls(case.backend, case.horizon).calls
     tracker = make_tracker(case.backend, robot, settings)
     tracker.prepare()  # as the planner does
     i = 0
 
     def tick() -> dict[str, Any]:
         nonlocal i
-        if i and i % len(calls) == 0:
-            tracker.reset()  # a new run
-        call = calls[i % len(calls)]
-        i += 1
+        while True:
+            if i and i % len(calls) == 0:
+                tracker.reset()  # a new run
+            call = calls[i % len(calls)]
+            i += 1
+            if call is not None:
+                break
+            tracker.reset()  # the planner reset it here (after a flip)
         t0 = time.perf_counter()
         sol = tracker.solve(**call)
         elapsed = time.perf_counter() - t0
@@ -281,6 +322,7 @@ def _replay_ticker(case: BenchCase, robot: Any, settings: Any) -> Callable[[], d
             "pieces": sol.n_pieces_solved,
             "fallback": sol.fallback,
             "truncated": sol.truncated,
+            "cost": sol.cost,
         }
 
     return tick

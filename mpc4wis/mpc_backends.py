@@ -655,7 +655,9 @@ class Tracker(ABC):
             active = self._active_piece_rows(tick, p, ax, lo)
             if s.early_exit and not np.any(active):
                 break  # optimal without the smooth set, so for every piece
-            if s.prune_dominated:
+            if s.prune_dominated and raw.status == "solved":
+                # only a converged optimum: an iterate cut off at max_iter or the time
+                # limit may have the wrong active set
                 skip |= pieces.dominated(p, active, tick.margins)
         if best is not None and s.steer_rate_linearisation and s.steer_passes > 1:
             best = self._relinearise(tick, best, q)

@@ -147,7 +147,8 @@ class TrackerSettings:
         optimal with only those active rows, a relaxation of each such piece, which
         therefore cannot cost less (exact; ``early_exit`` is the case of no active row).
         Overlapping pieces share faces, and an optimum on a shared face would otherwise
-        be confirmed by solving every piece that has it.
+        be confirmed by solving every piece that has it. Only a converged solve prunes
+        (not an iterate cut off at ``max_iter`` or a time limit).
     piece_gap, piece_gap_abs
         Relative and absolute optimality gap of that pruning, as in branch and bound: a
         piece is skipped when its bound is at least ``best·(1 - piece_gap) -

@@ -238,6 +238,19 @@ def test_a_fast_turn_is_not_within_one_steering_step():
     assert layout.steer_within_step(v0, np.tile(v0, (SETTINGS.horizon, 1)))
 
 
+def test_steering_step_check_wraps_angles_and_skips_wheels_at_rest():
+    layout = qp_layout(PAPER, SETTINGS, 4)
+    n_h = SETTINGS.horizon
+    # backwards, drifting from just left to just right: the angles cross ±π by a hair
+    v0 = np.array([-0.3, 0.001, 0.0])
+    assert layout.steer_within_step(v0, np.tile([-0.3, -0.001, 0.0], (n_h, 1)))
+    # from rest every wheel is on its singular line: the first change is free
+    assert layout.steer_within_step(np.zeros(3), np.tile([0.0, 0.3, 0.0], (n_h, 1)))
+    assert not layout.steer_within_step(
+        np.array([0.3, 0.0, 0.0]), np.tile([0.0, 0.3, 0.0], (n_h, 1))
+    )
+
+
 def test_singular_wheels_have_no_steering_row():
     layout = qp_layout(PAPER, SETTINGS, 4)
     # rotation about wheel 0's axis: wheel 0 is on its singular line
@@ -336,18 +349,27 @@ def test_dominance_spares_solves_from_rest(ref):
     assert np.allclose(with_it.horizon, without.horizon, atol=1e-9)
 
 
-def test_with_no_active_row_every_piece_is_dominated():
+def test_dominance_needs_the_active_rows_and_margins_as_deep():
     ps = PieceSet(PAPER, FORWARD, qp_layout(PAPER, SETTINGS, 4))
-    none = np.zeros((SETTINGS.horizon, ps.real.shape[1]), dtype=bool)
-    margins = np.zeros((len(ps), SETTINGS.horizon))
-    assert np.all(ps.dominated(0, none, margins))
-    # a row only piece 0 has, active: nothing else is dominated by it
-    shared = ps._shared[0]
-    own = [i for i in np.flatnonzero(ps.real[0]) if shared[i].sum() == 1]
-    if own:
-        active = none.copy()
-        active[3, own[0]] = True
-        assert np.flatnonzero(ps.dominated(0, active, margins)).tolist() == [0]
+    n_h = SETTINGS.horizon
+    margins = np.full((len(ps), n_h), 0.01)
+    none = np.zeros((n_h, ps.real.shape[1]), dtype=bool)
+    assert np.all(ps.dominated(0, none, margins))  # no active row: the early exit
+    # row 0 of piece 0 active at step 3: exactly the pieces with that half-space
+    row = ps.pieces[0].A[0]
+    has_row = np.array([np.any(np.all(np.isclose(q.A, row), axis=1)) for q in ps.pieces])
+    assert 1 < has_row.sum() < len(ps)
+    active = none.copy()
+    active[3, 0] = True
+    assert np.array_equal(ps.dominated(0, active, margins), has_row)
+    # ... and only if they ask at least the same depth at that step
+    q = int(np.flatnonzero(has_row)[1])
+    shallower, deeper = margins.copy(), margins.copy()
+    shallower[q, 3], deeper[q, 3] = 0.005, 0.02
+    assert not ps.dominated(0, active, shallower)[q]
+    assert ps.dominated(0, active, deeper)[q]
+    shallower[q, 3], shallower[q, 4] = 0.01, 0.0  # a step with no active row does not count
+    assert ps.dominated(0, active, shallower)[q]
 
 
 @HYP
@@ -355,13 +377,15 @@ def test_with_no_active_row_every_piece_is_dominated():
 def test_dominance_pruning_keeps_the_optimum(branches, a, b, scale, drift):
     v0, ref = start_and_reference(branches, a, 1.5 * b, scale, drift)  # also outside the set
     exact = TrackerSettings(piece_gap=0.0, piece_gap_abs=0.0, steer_passes=1)
-    with_it = make_tracker("daqp", PAPER, exact).solve(v0, ref, branches, update_state=False)
-    without = make_tracker("daqp", PAPER, replace(exact, prune_dominated=False)).solve(
-        v0, ref, branches, update_state=False
-    )
-    assert with_it.fallback == without.fallback
-    assert with_it.cost == pytest.approx(without.cost, rel=1e-6, abs=1e-9)
-    assert with_it.n_pieces_solved <= without.n_pieces_solved
+    precise = replace(exact, eps_abs=1e-9, eps_rel=1e-9, max_iter=100_000)
+    for backend, s in (("daqp", exact), ("osqp", precise)):
+        with_it = make_tracker(backend, PAPER, s).solve(v0, ref, branches, update_state=False)
+        without = make_tracker(backend, PAPER, replace(s, prune_dominated=False)).solve(
+            v0, ref, branches, update_state=False
+        )
+        assert with_it.fallback == without.fallback
+        assert with_it.cost == pytest.approx(without.cost, rel=1e-6, abs=1e-8), backend
+        assert with_it.n_pieces_solved <= without.n_pieces_solved
 
 
 # ---------------------------------------------------------------------------------------

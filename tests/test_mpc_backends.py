@@ -253,16 +253,22 @@ def test_bench_command_prints_json(capsys):
         assert c["fallbacks"] == 0 and c["ticks"] == 6 and c["truncated"] == 0
 
 
-def test_closed_loop_case_replays_the_run_it_recorded():
+@pytest.mark.parametrize("backend", ["osqp", "daqp"])
+def test_closed_loop_case_replays_the_run_it_recorded(backend):
     from mpc4wis.bench_cli import BENCH_CASES, make_ticker, record_tracker_calls
 
-    calls = record_tracker_calls("daqp", 10)
-    assert len(calls) > 100 and any(c["shift_steps"] == 4 for c in calls)
-    tick = make_ticker(BENCH_CASES["daqp-closed-loop-N10"])
-    reports = [tick() for _ in range(len(calls) + 3)]  # wraps round: a new run
+    run = record_tracker_calls(backend, 10)
+    assert run.n_solves > 100 and any(c and c["shift_steps"] == 4 for c in run.calls)
+    assert None in run.calls  # the planner reset its tracker after a flip
+    with pytest.raises(TypeError):
+        run.calls[0]["v0"] = None  # the cached record is read-only
+    tick = make_ticker(BENCH_CASES[f"{backend}-closed-loop-N10"])
+    reports = [tick() for _ in range(run.n_solves + 3)]  # wraps round: a new run
     assert all(r["seconds"] > 0.0 and not r["fallback"] for r in reports)
-    # the replay repeats the run: the same pieces are solved in the same ticks
-    assert [r["pieces"] for r in reports[:3]] == [r["pieces"] for r in reports[-3:]]
+    # a faithful replay: every tick returns what the run got, also after its reset (the
+    # second time round the solver keeps its adapted state, as a second run would)
+    recorded = [c for c in run.costs if c is not None]
+    assert [r["cost"] for r in reports[: run.n_solves]] == recorded
 
 
 def test_bench_budget_is_passed_to_the_trackers(capsys):
