@@ -286,6 +286,28 @@ def _spawn_drives(args: argparse.Namespace, channel: str | None) -> subprocess.P
     )
 
 
+#: How long the loop waits for the drives' heartbeats to confirm a disarm [s].
+_DISARM_WAIT_S = 1.0
+
+
+def _wait_disarmed(drives: Any, timeout_s: float = _DISARM_WAIT_S) -> bool:
+    """Return True once every axis's heartbeat reports IDLE (False after ``timeout_s``).
+
+    Over a network bus (UDP multicast) the IDLE requests may still be on their way when
+    the loop ends; closing at once could leave a drive armed.
+    """
+    from mpc4wis.can.protocol import AxisState
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        states = drives.snapshot(time.monotonic()).axis_state
+        if all(int(v) == int(AxisState.IDLE) for v in states):
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.01)
+
+
 def _stop_drives(proc: subprocess.Popen[str]) -> dict[str, Any] | None:
     proc.send_signal(signal.SIGINT)
     try:
@@ -360,6 +382,15 @@ def _cmd_robot(args: argparse.Namespace) -> int:
                         robot, drives, controller, source, loop_settings, cycle_hook=recorder
                     )
                     report = loop.run(args.duration_s)
+                    # The IDLE requests are sent; before the bus (and the simulated
+                    # drives) close, wait for every heartbeat to confirm them.
+                    extra["disarm_confirmed"] = _wait_disarmed(drives)
+                    if not extra["disarm_confirmed"]:
+                        print(
+                            "robot: not every axis reported IDLE within "
+                            f"{_DISARM_WAIT_S:g} s of the disarm; check the drives",
+                            file=sys.stderr,
+                        )
                 finally:
                     drives.close()
             finally:
