@@ -142,8 +142,14 @@ class _Tick:
         target = s.margin_m_s * np.minimum(1.0, speed / s.margin_ramp_m_s)
         # the depth asked of each piece's rows: never more than v_0 has (module notes)
         self.margins = np.minimum(target[None, :], np.maximum(self.depth0, 0.0)[:, None])
-        ref_depth, self.bound = pieces.reference_terms(ref, v0, self.margins)
-        self.order = candidates[np.lexsort((-ref_depth[candidates], self.bound[candidates]))]
+        if candidates.size <= 1:
+            # nothing to rank or prune (pruning compares a second piece with the first):
+            # 0 is a valid lower bound, and the bounds cost a third of a one-piece tick
+            self.bound = np.zeros(len(pieces))
+            self.order = candidates
+        else:
+            ref_depth, self.bound = pieces.reference_terms(ref, v0, self.margins)
+            self.order = candidates[np.lexsort((-ref_depth[candidates], self.bound[candidates]))]
         self.solved = 0
         self.truncated = False
         self.reasons: list[str] = []
