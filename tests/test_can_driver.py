@@ -191,6 +191,24 @@ def test_nothing_is_sent_after_disarm(buses: Any) -> None:
         assert len(drain(drive)) == 16
 
 
+def test_a_disarm_is_confirmed_by_every_heartbeat(buses: Any) -> None:
+    host, drive = buses
+    settings = CanSettings.default(ROBOT)
+    with DriveBus(host, settings) as bus:
+        bus.arm()
+        bus.disarm()
+        nodes = list(settings.node_ids)
+        for node in nodes[:-1]:
+            drive.send(CODEC.heartbeat(node, 0, AxisState.IDLE))
+        drive.send(CODEC.heartbeat(nodes[-1], 0, AxisState.CLOSED_LOOP_CONTROL))
+        assert wait_until(lambda: bus.counters.rx == len(nodes))
+        t0 = time.monotonic()
+        assert not bus.wait_disarmed(timeout_s=0.05)  # one axis still armed
+        assert time.monotonic() - t0 < 1.0
+        drive.send(CODEC.heartbeat(nodes[-1], 0, AxisState.IDLE))
+        assert bus.wait_disarmed(timeout_s=3.0)
+
+
 def test_estop_latches_the_transmit_path(buses: Any) -> None:
     host, drive = buses
     with DriveBus(host, CanSettings.default(ROBOT)) as bus:

@@ -758,24 +758,3 @@ def test_bench_entry_point(robot_file: Path, capsys: pytest.CaptureFixture[str])
     assert can_loop.main(["--bench", "0.5", "--robot", str(robot_file)]) == 0
     text = capsys.readouterr().out
     assert "work p50" in text and "deadline misses" in text
-
-
-class _Heartbeats:
-    """Drives whose heartbeats report the given axis states, one list per snapshot."""
-
-    def __init__(self, states: list[list[int]]) -> None:
-        self.states = iter(states)
-        self.last = states[-1]
-
-    def snapshot(self, now: float) -> Any:
-        self.last = next(self.states, self.last)
-        return argparse.Namespace(axis_state=np.array(self.last))
-
-
-def test_disarm_is_confirmed_by_the_heartbeats() -> None:
-    idle, armed = 1, 8  # ODrive IDLE and CLOSED_LOOP_CONTROL
-    late = _Heartbeats([[armed, armed], [idle, armed], [idle, idle]])
-    assert can_cli._wait_disarmed(late, timeout_s=1.0)
-    t0 = time.monotonic()
-    assert not can_cli._wait_disarmed(_Heartbeats([[idle, armed]]), timeout_s=0.05)
-    assert time.monotonic() - t0 < 1.0

@@ -290,24 +290,6 @@ def _spawn_drives(args: argparse.Namespace, channel: str | None) -> subprocess.P
 _DISARM_WAIT_S = 1.0
 
 
-def _wait_disarmed(drives: Any, timeout_s: float = _DISARM_WAIT_S) -> bool:
-    """Return True once every axis's heartbeat reports IDLE (False after ``timeout_s``).
-
-    Over a network bus (UDP multicast) the IDLE requests may still be on their way when
-    the loop ends; closing at once could leave a drive armed.
-    """
-    from mpc4wis.can.protocol import AxisState
-
-    deadline = time.monotonic() + timeout_s
-    while True:
-        states = drives.snapshot(time.monotonic()).axis_state
-        if all(int(v) == int(AxisState.IDLE) for v in states):
-            return True
-        if time.monotonic() >= deadline:
-            return False
-        time.sleep(0.01)
-
-
 def _stop_drives(proc: subprocess.Popen[str]) -> dict[str, Any] | None:
     proc.send_signal(signal.SIGINT)
     try:
@@ -384,7 +366,7 @@ def _cmd_robot(args: argparse.Namespace) -> int:
                     report = loop.run(args.duration_s)
                     # The IDLE requests are sent; before the bus (and the simulated
                     # drives) close, wait for every heartbeat to confirm them.
-                    extra["disarm_confirmed"] = _wait_disarmed(drives)
+                    extra["disarm_confirmed"] = drives.wait_disarmed(_DISARM_WAIT_S)
                     if not extra["disarm_confirmed"]:
                         print(
                             "robot: not every axis reported IDLE within "

@@ -455,6 +455,20 @@ class DriveBus:
         self._armed = False
         return sent
 
+    def wait_disarmed(self, timeout_s: float = 1.0, poll_s: float = 0.01) -> bool:
+        """Return True once every axis's heartbeat reports IDLE, False after ``timeout_s``.
+
+        Confirms a :meth:`disarm`: over a network bus (UDP multicast) the IDLE requests may
+        still be on their way when the caller would close the bus, leaving a drive armed.
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if bool(np.all(self.snapshot().axis_state == AxisState.IDLE)):
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(poll_s)
+
     def estop(self) -> int:
         """Send ``Estop`` to every axis (the drives latch an error) and close the transmit path."""
         if self._tx_closed:
