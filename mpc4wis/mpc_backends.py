@@ -129,8 +129,9 @@ class _Tick:
         v0: FloatArray,
         ref: FloatArray,
         pieces: PieceSet,
-        s: TrackerSettings,
+        layout: QpLayout,
     ) -> None:
+        s = layout.settings
         self.start, self.budget_start = start, budget_start
         self.key, self.v0, self.ref, self.pieces = key, v0, ref, pieces
         self.depth0 = pieces.depth(v0)
@@ -138,9 +139,8 @@ class _Tick:
         if candidates.size == 0:
             # v_0 is outside the smooth set: try the pieces it could enter in one step.
             candidates = np.flatnonzero(pieces.reachable(self.depth0) >= 0.0)
-        speed = np.linalg.norm(ref, axis=-1)
-        target = s.margin_m_s * np.minimum(1.0, speed / s.margin_ramp_m_s)
         # the depth asked of each piece's rows: never more than v_0 has (module notes)
+        target = layout.margin_targets(ref)
         self.margins = np.minimum(target[None, :], np.maximum(self.depth0, 0.0)[:, None])
         if candidates.size <= 1:
             # nothing to rank or prune (pruning compares a second piece with the first):
@@ -617,7 +617,7 @@ class Tracker(ABC):
         pieces = self.piece_set(key)
         # The budget starts once the pieces exist: building a branch vector's pieces is a
         # one-off set-up that prepare() moves out of the loop.
-        tick = _Tick(start, time.perf_counter(), key, v0_, ref, pieces, s)
+        tick = _Tick(start, time.perf_counter(), key, v0_, ref, pieces, layout)
         q, _ = layout.cost_vector(v0_, ref)
         base_data, base_lo, base_hi = self._base_problem(v0_, lin)
 
@@ -965,10 +965,7 @@ class OsqpTracker(Tracker):
     backend: ClassVar[str] = "osqp"
 
     def __init__(
-        self,
-        robot: Robot,
-        settings: TrackerSettings | None = None,
-        **osqp_settings: Any,
+        self, robot: Robot, settings: TrackerSettings | None = None, **osqp_settings: Any
     ) -> None:
         super().__init__(robot, settings)
         import osqp

@@ -565,17 +565,25 @@ class QpLayout:
         padded[:m] = piece_a
         return np.tile(padded.reshape(-1), self.settings.horizon)
 
+    def margin_targets(self, reference: FloatArray) -> FloatArray:
+        """Return the (N,) depth the piece rows ask of ``v_k`` before any cap.
+
+        ``margin_m_s``, ramped in with the reference's speed up to ``margin_ramp_m_s``;
+        :meth:`piece_margins` then caps it at the depth ``v_0`` has.
+        """
+        s = self.settings
+        speed = np.linalg.norm(reference, axis=-1)
+        out: FloatArray = s.margin_m_s * np.minimum(1.0, speed / s.margin_ramp_m_s)
+        return out
+
     def piece_margins(
         self, piece_a: FloatArray, v0: FloatArray, reference: FloatArray
     ) -> FloatArray:
         """Return the (N, m_p) lower bounds of the piece rows (``-inf`` on padding rows)."""
-        s = self.settings
         m = piece_a.shape[0]
-        speed = np.linalg.norm(reference, axis=-1)
-        target = s.margin_m_s * np.minimum(1.0, speed / s.margin_ramp_m_s)
         depth0 = float(np.min(piece_a @ v0)) if m else math.inf
-        margin = np.minimum(target, max(depth0, 0.0))
-        out = np.full((s.horizon, self.piece_rows), -np.inf)
+        margin = np.minimum(self.margin_targets(reference), max(depth0, 0.0))
+        out = np.full((self.settings.horizon, self.piece_rows), -np.inf)
         out[:, :m] = margin[:, None]
         return out
 
@@ -591,19 +599,10 @@ class QpLayout:
         linearisation
             (N, 3) linearisation horizon ``v̄_1..v̄_N``.
         """
-        s = self.settings
-        mx, my = self._mx, self._my  # (n_w, 3): u_x = mx·v, u_y = my·v
-        points = np.empty((s.horizon + 1, 3))
-        points[0] = v0
-        points[1:] = linearisation
-        ux, uy = points @ mx.T, points @ my.T  # (N+1, n_w)
-        speed2 = ux * ux + uy * uy
-        ok = speed2 > self._singular2
-        theta = np.arctan2(uy, ux)
+        mx, my = self._mx, self._my
+        ux, uy, speed2, ok, dtheta, active = self._angle_steps(v0, linearisation)
         inv2 = np.where(ok, 1.0 / np.where(ok, speed2, 1.0), 0.0)
         grad = (ux[..., None] * my - uy[..., None] * mx) * inv2[..., None]  # (N+1, n_w, 3)
-        active = ok[1:] & ok[:-1]  # (N, n_w)
-        dtheta = np.remainder(theta[1:] - theta[:-1] + math.pi, 2.0 * math.pi) - math.pi
         g_now, g_before = grad[1:], grad[:-1]
         # θ is homogeneous of degree 0, so ∇θ(v̄)·v̄ = 0 and the constant part of a row,
         # Δθ̄ - ∇θ_k·v̄_k + ∇θ_{k-1}·v̄_{k-1}, is just the wrapped angle change Δθ̄.
@@ -635,13 +634,31 @@ class QpLayout:
         value is the wrapped angle change (θ is homogeneous of degree 0, so
         ``∇θ(v̄)·v̄ = 0``), and its bounds allow at least one step either way.
         """
-        mx, my = self._mx, self._my
-        ux = np.concatenate([mx @ v0, (horizon @ mx.T).reshape(-1)]).reshape(-1, mx.shape[0])
-        uy = np.concatenate([my @ v0, (horizon @ my.T).reshape(-1)]).reshape(-1, mx.shape[0])
-        ok = ux * ux + uy * uy > self._singular2
+        dtheta, active = self._angle_steps(v0, horizon)[4:]
+        return bool(np.all((np.abs(dtheta) <= self._steer_step) | ~active))
+
+    def _angle_steps(
+        self, v0: FloatArray, horizon: FloatArray
+    ) -> tuple[
+        FloatArray, FloatArray, FloatArray, NDArray[np.bool_], FloatArray, NDArray[np.bool_]
+    ]:
+        """Return the wheels' contact velocities and angle changes along ``v_0, v_1..v_N``.
+
+        ``(ux, uy, speed2, ok)`` are (N+1, n_w): the contact velocity, its squared speed
+        and whether it is off the singular line; ``dtheta`` (N, n_w) is the wrapped angle
+        change of each step and ``active`` (N, n_w) whether both its ends are off the
+        singular line (only those steps have a steering row).
+        """
+        mx, my = self._mx, self._my  # (n_w, 3): u_x = mx·v, u_y = my·v
+        points = np.empty((horizon.shape[0] + 1, 3))
+        points[0] = v0
+        points[1:] = horizon
+        ux, uy = points @ mx.T, points @ my.T
+        speed2 = ux * ux + uy * uy
+        ok = speed2 > self._singular2
         theta = np.arctan2(uy, ux)
         dtheta = np.remainder(theta[1:] - theta[:-1] + math.pi, 2.0 * math.pi) - math.pi
-        return bool(np.all((np.abs(dtheta) <= self._steer_step) | ~(ok[1:] & ok[:-1])))
+        return ux, uy, speed2, ok, dtheta, ok[1:] & ok[:-1]
 
     def assemble(
         self,
