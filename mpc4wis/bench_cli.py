@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import itertools
 import json
 import math
 import os
@@ -140,7 +141,8 @@ def make_ticker(
 
     The report holds the tick's time in [s] (``seconds``: the tracker's ``solve`` call
     or the planner's ``plan`` call only, not the making of the test reference), the
-    pieces solved, and whether the tick fell back or was cut short. ``budget_ms`` is the
+    pieces solved, whether the tick fell back or was cut short, and (a tracker's) the
+    solution's ``cost``. ``budget_ms`` is the
     tracker's time budget per tick in [ms] (None: no budget).
     """
     from mpc4wis.model import Robot
@@ -175,21 +177,31 @@ def make_ticker(
             ref = rng.uniform(-1.0, 1.0, 3) * robot.max_body_velocity
         else:
             ref = _reference(case.kind, k, settings.horizon, settings.dt_s)
-        # the tick is the tracker's call; making up the test reference is not timed
-        t0 = time.perf_counter()
-        sol = tracker.solve(v, ref, branches)
-        elapsed = time.perf_counter() - t0
+        sol, report = _timed_solve(tracker, v0=v, reference=ref, branches=branches)
         if case.kind not in ("rest", "all"):
             v = sol.command
         k += 1
-        return {
-            "seconds": elapsed,
-            "pieces": sol.n_pieces_solved,
-            "fallback": sol.fallback,
-            "truncated": sol.truncated,
-        }
+        return report
 
     return tick
+
+
+def _timed_solve(tracker: Any, **call: Any) -> tuple[Any, dict[str, Any]]:
+    """Run ``tracker.solve(**call)``; return the solution and the tick's report.
+
+    Only the call is timed (not the making of the test reference).
+    """
+    t0 = time.perf_counter()
+    sol = tracker.solve(**call)
+    elapsed = time.perf_counter() - t0
+    report = {
+        "seconds": elapsed,
+        "pieces": sol.n_pieces_solved,
+        "fallback": sol.fallback,
+        "truncated": sol.truncated,
+        "cost": sol.cost,
+    }
+    return sol, report
 
 
 #: Scenario whose tracker calls the ``closed-loop`` cases replay.
@@ -299,31 +311,18 @@ def _replay_ticker(case: BenchCase, robot: Any, settings: Any) -> Callable[[], d
     """Return a ticker that replays a closed-loop run's tracker calls (restarting at the end)."""
     from mpc4wis.mpc import make_tracker
 
-    calls = record_tracker_calls(case.backend, case.horizon).calls
+    # a None marks a reset: where the planner reset its tracker, and after the last call
+    # (the replay then starts again, as a new run)
+    events = itertools.cycle((*record_tracker_calls(case.backend, case.horizon).calls, None))
     tracker = make_tracker(case.backend, robot, settings)
     tracker.prepare()  # as the planner does
-    i = 0
 
     def tick() -> dict[str, Any]:
-        nonlocal i
-        while True:
-            if i and i % len(calls) == 0:
-                tracker.reset()  # a new run
-            call = calls[i % len(calls)]
-            i += 1
-            if call is not None:
-                break
-            tracker.reset()  # the planner reset it here (after a flip)
-        t0 = time.perf_counter()
-        sol = tracker.solve(**call)
-        elapsed = time.perf_counter() - t0
-        return {
-            "seconds": elapsed,
-            "pieces": sol.n_pieces_solved,
-            "fallback": sol.fallback,
-            "truncated": sol.truncated,
-            "cost": sol.cost,
-        }
+        call = next(events)
+        while call is None:
+            tracker.reset()
+            call = next(events)
+        return _timed_solve(tracker, **call)[1]
 
     return tick
 
