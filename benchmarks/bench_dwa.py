@@ -17,8 +17,8 @@ import pytest
 
 from mpc4wis.dwa_reference import PAPER_CONFIGS, DwaSettings, make_config
 from mpc4wis.model import Robot
-from mpc4wis.sim.interfaces import Goal, PlannerContext
-from mpc4wis.sim.world import Costmap, OccupancyGrid
+from mpc4wis.planning.costmap import Costmap, OccupancyGrid
+from mpc4wis.planning.interfaces import Goal, PlannerContext
 
 ROBOT = Robot.paper()
 

@@ -20,10 +20,10 @@ import numpy as np
 import pytest
 
 from mpc4wis.model import Robot, WheelCommand, inverse_kinematics
-from mpc4wis.sim.global_planner import GlobalPlanner
+from mpc4wis.planning.costmap import Costmap, OccupancyGrid
+from mpc4wis.planning.global_planner import GlobalPlanner
 from mpc4wis.sim.plant import Plant, PlantSettings
 from mpc4wis.sim.scenarios import load_scenario
-from mpc4wis.sim.world import Costmap, OccupancyGrid
 
 ROBOT = Robot.paper()
 CONTROL_DT_S = 0.01

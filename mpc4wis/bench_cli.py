@@ -254,7 +254,7 @@ def record_tracker_calls(
     """
     from mpc4wis.model import Robot
     from mpc4wis.mpc import TrackerSettings
-    from mpc4wis.mpc_reference import MpcPlanner, MpcPlannerSettings
+    from mpc4wis.planning.mpc_planner import MpcPlanner, MpcPlannerSettings
     from mpc4wis.sim.runner import run_closed_loop
 
     calls: list[Mapping[str, Any] | None] = []
@@ -329,8 +329,8 @@ def _replay_ticker(case: BenchCase, robot: Any, settings: Any) -> Callable[[], d
 
 def dwa_bench_context(robot: Any) -> Any:
     """Return the planner context of the ``dwa-cycle`` case: a corridor with an obstacle."""
-    from mpc4wis.sim.interfaces import Goal, PlannerContext
-    from mpc4wis.sim.world import Costmap, OccupancyGrid
+    from mpc4wis.planning.costmap import Costmap, OccupancyGrid
+    from mpc4wis.planning.interfaces import Goal, PlannerContext
 
     grid = OccupancyGrid.empty((-2.0, -3.0, 8.0, 3.0), 0.05, border_m=0.1)
     grid = grid.with_walls([(1.0, 1.0, 6.0, 1.0)], thickness_m=0.2)

@@ -6,7 +6,7 @@ A Nav2-DWB-like dynamic-window planner for a 4WIS drive (section IV of the paper
   velocity (13³ = 2197 samples by default), rolls all samples out at once for
   ``sim_time_s`` = 1.7 s with constant body velocity, scores them with a chain of
   critics and returns the admissible sample of least weighted cost. It implements
-  :class:`mpc4wis.sim.interfaces.LocalPlanner`.
+  :class:`mpc4wis.planning.interfaces.LocalPlanner`.
 - The stock chain (:func:`stock_critics`, ROS ``dwa_local_planner`` defaults):
   :class:`PathDistCritic`, :class:`GoalDistCritic`, :class:`PathAlignCritic`,
   :class:`GoalAlignCritic`, :class:`ObstacleCritic`, :class:`OscillationCritic` and
@@ -26,15 +26,15 @@ Examples
 
 from __future__ import annotations
 
-from mpc4wis.dwa.context import DwaContext, PathGeometry
-from mpc4wis.dwa.core import (
+from mpc4wis.planning.dwa.context import DwaContext, PathGeometry
+from mpc4wis.planning.dwa.core import (
     DwaSettings,
     Trajectories,
     dynamic_window,
     rollout,
     sample_velocities,
 )
-from mpc4wis.dwa.critics import (
+from mpc4wis.planning.dwa.critics import (
     BaseCritic,
     Critic,
     GoalAlignCritic,
@@ -46,8 +46,8 @@ from mpc4wis.dwa.critics import (
     PathDistCritic,
     stock_critics,
 )
-from mpc4wis.dwa.planner import DwaPlanner
-from mpc4wis.dwa.presets import (
+from mpc4wis.planning.dwa.planner import DwaPlanner
+from mpc4wis.planning.dwa.presets import (
     PAPER_CONFIGS,
     PAPER_PARAMETERS,
     Configuration,
@@ -57,8 +57,8 @@ from mpc4wis.dwa.presets import (
     make_planner,
     paper_swerve_scale,
 )
-from mpc4wis.dwa.registry import CRITICS, make_critic
-from mpc4wis.dwa.swerve import (
+from mpc4wis.planning.dwa.registry import CRITICS, make_critic
+from mpc4wis.planning.dwa.swerve import (
     SmoothnessCritic,
     SwerveConstraintCritic,
     distance_swerve_cost,

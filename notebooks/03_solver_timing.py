@@ -113,8 +113,8 @@ growth = {
 
 # %%
 from mpc4wis.bench_cli import dwa_bench_context
-from mpc4wis.dwa.core import DwaSettings
 from mpc4wis.dwa_reference import make_config
+from mpc4wis.planning.dwa.core import DwaSettings
 
 context = dwa_bench_context(robot)
 dwa_medians = []

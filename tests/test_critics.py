@@ -29,7 +29,7 @@ from mpc4wis.dwa_reference import (
 )
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.model import Robot
-from mpc4wis.sim.interfaces import Goal, PlannerContext
+from mpc4wis.planning.interfaces import Goal, PlannerContext
 
 PAPER = Robot.paper()
 RMAP = region_map(PAPER)

@@ -25,7 +25,7 @@ from mpc4wis.dwa_reference import (
 )
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.model import Robot
-from mpc4wis.sim.interfaces import Goal, LocalPlanner, PlannerContext
+from mpc4wis.planning.interfaces import Goal, LocalPlanner, PlannerContext
 
 PAPER = Robot.paper()
 

@@ -8,11 +8,11 @@ import pytest
 
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.model import Robot
-from mpc4wis.sim.follower import FollowerSettings, PathFollower
-from mpc4wis.sim.interfaces import Goal, LocalPlanner, PlannerContext
+from mpc4wis.planning.costmap import Costmap, OccupancyGrid
+from mpc4wis.planning.follower import FollowerSettings, PathFollower
+from mpc4wis.planning.interfaces import Goal, LocalPlanner, PlannerContext
 from mpc4wis.sim.runner import run_closed_loop
 from mpc4wis.sim.scenarios import SCENARIO_NAMES
-from mpc4wis.sim.world import Costmap, OccupancyGrid
 
 ROBOT = Robot.paper()
 COSTMAP = Costmap(OccupancyGrid.empty((-5.0, -5.0, 15.0, 5.0), 0.1))

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from mpc4wis.errors import ConfigurationError, InfeasibleProblemError
-from mpc4wis.sim.global_planner import GlobalPlanner
-from mpc4wis.sim.world import Costmap, OccupancyGrid
+from mpc4wis.planning.costmap import Costmap, OccupancyGrid
+from mpc4wis.planning.global_planner import GlobalPlanner
 
 
 def room(walls: list[tuple[float, float, float, float]] | None = None) -> Costmap:

@@ -8,7 +8,9 @@ from hypothesis import strategies as st
 from mpc4wis.constraints import in_smooth_set
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.model import Robot
-from mpc4wis.mpc_reference import (
+from mpc4wis.planning.costmap import Costmap, OccupancyGrid
+from mpc4wis.planning.interfaces import Goal, LocalPlanner, PlannerContext
+from mpc4wis.planning.mpc_planner import (
     MPC_CONFIGS,
     DwaMpcPlanner,
     MpcPlanner,
@@ -18,8 +20,6 @@ from mpc4wis.mpc_reference import (
     register_mpc_planners,
     rollout_poses,
 )
-from mpc4wis.sim.interfaces import Goal, LocalPlanner, PlannerContext
-from mpc4wis.sim.world import Costmap, OccupancyGrid
 
 PAPER = Robot.paper()
 FORWARD = np.ones(4, dtype=np.int8)

@@ -14,9 +14,9 @@ import pytest
 from mpc4wis.errors import ConfigurationError, SolverError
 from mpc4wis.flip_manager import FlipSettings, FlipState, MotionController
 from mpc4wis.model import Robot
+from mpc4wis.planning.follower import PathFollower
+from mpc4wis.planning.interfaces import PlannerContext, PlannerOutput
 from mpc4wis.sim import cli
-from mpc4wis.sim.follower import PathFollower
-from mpc4wis.sim.interfaces import PlannerContext, PlannerOutput
 from mpc4wis.sim.metrics import count_entries, timing_stats
 from mpc4wis.sim.result import SUMMARY_FIELDS
 from mpc4wis.sim.runner import (
@@ -225,7 +225,7 @@ def test_a_changed_scenario_file_is_reloaded(tmp_path) -> None:
 
 def test_registry_resolves_lazily_and_reports_bad_entries() -> None:
     try:
-        register_planner("follow-copy", "mpc4wis.sim.follower:PathFollower")
+        register_planner("follow-copy", "mpc4wis.planning.follower:PathFollower")
         assert isinstance(make_planner("follow-copy", Robot.paper()), PathFollower)
         register_planner("broken", "mpc4wis.sim.no_such_module:Planner", policy="basic")
         assert planner_spec("broken").policy == "basic"

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from mpc4wis.errors import ConfigurationError
-from mpc4wis.sim.global_planner import GlobalPlanner
-from mpc4wis.sim.interfaces import Goal
+from mpc4wis.planning.global_planner import GlobalPlanner
+from mpc4wis.planning.interfaces import Goal
 from mpc4wis.sim.scenarios import (
     SCENARIO_NAMES,
     Scenario,

@@ -8,8 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mpc4wis.errors import ConfigurationError
-from mpc4wis.sim.interfaces import CostmapLike
-from mpc4wis.sim.world import Costmap, LocalisationNoise, OccupancyGrid
+from mpc4wis.planning.costmap import Costmap, OccupancyGrid
+from mpc4wis.planning.interfaces import CostmapLike
+from mpc4wis.sim.world import LocalisationNoise
 
 
 def single_block_grid(resolution_m: float = 0.05) -> OccupancyGrid:

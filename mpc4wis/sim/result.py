@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mpc4wis.flip_manager import DiscontinuityEvent, FlipState
-from mpc4wis.sim.interfaces import Goal
+from mpc4wis.planning.interfaces import Goal
 from mpc4wis.sim.metrics import finite_or_none, timing_stats
 
 if TYPE_CHECKING:

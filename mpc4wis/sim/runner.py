@@ -19,7 +19,7 @@ result, bit for bit.
 Planners are looked up by name in a registry, filled with one line per planner and
 imported only when used::
 
-    register_planner("follow", "mpc4wis.sim.follower:PathFollower")
+    register_planner("follow", "mpc4wis.planning.follower:PathFollower")
 """
 
 from __future__ import annotations
@@ -40,13 +40,14 @@ from numpy.typing import NDArray
 from mpc4wis.errors import ConfigurationError, InfeasibleProblemError, SolverError, check_fields
 from mpc4wis.flip_manager import CONTROLLER_POLICIES, FlipSettings, MotionController
 from mpc4wis.model import Robot, forward_kinematics
-from mpc4wis.sim.global_planner import GlobalPlanner
-from mpc4wis.sim.interfaces import Goal, LocalPlanner, PlannerContext
+from mpc4wis.planning.costmap import Costmap
+from mpc4wis.planning.global_planner import GlobalPlanner
+from mpc4wis.planning.interfaces import Goal, LocalPlanner, PlannerContext
 from mpc4wis.sim.metrics import count_entries
 from mpc4wis.sim.plant import Plant, PlantSettings
 from mpc4wis.sim.result import RunLog, RunResult
 from mpc4wis.sim.scenarios import Scenario, load_scenario
-from mpc4wis.sim.world import Costmap, LocalisationNoise
+from mpc4wis.sim.world import LocalisationNoise
 
 __all__ = [
     "PLANNERS",
@@ -182,13 +183,13 @@ def make_planner(name: str, robot: Robot) -> LocalPlanner:
     return planner
 
 
-register_planner("follow", "mpc4wis.sim.follower:PathFollower")
+register_planner("follow", "mpc4wis.planning.follower:PathFollower")
 #: The tracker configurations (MPC velocity tracker); the factories load OSQP/CasADi lazily.
 MPC_CONFIGS: dict[str, dict[str, str]] = {
-    "mpc-osqp": {"factory": "mpc4wis.mpc_reference:MpcPlanner", "backend": "osqp"},
-    "mpc-casadi": {"factory": "mpc4wis.mpc_reference:MpcPlanner", "backend": "casadi"},
-    "mpc-daqp": {"factory": "mpc4wis.mpc_reference:MpcPlanner", "backend": "daqp"},
-    "dwa-mpc": {"factory": "mpc4wis.mpc_reference:DwaMpcPlanner", "backend": "osqp"},
+    "mpc-osqp": {"factory": "mpc4wis.planning.mpc_planner:MpcPlanner", "backend": "osqp"},
+    "mpc-casadi": {"factory": "mpc4wis.planning.mpc_planner:MpcPlanner", "backend": "casadi"},
+    "mpc-daqp": {"factory": "mpc4wis.planning.mpc_planner:MpcPlanner", "backend": "daqp"},
+    "dwa-mpc": {"factory": "mpc4wis.planning.mpc_planner:DwaMpcPlanner", "backend": "osqp"},
 }
 
 

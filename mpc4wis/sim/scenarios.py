@@ -59,11 +59,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mpc4wis.errors import ConfigurationError, InfeasibleProblemError
-from mpc4wis.sim.interfaces import Goal
-from mpc4wis.sim.world import Costmap, OccupancyGrid
+from mpc4wis.planning.costmap import Costmap, OccupancyGrid
+from mpc4wis.planning.interfaces import Goal
 
 if TYPE_CHECKING:
-    from mpc4wis.sim.global_planner import GlobalPlanner
+    from mpc4wis.planning.global_planner import GlobalPlanner
 
 __all__ = [
     "SCENARIO_NAMES",
@@ -184,7 +184,7 @@ class Scenario:
 
     def nominal_path(self, planner: GlobalPlanner | None = None) -> FloatArray:
         """Return the (M, 2) global-planner path from the start through every goal."""
-        from mpc4wis.sim.global_planner import GlobalPlanner
+        from mpc4wis.planning.global_planner import GlobalPlanner
 
         planner = planner or GlobalPlanner(self.costmap)
         points = [self.start_pose[:2], *(g.xy for g in self.goals)]
@@ -219,7 +219,7 @@ def estimate_travel_time_s(
     ``|Δyaw| / max_yaw_rate_rad_s`` for every in-place rotation (consecutive goals at one
     position with different headings).
     """
-    from mpc4wis.sim.global_planner import GlobalPlanner
+    from mpc4wis.planning.global_planner import GlobalPlanner
 
     planner = planner or GlobalPlanner(scenario.costmap)
     v, a = max_speed_m_s, max_accel_m_s2
@@ -541,7 +541,7 @@ class _Parser:
 
     def check_connected(self, scenario: Scenario) -> GlobalPlanner:
         """Plan from the start through every goal; a goal that cannot be reached is an error."""
-        from mpc4wis.sim.global_planner import GlobalPlanner
+        from mpc4wis.planning.global_planner import GlobalPlanner
 
         planner = GlobalPlanner(scenario.costmap)
         previous = scenario.start_pose[:2]

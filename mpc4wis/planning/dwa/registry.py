@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from mpc4wis.dwa.critics import (
+from mpc4wis.errors import ConfigurationError
+from mpc4wis.planning.dwa.critics import (
     BaseCritic,
     GoalAlignCritic,
     GoalDistCritic,
@@ -14,8 +15,7 @@ from mpc4wis.dwa.critics import (
     PathAlignCritic,
     PathDistCritic,
 )
-from mpc4wis.dwa.swerve import SmoothnessCritic, SwerveConstraintCritic
-from mpc4wis.errors import ConfigurationError
+from mpc4wis.planning.dwa.swerve import SmoothnessCritic, SwerveConstraintCritic
 
 __all__ = ["CRITICS", "make_critic"]
 

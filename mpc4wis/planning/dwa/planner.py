@@ -9,12 +9,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from mpc4wis.dwa.context import DwaContext
-from mpc4wis.dwa.core import DwaSettings, Trajectories, sample_velocities
-from mpc4wis.dwa.critics import Critic, stock_critics
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.model import Robot
-from mpc4wis.sim.interfaces import PlannerContext, PlannerOutput
+from mpc4wis.planning.dwa.context import DwaContext
+from mpc4wis.planning.dwa.core import DwaSettings, Trajectories, sample_velocities
+from mpc4wis.planning.dwa.critics import Critic, stock_critics
+from mpc4wis.planning.interfaces import PlannerContext, PlannerOutput
 
 __all__ = ["DwaPlanner"]
 
@@ -27,7 +27,7 @@ class DwaPlanner:
     Each cycle samples ``(vx, vy, wz)`` on a grid over the dynamic window around the
     present velocity, rolls every sample out at once for ``sim_time_s`` with constant body
     velocity, lets every critic score every rollout and returns the admissible sample of
-    least ``Σ scale · cost``. Implements :class:`~mpc4wis.sim.interfaces.LocalPlanner`.
+    least ``Σ scale · cost``. Implements :class:`~mpc4wis.planning.interfaces.LocalPlanner`.
 
     Parameters
     ----------
@@ -36,7 +36,7 @@ class DwaPlanner:
     settings
         Sampling, rollout and stock-critic settings.
     critics
-        The critic chain; None = :func:`~mpc4wis.dwa.critics.stock_critics` of
+        The critic chain; None = :func:`~mpc4wis.planning.dwa.critics.stock_critics` of
         ``settings``.
     name
         Planner label (the configuration name in experiments).

@@ -20,7 +20,7 @@ from scipy import sparse
 from scipy.sparse import csgraph
 
 from mpc4wis.errors import ConfigurationError, InfeasibleProblemError
-from mpc4wis.sim.world import Costmap
+from mpc4wis.planning.costmap import Costmap
 
 __all__ = ["GlobalPlanner"]
 
@@ -30,7 +30,7 @@ _AUTO_PLANNING_RESOLUTION_M = 0.1
 
 
 class GlobalPlanner:
-    """Shortest paths on a :class:`~mpc4wis.sim.world.Costmap`.
+    """Shortest paths on a :class:`~mpc4wis.planning.costmap.Costmap`.
 
     Parameters
     ----------

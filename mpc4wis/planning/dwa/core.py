@@ -40,7 +40,7 @@ def wrap_angle(angle: ArrayLike) -> FloatArray:
 
 @dataclass(frozen=True)
 class DwaSettings:
-    """Sampling, rollout and stock-critic settings of :class:`~mpc4wis.dwa.DwaPlanner`.
+    """Sampling, rollout and stock-critic settings of :class:`~mpc4wis.planning.dwa.DwaPlanner`.
 
     The defaults follow ROS 1 ``dwa_local_planner`` (``cfg/DWAPlanner.cfg``), the planner
     the paper extends: ``sim_time`` 1.7 s, ``path_distance_bias`` 32, ``goal_distance_bias``

@@ -29,11 +29,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mpc4wis.constraints import METRICS, DistanceField, RegionMap, region_map
-from mpc4wis.dwa.context import DwaContext
-from mpc4wis.dwa.core import Trajectories
-from mpc4wis.dwa.critics import BaseCritic
 from mpc4wis.errors import ConfigurationError, check_positive
 from mpc4wis.model import Robot, contact_velocities
+from mpc4wis.planning.dwa.context import DwaContext
+from mpc4wis.planning.dwa.core import Trajectories
+from mpc4wis.planning.dwa.critics import BaseCritic
 
 __all__ = [
     "SmoothnessCritic",
@@ -157,7 +157,7 @@ class SwerveConstraintCritic(BaseCritic):
         Metric weight of wz in [m/rad] for the distance (None = DistanceField's default:
         1.0 for ``paper``, the RMS wheel radius for ``exact``).
     scale, name
-        See :class:`~mpc4wis.dwa.critics.BaseCritic`.
+        See :class:`~mpc4wis.planning.dwa.critics.BaseCritic`.
     """
 
     default_name = "SwerveConstraint"
@@ -297,7 +297,7 @@ class SmoothnessCritic(BaseCritic):
         ``"last_command"`` (the paper: "the previously commanded velocity") or
         ``"odometry"``.
     scale, name
-        See :class:`~mpc4wis.dwa.critics.BaseCritic`.
+        See :class:`~mpc4wis.planning.dwa.critics.BaseCritic`.
     """
 
     default_name = "Smoothness"

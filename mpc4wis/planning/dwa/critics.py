@@ -1,10 +1,11 @@
 """The critic interface and the stock critics of the DWA reference planner.
 
 A critic scores every candidate of one cycle at once: ``prepare(context)`` reads the
-cycle's :class:`~mpc4wis.dwa.core.DwaContext`, ``score(trajectories)`` returns one cost per
-sample, where a negative, infinite or NaN cost marks the sample inadmissible (DWB's
-``IllegalTrajectoryException``). The planner adds ``scale · cost`` over the chain, as
-DWB does, and after choosing a command tells every critic with ``debrief(velocity)``.
+cycle's :class:`~mpc4wis.planning.dwa.context.DwaContext`, ``score(trajectories)``
+returns one cost per sample, where a negative, infinite or NaN cost marks the sample
+inadmissible (DWB's ``IllegalTrajectoryException``). The planner adds ``scale · cost``
+over the chain, as DWB does, and after choosing a command tells every critic with
+``debrief(velocity)``.
 
 The stock chain mirrors ROS 1 ``dwa_local_planner``: path distance, goal distance, path
 alignment and goal alignment at the forward point, the obstacle cost along the
@@ -20,9 +21,9 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from mpc4wis.dwa.context import DwaContext
-from mpc4wis.dwa.core import DwaSettings, Trajectories, wrap_angle
 from mpc4wis.errors import ConfigurationError
+from mpc4wis.planning.dwa.context import DwaContext
+from mpc4wis.planning.dwa.core import DwaSettings, Trajectories, wrap_angle
 
 __all__ = [
     "BaseCritic",

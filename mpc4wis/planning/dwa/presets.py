@@ -34,14 +34,14 @@ from dataclasses import dataclass, field
 from functools import partial
 from typing import Any, Literal
 
-from mpc4wis.dwa.core import DwaSettings
-from mpc4wis.dwa.critics import BaseCritic, stock_critics
-from mpc4wis.dwa.planner import DwaPlanner
-from mpc4wis.dwa.swerve import SmoothnessCritic, SwerveConstraintCritic
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.flip_manager import FlipSettings
 from mpc4wis.model import Robot
 from mpc4wis.paper import PAPER_CONFIG_IDS
+from mpc4wis.planning.dwa.core import DwaSettings
+from mpc4wis.planning.dwa.critics import BaseCritic, stock_critics
+from mpc4wis.planning.dwa.planner import DwaPlanner
+from mpc4wis.planning.dwa.swerve import SmoothnessCritic, SwerveConstraintCritic
 
 __all__ = [
     "PAPER_CONFIGS",

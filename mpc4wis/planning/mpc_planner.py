@@ -58,7 +58,7 @@ from mpc4wis.mpc import (
     fallback_horizon,
     make_tracker,
 )
-from mpc4wis.sim.interfaces import PlannerContext, PlannerOutput
+from mpc4wis.planning.interfaces import PlannerContext, PlannerOutput
 
 # The configurations live with the runner's registry (one table); re-exported here.
 from mpc4wis.sim.runner import MPC_CONFIGS, register_mpc_planners

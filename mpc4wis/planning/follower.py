@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from mpc4wis.errors import ConfigurationError, check_fields
 from mpc4wis.model import Robot
-from mpc4wis.sim.interfaces import PlannerContext, PlannerOutput
+from mpc4wis.planning.interfaces import PlannerContext, PlannerOutput
 
 __all__ = ["FollowerSettings", "PathFollower"]
 

@@ -9,12 +9,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mpc4wis.dwa.core import DwaSettings
 from mpc4wis.errors import ConfigurationError
+from mpc4wis.planning.dwa.core import DwaSettings
 
 if TYPE_CHECKING:
     from mpc4wis.model import Robot
-    from mpc4wis.sim.interfaces import PlannerContext
+    from mpc4wis.planning.interfaces import PlannerContext
 
 __all__ = ["DwaContext", "PathGeometry"]
 
@@ -147,7 +147,7 @@ class DwaContext:
     Attributes
     ----------
     planner
-        The :class:`~mpc4wis.sim.interfaces.PlannerContext` of this cycle.
+        The :class:`~mpc4wis.planning.interfaces.PlannerContext` of this cycle.
     settings
         The planner settings.
     local_path

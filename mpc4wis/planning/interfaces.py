@@ -54,7 +54,7 @@ class Goal:
 
 @runtime_checkable
 class CostmapLike(Protocol):
-    """What a local planner needs of a costmap (implemented by ``mpc4wis.sim.world.Costmap``)."""
+    """What a local planner needs of a costmap (see :class:`mpc4wis.planning.costmap.Costmap`)."""
 
     def clearance_at(
         self, xy_m: FloatArray, interpolation: Literal["nearest", "bilinear"] | None = None

@@ -1,0 +1,1 @@
+"""The planning layer: local-planner interface, maps, global planner and local planners."""
