@@ -32,7 +32,7 @@ plus ``dwa-cycle``, one cycle of the paper's DWA planner (aug-DWA-4), when
 The host may be shared: every case runs in ``rounds`` rounds, the cases taking turns, and
 p50 / p99 are the medians over the rounds (``p99_range`` gives the lowest and highest
 round), ``max`` the largest tick of all. ``budget_ms`` sets the tracker's time budget
-(:attr:`~mpc4wis.mpc_problem.TrackerSettings.time_budget_s`); ``truncated`` counts the
+(:attr:`~mpc4wis.tracker.problem.TrackerSettings.time_budget_s`); ``truncated`` counts the
 ticks it cut short.
 """
 

@@ -18,6 +18,7 @@ from mpc4wis.mpc import (
     FlipAdvisorSettings,
     OsqpTracker,
     PieceSet,
+    QpResult,
     Tracker,
     TrackerSettings,
     best_branches,
@@ -28,7 +29,6 @@ from mpc4wis.mpc import (
     max_piece_rows,
     qp_layout,
 )
-from mpc4wis.mpc_backends import _Raw
 
 PAPER = Robot.paper()
 SETTINGS = TrackerSettings()
@@ -497,7 +497,7 @@ class _FailingTracker(Tracker):
     backend = "failing"
 
     def _solve_qp(self, q, lo, hi, data, warm, update_state, time_limit_s=None):
-        return _Raw(None, "failed (test double)", False)
+        return QpResult(None, "failed (test double)", False)
 
 
 def test_a_failing_solver_yields_the_deceleration():

@@ -70,7 +70,7 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-#: CasADi ``conic`` plugins that :class:`~mpc4wis.mpc_backends.CasadiTracker` accepts.
+#: CasADi ``conic`` plugins that :class:`~mpc4wis.tracker.backends.casadi.CasadiTracker` accepts.
 CASADI_CONIC_SOLVERS: tuple[str, ...] = ("qpoases", "daqp", "osqp", "proxqp", "highs", "qrqp")
 
 
@@ -138,7 +138,7 @@ class TrackerSettings:
         Drop pieces that are contained in another piece (found once per branch vector).
     prune_bound
         Skip a piece whose cost lower bound (see
-        :meth:`~mpc4wis.mpc_backends.PieceSet.reference_terms`) is no better than the best
+        :meth:`~mpc4wis.tracker.pieces.PieceSet.reference_terms`) is no better than the best
         piece solved so far, within the gap below (pieces are tried in the order of their
         bounds, so the tick then ends).
     prune_dominated
@@ -169,7 +169,7 @@ class TrackerSettings:
         OSQP checks its termination criteria every this many iterations (warm-started
         ticks often converge in fewer than OSQP's default 25).
     casadi_solver
-        The CasADi ``conic`` plugin of :class:`~mpc4wis.mpc_backends.CasadiTracker`.
+        The CasADi ``conic`` plugin of :class:`~mpc4wis.tracker.backends.casadi.CasadiTracker`.
     feasibility_tolerance
         Largest constraint violation accepted from a solver before the solve counts as
         failed (in the units of each row, all near unit scale).
@@ -181,7 +181,7 @@ class TrackerSettings:
         feasibility check). A tick can overrun the budget by one solver call's fixed
         cost (a few tenths of a ms here); CasADi takes no per-call limit, so its ticks can
         overrun by a whole solve. The one-off construction of a branch vector's pieces on
-        its first use is not counted (:meth:`~mpc4wis.mpc_backends.Tracker.prepare` does
+        its first use is not counted (:meth:`~mpc4wis.tracker.search.Tracker.prepare` does
         it up front). The budget bounds the tick time in a real-time loop, at the price of
         results that depend on the machine's speed: leave it None in simulations that
         must be reproducible.

@@ -1,15 +1,11 @@
-"""The MPC tracker's solver backends behind one interface: OSQP and CasADi (DAQP beside).
+"""The tracker's search: one tick of the branch and bound over the pieces of a smooth set.
 
 :class:`Tracker` does everything that does not depend on the solver: it picks the convex
-pieces of the smooth set worth solving, builds the per-tick vectors of the QP
-(:mod:`mpc4wis.mpc_problem`), keeps the best piece, checks every solution, keeps to the
-time budget, and falls back to a safe deceleration when no piece yields a usable one. A
-backend only solves one QP of the fixed layout: :class:`OsqpTracker` sets OSQP up once and
-then per QP only updates ``(q, l, u, Ax)``, the warm start and (for a cold start or a
-time limit) its settings before ``solve``; :class:`CasadiTracker` solves the same QP
-through a CasADi ``conic`` plugin, or (``method="nlp"``) the nonlinear problem with exact
-steering-rate constraints through ``nlpsol``/IPOPT; :class:`~mpc4wis.mpc_daqp.DaqpTracker`
-(its own module) through DAQP. Solver packages are imported when a backend is constructed.
+pieces of the smooth set worth solving (:class:`~mpc4wis.tracker.pieces.PieceSet`), builds
+the per-tick vectors of the QP (:mod:`mpc4wis.tracker.problem`), keeps the best piece,
+checks every solution, keeps to the time budget, and falls back to a safe deceleration
+when no piece yields a usable one. A backend (:mod:`mpc4wis.tracker.backends`) only solves
+one QP of the fixed layout and returns a :class:`QpResult`.
 """
 
 from __future__ import annotations
@@ -21,16 +17,16 @@ from abc import ABC, abstractmethod
 from collections import OrderedDict
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import nnls
 
-from mpc4wis.constraints import HalfSpaces, check_branches, smooth_set
+from mpc4wis.constraints import check_branches
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.model import BRANCH_FORWARD, BRANCH_REVERSED, Robot
-from mpc4wis.mpc_problem import (
+from mpc4wis.tracker.pieces import PieceSet, max_piece_rows
+from mpc4wis.tracker.problem import (
     QpLayout,
     TrackerSettings,
     check_horizon,
@@ -38,15 +34,7 @@ from mpc4wis.mpc_problem import (
     qp_layout,
 )
 
-__all__ = [
-    "CasadiTracker",
-    "OsqpTracker",
-    "PieceSet",
-    "Tracker",
-    "TrackerSolution",
-    "fallback_horizon",
-    "max_piece_rows",
-]
+__all__ = ["QpResult", "Tracker", "TrackerSolution", "fallback_horizon"]
 
 FloatArray = NDArray[np.float64]
 _WarmKey = tuple[tuple[int, ...], int]
@@ -97,8 +85,20 @@ class TrackerSolution:
 
 
 @dataclass(frozen=True)
-class _Raw:
-    """What a backend returns for one QP."""
+class QpResult:
+    """What a backend returns for one QP.
+
+    Attributes
+    ----------
+    x
+        The primal solution (3N,), or None when the solve gave nothing usable.
+    status
+        The backend's status name (``"solved"``, ``"max_iter"``, ``"infeasible"``, ...).
+    ok
+        True when ``x`` may be used (the tracker still checks its feasibility).
+    dual
+        The multipliers of the rows (m,), for warm starts, or None.
+    """
 
     x: FloatArray | None
     status: str
@@ -153,202 +153,6 @@ class _Tick:
         self.solved = 0
         self.truncated = False
         self.reasons: list[str] = []
-
-
-def max_piece_rows(robot: Robot) -> int:
-    """Return the largest row count a smooth-set piece of ``robot`` can have.
-
-    A wheel with a range of at least 2π adds no row, one narrower than π adds two (both
-    limits), any other one row (one of its two half-planes).
-    """
-    narrow = robot.steer_range_rad < math.pi - 1e-12
-    return int(np.sum(np.where(robot.unlimited, 0, np.where(narrow, 2, 1))))
-
-
-def _contains_cone(outer: HalfSpaces, inner: HalfSpaces) -> bool:
-    """Return True when the cone ``inner`` lies in ``outer`` (Farkas: rows in the hull)."""
-    if outer.A.shape[0] == 0:
-        return True
-    if inner.A.shape[0] == 0:
-        return False
-    for row in outer.A:
-        _, residual = nnls(inner.A.T, row)
-        if residual > 1e-9:
-            return False
-    return True
-
-
-class PieceSet:
-    """The pieces of one branch vector's smooth set worth solving, stacked for speed.
-
-    Parameters
-    ----------
-    robot, branches
-        The drive and its branch vector.
-    layout
-        The QP layout (its ``piece_rows`` bounds every piece's row count).
-    prune_contained
-        Drop pieces contained in another piece (the bigger one always does at least as
-        well). Equal pieces keep the first.
-
-    Attributes
-    ----------
-    pieces
-        The kept pieces.
-    indices
-        Their indices in ``smooth_set(robot, branches)``.
-    rows
-        (P, m_p, 3) their rows, zero-padded.
-    real
-        (P, m_p) True on real rows.
-    """
-
-    def __init__(
-        self,
-        robot: Robot,
-        branches: tuple[int, ...],
-        layout: QpLayout,
-        prune_contained: bool = True,
-    ) -> None:
-        every = smooth_set(robot, branches)
-        keep = list(range(len(every)))
-        if prune_contained:
-            keep = []
-            for i, piece in enumerate(every):
-                dominated = False
-                for j, other in enumerate(every):
-                    if i == j or not _contains_cone(other, piece):
-                        continue
-                    # equal cones: keep the lower index only
-                    if _contains_cone(piece, other) and j > i:
-                        continue
-                    dominated = True
-                    break
-                if not dominated:
-                    keep.append(i)
-        self.branches = branches
-        self.all_pieces = every
-        self.pieces = [every[i] for i in keep]
-        self.indices = np.array(keep, dtype=np.int64)
-        n_p, m_p = len(keep), layout.piece_rows
-        self.rows = np.zeros((n_p, m_p, 3))
-        self.real = np.zeros((n_p, m_p), dtype=bool)
-        for p, piece in enumerate(self.pieces):
-            self.rows[p, : piece.A.shape[0]] = piece.A
-            self.real[p, : piece.A.shape[0]] = True
-        self.values = np.zeros((n_p, layout.settings.horizon * m_p * 3))
-        for p, piece in enumerate(self.pieces):
-            self.values[p] = layout.piece_values(piece.A)
-        self._flat = self.rows.reshape(n_p * m_p, 3)
-        self._pad = np.where(self.real, 0.0, np.inf)  # (P, m_p)
-        # 1 / (a^T Q_k^{-1} a) per row and step, for the lower bounds (0 on padding rows)
-        norm = np.einsum("pmj,kj->pmk", self.rows**2, 1.0 / layout.step_weights)
-        self._inv_norm = np.where(self.real[..., None], 1.0 / np.maximum(norm, 1e-300), 0.0)
-        self._reach = np.where(
-            self.real, np.abs(self.rows) @ (robot.max_body_accel * layout.settings.dt_s), 0.0
-        )
-        # _shared[p, i, q]: row i of piece p is also a row of piece q (the same half-space)
-        same = np.all(
-            np.abs(self.rows[:, :, None, None, :] - self.rows[None, None, :, :, :]) <= 1e-12,
-            axis=-1,
-        )
-        same &= self.real[:, :, None, None] & self.real[None, None, :, :]
-        self._shared = np.any(same, axis=3)
-        self._steps = np.arange(1, layout.settings.horizon + 1, dtype=np.float64)
-        self._accel_step = robot.max_body_accel * layout.settings.dt_s
-        self._vmax = robot.max_body_velocity
-        self._weights = layout.step_weights
-
-    def __len__(self) -> int:
-        return len(self.pieces)
-
-    def depth(self, v: FloatArray) -> FloatArray:
-        """Return (P,) ``min_rows A v`` of every kept piece for one velocity (3,)."""
-        n_p, m_p = self.real.shape
-        if m_p == 0:
-            return np.full(n_p, np.inf)
-        out: FloatArray = np.min((self._flat @ v).reshape(n_p, m_p) + self._pad, axis=1)
-        return out
-
-    def reference_terms(
-        self, ref: FloatArray, v0: FloatArray, margin: FloatArray
-    ) -> tuple[FloatArray, FloatArray]:
-        """Return the reference's depth in each piece (P,) and a cost lower bound (P,).
-
-        Parameters
-        ----------
-        ref
-            (N, 3) reference horizon.
-        v0
-            (3,) start velocity.
-        margin
-            (P, N) depth each piece's rows ask of ``v_k``.
-
-        Notes
-        -----
-        The depth is ``min_k min_rows A r_k``. The bound sums two lower bounds of the
-        tracking cost of each step k, whichever is larger (the smoothness term is
-        non-negative): every row's half-space ``a·v >= margin_k`` contains the piece, so
-        the cost is at least the weighted squared distance of ``r_k`` to it,
-        ``(a·r_k - margin_k)^2 / (a^T Q_k^{-1} a)`` when ``a·r_k < margin_k``; and the
-        accel and velocity limits keep ``v_k`` in the box ``[v_0 - k·a·dt, v_0 + k·a·dt]
-        ∩ [-v_max, v_max]``, so it is at least the distance of ``r_k`` to that box (the
-        time needed to reach the reference, which dominates from rest). The exact
-        distance to the box cut by each half-space is tighter still, but measured on the
-        timing cases it saved 0.14 solves per cold tick for more time than those solves
-        took.
-        """
-        n_p, m_p = self.real.shape
-        if m_p == 0 or n_p == 0:
-            return np.full(n_p, np.inf), np.zeros(n_p)
-        proj = (self._flat @ ref.T).reshape(n_p, m_p, -1)  # (P, m_p, N)
-        depth = np.min(np.min(proj, axis=2) + self._pad, axis=1)
-        outside = np.minimum(proj - margin[:, None, :], 0.0)
-        half = np.max(outside * outside * self._inv_norm, axis=1)  # (P, N)
-        reach = self._steps[:, None] * self._accel_step  # (N, 3)
-        upper = np.minimum(v0 + reach, self._vmax)
-        lower = np.minimum(np.maximum(v0 - reach, -self._vmax), upper)
-        box = np.sum(self._weights * (np.clip(ref, lower, upper) - ref) ** 2, axis=-1)
-        bound = np.sum(np.maximum(half, box[None, :]), axis=1)
-        return depth, bound * (1.0 - 1e-9)
-
-    def dominated(
-        self, p: int, active: NDArray[np.bool_], margins: FloatArray
-    ) -> NDArray[np.bool_]:
-        """Return (P,) True for the pieces that cannot cost less than piece ``p``'s optimum.
-
-        Parameters
-        ----------
-        p
-            The solved piece.
-        active
-            (N, m_p) True where a row of piece ``p`` is active at its solution (step k,
-            row i; False on padding rows).
-        margins
-            (P, N) depth each piece's rows ask of ``v_k``.
-
-        Notes
-        -----
-        Piece ``p``'s optimum is also optimal with only its active rows (its other
-        multipliers are zero), a relaxation of every piece ``q`` that has each active
-        row and asks at least the same depth at the active steps: no such ``q`` costs
-        less. With no active row every piece is dominated (the early exit).
-        """
-        rows = np.any(active, axis=0)
-        steps = np.any(active, axis=1)
-        has_rows = np.all(self._shared[p][rows], axis=0)
-        deeper = np.all(margins[:, steps] >= margins[p, steps][None, :], axis=1)
-        out: NDArray[np.bool_] = has_rows & deeper
-        return out
-
-    def reachable(self, depth0: FloatArray) -> FloatArray:
-        """Return an upper bound of each piece's depth after one step from ``v_0`` (P,).
-
-        Per row, one step of the accel limits raises ``a·v`` by at most ``|a|·a_max·dt``;
-        a piece whose value is negative cannot be entered in one step.
-        """
-        out: FloatArray = depth0 + np.max(self._reach, axis=1, initial=0.0)
-        return out
 
 
 def fallback_horizon(robot: Robot, v0: FloatArray, horizon: int, dt_s: float) -> FloatArray:
@@ -694,7 +498,7 @@ class Tracker(ABC):
         warm: tuple[FloatArray, FloatArray | None] | None,
         update_state: bool,
         running: bool,
-    ) -> tuple[_Raw, tuple[FloatArray, FloatArray] | None]:
+    ) -> tuple[QpResult, tuple[FloatArray, FloatArray] | None]:
         """Solve one piece's QP; return the solver's answer and ``(x, A x)`` if usable.
 
         With ``lazy_wheel_rows``, a piece that is not ``running`` (the tick is not on the
@@ -760,7 +564,7 @@ class Tracker(ABC):
         return data, lo
 
     def _accept(
-        self, tick: _Tick, raw: _Raw, data: FloatArray, lo: FloatArray, hi: FloatArray
+        self, tick: _Tick, raw: QpResult, data: FloatArray, lo: FloatArray, hi: FloatArray
     ) -> tuple[FloatArray, FloatArray] | None:
         """Count a solve; return its ``(x, A x)`` if usable, else note why and return None."""
         tick.solved += 1
@@ -900,7 +704,7 @@ class Tracker(ABC):
         warm: tuple[FloatArray, FloatArray | None] | None,
         update_state: bool,
         time_limit_s: float | None = None,
-    ) -> _Raw:
+    ) -> QpResult:
         """Solve the layout's QP with these vectors and A values; never raise on failure.
 
         ``time_limit_s`` asks the solver to stop within that time in [s] (None: no limit);
@@ -936,311 +740,3 @@ def _branch_key(robot: Robot, branches: ArrayLike) -> tuple[int, ...]:
     ):
         return tuple(int(b) for b in branches)
     return check_branches(robot, branches)
-
-
-# ---------------------------------------------------------------------------------------
-# OSQP
-# ---------------------------------------------------------------------------------------
-#: OSQP's default time limit (none, in effect) in [s].
-_NO_TIME_LIMIT = 1e10
-
-
-class OsqpTracker(Tracker):
-    """The tracker on OSQP: one solver set up once, then ``update`` + warm start per QP.
-
-    Every piece shares one sparsity pattern (pieces are padded to the same row count), so
-    one OSQP instance serves all pieces and all branch vectors; per QP only ``q``, ``l``,
-    ``u`` and ``Ax`` are updated and the solver is warm-started from that piece's previous
-    solution (primal and dual).
-
-    Parameters
-    ----------
-    robot, settings
-        See :class:`Tracker`.
-    **osqp_settings
-        Extra OSQP settings (e.g. ``scaling=0``, ``rho=0.1``); they override the defaults
-        derived from ``settings``.
-    """
-
-    backend: ClassVar[str] = "osqp"
-
-    def __init__(
-        self, robot: Robot, settings: TrackerSettings | None = None, **osqp_settings: Any
-    ) -> None:
-        super().__init__(robot, settings)
-        import osqp
-
-        s, layout = self.settings, self.layout
-        self._solved = osqp.SolverStatus.OSQP_SOLVED
-        self._inaccurate = osqp.SolverStatus.OSQP_SOLVED_INACCURATE
-        # The last iterate at the iteration limit is kept when it passes the tracker's
-        # feasibility check (it is then near-optimal; the check rejects it otherwise).
-        self._max_iter = osqp.SolverStatus.OSQP_MAX_ITER_REACHED
-        self._time_limit = osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED
-        self._time_limited = False
-        self._infeasible = (
-            osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE,
-            osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
-        )
-        # Set up with representative values (a real piece and non-singular steering rows)
-        # so that OSQP's scaling suits the updated data.
-        rest = np.array(robot.max_body_velocity) * np.array([0.5, 0.2, 0.2])
-        forward = tuple([BRANCH_FORWARD] * robot.n_wheels)
-        first = self.piece_set(forward)
-        piece_a = first.pieces[0].A if len(first) else np.zeros((0, 3))
-        q, _ = layout.cost_vector(rest, np.tile(rest, (s.horizon, 1)))
-        lo, hi = layout.base_bounds(rest)
-        data = layout.base_data()
-        layout.set_piece(data, lo, piece_a, rest, np.tile(rest, (s.horizon, 1)))
-        if s.steer_rate_linearisation:
-            layout.set_steer(data, lo, hi, rest, np.tile(rest, (s.horizon, 1)))
-        options: dict[str, Any] = {
-            "rho": 1.0,
-            "verbose": False,
-            "eps_abs": s.eps_abs,
-            "eps_rel": s.eps_rel,
-            "max_iter": s.max_iter,
-            "polishing": s.polish,
-            "check_termination": s.check_termination,
-            "warm_starting": True,
-        }
-        options.update(osqp_settings)
-        self._rho0 = float(options["rho"])
-        self._solver = osqp.OSQP()
-        self._solver.setup(layout.hessian_upper, q, layout.matrix(data), lo, hi, **options)
-        # The pybind solver object under osqp.OSQP (osqp >= 1.0): the public wrapper adds
-        # ~60 µs of Python per call (derivative caches, info namespaces). Without it (a
-        # future wrapper), the public update / warm_start / solve are used.
-        self._ext = getattr(self._solver, "_solver", None)
-        if not all(
-            hasattr(self._ext, name)
-            for name in ("update_data_vec", "update_data_mat", "warm_start", "solve", "info")
-        ):
-            self._ext = None
-        self._infinity = float(self._solver.constant("OSQP_INFTY"))
-        self._zeros_x = np.zeros(layout.n_vars)
-        self._zeros_y = np.zeros(layout.n_rows)
-        self._last_data: FloatArray | None = data
-
-    def _solve_qp(
-        self,
-        q: FloatArray,
-        lo: FloatArray,
-        hi: FloatArray,
-        data: FloatArray,
-        warm: tuple[FloatArray, FloatArray | None] | None,
-        update_state: bool,
-        time_limit_s: float | None = None,
-    ) -> _Raw:
-        x0, y0 = (self._zeros_x, self._zeros_y) if warm is None else warm
-        if y0 is None:
-            y0 = self._zeros_y
-        changed = self._last_data is None or not np.array_equal(data, self._last_data)
-        self._last_data = data
-        ext = self._ext
-        if warm is None:
-            # a cold solve starts from the set-up rho, not one adapted to another problem
-            self._solver.update_settings(rho=self._rho0)
-        if time_limit_s is not None or self._time_limited:
-            # OSQP counts the data update and the solve against its time limit
-            self._solver.update_settings(time_limit=time_limit_s or _NO_TIME_LIMIT)
-            self._time_limited = time_limit_s is not None
-        if ext is not None:
-            big = self._infinity
-            ext.update_data_vec(q, np.maximum(lo, -big), np.minimum(hi, big))
-            if changed:
-                ext.update_data_mat(None, None, data, None)
-            ext.warm_start(x0, y0)
-            ext.solve()
-            info, solution = ext.info, ext.solution
-        else:
-            if changed:
-                self._solver.update(q=q, l=lo, u=hi, Ax=data)
-            else:
-                self._solver.update(q=q, l=lo, u=hi)
-            self._solver.warm_start(x=x0, y=y0)
-            res = self._solver.solve(raise_error=False)
-            info, solution = res.info, res
-        status = info.status_val
-        if status in (self._solved, self._inaccurate, self._max_iter, self._time_limit):
-            name = {
-                self._solved: "solved",
-                self._inaccurate: "solved_inaccurate",
-                self._time_limit: "time_limit",
-            }.get(status, "max_iter")
-            return _Raw(np.array(solution.x), name, True, np.array(solution.y))
-        name = "infeasible" if status in self._infeasible else str(info.status)
-        return _Raw(None, name, False)
-
-
-# ---------------------------------------------------------------------------------------
-# CasADi
-# ---------------------------------------------------------------------------------------
-_CONIC_OPTIONS: dict[str, Any] = {
-    "qpoases": lambda s: {"printLevel": "none", "sparse": True},
-    "daqp": lambda s: {},
-    "osqp": lambda s: {
-        "osqp": {
-            "verbose": False,
-            "eps_abs": s.eps_abs,
-            "eps_rel": s.eps_rel,
-            "max_iter": s.max_iter,
-            "polishing": s.polish,
-            "check_termination": s.check_termination,
-        },
-        "warm_start_primal": True,
-    },
-    "proxqp": lambda s: {"proxqp": {"eps_abs": s.eps_abs, "max_iter": s.max_iter}},
-    "highs": lambda s: {"highs": {"output_flag": False}},
-    "qrqp": lambda s: {"print_iter": False, "print_header": False, "print_info": False},
-}
-
-
-class CasadiTracker(Tracker):
-    """The tracker on CasADi: the same QP through ``conic``, or the exact NLP via ``nlpsol``.
-
-    Parameters
-    ----------
-    robot, settings
-        See :class:`Tracker`; ``settings.casadi_solver`` names the conic plugin.
-    method
-        ``"conic"`` (default): the QP of :mod:`mpc4wis.mpc_problem`, for parity with OSQP.
-        ``"nlp"``: the same cost and linear rows, but the steering-rate limit exact:
-        ``|cross(u_{k-1}, u_k)| <= tan(ω_max·dt)·dot(u_{k-1}, u_k)`` per wheel, i.e. the
-        wheel angle turns by at most ``ω_max·dt`` per step; a wheel at rest at either end
-        (its singular line) is unconstrained. Solved by IPOPT, warm-started from the QP
-        solution of the piece (slower: not for the 100 Hz loop).
-    """
-
-    backend: ClassVar[str] = "casadi"
-
-    def __init__(
-        self,
-        robot: Robot,
-        settings: TrackerSettings | None = None,
-        method: str = "conic",
-    ) -> None:
-        super().__init__(robot, settings)
-        if method not in ("conic", "nlp"):
-            raise ConfigurationError(f"method: unknown method {method!r}; choose 'conic' or 'nlp'")
-        import casadi
-
-        self._ca = casadi
-        self.method = method
-        s, layout = self.settings, self.layout
-        plugin = s.casadi_solver
-        if not casadi.has_conic(plugin):
-            raise ConfigurationError(
-                f"casadi_solver: this CasADi build has no {plugin!r} conic plugin; choose "
-                "another of " + ", ".join(p for p in _CONIC_OPTIONS if casadi.has_conic(p))
-            )
-        hess = layout.hessian
-        self._h_sparsity = casadi.Sparsity(
-            hess.shape[0], hess.shape[1], hess.indptr.tolist(), hess.indices.tolist()
-        )
-        self._h = casadi.DM(self._h_sparsity, hess.data)
-        self._a_sparsity = casadi.Sparsity(
-            layout.n_rows, layout.n_vars, layout.indptr.tolist(), layout.indices.tolist()
-        )
-        options = dict(_CONIC_OPTIONS[plugin](s))
-        options["error_on_fail"] = False
-        self._conic = casadi.conic(
-            "mpc4wis_tracker", plugin, {"h": self._h_sparsity, "a": self._a_sparsity}, options
-        )
-        self._inf = np.full(layout.n_vars, np.inf)
-        self._nlp: Any = None
-        if method == "nlp":
-            self._nlp = self._build_nlp()
-
-    def _solve_qp(
-        self,
-        q: FloatArray,
-        lo: FloatArray,
-        hi: FloatArray,
-        data: FloatArray,
-        warm: tuple[FloatArray, FloatArray | None] | None,
-        update_state: bool,
-        time_limit_s: float | None = None,
-    ) -> _Raw:
-        # CasADi's conic plugins take no per-call time limit: only the piece loop keeps
-        # to the tracker's time budget.
-        ca = self._ca
-        args: dict[str, Any] = {
-            "h": self._h,
-            "g": q,
-            "a": ca.DM(self._a_sparsity, data),
-            "lba": lo,
-            "uba": hi,
-            "lbx": -self._inf,
-            "ubx": self._inf,
-        }
-        if warm is not None:
-            args["x0"] = warm[0]
-        try:
-            res = self._conic(**args)
-        except RuntimeError as exc:  # a plugin that raises despite error_on_fail=False
-            return _Raw(None, f"error: {exc}", False)
-        stats = self._conic.stats()
-        ok = bool(stats.get("success", False))
-        status = str(stats.get("return_status", ""))
-        x = np.asarray(res["x"], dtype=np.float64).reshape(-1)
-        if not ok:
-            lowered = status.lower()
-            name = "infeasible" if "infeas" in lowered else f"failed ({status})"
-            return _Raw(None, name, False)
-        if self._nlp is None:
-            return _Raw(x, "solved", True)
-        return self._solve_nlp(q, lo, hi, data, x)
-
-    # -- exact steering-rate NLP -----------------------------------------------------------
-    def _build_nlp(self) -> Any:
-        ca = self._ca
-        s, layout, robot = self.settings, self.layout, self.robot
-        n_h, n_w = s.horizon, robot.n_wheels
-        x = ca.SX.sym("x", layout.n_vars)
-        v0 = ca.SX.sym("v0", 3)
-        g_lin = ca.SX.sym("q", layout.n_vars)
-        a_data = ca.SX.sym("a", layout.nnz)
-        a_mat = ca.SX(self._a_sparsity, a_data)
-        h_np = layout.hessian.toarray()
-        cost = 0.5 * ca.dot(x, ca.mtimes(ca.DM(h_np), x)) + ca.dot(g_lin, x)
-        steer_start = layout.blocks["steer"].start if "steer" in layout.blocks else layout.n_rows
-        rows = [ca.mtimes(a_mat, x)[:steer_start]]
-        m = robot.contact_matrix
-        tan_step = math.tan(min(robot.max_steer_rate_rad_s * s.dt_s, 0.5 * math.pi - 1e-6))
-        prev = v0
-        for k in range(n_h):
-            vk = x[3 * k : 3 * k + 3]
-            for i in range(n_w):
-                mi = ca.DM(m[i])
-                u_prev, u_now = ca.mtimes(mi, prev), ca.mtimes(mi, vk)
-                cross = u_prev[0] * u_now[1] - u_prev[1] * u_now[0]
-                dot = u_prev[0] * u_now[0] + u_prev[1] * u_now[1]
-                rows.append(ca.vertcat(cross - tan_step * dot, -cross - tan_step * dot))
-            prev = vk
-        self._n_lin = steer_start
-        self._checked_rows = steer_start
-        self._n_exact = 2 * n_h * n_w
-        nlp = {"x": x, "p": ca.vertcat(v0, g_lin, a_data), "f": cost, "g": ca.vertcat(*rows)}
-        opts = {
-            "ipopt.print_level": 0,
-            "ipopt.sb": "yes",
-            "print_time": False,
-            "ipopt.tol": min(s.eps_abs, 1e-6),
-            "ipopt.max_iter": 200,
-            "error_on_fail": False,
-        }
-        return ca.nlpsol("mpc4wis_tracker_nlp", "ipopt", nlp, opts)
-
-    def _solve_nlp(
-        self, q: FloatArray, lo: FloatArray, hi: FloatArray, data: FloatArray, x0: FloatArray
-    ) -> _Raw:
-        # v_0 is recovered from the first accel rows' bounds (l = v_0 - a·dt).
-        v0 = lo[:3] + self.robot.max_body_accel * self.settings.dt_s
-        lbg = np.concatenate([lo[: self._n_lin], np.full(self._n_exact, -np.inf)])
-        ubg = np.concatenate([hi[: self._n_lin], np.zeros(self._n_exact)])
-        res = self._nlp(x0=x0, p=np.concatenate([v0, q, data]), lbg=lbg, ubg=ubg)
-        stats = self._nlp.stats()
-        if not stats.get("success", False):
-            return _Raw(None, f"failed ({stats.get('return_status', '')})", False)
-        return _Raw(np.asarray(res["x"], dtype=np.float64).reshape(-1), "solved", True)

@@ -5,7 +5,7 @@ rows when the robot starts from rest (the accel ramp, the piece boundary). ADMM 
 then needs hundreds of iterations from a cold start, where an active-set method needs a
 few dozen cheap ones: this backend is for loops where cold ticks (starts, flips, pricing
 alternative branch vectors) must fit the control period too. It solves the same QP as the
-other backends (:mod:`mpc4wis.mpc_problem`): the velocity rows go in as simple bounds,
+other backends (:mod:`mpc4wis.tracker.problem`): the velocity rows go in as simple bounds,
 rows without a finite bound (padding of the piece block, steering rows on the singular
 line) are dropped, and every solve starts cold.
 
@@ -21,8 +21,8 @@ from numpy.typing import NDArray
 
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.model import Robot
-from mpc4wis.mpc_backends import Tracker, _Raw
-from mpc4wis.mpc_problem import TrackerSettings
+from mpc4wis.tracker.problem import TrackerSettings
+from mpc4wis.tracker.search import QpResult, Tracker
 
 __all__ = ["DaqpTracker"]
 
@@ -40,7 +40,7 @@ class DaqpTracker(Tracker):
     Parameters
     ----------
     robot, settings
-        See :class:`~mpc4wis.mpc_backends.Tracker`; ``max_iter`` bounds DAQP's
+        See :class:`~mpc4wis.tracker.search.Tracker`; ``max_iter`` bounds DAQP's
         iterations.
     **daqp_settings
         Extra DAQP settings (e.g. ``primal_tol=1e-6``); see the DAQP documentation.
@@ -81,7 +81,7 @@ class DaqpTracker(Tracker):
         warm: tuple[FloatArray, FloatArray | None] | None,
         update_state: bool,
         time_limit_s: float | None = None,
-    ) -> _Raw:
+    ) -> QpResult:
         self._a_matrix.data[:] = data
         a_full = self._a_matrix.toarray()
         rows = self._general[np.isfinite(lo[self._general]) | np.isfinite(hi[self._general])]
@@ -107,11 +107,11 @@ class DaqpTracker(Tracker):
                 **self._settings,
             )
         except (ValueError, RuntimeError) as exc:
-            return _Raw(None, f"error: {exc}", False)
+            return QpResult(None, f"error: {exc}", False)
         if flag <= 0:
             # a dual method's iterate is not primal feasible before the end: nothing to keep
             names = {-1: "infeasible", _TIME_LIMIT: "time_limit"}
-            return _Raw(None, names.get(flag, f"failed (exitflag {flag})"), False)
+            return QpResult(None, names.get(flag, f"failed (exitflag {flag})"), False)
         full = np.zeros(self.layout.n_rows)
         full[index] = np.asarray(info["lam"], dtype=np.float64)
-        return _Raw(np.asarray(x, dtype=np.float64), "solved", True, full)
+        return QpResult(np.asarray(x, dtype=np.float64), "solved", True, full)
