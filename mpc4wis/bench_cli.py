@@ -528,7 +528,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         import matplotlib
 
         matplotlib.use("Agg")
-        from mpc4wis.plotting import plot_bench
+        from mpc4wis.io.plotting import plot_bench
 
         fig = plot_bench(results, CONTROL_PERIOD_MS)
         args.plot.parent.mkdir(parents=True, exist_ok=True)

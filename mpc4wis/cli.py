@@ -59,7 +59,7 @@ def _cmd_planes(args: argparse.Namespace) -> int:
     import matplotlib
 
     matplotlib.use("Agg")
-    from mpc4wis.plotting import plot_planes_figure
+    from mpc4wis.io.plotting import plot_planes_figure
 
     robot = robot_from_args(args)
     fig = plot_planes_figure(robot)  # type: ignore[arg-type]

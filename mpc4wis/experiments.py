@@ -687,7 +687,7 @@ def _jsonable(record: dict[str, Any]) -> dict[str, Any]:
 
 
 def _figures(out: Path, sweep: SweepResult) -> list[Path]:
-    from mpc4wis.plotting import save_scenario_figure
+    from mpc4wis.io.plotting import save_scenario_figure
 
     paths = []
     order = list(dict.fromkeys((r["scenario"], r["config"]) for r in sweep.records))

@@ -33,7 +33,7 @@ import numpy as np
 
 from mpc4wis import Robot
 from mpc4wis.constraints import DistanceField, RegionMap
-from mpc4wis.plotting import plot_discontinuity_planes, plot_region_map
+from mpc4wis.io.plotting import plot_discontinuity_planes, plot_region_map
 
 # %% [markdown]
 # ## Half-planes in 3-D, symmetric limits

@@ -41,8 +41,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from mpc4wis.experiments import run_sweep
+from mpc4wis.io.plotting import plot_run
 from mpc4wis.paper import SIM_TABLE_II
-from mpc4wis.plotting import plot_run
 
 results_file = RESULTS / "results.json"
 kept = {}

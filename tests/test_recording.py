@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from mpc4wis.errors import ConfigurationError
-from mpc4wis.recording import TOPICS, McapRecorder, read_mcap
+from mpc4wis.io.recording import TOPICS, McapRecorder, read_mcap
 from mpc4wis.sim.runner import run_closed_loop
 
 

@@ -3,7 +3,7 @@
 A :class:`LoopRecorder` is a cycle hook of :class:`~mpc4wis.can.loop.CanLoop`: after every
 cycle it writes the loop's odometry (``/localization/odom``), the wheel joints
 (``/joint_states``), the controller's commanded body velocity (``/cmd_vel``) and any new
-discontinuity event (``/discontinuity_events``). See :mod:`mpc4wis.recording`.
+discontinuity event (``/discontinuity_events``). See :mod:`mpc4wis.io.recording`.
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from mpc4wis.io.recording import McapRecorder
 from mpc4wis.model import forward_kinematics
-from mpc4wis.recording import McapRecorder
 
 if TYPE_CHECKING:
     from mpc4wis.can.loop import CycleInfo

@@ -261,7 +261,7 @@ class RunResult:
         return json.dumps(data, indent=indent, allow_nan=False)
 
     def save_mcap(self, path: str | Path, rate_hz: float | None = None) -> dict[str, int]:
-        """Write the run as MCAP with ROS 2 message types (see :mod:`mpc4wis.recording`).
+        """Write the run as MCAP with ROS 2 message types (see :mod:`mpc4wis.io.recording`).
 
         Parameters
         ----------
@@ -275,7 +275,7 @@ class RunResult:
         dict
             Messages written per topic.
         """
-        from mpc4wis.recording import save_run_mcap
+        from mpc4wis.io.recording import save_run_mcap
 
         return save_run_mcap(self, path, rate_hz=rate_hz)
 
@@ -284,6 +284,6 @@ class RunResult:
 
         Needs matplotlib (imported here, lazily); returns the axes.
         """
-        from mpc4wis.plotting import plot_run
+        from mpc4wis.io.plotting import plot_run
 
         return plot_run(self, ax=ax)

@@ -9,9 +9,10 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
 from mpc4wis.constraints import constraint_matrix, edge_directions, region_map, side_matrix
 from mpc4wis.errors import ConfigurationError
@@ -21,9 +22,9 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
     from mpc4wis.model import Robot
-    from mpc4wis.sim.result import RunResult
 
 __all__ = [
+    "RunLike",
     "plot_bench",
     "plot_discontinuity_planes",
     "plot_planes_figure",
@@ -32,6 +33,44 @@ __all__ = [
     "plot_scenario_runs",
     "save_scenario_figure",
 ]
+
+
+class RunLike(Protocol):
+    """What the run figures read of a run (a :class:`mpc4wis.sim.result.RunResult`)."""
+
+    @property
+    def scenario(self) -> str: ...  # noqa: D102
+    @property
+    def planner(self) -> str: ...  # noqa: D102
+    @property
+    def policy(self) -> str: ...  # noqa: D102
+    @property
+    def seed(self) -> int: ...  # noqa: D102
+    @property
+    def reached(self) -> bool: ...  # noqa: D102
+    @property
+    def goals_reached(self) -> int: ...  # noqa: D102
+    @property
+    def n_goals(self) -> int: ...  # noqa: D102
+    @property
+    def discontinuities(self) -> int: ...  # noqa: D102
+    @property
+    def wheel_flips(self) -> int: ...  # noqa: D102
+    @property
+    def collisions(self) -> int: ...  # noqa: D102
+    @property
+    def travel_time_s(self) -> float: ...  # noqa: D102
+    @property
+    def goals(self) -> tuple[Any, ...]: ...  # noqa: D102
+    @property
+    def paths(self) -> tuple[NDArray[np.float64], ...]: ...  # noqa: D102
+    @property
+    def event_poses(self) -> NDArray[np.float64]: ...  # noqa: D102
+    @property
+    def log(self) -> Any: ...  # noqa: D102
+    @property
+    def world(self) -> Any: ...  # noqa: D102
+
 
 _WHEEL_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
 
@@ -178,7 +217,7 @@ def plot_planes_figure(robot: Robot) -> Figure:
 
 
 # -- closed-loop runs --------------------------------------------------------------------
-def plot_run(result: RunResult, ax: Axes | None = None) -> Axes:
+def plot_run(result: RunLike, ax: Axes | None = None) -> Axes:
     """Draw a run over its map: obstacles, global paths, trajectory, goals, × per event.
 
     Parameters
@@ -320,11 +359,11 @@ def plot_bench(cases: list[dict[str, Any]], control_period_ms: float = 10.0) -> 
 
 
 # -- experiment sweeps -------------------------------------------------------------------
-def plot_scenario_runs(results: Sequence[RunResult], title: str = "") -> Figure:
+def plot_scenario_runs(results: Sequence[RunLike], title: str = "") -> Figure:
     """Draw one panel per run of one scenario, like the paper's Fig. 5.
 
     Each panel shows the map, the global paths, the trajectory and a × at every
-    discontinuity event (:func:`mpc4wis.plotting.plot_run`), titled with the
+    discontinuity event (:func:`mpc4wis.io.plotting.plot_run`), titled with the
     configuration, its discontinuity count and its travel time.
 
     Parameters
@@ -358,7 +397,7 @@ def plot_scenario_runs(results: Sequence[RunResult], title: str = "") -> Figure:
     return fig
 
 
-def save_scenario_figure(results: Sequence[RunResult], path: str | Path, title: str = "") -> Path:
+def save_scenario_figure(results: Sequence[RunLike], path: str | Path, title: str = "") -> Path:
     """Draw :func:`plot_scenario_runs` into ``path`` (PNG, SVG, PDF) and close it."""
     import matplotlib.pyplot as plt
 
