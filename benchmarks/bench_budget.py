@@ -7,7 +7,7 @@ Two kinds of ticks, where a budget binds:
     candidate, warm starts are of little use);
 ``closed-loop``
     the tracker's calls of a closed-loop figure-8 run of ``mpc-<backend>``
-    (:func:`mpc4wis.bench_cli.record_tracker_calls`), replayed: the ticks a robot asks for.
+    (:func:`mpc4wis.bench.record_tracker_calls`), replayed: the ticks a robot asks for.
 
 The same sequence of ticks is given to an unbudgeted tracker and to trackers with
 budgets; per budget the table gives the tick times, the share of ticks cut short or
@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from mpc4wis.bench_cli import machine_info, record_tracker_calls
+from mpc4wis.bench import machine_info, record_tracker_calls
 from mpc4wis.model import Robot
 from mpc4wis.mpc import TrackerSettings, make_tracker
 

@@ -113,7 +113,7 @@ def main() -> int:
         return 0
     if args.base is None or not (args.base / "mpc4wis").is_dir():
         parser.error("--base: expected a checkout of mpc4wis (a directory with mpc4wis/)")
-    from mpc4wis.bench_cli import record_tracker_calls
+    from mpc4wis.bench import record_tracker_calls
 
     here = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory() as tmp:

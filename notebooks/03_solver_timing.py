@@ -19,7 +19,7 @@
 # Per-tick time distributions of the OSQP, CasADi and DAQP trackers and of one DWA cycle,
 # against the 10 ms control period (100 Hz) and the 200 ms planning period (5 Hz), and
 # how they grow with the horizon N and the number of DWA samples. The cases are those of
-# `mpc4wis bench` (see `mpc4wis/bench_cli.py`): `track` follows a reference inside the
+# `mpc4wis bench` (see `mpc4wis/bench.py`): `track` follows a reference inside the
 # smooth set, `boundary` rides the edge of the set, `rest` starts every tick from rest
 # (every piece is a candidate, warm starts are of little use), `closed-loop` replays the
 # tracker's own calls of a closed-loop figure-8 run (the ticks a robot asks for; the first
@@ -41,7 +41,7 @@ import time
 import matplotlib.pyplot as plt
 import numpy as np
 
-from mpc4wis.bench_cli import BENCH_CASES, CONTROL_PERIOD_MS, make_ticker
+from mpc4wis.bench import BENCH_CASES, CONTROL_PERIOD_MS, make_ticker
 
 
 def tick_times_ms(ticker, ticks: int, warmup: int = 10) -> np.ndarray:
@@ -112,7 +112,7 @@ growth = {
 }
 
 # %%
-from mpc4wis.bench_cli import dwa_bench_context
+from mpc4wis.bench import dwa_bench_context
 from mpc4wis.dwa_reference import make_config
 from mpc4wis.planning.dwa.core import DwaSettings
 

@@ -18,8 +18,8 @@ import can
 import numpy as np
 import pytest
 
-from mpc4wis.can import cli as can_cli
 from mpc4wis.can import loop as can_loop
+from mpc4wis.can.bus import open_bus
 from mpc4wis.can.config import CanSettings
 from mpc4wis.can.driver import DriveBus
 from mpc4wis.can.loop import (
@@ -37,6 +37,8 @@ from mpc4wis.can.loop import (
 from mpc4wis.can.protocol import HOST_TO_DRIVE, AxisState, Cmd, Codec
 from mpc4wis.can.sim_drives import SimulatedDrives
 from mpc4wis.can.sources import CallableSource, ScriptedSource, Segment, UdpJsonSource
+from mpc4wis.cli import main as cli_main
+from mpc4wis.cli import robot as robot_cli
 from mpc4wis.constraints import in_smooth_set
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.flip_manager import MotionController
@@ -629,7 +631,7 @@ def test_cli_robot_virtual(
     short_commands: Path, robot_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     log = tmp_path / "frames.blf"
-    rc = can_cli.main(
+    rc = cli_main(
         [
             "robot",
             "--interface",
@@ -657,7 +659,7 @@ def test_cli_robot_virtual(
 def test_cli_text_output_and_errors(
     short_commands: Path, robot_file: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    rc = can_cli.main(
+    rc = cli_main(
         [
             "robot",
             "--simulate",
@@ -672,7 +674,7 @@ def test_cli_text_output_and_errors(
     text = capsys.readouterr().out
     assert rc == 0
     assert "p99" in text and "deadline misses" in text and "duration_elapsed" in text
-    rc = can_cli.main(
+    rc = cli_main(
         [
             "robot",
             "--interface",
@@ -685,13 +687,13 @@ def test_cli_text_output_and_errors(
     )
     err = capsys.readouterr().err
     assert rc == 2 and "no such network interface" in err and "ip link" in err
-    rc = can_cli.main(["robot", "--interface", "virtual", "--commands", str(short_commands)])
+    rc = cli_main(["robot", "--interface", "virtual", "--commands", str(short_commands)])
     assert rc == 2 and "--simulate" in capsys.readouterr().err
 
 
 def test_register_adds_both_subcommands() -> None:
     parser = argparse.ArgumentParser()
-    can_cli.register(parser.add_subparsers(dest="command"))
+    robot_cli.register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(
         [
             "robot",
@@ -712,7 +714,7 @@ def test_register_adds_both_subcommands() -> None:
 
 def _multicast_available(port: int) -> bool:
     try:
-        bus = can_cli.open_bus("udp_multicast", None, port)
+        bus = open_bus("udp_multicast", None, port)
     except Exception:
         return False
     bus.shutdown()
@@ -727,7 +729,7 @@ def test_two_processes_over_udp_multicast(
         port = int(probe.getsockname()[1])
     if not _multicast_available(port):
         pytest.skip("UDP multicast on the loopback host is not permitted here")
-    rc = can_cli.main(
+    rc = cli_main(
         [
             "robot",
             "--interface",

@@ -4,6 +4,7 @@ import json
 import numpy as np
 import pytest
 
+from mpc4wis.cli.experiment import register
 from mpc4wis.dwa_reference import PAPER_CONFIGS
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.experiments import (
@@ -19,7 +20,6 @@ from mpc4wis.experiments import (
     summarise,
     winner,
 )
-from mpc4wis.experiments_cli import register
 from mpc4wis.sim import runner
 from mpc4wis.sim.scenarios import SCENARIO_NAMES
 

@@ -226,7 +226,7 @@ def test_osqp_public_api_path_gives_the_same_tick():
 def _bench_parser():
     import argparse
 
-    from mpc4wis import bench_cli
+    from mpc4wis.cli import bench as bench_cli
 
     parser = argparse.ArgumentParser(prog="mpc4wis")
     bench_cli.register(parser.add_subparsers(dest="command"))
@@ -255,7 +255,7 @@ def test_bench_command_prints_json(capsys):
 
 @pytest.mark.parametrize("backend", ["osqp", "daqp"])
 def test_closed_loop_case_replays_the_run_it_recorded(backend):
-    from mpc4wis.bench_cli import BENCH_CASES, make_ticker, record_tracker_calls
+    from mpc4wis.bench import BENCH_CASES, make_ticker, record_tracker_calls
 
     run = record_tracker_calls(backend, 10)
     assert run.n_solves > 100 and any(c and c["shift_steps"] == 4 for c in run.calls)

@@ -11,12 +11,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
+from mpc4wis.cli import main as cli_main
 from mpc4wis.errors import ConfigurationError, SolverError
 from mpc4wis.flip_manager import FlipSettings, FlipState, MotionController
 from mpc4wis.model import Robot
 from mpc4wis.planning.follower import PathFollower
 from mpc4wis.planning.interfaces import PlannerContext, PlannerOutput
-from mpc4wis.sim import cli
 from mpc4wis.sim.metrics import count_entries, timing_stats
 from mpc4wis.sim.result import SUMMARY_FIELDS
 from mpc4wis.sim.runner import (
@@ -253,7 +253,7 @@ def test_plot_marks_every_event() -> None:
 
 def test_cli_json_and_plot(tmp_path, capsys) -> None:
     out = tmp_path / "run.png"
-    code = cli.main(
+    code = cli_main(
         [
             "simulate",
             "--scenario",
@@ -272,7 +272,7 @@ def test_cli_json_and_plot(tmp_path, capsys) -> None:
     assert data["seed"] == 1 and data["reached"] is False
     assert set(SUMMARY_FIELDS) <= set(data)
     assert out.stat().st_size > 1000
-    assert cli.main(["simulate", "--scenario", "moon", "--json"]) == 2
+    assert cli_main(["simulate", "--scenario", "moon", "--json"]) == 2
     assert "unknown scenario" in capsys.readouterr().err
 
 

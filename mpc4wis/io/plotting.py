@@ -320,7 +320,7 @@ def plot_bench(cases: list[dict[str, Any]], control_period_ms: float = 10.0) -> 
     Parameters
     ----------
     cases
-        The records of :func:`mpc4wis.bench_cli.run_cases`.
+        The records of :func:`mpc4wis.bench.run_cases`.
     control_period_ms
         The control period drawn as a red line in [ms].
     """

@@ -1,9 +1,6 @@
-"""The ``simulate`` sub-command: one closed-loop run from the command line.
+"""The ``simulate`` subcommand: one closed-loop run from the command line.
 
 ``mpc4wis simulate --scenario maze --planner follow --seed 0 [-o run.png] [--json]``
-
-:func:`register` adds the sub-command to the ``mpc4wis`` parser; ``python -m
-mpc4wis.sim.cli simulate ...`` runs it stand-alone.
 """
 
 from __future__ import annotations
@@ -13,10 +10,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from mpc4wis.cli.common import add_robot_arguments, robot_from_args
 from mpc4wis.errors import Mpc4wisError
 from mpc4wis.flip_manager import CONTROLLER_POLICIES
 
-__all__ = ["main", "register", "simulate_command"]
+__all__ = ["register", "simulate_command"]
 
 
 def register(subparsers: Any) -> None:
@@ -25,8 +23,6 @@ def register(subparsers: Any) -> None:
     The parsed namespace carries ``func``: call ``args.func(args)`` to run it; it returns
     the process exit code (0 success, 1 goals not reached, 2 bad input).
     """
-    from mpc4wis.cli import add_robot_arguments
-
     parser = subparsers.add_parser(
         "simulate",
         help="run one closed-loop simulation",
@@ -76,7 +72,6 @@ def register(subparsers: Any) -> None:
 
 def simulate_command(args: argparse.Namespace) -> int:
     """Run the ``simulate`` sub-command; return the exit code."""
-    from mpc4wis.cli import robot_from_args
     from mpc4wis.model import Robot
     from mpc4wis.sim.runner import planner_spec, run_closed_loop
 
@@ -123,17 +118,3 @@ def simulate_command(args: argparse.Namespace) -> int:
         if args.record is not None:
             print(f"{'recording':>24}: {args.record}")
     return 0 if result.reached else 1
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Parse ``argv`` (stand-alone entry point) and run the chosen sub-command."""
-    parser = argparse.ArgumentParser(prog="mpc4wis", description="mpc4wis simulator")
-    subparsers = parser.add_subparsers(dest="command", required=True)
-    register(subparsers)
-    args = parser.parse_args(argv)
-    code: int = args.func(args)
-    return code
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

@@ -10,8 +10,7 @@
 ``mpc4wis robot --interface socketcan --channel can0 --commands ...``
     drives the real robot.
 
-:func:`register` adds both subcommands to an :mod:`argparse` subparsers object; the module
-also runs on its own: ``python -m mpc4wis.can.cli robot ...``.
+:func:`register` adds both subcommands to an :mod:`argparse` subparsers object.
 """
 
 from __future__ import annotations
@@ -28,70 +27,17 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from mpc4wis.errors import BusFaultError, ConfigurationError, Mpc4wisError
+from mpc4wis.can.bus import (
+    DEFAULT_MULTICAST_GROUP,
+    DEFAULT_MULTICAST_PORT,
+    INTERFACES,
+    open_bus,
+)
+from mpc4wis.errors import BusFaultError, ConfigurationError
 
-__all__ = [
-    "DEFAULT_MULTICAST_GROUP",
-    "DEFAULT_MULTICAST_PORT",
-    "INTERFACES",
-    "main",
-    "open_bus",
-    "register",
-]
+__all__ = ["register"]
 
-#: Interfaces the commands accept.
-INTERFACES = ("virtual", "udp_multicast", "socketcan")
-#: Interface-local IPv6 multicast group (scope 1: never forwarded beyond this host).
-DEFAULT_MULTICAST_GROUP = "ff11::7079:7468:6f6e:6465"
-#: UDP port of the multicast bus.
-DEFAULT_MULTICAST_PORT = 43117
 _READY = "drives-sim: ready"
-
-
-def open_bus(interface: str, channel: str | None, port: int = DEFAULT_MULTICAST_PORT) -> Any:
-    """Open a python-can bus on ``interface`` (see :data:`INTERFACES`).
-
-    ``udp_multicast`` uses hop limit 0 so that no datagram leaves the machine.
-
-    Raises
-    ------
-    ConfigurationError
-        For an unknown interface.
-    BusFaultError
-        When the interface cannot be opened (e.g. ``can0`` does not exist or is down).
-    """
-    import can
-
-    if interface == "virtual":
-        return can.Bus(
-            interface="virtual", channel=channel or "mpc4wis", receive_own_messages=False
-        )
-    if interface == "udp_multicast":
-        group = channel or DEFAULT_MULTICAST_GROUP
-        try:
-            return can.Bus(
-                interface="udp_multicast", channel=group, port=port, hop_limit=0, fd=False
-            )
-        except (can.CanError, OSError) as exc:
-            raise BusFaultError(
-                f"--interface udp_multicast: cannot join group {group} port {port} ({exc}); "
-                "multicast on the loopback host may be blocked here, use --interface virtual"
-            ) from exc
-    if interface == "socketcan":
-        name = channel or "can0"
-        if not sys.platform.startswith("linux"):
-            raise BusFaultError("--interface socketcan: SocketCAN exists only on Linux")
-        if not Path("/sys/class/net", name).exists():
-            raise BusFaultError(
-                f"--interface socketcan --channel {name}: no such network interface; connect "
-                f"the adapter and bring it up, e.g. `ip link set {name} up type can bitrate "
-                "1000000` (or `ip link add dev vcan0 type vcan` for a virtual one)"
-            )
-        try:
-            return can.Bus(interface="socketcan", channel=name, receive_own_messages=False)
-        except (can.CanError, OSError) as exc:
-            raise BusFaultError(f"--interface socketcan --channel {name}: {exc}") from exc
-    raise ConfigurationError(f"--interface: unknown {interface!r}; choose one of {INTERFACES}")
 
 
 def _robot_and_settings(args: argparse.Namespace) -> tuple[Any, Any]:
@@ -254,7 +200,7 @@ def _spawn_drives(args: argparse.Namespace, channel: str | None) -> subprocess.P
     cmd = [
         sys.executable,
         "-m",
-        "mpc4wis.can.cli",
+        "mpc4wis.cli",
         "drives-sim",
         "--interface",
         args.interface,
@@ -395,25 +341,3 @@ def _cmd_robot(args: argparse.Namespace) -> int:
             x, y, yaw = extra["true_pose"]
             print(f"simulated true pose x {x:.3f} m, y {y:.3f} m, yaw {math.degrees(yaw):.1f} deg")
     return 1 if report.faults else 0
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """Return a parser with only the CAN subcommands (``python -m mpc4wis.can.cli``)."""
-    parser = argparse.ArgumentParser(prog="python -m mpc4wis.can.cli")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    register(sub)
-    return parser
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``robot`` or ``drives-sim``; return the exit status."""
-    args = build_parser().parse_args(argv)
-    try:
-        return int(args.func(args))
-    except Mpc4wisError as exc:
-        print(f"mpc4wis {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
