@@ -78,7 +78,7 @@ def run(
         b: make_tracker(
             backend,
             robot,
-            TrackerSettings(horizon=horizon, time_budget_s=None if b is None else b * 1e-3),
+            TrackerSettings.of(horizon=horizon, time_budget_s=None if b is None else b * 1e-3),
         )
         for b in (None, *budgets_ms)
     }
@@ -129,7 +129,7 @@ def run(
 @pytest.mark.parametrize("backend", ["osqp", "daqp"])
 def test_budgeted_cold_tick(benchmark, backend):  # type: ignore[no-untyped-def]
     robot = Robot.paper()
-    tracker = make_tracker(backend, robot, TrackerSettings(time_budget_s=1e-3))
+    tracker = make_tracker(backend, robot, TrackerSettings.of(time_budget_s=1e-3))
     refs = iter(rest_references(robot, 10_000))
     zero, branches = np.zeros(3), (1,) * robot.n_wheels
 

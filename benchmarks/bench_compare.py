@@ -52,7 +52,9 @@ def _ticker(kind: str, horizon: int, calls: list[dict[str, Any] | None]) -> Call
     from mpc4wis.mpc import TrackerSettings, make_tracker
 
     robot = Robot.paper()
-    tracker = make_tracker("osqp", robot, TrackerSettings(horizon=horizon))
+    # the other checkout may predate TrackerSettings.of (settings split into parts)
+    of = getattr(TrackerSettings, "of", TrackerSettings)
+    tracker = make_tracker("osqp", robot, of(horizon=horizon))
     tracker.prepare()
     rng = np.random.default_rng(0)
     state = {"k": 0, "v": np.zeros(3)}

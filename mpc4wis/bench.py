@@ -32,7 +32,7 @@ plus ``dwa-cycle``, one cycle of the paper's DWA planner (aug-DWA-4), when
 The host may be shared: every case runs in ``rounds`` rounds, the cases taking turns, and
 p50 / p99 are the medians over the rounds (``p99_range`` gives the lowest and highest
 round), ``max`` the largest tick of all. ``budget_ms`` sets the tracker's time budget
-(:attr:`~mpc4wis.tracker.problem.TrackerSettings.time_budget_s`); ``truncated`` counts the
+(:attr:`~mpc4wis.tracker.settings.SearchSettings.time_budget_s`); ``truncated`` counts the
 ticks it cut short.
 """
 
@@ -46,7 +46,7 @@ import platform
 import time
 import types
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -150,12 +150,11 @@ def make_ticker(
     from mpc4wis.mpc import TrackerSettings, make_tracker
 
     budget = None if budget_ms is None else budget_ms * 1e-3
-    settings = TrackerSettings(horizon=case.horizon, time_budget_s=budget)
+    settings = TrackerSettings.of(horizon=case.horizon, time_budget_s=budget)
     if case.kind == "closed-loop":
         return _replay_ticker(case, robot, settings)
     if case.kind == "all":
-        settings = replace(
-            settings,
+        settings = settings.replace(
             early_exit=False,
             prune_contained=False,
             prune_bound=False,
@@ -173,7 +172,7 @@ def make_ticker(
             v = np.zeros(3)
             ref = rng.uniform(-1.0, 1.0, 3) * robot.max_body_velocity
         else:
-            ref = _reference(case.kind, k, settings.horizon, settings.dt_s)
+            ref = _reference(case.kind, k, settings.problem.horizon, settings.problem.dt_s)
         sol, report = _timed_solve(tracker, v0=v, reference=ref, branches=branches)
         if case.kind not in ("rest", "all"):
             v = sol.command
@@ -297,7 +296,7 @@ def record_tracker_calls(
             tracker.reset = recorded_reset  # type: ignore[method-assign]
             tracker._recorded = True  # type: ignore[attr-defined]
 
-    settings = MpcPlannerSettings(tracker=TrackerSettings(horizon=horizon))
+    settings = MpcPlannerSettings(tracker=TrackerSettings.of(horizon=horizon))
     run_closed_loop(scenario, _Recording(backend=backend, settings=settings), seed=seed)
     if not any(c is not None for c in calls):
         raise ConfigurationError(f"{scenario}: the run made no tracker call to replay")

@@ -13,7 +13,7 @@ resume) is the one way out of a smooth set: :class:`FlipAdvisor` prices it
 Usage::
 
     from mpc4wis.mpc import make_tracker, TrackerSettings
-    tracker = make_tracker("osqp", robot, TrackerSettings(horizon=10, dt_s=0.05))
+    tracker = make_tracker("osqp", robot, TrackerSettings.of(horizon=10, dt_s=0.05))
     sol = tracker.solve(v0, reference, branches)     # reference: (N, 3) or (3,)
     sol.command, sol.horizon, sol.piece_index, sol.status, sol.cost, sol.solve_time_s
 """
@@ -30,36 +30,41 @@ from mpc4wis.tracker.advisor import (
 )
 from mpc4wis.tracker.backends import (
     BACKENDS,
+    CASADI_CONIC_SOLVERS,
+    BackendOptions,
+    CasadiOptions,
     CasadiTracker,
+    DaqpOptions,
     DaqpTracker,
+    OsqpOptions,
     OsqpTracker,
     make_tracker,
 )
 from mpc4wis.tracker.pieces import PieceSet, max_piece_rows
-from mpc4wis.tracker.problem import (
-    CASADI_CONIC_SOLVERS,
-    QpLayout,
-    QpProblem,
-    TrackerSettings,
-    build_qp,
-    qp_layout,
-)
+from mpc4wis.tracker.problem import QpLayout, QpProblem, build_qp, qp_layout
 from mpc4wis.tracker.search import QpResult, Tracker, TrackerSolution, fallback_horizon
+from mpc4wis.tracker.settings import ProblemSettings, SearchSettings, TrackerSettings
 
 __all__ = [
     "BACKENDS",
     "CASADI_CONIC_SOLVERS",
+    "BackendOptions",
     "BranchCandidate",
+    "CasadiOptions",
     "CasadiTracker",
+    "DaqpOptions",
     "DaqpTracker",
     "FlipAdvice",
     "FlipAdvisor",
     "FlipAdvisorSettings",
+    "OsqpOptions",
     "OsqpTracker",
     "PieceSet",
+    "ProblemSettings",
     "QpLayout",
     "QpProblem",
     "QpResult",
+    "SearchSettings",
     "Tracker",
     "TrackerSettings",
     "TrackerSolution",

@@ -94,7 +94,7 @@ robot = Robot.paper()
 
 
 def tracker_ticker(backend: str, horizon: int):
-    tracker = make_tracker(backend, robot, TrackerSettings(horizon=horizon))
+    tracker = make_tracker(backend, robot, TrackerSettings.of(horizon=horizon))
     rng = np.random.default_rng(0)
     state = {"v": np.zeros(3)}
 
@@ -154,7 +154,7 @@ for backend in ("osqp", "daqp"):
         tracker = make_tracker(
             backend,
             robot,
-            TrackerSettings(time_budget_s=None if budget_ms is None else 1e-3 * budget_ms),
+            TrackerSettings.of(time_budget_s=None if budget_ms is None else 1e-3 * budget_ms),
         )
         times, cut = [], 0
         for i, ref in enumerate(refs):

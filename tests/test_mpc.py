@@ -1,6 +1,5 @@
 import itertools
 import math
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -13,9 +12,12 @@ from mpc4wis.errors import ConfigurationError
 from mpc4wis.model import Robot, contact_velocities
 from mpc4wis.mpc import (
     BACKENDS,
+    CasadiOptions,
     CasadiTracker,
+    DaqpOptions,
     FlipAdvisor,
     FlipAdvisorSettings,
+    OsqpOptions,
     OsqpTracker,
     PieceSet,
     QpResult,
@@ -32,10 +34,11 @@ from mpc4wis.mpc import (
 
 PAPER = Robot.paper()
 SETTINGS = TrackerSettings()
+PROBLEM = SETTINGS.problem
 FORWARD = (1, 1, 1, 1)
 BACKWARD = (-1, -1, -1, -1)
 VMAX = PAPER.max_body_velocity
-STEP = PAPER.max_body_accel * SETTINGS.dt_s
+STEP = PAPER.max_body_accel * PROBLEM.dt_s
 HYP = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
 
 branch_vectors = st.tuples(*[st.sampled_from([1, -1])] * 4)
@@ -56,7 +59,7 @@ def velocity_in_set(branches, direction, scale):
 
 
 #: ADMM's constraint violation is a few times its tolerance (the command itself is exact).
-TOL = 5 * SETTINGS.eps_abs
+TOL = 5 * OsqpOptions().eps_abs
 
 
 def assert_within_limits(v0, horizon, tol=TOL):
@@ -81,10 +84,8 @@ def assert_within_limits(v0, horizon, tol=TOL):
         ("wheel_polygon_sides", 5),
         ("wheel_polygon_sides", 2),
         ("margin_m_s", -0.1),
-        ("max_iter", 0),
         ("steer_passes", 0),
         ("max_pieces", -1),
-        ("casadi_solver", "cplex-not-here"),
         ("time_budget_s", 0.0),
         ("time_budget_s", math.inf),
         ("piece_gap", 1.0),
@@ -93,7 +94,33 @@ def assert_within_limits(v0, horizon, tol=TOL):
 )
 def test_settings_reject_bad_values(field, value):
     with pytest.raises(ConfigurationError, match=field):
-        TrackerSettings(**{field: value})
+        TrackerSettings.of(**{field: value})
+
+
+@pytest.mark.parametrize(
+    ("options", "field", "value"),
+    [
+        (OsqpOptions, "max_iter", 0),
+        (OsqpOptions, "eps_abs", 0.0),
+        (OsqpOptions, "check_termination", 0),
+        (DaqpOptions, "max_iter", 0),
+        (CasadiOptions, "solver", "cplex-not-here"),
+        (CasadiOptions, "method", "sqp-magic"),
+    ],
+)
+def test_backend_options_reject_bad_values(options, field, value):
+    with pytest.raises(ConfigurationError, match=field):
+        options(**{field: value})
+
+
+def test_settings_name_the_parts_of_an_unknown_field():
+    with pytest.raises(ConfigurationError, match=r"eps_abs: not a tracker setting.*backend"):
+        TrackerSettings.of(eps_abs=1e-3)
+    with pytest.raises(ConfigurationError, match="options: the osqp backend takes OsqpOptions"):
+        make_tracker("osqp", PAPER, options=DaqpOptions())
+    s = TrackerSettings.of(horizon=7, steer_passes=1)
+    assert (s.problem.horizon, s.search.steer_passes) == (7, 1)
+    assert s.replace(horizon=8).search == s.search
 
 
 def test_unknown_backend_is_refused():
@@ -117,11 +144,11 @@ def test_max_piece_rows_counts_limited_wheels():
 def test_sparsity_pattern_is_fixed(branches, a, b, scale):
     pieces = smooth_set(PAPER, branches)
     v0, _ = velocity_in_set(branches, a, scale)
-    ref = np.tile(b * VMAX, (SETTINGS.horizon, 1))
-    first = build_qp(PAPER, SETTINGS, v0, ref, pieces[0], None)
-    second = build_qp(PAPER, SETTINGS, 0.5 * v0, -ref, pieces[-1], ref)
+    ref = np.tile(b * VMAX, (PROBLEM.horizon, 1))
+    first = build_qp(PAPER, PROBLEM, v0, ref, pieces[0], None)
+    second = build_qp(PAPER, PROBLEM, 0.5 * v0, -ref, pieces[-1], ref)
     for qp in (first, second):
-        assert qp.A.shape == (qp_layout(PAPER, SETTINGS, 4).n_rows, 3 * SETTINGS.horizon)
+        assert qp.A.shape == (qp_layout(PAPER, PROBLEM, 4).n_rows, 3 * PROBLEM.horizon)
         assert np.all(qp.l <= qp.u)
     assert np.array_equal(first.A.indices, second.A.indices)
     assert np.array_equal(first.A.indptr, second.A.indptr)
@@ -129,7 +156,7 @@ def test_sparsity_pattern_is_fixed(branches, a, b, scale):
 
 
 def test_hessian_is_symmetric_positive_definite():
-    p = build_qp(PAPER, SETTINGS, np.zeros(3), np.zeros(3), smooth_set(PAPER, FORWARD)[0]).P
+    p = build_qp(PAPER, PROBLEM, np.zeros(3), np.zeros(3), smooth_set(PAPER, FORWARD)[0]).P
     dense = p.toarray()
     assert np.allclose(dense, dense.T)
     assert np.min(np.linalg.eigvalsh(dense)) > 0
@@ -141,10 +168,10 @@ def test_hessian_is_symmetric_positive_definite():
 def test_objective_is_the_tracking_cost(v0, ref, x):
     v0 = v0 * VMAX
     ref, x = np.array(ref) * VMAX, np.array(x) * VMAX
-    qp = build_qp(PAPER, SETTINGS, v0, ref, smooth_set(PAPER, FORWARD)[0])
-    q = np.array(SETTINGS.tracking_weight)
-    r = np.array(SETTINGS.smoothness_weight)
-    qf = np.array(SETTINGS.terminal_weight)
+    qp = build_qp(PAPER, PROBLEM, v0, ref, smooth_set(PAPER, FORWARD)[0])
+    q = np.array(PROBLEM.tracking_weight)
+    r = np.array(PROBLEM.smoothness_weight)
+    qf = np.array(PROBLEM.terminal_weight)
     dv = np.diff(np.vstack([v0, x]), axis=0)
     expected = np.sum(q * (x - ref) ** 2) + np.sum(qf * (x[-1] - ref[-1]) ** 2) + np.sum(r * dv**2)
     assert qp.objective(x.reshape(-1)) == pytest.approx(expected, rel=1e-9, abs=1e-12)
@@ -171,16 +198,16 @@ def test_steering_rows_linearise_the_wheel_angle(points):
     points = np.array(points) * VMAX
     assume(np.all(np.linalg.norm(contact_velocities(PAPER, points), axis=-1) > 0.1))
     v0, lin = points[0], points[1:]
-    layout = qp_layout(PAPER, SETTINGS, 4)
+    layout = qp_layout(PAPER, PROBLEM, 4)
     values, lo, hi = layout.steer_rows(v0, lin)
     block = layout.blocks["steer"]
     data = np.zeros(layout.nnz)
     data[block.data_index] = values
     a = layout.matrix(data)[block.start : block.stop].toarray()
-    limit = PAPER.max_steer_rate_rad_s * SETTINGS.dt_s
+    limit = PAPER.max_steer_rate_rad_s * PROBLEM.dt_s
     theta = _theta(points)
     n_w = PAPER.n_wheels
-    for k in range(SETTINGS.horizon):
+    for k in range(PROBLEM.horizon):
         g_now = _angle_gradient(points[k + 1])
         g_before = _angle_gradient(points[k])
         change = np.angle(np.exp(1j * (theta[k + 1] - theta[k])))
@@ -208,10 +235,10 @@ def test_steering_rows_linearise_the_wheel_angle(points):
 @given(unit3, unit3, st.floats(0.0, 0.5), st.floats(0.0, 0.3))
 def test_a_horizon_within_one_steering_step_satisfies_its_own_rows(a, b, speed, turn):
     # a slow turn of the velocity direction: within a step or beyond it, as drawn
-    layout = qp_layout(PAPER, SETTINGS, 4)
+    layout = qp_layout(PAPER, PROBLEM, 4)
     v0 = a * VMAX * speed
-    t = np.arange(1, SETTINGS.horizon + 1)[:, None]
-    horizon = v0 + turn * t * (b * VMAX - v0) / SETTINGS.horizon
+    t = np.arange(1, PROBLEM.horizon + 1)[:, None]
+    horizon = v0 + turn * t * (b * VMAX - v0) / PROBLEM.horizon
     values, lo, hi = layout.steer_rows(v0, horizon)
     block = layout.blocks["steer"]
     data = np.zeros(layout.nnz)
@@ -225,22 +252,22 @@ def test_a_horizon_within_one_steering_step_satisfies_its_own_rows(a, b, speed, 
     )
     change = np.abs(np.angle(np.exp(1j * np.diff(theta, axis=0))))
     moving = np.linalg.norm(contact_velocities(PAPER, np.vstack([v0, horizon])), axis=-1) > 0.02
-    fast = change > PAPER.max_steer_rate_rad_s * SETTINGS.dt_s
+    fast = change > PAPER.max_steer_rate_rad_s * PROBLEM.dt_s
     if np.any(fast & moving[1:] & moving[:-1]):
         assert not layout.steer_within_step(v0, horizon)
 
 
 def test_a_fast_turn_is_not_within_one_steering_step():
-    layout = qp_layout(PAPER, SETTINGS, 4)
+    layout = qp_layout(PAPER, PROBLEM, 4)
     v0 = np.array([0.3, 0.0, 0.0])
-    horizon = np.tile([0.0, 0.3, 0.0], (SETTINGS.horizon, 1))  # a quarter turn in one step
+    horizon = np.tile([0.0, 0.3, 0.0], (PROBLEM.horizon, 1))  # a quarter turn in one step
     assert not layout.steer_within_step(v0, horizon)
-    assert layout.steer_within_step(v0, np.tile(v0, (SETTINGS.horizon, 1)))
+    assert layout.steer_within_step(v0, np.tile(v0, (PROBLEM.horizon, 1)))
 
 
 def test_steering_step_check_wraps_angles_and_skips_wheels_at_rest():
-    layout = qp_layout(PAPER, SETTINGS, 4)
-    n_h = SETTINGS.horizon
+    layout = qp_layout(PAPER, PROBLEM, 4)
+    n_h = PROBLEM.horizon
     # backwards, drifting from just left to just right: the angles cross ±π by a hair
     v0 = np.array([-0.3, 0.001, 0.0])
     assert layout.steer_within_step(v0, np.tile([-0.3, -0.001, 0.0], (n_h, 1)))
@@ -252,13 +279,13 @@ def test_steering_step_check_wraps_angles_and_skips_wheels_at_rest():
 
 
 def test_singular_wheels_have_no_steering_row():
-    layout = qp_layout(PAPER, SETTINGS, 4)
+    layout = qp_layout(PAPER, PROBLEM, 4)
     # rotation about wheel 0's axis: wheel 0 is on its singular line
     px, py = PAPER.wheel_positions_m[0]
     v_sing = 0.5 * np.array([py, -px, 1.0])
-    values, lo, hi = layout.steer_rows(v_sing, np.tile(v_sing, (SETTINGS.horizon, 1)))
-    lo = lo.reshape(SETTINGS.horizon, 4)
-    hi = hi.reshape(SETTINGS.horizon, 4)
+    values, lo, hi = layout.steer_rows(v_sing, np.tile(v_sing, (PROBLEM.horizon, 1)))
+    lo = lo.reshape(PROBLEM.horizon, 4)
+    hi = hi.reshape(PROBLEM.horizon, 4)
     assert np.all(np.isneginf(lo[:, 0])) and np.all(np.isposinf(hi[:, 0]))
     assert np.all(np.isfinite(lo[:, 1:]))
     assert np.all(np.isfinite(values))
@@ -270,7 +297,7 @@ def test_singular_wheels_have_no_steering_row():
 @HYP
 @given(branch_vectors, st.lists(unit3, min_size=20, max_size=20))
 def test_pruned_pieces_cover_the_smooth_set(branches, vs):
-    pieces = PieceSet(PAPER, branches, qp_layout(PAPER, SETTINGS, 4), prune_contained=True)
+    pieces = PieceSet(PAPER, branches, qp_layout(PAPER, PROBLEM, 4), prune_contained=True)
     v = np.array(vs)
     inside = in_smooth_set(PAPER, v, branches)
     covered = np.any([p.contains(v) for p in pieces.pieces], axis=0)
@@ -282,7 +309,7 @@ def start_and_reference(branches, a, b, scale, drift):
     """A start in the smooth set and within the box, and a drifting reference horizon."""
     v0, _ = velocity_in_set(branches, a, scale)
     assume(np.all(np.abs(v0) <= VMAX))
-    return v0, b * VMAX + drift * np.linspace(0, 0.3, SETTINGS.horizon)[:, None]
+    return v0, b * VMAX + drift * np.linspace(0, 0.3, PROBLEM.horizon)[:, None]
 
 
 def exact_piece_optima(branches, v0, ref):
@@ -291,20 +318,20 @@ def exact_piece_optima(branches, v0, ref):
     Returns the piece set, the (P, N) margins, and per solved piece its optimal cost and
     the (N, m_p) mask of its active rows.
     """
-    exact = CasadiTracker(PAPER, TrackerSettings(casadi_solver="daqp"))
+    exact = CasadiTracker(PAPER, options=CasadiOptions(solver="daqp"))
     ps = exact.piece_set(branches)
     margins = np.stack([exact.layout.piece_margins(p.A, v0, ref)[:, 0] for p in ps.pieces])
     out = {}
     for p, piece in enumerate(ps.pieces):
         if not piece.contains(v0, margin=-1e-9):
             continue
-        qp = build_qp(PAPER, exact.settings, v0, ref, piece, None)
+        qp = build_qp(PAPER, exact.problem, v0, ref, piece, None)
         raw = exact._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
         assert raw.ok
         m = piece.A.shape[0]
-        block = qp_layout(PAPER, exact.settings, m).blocks["piece"]
-        slack = (qp.A @ raw.x - qp.l)[block.start : block.stop].reshape(SETTINGS.horizon, m)
-        active = np.zeros((SETTINGS.horizon, ps.real.shape[1]), dtype=bool)
+        block = qp_layout(PAPER, exact.problem, m).blocks["piece"]
+        slack = (qp.A @ raw.x - qp.l)[block.start : block.stop].reshape(PROBLEM.horizon, m)
+        active = np.zeros((PROBLEM.horizon, ps.real.shape[1]), dtype=bool)
         active[:, :m] = slack <= 1e-7
         out[p] = (qp.objective(raw.x), active)
     return ps, margins, out
@@ -338,10 +365,10 @@ def test_a_dominated_piece_never_costs_less(branches, a, b, scale, drift):
 @pytest.mark.parametrize("ref", [[0.137, -0.23, -0.918], [-0.075, 0.12, 0.99]])
 def test_dominance_spares_solves_from_rest(ref):
     # a turn on the spot: the optimum lies on a face that several pieces share
-    exact = TrackerSettings(piece_gap=0.0, piece_gap_abs=0.0, steer_passes=1)
+    exact = TrackerSettings.of(piece_gap=0.0, piece_gap_abs=0.0, steer_passes=1)
     args = (np.zeros(3), np.array(ref), FORWARD)
     with_it = make_tracker("daqp", PAPER, exact).solve(*args, update_state=False)
-    without = make_tracker("daqp", PAPER, replace(exact, prune_dominated=False)).solve(
+    without = make_tracker("daqp", PAPER, exact.replace(prune_dominated=False)).solve(
         *args, update_state=False
     )
     assert with_it.n_pieces_solved < without.n_pieces_solved
@@ -350,8 +377,8 @@ def test_dominance_spares_solves_from_rest(ref):
 
 
 def test_dominance_needs_the_active_rows_and_margins_as_deep():
-    ps = PieceSet(PAPER, FORWARD, qp_layout(PAPER, SETTINGS, 4))
-    n_h = SETTINGS.horizon
+    ps = PieceSet(PAPER, FORWARD, qp_layout(PAPER, PROBLEM, 4))
+    n_h = PROBLEM.horizon
     margins = np.full((len(ps), n_h), 0.01)
     none = np.zeros((n_h, ps.real.shape[1]), dtype=bool)
     assert np.all(ps.dominated(0, none, margins))  # no active row: the early exit
@@ -376,11 +403,13 @@ def test_dominance_needs_the_active_rows_and_margins_as_deep():
 @given(branch_vectors, unit3, unit3, st.floats(0.0, 1.0), st.floats(-1.0, 1.0))
 def test_dominance_pruning_keeps_the_optimum(branches, a, b, scale, drift):
     v0, ref = start_and_reference(branches, a, 1.5 * b, scale, drift)  # also outside the set
-    exact = TrackerSettings(piece_gap=0.0, piece_gap_abs=0.0, steer_passes=1)
-    precise = replace(exact, eps_abs=1e-9, eps_rel=1e-9, max_iter=100_000)
-    for backend, s in (("daqp", exact), ("osqp", precise)):
-        with_it = make_tracker(backend, PAPER, s).solve(v0, ref, branches, update_state=False)
-        without = make_tracker(backend, PAPER, replace(s, prune_dominated=False)).solve(
+    exact = TrackerSettings.of(piece_gap=0.0, piece_gap_abs=0.0, steer_passes=1)
+    precise = OsqpOptions(eps_abs=1e-9, eps_rel=1e-9, max_iter=100_000)
+    for backend, o in (("daqp", None), ("osqp", precise)):
+        with_it = make_tracker(backend, PAPER, exact, o).solve(
+            v0, ref, branches, update_state=False
+        )
+        without = make_tracker(backend, PAPER, exact.replace(prune_dominated=False), o).solve(
             v0, ref, branches, update_state=False
         )
         assert with_it.fallback == without.fallback
@@ -399,7 +428,7 @@ def test_every_planned_velocity_is_in_the_piece_and_within_limits(
     v0, _ = velocity_in_set(branches, a, scale)
     assume(np.all(np.abs(v0) <= VMAX))
     assume(in_smooth_set(PAPER, v0, branches))
-    ref = b * VMAX + drift * np.linspace(0, 0.3, SETTINGS.horizon)[:, None]
+    ref = b * VMAX + drift * np.linspace(0, 0.3, PROBLEM.horizon)[:, None]
     sol = tracker.solve(v0, ref, branches, update_state=False)
     assert not sol.fallback, sol.status
     piece = smooth_set(PAPER, branches)[sol.piece_index]
@@ -409,7 +438,7 @@ def test_every_planned_velocity_is_in_the_piece_and_within_limits(
     assert np.all(np.abs(sol.command) <= VMAX + 1e-12)
     assert in_smooth_set(PAPER, sol.command, branches, margin=-TOL)
     assert sol.cost == pytest.approx(
-        qp_layout(PAPER, SETTINGS, 4).cost(v0, np.broadcast_to(ref, (10, 3)), sol.horizon)
+        qp_layout(PAPER, PROBLEM, 4).cost(v0, np.broadcast_to(ref, (10, 3)), sol.horizon)
     )
 
 
@@ -424,11 +453,12 @@ def test_every_planned_velocity_is_in_the_piece_and_within_limits(
 def test_a_reachable_reference_inside_the_set_is_returned_unchanged(
     branches, which, speed0, accel, bend
 ):
-    settings_ = TrackerSettings(smoothness_weight=(0.0, 0.0, 0.0), eps_abs=1e-7, eps_rel=1e-7)
+    settings_ = TrackerSettings.of(smoothness_weight=(0.0, 0.0, 0.0))
+    options_ = OsqpOptions(eps_abs=1e-7, eps_rel=1e-7)
     pieces = smooth_set(PAPER, branches)
     piece = pieces[which % len(pieces)]
     c = piece.center * np.array([0.5, 0.5, 1.0])
-    k = np.arange(SETTINGS.horizon + 1)[:, None]
+    k = np.arange(PROBLEM.horizon + 1)[:, None]
     traj = c * (speed0 + accel * 0.05 * k) + 0.02 * k * np.array(bend) * np.array([1, 1, 2])
     v0, ref = traj[0], traj[1:]
     # dynamically reachable: accel, velocity and wheel limits, steering rate, margin
@@ -439,8 +469,8 @@ def test_a_reachable_reference_inside_the_set_is_returned_unchanged(
     assume(np.all(rim > 0.03))
     theta = np.unwrap(np.arctan2(*contact_velocities(PAPER, traj)[..., ::-1].T), axis=1)
     assume(np.all(np.abs(np.diff(theta, axis=1)) <= 0.9 * PAPER.max_steer_rate_rad_s * 0.05))
-    assume(piece.contains(traj, margin=settings_.margin_m_s + 1e-3).all())
-    sol = OsqpTracker(PAPER, settings_).solve(v0, ref, branches, linearisation=ref)
+    assume(piece.contains(traj, margin=settings_.problem.margin_m_s + 1e-3).all())
+    sol = OsqpTracker(PAPER, settings_, options_).solve(v0, ref, branches, linearisation=ref)
     assert not sol.fallback
     assert np.allclose(sol.horizon, ref, atol=2e-4)
     assert sol.cost == pytest.approx(0.0, abs=1e-6)
@@ -486,7 +516,7 @@ def test_infeasible_setups_fall_back_safely(v0):
     assert sol.fallback and sol.status.startswith("fallback")
     assert tr.fallbacks == 1
     assert np.all(np.isfinite(sol.horizon)) and np.isfinite(sol.cost)
-    step = robot.max_body_accel * SETTINGS.dt_s
+    step = robot.max_body_accel * PROBLEM.dt_s
     assert np.all(np.abs(sol.command - v0) <= step + 1e-15)
     assert np.linalg.norm(sol.command) < np.linalg.norm(v0)
 
@@ -505,7 +535,7 @@ def test_a_failing_solver_yields_the_deceleration():
     v0 = np.array([0.3, 0.1, 0.2])
     sol = tr.solve(v0, np.array([0.4, 0.0, 0.0]), FORWARD)
     assert sol.fallback and "failed" in sol.status
-    assert np.allclose(sol.horizon, fallback_horizon(PAPER, v0, SETTINGS.horizon, 0.05))
+    assert np.allclose(sol.horizon, fallback_horizon(PAPER, v0, PROBLEM.horizon, 0.05))
     assert smooth_set(PAPER, FORWARD)[sol.piece_index].contains(sol.horizon).all()
     assert tr.fallbacks == 1 and sol.n_pieces_solved >= 1
 
@@ -561,9 +591,9 @@ def test_inputs_are_not_mutated(tracker):
 
 
 def test_the_cap_on_pieces_is_honoured():
-    tr = OsqpTracker(PAPER, TrackerSettings(max_pieces=1))
+    tr = OsqpTracker(PAPER, TrackerSettings.of(max_pieces=1))
     sol = tr.solve(np.zeros(3), np.array([-0.3, 0.3, 0.0]), FORWARD)
-    assert sol.n_pieces_solved <= 1 + (tr.settings.steer_passes - 1)
+    assert sol.n_pieces_solved <= 1 + (tr.search.steer_passes - 1)
     assert not sol.fallback
 
 
@@ -635,7 +665,7 @@ def run_advisor(advisor, tracker, ref, branches, n, dt=0.2, v0=None):
     """Plan at 1/dt Hz in closed loop (the velocity follows the plan); return the requests."""
     tracker.reset()
     v = np.zeros(3) if v0 is None else np.array(v0, dtype=float)
-    steps = round(dt / tracker.settings.dt_s)
+    steps = round(dt / tracker.problem.dt_s)
     requests = []
     for i in range(n):
         stay = tracker.solve(v, ref, branches)
@@ -745,7 +775,7 @@ def test_default_linearisation_follows_the_plan_only_while_it_holds():
     br = (1, 1, 1, 1)
     v0 = np.array([0.2, 0.05, 0.1])
     sol = tracker.solve(v0, np.array([0.3, 0.05, 0.2]), br)
-    held = np.tile(np.zeros(3), (SETTINGS.horizon, 1))
+    held = np.tile(np.zeros(3), (PROBLEM.horizon, 1))
     # on plan: the next start is the planned velocity, the horizon moves on by a step
     moved = tracker.default_linearisation(sol.horizon[0], br, 1)
     assert np.array_equal(moved[:-1], sol.horizon[1:]) and np.array_equal(
@@ -758,4 +788,4 @@ def test_default_linearisation_follows_the_plan_only_while_it_holds():
     assert np.array_equal(tracker.default_linearisation(np.zeros(3), br, 0), held)
     # another branch vector never reuses the plan
     other = tracker.default_linearisation(sol.horizon[0], (1, 1, 1, -1), 1)
-    assert np.array_equal(other, np.tile(sol.horizon[0], (SETTINGS.horizon, 1)))
+    assert np.array_equal(other, np.tile(sol.horizon[0], (PROBLEM.horizon, 1)))

@@ -1,5 +1,3 @@
-from dataclasses import replace
-
 import casadi
 import numpy as np
 import pytest
@@ -12,7 +10,10 @@ from mpc4wis.errors import ConfigurationError
 from mpc4wis.model import Robot, contact_velocities
 from mpc4wis.mpc import (
     CASADI_CONIC_SOLVERS,
+    CasadiOptions,
     CasadiTracker,
+    DaqpOptions,
+    OsqpOptions,
     OsqpTracker,
     Tracker,
     TrackerSettings,
@@ -22,10 +23,21 @@ from mpc4wis.mpc import (
 
 PAPER = Robot.paper()
 VMAX = PAPER.max_body_velocity
-#: Tight tolerances and polishing for parity (the defaults trade accuracy for time).
-PRECISE = TrackerSettings(
-    eps_abs=1e-7, eps_rel=1e-7, polish=True, max_iter=100000, piece_gap=0.0, piece_gap_abs=0.0
-)
+#: For parity: no optimality gap, tight tolerances and polishing (the defaults trade
+#: accuracy for time).
+PRECISE = TrackerSettings.of(piece_gap=0.0, piece_gap_abs=0.0)
+PRECISE_OPTIONS = {
+    "osqp": OsqpOptions(eps_abs=1e-7, eps_rel=1e-7, polish=True, max_iter=100000),
+    "daqp": DaqpOptions(max_iter=100000),
+    "casadi": CasadiOptions(eps_abs=1e-7, eps_rel=1e-7, polish=True, max_iter=100000),
+}
+
+
+def precise(backend, settings=PRECISE):
+    """A tracker of ``backend`` at tight tolerances."""
+    return make_tracker(backend, PAPER, settings, PRECISE_OPTIONS[backend])
+
+
 HYP = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
 branch_vectors = st.tuples(*[st.sampled_from([1, -1])] * 4)
 unit3 = st.tuples(*[st.floats(-1.0, 1.0)] * 3).map(np.array)
@@ -33,29 +45,29 @@ unit3 = st.tuples(*[st.floats(-1.0, 1.0)] * 3).map(np.array)
 
 @pytest.fixture(scope="module")
 def osqp_tracker() -> OsqpTracker:
-    return OsqpTracker(PAPER, PRECISE)
+    return precise("osqp")
 
 
 @pytest.fixture(scope="module", params=["casadi", "daqp"])
 def other_tracker(request) -> Tracker:
     """The backends checked against OSQP: CasADi (daqp plugin) and DAQP directly."""
-    return make_tracker(request.param, PAPER, PRECISE)
+    return precise(request.param)
 
 
 @pytest.fixture(scope="module")
 def osqp_tick() -> OsqpTracker:
-    return OsqpTracker(PAPER, replace(PRECISE, steer_passes=1))
+    return precise("osqp", PRECISE.replace(steer_passes=1))
 
 
 @pytest.fixture(scope="module", params=["casadi", "daqp"])
 def other_tick(request) -> Tracker:
-    return make_tracker(request.param, PAPER, replace(PRECISE, steer_passes=1))
+    return precise(request.param, PRECISE.replace(steer_passes=1))
 
 
 def start_and_reference(branches, a, b, scale, drift):
     v0 = a * VMAX * scale
     assume(in_smooth_set(PAPER, v0, branches))
-    ref = b * VMAX + drift * np.linspace(0.0, 0.3, PRECISE.horizon)[:, None]
+    ref = b * VMAX + drift * np.linspace(0.0, 0.3, PRECISE.problem.horizon)[:, None]
     return v0, ref
 
 
@@ -64,7 +76,7 @@ def start_and_reference(branches, a, b, scale, drift):
 def test_backends_agree_on_one_qp(osqp_tracker, other_tracker, branches, a, b, scale, drift):
     v0, ref = start_and_reference(branches, a, b, scale, drift)
     piece = next(p for p in smooth_set(PAPER, branches) if p.contains(v0))
-    qp = build_qp(PAPER, PRECISE, v0, ref, piece, ref)
+    qp = build_qp(PAPER, PRECISE.problem, v0, ref, piece, ref)
     x_o = osqp_tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
     x_c = other_tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
     assert x_o.ok and x_c.ok, (x_o.status, x_c.status)
@@ -80,7 +92,7 @@ def test_backends_agree_on_a_tick(osqp_tick, other_tick, branches, a, b, scale, 
     # One steering pass: a second one is a different QP for each backend (linearised about
     # its own first solution), which would compare two problems, not two solvers.
     v0, ref = start_and_reference(branches, a, b, scale, drift)
-    lin = np.tile(v0, (PRECISE.horizon, 1))
+    lin = np.tile(v0, (PRECISE.problem.horizon, 1))
     for tracker in (osqp_tick, other_tick):
         tracker.reset()  # no warm start carried over from another example
     so = osqp_tick.solve(v0, ref, branches, lin, update_state=False)
@@ -105,10 +117,10 @@ def test_the_tick_solves_exactly_the_built_qp():
     lin = np.tile([0.25, 0.1, 0.2], (10, 1))
     for lazy in (False, True):
         seen.clear()
-        tr = Spy(PAPER, TrackerSettings(steer_passes=1, lazy_wheel_rows=lazy))
+        tr = Spy(PAPER, TrackerSettings.of(steer_passes=1, lazy_wheel_rows=lazy))
         sol = tr.solve(v0, ref, (1, 1, 1, 1), lin)
         piece = smooth_set(PAPER, (1, 1, 1, 1))[sol.piece_index]
-        qp = build_qp(PAPER, tr.settings, v0, ref, piece, lin)
+        qp = build_qp(PAPER, tr.problem, v0, ref, piece, lin)
         if lazy:  # a cold tick: the first solve leaves the wheel-speed rows out
             wheel = slice(tr.layout.blocks["wheel"].start, tr.layout.blocks["wheel"].stop)
             qp.l[wheel], qp.u[wheel] = -np.inf, np.inf
@@ -135,17 +147,15 @@ def test_osqp_is_set_up_once_and_only_updated():
 
 
 def _plugin_settings(name):
-    return TrackerSettings(
-        casadi_solver=name, eps_abs=1e-8, eps_rel=1e-8, max_iter=20000, steer_passes=1
-    )
+    return CasadiOptions(solver=name, eps_abs=1e-8, eps_rel=1e-8, max_iter=20000)
 
 
 @pytest.mark.parametrize("plugin", [p for p in CASADI_CONIC_SOLVERS if p != "qrqp"])
 def test_each_conic_plugin_matches_osqp(plugin):
     if not casadi.has_conic(plugin):
         pytest.skip(f"this CasADi build has no {plugin}")
-    osqp_tracker = OsqpTracker(PAPER, replace(PRECISE, steer_passes=1))
-    tr = CasadiTracker(PAPER, _plugin_settings(plugin))
+    osqp_tracker = precise("osqp", PRECISE.replace(steer_passes=1))
+    tr = CasadiTracker(PAPER, TrackerSettings.of(steer_passes=1), _plugin_settings(plugin))
     v0 = np.array([0.25, 0.0, 0.1])
     ref = np.tile([-0.1, 0.35, 0.5], (10, 1))
     lin = np.tile(v0, (10, 1))
@@ -157,10 +167,10 @@ def test_each_conic_plugin_matches_osqp(plugin):
 
 
 def test_unknown_or_missing_plugin_is_refused():
-    with pytest.raises(ConfigurationError, match="casadi_solver"):
-        TrackerSettings(casadi_solver="nope")
+    with pytest.raises(ConfigurationError, match="solver"):
+        CasadiOptions(solver="nope")
     with pytest.raises(ConfigurationError, match="method"):
-        CasadiTracker(PAPER, method="sqp-magic")
+        CasadiOptions(method="sqp-magic")
 
 
 def test_casadi_infeasible_start_falls_back():
@@ -178,12 +188,12 @@ def _exact_steps(v0, horizon, robot=PAPER):
 
 
 def test_nlp_keeps_the_exact_steering_rate():
-    tr = CasadiTracker(PAPER, method="nlp")
+    tr = CasadiTracker(PAPER, options=CasadiOptions(method="nlp"))
     v0 = np.array([0.3, 0.0, 0.0])
     ref = np.tile([0.0, 0.3, 0.8], (10, 1))  # wheels must turn by up to 140 deg
     sol = tr.solve(v0, ref, (1, 1, 1, 1))
     assert not sol.fallback, sol.status
-    limit = PAPER.max_steer_rate_rad_s * tr.settings.dt_s
+    limit = PAPER.max_steer_rate_rad_s * tr.problem.dt_s
     assert np.max(_exact_steps(v0, sol.horizon)) <= limit + 1e-5
     piece = smooth_set(PAPER, (1, 1, 1, 1))[sol.piece_index]
     assert piece.contains(sol.horizon, margin=-1e-5).all()
@@ -197,7 +207,7 @@ def test_second_steering_pass_tightens_the_linearisation():
     ref = np.tile([0.05, 0.3, 0.3], (10, 1))
     worst = []
     for passes in (1, 3):
-        tr = CasadiTracker(PAPER, TrackerSettings(steer_passes=passes))
+        tr = CasadiTracker(PAPER, TrackerSettings.of(steer_passes=passes))
         sol = tr.solve(v0, ref, (1, 1, 1, 1))
         worst.append(float(np.max(_exact_steps(v0, sol.horizon[:1]))))
     assert worst[1] <= worst[0] + 1e-9
@@ -302,8 +312,8 @@ def test_bench_command_rejects_unknown_cases():
 @pytest.mark.parametrize("backend", ["osqp", "daqp", "casadi"])
 def test_a_spent_time_budget_keeps_the_tick_safe(backend):
     free = make_tracker(backend, PAPER, TrackerSettings())
-    spent = make_tracker(backend, PAPER, TrackerSettings(time_budget_s=1e-9))
-    step = PAPER.max_body_accel * spent.settings.dt_s
+    spent = make_tracker(backend, PAPER, TrackerSettings.of(time_budget_s=1e-9))
+    step = PAPER.max_body_accel * spent.problem.dt_s
     rng = np.random.default_rng(3)
     more = 0
     for _ in range(40):
@@ -331,7 +341,7 @@ def test_a_spent_time_budget_keeps_the_tick_safe(backend):
 @pytest.mark.parametrize("backend", ["osqp", "daqp"])
 def test_an_ample_time_budget_changes_nothing(backend):
     free = make_tracker(backend, PAPER, TrackerSettings())
-    budget = make_tracker(backend, PAPER, TrackerSettings(time_budget_s=10.0))
+    budget = make_tracker(backend, PAPER, TrackerSettings.of(time_budget_s=10.0))
     rng = np.random.default_rng(4)
     v = np.zeros(3)
     for _ in range(15):
@@ -344,8 +354,8 @@ def test_an_ample_time_budget_changes_nothing(backend):
 
 
 def test_osqp_stops_at_its_time_limit():
-    tracker = OsqpTracker(PAPER, TrackerSettings(eps_abs=1e-12, eps_rel=1e-12, max_iter=10**6))
-    qp = build_qp(PAPER, tracker.settings, np.zeros(3), VMAX, smooth_set(PAPER, (1,) * 4)[0])
+    tracker = OsqpTracker(PAPER, options=OsqpOptions(eps_abs=1e-12, eps_rel=1e-12, max_iter=10**6))
+    qp = build_qp(PAPER, tracker.problem, np.zeros(3), VMAX, smooth_set(PAPER, (1,) * 4)[0])
     raw = tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False, time_limit_s=1e-5)
     assert raw.status == "time_limit"
     again = tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
@@ -371,17 +381,17 @@ def test_daqp_reports_a_missing_package(monkeypatch):
 @given(branch_vectors, unit3, unit3, st.floats(0.0, 1.0), st.floats(-1.0, 1.0))
 def test_a_skipped_steering_pass_leaves_an_optimum_of_the_new_rows(branches, a, b, scale, drift):
     v0, ref = start_and_reference(branches, a, b, scale, drift)
-    one = replace(PRECISE, steer_passes=1, prune_bound=False, early_exit=False, max_pieces=1)
-    two = replace(one, steer_passes=2)
-    first = OsqpTracker(PAPER, one).solve(v0, ref, branches, update_state=False)
-    second = OsqpTracker(PAPER, two).solve(v0, ref, branches, update_state=False)
+    one = PRECISE.replace(steer_passes=1, prune_bound=False, early_exit=False, max_pieces=1)
+    two = one.replace(steer_passes=2)
+    first = precise("osqp", one).solve(v0, ref, branches, update_state=False)
+    second = precise("osqp", two).solve(v0, ref, branches, update_state=False)
     assume(not first.fallback and first.piece_index == second.piece_index)
     assume(second.n_pieces_solved == 1)  # the second pass was skipped
     assert np.array_equal(first.horizon, second.horizon)
     # solving the skipped pass (rows linearised about the first solution) does no better
     piece = smooth_set(PAPER, branches)[first.piece_index]
-    qp = build_qp(PAPER, two, v0, ref, piece, first.horizon)
-    exact = make_tracker("daqp", PAPER, two)._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
+    qp = build_qp(PAPER, two.problem, v0, ref, piece, first.horizon)
+    exact = precise("daqp", two)._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
     assert exact.ok
     assert qp.violation(first.horizon.reshape(-1)) <= 1e-6
     assert qp.objective(exact.x) >= qp.objective(first.horizon.reshape(-1)) - 1e-6
@@ -392,24 +402,24 @@ def test_a_skipped_steering_pass_leaves_an_optimum_of_the_new_rows(branches, a, 
 def test_lazy_wheel_rows_change_nothing(branches, a, b, scale, drift):
     v0, ref = start_and_reference(branches, a, b, scale, drift)
     ref = 1.4 * ref  # also references the wheel-speed rows cut off
-    one = replace(PRECISE, steer_passes=1)
-    lazy = make_tracker("daqp", PAPER, one).solve(v0, ref, branches, update_state=False)
-    full = make_tracker("daqp", PAPER, replace(one, lazy_wheel_rows=False)).solve(
+    one = PRECISE.replace(steer_passes=1)
+    lazy = precise("daqp", one).solve(v0, ref, branches, update_state=False)
+    full = precise("daqp", one.replace(lazy_wheel_rows=False)).solve(
         v0, ref, branches, update_state=False
     )
     assert lazy.fallback == full.fallback
     assert abs(lazy.cost - full.cost) <= 1e-6 * max(abs(full.cost), 1.0)
-    layout = make_tracker("daqp", PAPER, one).layout
+    layout = precise("daqp", one).layout
     assert np.all(np.abs(lazy.horizon @ layout.wheel_rows.T) <= layout.wheel_bound_m_s + 1e-4)
 
 
 def test_lazy_wheel_rows_resolve_when_a_row_is_broken():
     # a fast diagonal with yaw from rest: the box allows it, the wheel-speed disc does not
-    tracker = make_tracker("osqp", PAPER, TrackerSettings(steer_passes=1))
+    tracker = make_tracker("osqp", PAPER, TrackerSettings.of(steer_passes=1))
     layout = tracker.layout
     ref = np.array([0.5, 0.5, 1.0])
     assert np.any(np.abs(layout.wheel_rows @ ref) > layout.wheel_bound_m_s)
-    sol = tracker.solve(np.zeros(3), np.tile(ref, (layout.settings.horizon, 1)), (1, 1, 1, 1))
+    sol = tracker.solve(np.zeros(3), np.tile(ref, (layout.problem.horizon, 1)), (1, 1, 1, 1))
     assert not sol.fallback
     assert sol.n_pieces_solved >= 2  # the relaxed solve, then the one with the rows
     assert np.all(np.abs(sol.horizon @ layout.wheel_rows.T) <= layout.wheel_bound_m_s + 1e-3)

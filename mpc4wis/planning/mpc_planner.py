@@ -50,6 +50,7 @@ from mpc4wis.errors import ConfigurationError, check_fields
 from mpc4wis.model import Robot
 from mpc4wis.mpc import (
     BACKENDS,
+    BackendOptions,
     FlipAdvisor,
     FlipAdvisorSettings,
     Tracker,
@@ -84,7 +85,11 @@ class MpcPlannerSettings:
     Attributes
     ----------
     tracker
-        Settings of the tracker.
+        Settings of the tracker (problem and search).
+    solver
+        Options of the tracker's backend (:class:`~mpc4wis.mpc.OsqpOptions`,
+        :class:`~mpc4wis.mpc.DaqpOptions` or :class:`~mpc4wis.mpc.CasadiOptions`, matching
+        the planner's backend), or None for the backend's defaults.
     flip
         Settings of the flip advisor.
     lookahead_m
@@ -162,6 +167,7 @@ class MpcPlannerSettings:
     """
 
     tracker: TrackerSettings = field(default_factory=TrackerSettings)
+    solver: BackendOptions | None = None
     flip: FlipAdvisorSettings = field(default_factory=FlipAdvisorSettings)
     lookahead_m: float = 0.6
     lookahead_time_s: float = 1.2
@@ -398,8 +404,8 @@ class MpcPlanner:
         """Forget all state before a new run (the tracker is rebuilt for a new robot)."""
         s = self.settings
         if self._robot is not robot or self.tracker is None:
-            self.tracker = make_tracker(self.backend, robot, s.tracker)
-            pricing = make_tracker(self.backend, robot, s.tracker)
+            self.tracker = make_tracker(self.backend, robot, s.tracker, s.solver)
+            pricing = make_tracker(self.backend, robot, s.tracker, s.solver)
             if s.flips and robot.n_wheels <= 8:
                 # every branch vector may be priced and, after a flip, tracked: find their
                 # pieces now, not in a tick
@@ -426,7 +432,7 @@ class MpcPlanner:
         self, context: PlannerContext, branches: tuple[int, ...]
     ) -> tuple[FloatArray, dict[str, Any]]:
         """Return the (N, 3) body-frame reference horizon and diagnostics."""
-        s, ts = self.settings, self.settings.tracker
+        s, ts = self.settings, self.settings.tracker.problem
         pose = np.asarray(context.pose, dtype=np.float64)
         xy, yaw = pose[:2], float(pose[2])
         goal = context.goal
@@ -621,7 +627,7 @@ class MpcPlanner:
         branches = tuple(int(b) for b in np.asarray(context.branches).reshape(-1))
         period = 0.2 if self._last_t_s is None else context.t_s - self._last_t_s
         self._last_t_s = context.t_s
-        step = int(np.clip(round(period / s.tracker.dt_s), 1, s.tracker.horizon))
+        step = int(np.clip(round(period / s.tracker.problem.dt_s), 1, s.tracker.problem.horizon))
         ref, info = self.reference(context, branches)
         return self._track(context, branches, ref, info, step, start)
 
@@ -747,7 +753,7 @@ class MpcPlanner:
         """Check the predicted horizon against the costmap; slow down or stop before contact."""
         assert self.tracker is not None
         s = self.settings
-        dt = s.tracker.dt_s
+        dt = s.tracker.problem.dt_s
         pose = np.asarray(context.pose, dtype=np.float64)
         need = context.footprint_radius_m + s.collision_margin_m
 
@@ -774,7 +780,7 @@ class MpcPlanner:
                 self.collision_slowdowns += 1
                 return slower, "slowed"
         self.collision_stops += 1
-        horizon = fallback_horizon(context.robot, v0, s.tracker.horizon, dt)
+        horizon = fallback_horizon(context.robot, v0, s.tracker.problem.horizon, dt)
         stop = TrackerSolution(
             command=horizon[0].copy(),
             horizon=horizon,
@@ -831,5 +837,5 @@ class DwaMpcPlanner(MpcPlanner):
         v = np.asarray(out.velocity, dtype=np.float64)
         if v.shape != (3,) or not np.all(np.isfinite(v)):
             v = np.zeros(3)
-        ref = np.tile(v, (self.settings.tracker.horizon, 1))
+        ref = np.tile(v, (self.settings.tracker.problem.horizon, 1))
         return ref, {"dwa_status": out.info.get("status"), "dwa_time_s": out.solve_time_s}

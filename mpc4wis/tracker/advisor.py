@@ -140,7 +140,7 @@ def best_branches(
         more: its smooth set suits the turn of the horizon but is small for the
         translation that follows (the returned cost is the true one).
     """
-    s = tracker.settings
+    s = tracker.problem
     robot = tracker.robot
     ref = np.array(reference, dtype=np.float64)
     if ref.shape == (3,):
@@ -303,7 +303,7 @@ class FlipAdvisor:
 
     def penalty(self, reference: ArrayLike, at_rest: bool = False) -> float:
         """Return the cost of the time a flip loses, for this reference."""
-        s, ts = self.settings, self.tracker.settings
+        s, ts = self.settings, self.tracker.problem
         ref = np.array(reference, dtype=np.float64)
         if ref.shape == (3,):
             ref = np.tile(ref, (ts.horizon, 1))

@@ -105,7 +105,7 @@ class PieceSet:
         for p, piece in enumerate(self.pieces):
             self.rows[p, : piece.A.shape[0]] = piece.A
             self.real[p, : piece.A.shape[0]] = True
-        self.values = np.zeros((n_p, layout.settings.horizon * m_p * 3))
+        self.values = np.zeros((n_p, layout.problem.horizon * m_p * 3))
         for p, piece in enumerate(self.pieces):
             self.values[p] = layout.piece_values(piece.A)
         self._flat = self.rows.reshape(n_p * m_p, 3)
@@ -114,7 +114,7 @@ class PieceSet:
         norm = np.einsum("pmj,kj->pmk", self.rows**2, 1.0 / layout.step_weights)
         self._inv_norm = np.where(self.real[..., None], 1.0 / np.maximum(norm, 1e-300), 0.0)
         self._reach = np.where(
-            self.real, np.abs(self.rows) @ (robot.max_body_accel * layout.settings.dt_s), 0.0
+            self.real, np.abs(self.rows) @ (robot.max_body_accel * layout.problem.dt_s), 0.0
         )
         # _shared[p, i, q]: row i of piece p is also a row of piece q (the same half-space)
         same = np.all(
@@ -123,8 +123,8 @@ class PieceSet:
         )
         same &= self.real[:, :, None, None] & self.real[None, None, :, :]
         self._shared = np.any(same, axis=3)
-        self._steps = np.arange(1, layout.settings.horizon + 1, dtype=np.float64)
-        self._accel_step = robot.max_body_accel * layout.settings.dt_s
+        self._steps = np.arange(1, layout.problem.horizon + 1, dtype=np.float64)
+        self._accel_step = robot.max_body_accel * layout.problem.dt_s
         self._vmax = robot.max_body_velocity
         self._weights = layout.step_weights
 

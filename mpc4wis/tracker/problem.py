@@ -55,221 +55,14 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from mpc4wis.constraints import HalfSpaces
-from mpc4wis.errors import ConfigurationError, check_fields
+from mpc4wis.errors import ConfigurationError
 from mpc4wis.model import Robot
+from mpc4wis.tracker.settings import ProblemSettings
 
-__all__ = [
-    "CASADI_CONIC_SOLVERS",
-    "QpLayout",
-    "QpProblem",
-    "TrackerSettings",
-    "build_qp",
-    "qp_layout",
-]
+__all__ = ["QpLayout", "QpProblem", "build_qp", "qp_layout"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-
-#: CasADi ``conic`` plugins that :class:`~mpc4wis.tracker.backends.casadi.CasadiTracker` accepts.
-CASADI_CONIC_SOLVERS: tuple[str, ...] = ("qpoases", "daqp", "osqp", "proxqp", "highs", "qrqp")
-
-
-def _positive_triple(value: tuple[float, float, float], name: str, strict: bool) -> None:
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
-        raise ConfigurationError(
-            f"{name}: expected three finite numbers (vx, vy, wz), got {value}"
-        )
-    if np.any(arr < 0) or (strict and np.any(arr <= 0)):
-        kind = "positive" if strict else "non-negative"
-        raise ConfigurationError(f"{name}: every weight must be {kind}, got {list(value)}")
-
-
-@dataclass(frozen=True)
-class TrackerSettings:
-    """Settings of the MPC velocity tracker (problem and solvers).
-
-    Attributes
-    ----------
-    horizon
-        Number of steps N of the horizon.
-    dt_s
-        Step length of the horizon in [s].
-    tracking_weight
-        Diagonal of Q per axis (vx, vy, wz) in [1/(m/s)², 1/(m/s)², 1/(rad/s)²].
-    smoothness_weight
-        Diagonal of R on ``Δv`` per step.
-    terminal_weight
-        Diagonal of the extra terminal weight Q_f on the last step.
-    margin_m_s
-        Depth ``A v_k >= margin`` asked of each unit row of the smooth-set piece (capped by
-        the depth of ``v_0``, see the module notes).
-    margin_ramp_m_s
-        Below this reference speed the margin fades linearly to 0 (a stop is allowed).
-    wheel_polygon_sides
-        Sides of the polygon inscribed in the wheel-speed disc (even, >= 4), or 0 for no
-        wheel-speed rows.
-    steer_rate_linearisation
-        Add the linearised steering-rate rows.
-    steer_singular_speed_m_s
-        Contact speed below which a wheel's steering row is skipped (singular line).
-    lazy_wheel_rows
-        Solve a piece without a warm start of its own first without the wheel-speed rows,
-        and add them only when its solution breaks one (exact: a relaxed optimum that
-        satisfies them is the optimum with them). The velocity box implies the rows for
-        most velocities, and their near-parallel pairs slow a cold ADMM down (measured
-        from rest: OSQP p99 630 iterations per QP with the rows, 175 without).
-    steer_passes
-        QP solves per tick for the steering rows: 1 linearises about the previous
-        solution only (a real-time iteration); each further pass re-linearises about the
-        last pass's horizon and re-solves the chosen piece (sequential QP).
-    piece_tolerance_m_s
-        A piece counts as containing ``v_0`` when ``A v_0 >= -piece_tolerance_m_s``.
-    early_exit
-        Stop solving pieces as soon as one solution has no active piece row: it is then
-        the optimum of the problem without the smooth-set constraint, so no other piece
-        can do better.
-    max_pieces
-        Solve at most this many pieces per tick (0: no cap). Pieces are tried in the order
-        of a lower bound of their cost, which ranks the best piece first in most ticks; a
-        cap bounds the time of ticks whose reference lies outside the smooth set, at the
-        price of sometimes missing the best piece.
-    prune_contained
-        Drop pieces that are contained in another piece (found once per branch vector).
-    prune_bound
-        Skip a piece whose cost lower bound (see
-        :meth:`~mpc4wis.tracker.pieces.PieceSet.reference_terms`) is no better than the best
-        piece solved so far, within the gap below (pieces are tried in the order of their
-        bounds, so the tick then ends).
-    prune_dominated
-        Skip the pieces a solved piece dominates: those that have every piece row
-        active at its solution, with margins at least as deep. Its solution is then
-        optimal with only those active rows, a relaxation of each such piece, which
-        therefore cannot cost less (exact; ``early_exit`` is the case of no active row).
-        Overlapping pieces share faces, and an optimum on a shared face would otherwise
-        be confirmed by solving every piece that has it. Only a converged solve prunes
-        (not an iterate cut off at ``max_iter`` or a time limit).
-    piece_gap, piece_gap_abs
-        Relative and absolute optimality gap of that pruning, as in branch and bound: a
-        piece is skipped when its bound is at least ``best·(1 - piece_gap) -
-        piece_gap_abs``, so the chosen piece costs at most that much more than the best
-        one. Pieces overlap, and several often share the optimum; without a gap each of
-        them would be solved to confirm a tie. 0 and 0 make the choice exact.
-    active_tolerance_m_s
-        A piece row counts as inactive when ``A v_k - margin_k`` exceeds this.
-    eps_abs, eps_rel
-        Solver tolerances (OSQP and the CasADi plugins that take them).
-    max_iter
-        Iteration limit of the iterative solvers (OSQP keeps its last iterate when it
-        passes the feasibility check: a bounded solve time for the 100 Hz loop).
-    polish
-        OSQP solution polishing (an active-set refinement to high accuracy; OSQP then
-        prints a line to stdout when no constraint is active).
-    check_termination
-        OSQP checks its termination criteria every this many iterations (warm-started
-        ticks often converge in fewer than OSQP's default 25).
-    casadi_solver
-        The CasADi ``conic`` plugin of :class:`~mpc4wis.tracker.backends.casadi.CasadiTracker`.
-    feasibility_tolerance
-        Largest constraint violation accepted from a solver before the solve counts as
-        failed (in the units of each row, all near unit scale).
-    time_budget_s
-        Wall-time budget of one tick in [s], or None (no budget). With a budget, no
-        further piece or steering pass is started once it is spent (the best solution so
-        far is kept; with none, the tick decelerates safely), and OSQP and DAQP get the
-        time left as their time limit (an iterate stopped there is used when it passes the
-        feasibility check). A tick can overrun the budget by one solver call's fixed
-        cost (a few tenths of a ms here); CasADi takes no per-call limit, so its ticks can
-        overrun by a whole solve. The one-off construction of a branch vector's pieces on
-        its first use is not counted (:meth:`~mpc4wis.tracker.search.Tracker.prepare` does
-        it up front). The budget bounds the tick time in a real-time loop, at the price of
-        results that depend on the machine's speed: leave it None in simulations that
-        must be reproducible.
-    """
-
-    horizon: int = 10
-    dt_s: float = 0.05
-    tracking_weight: tuple[float, float, float] = (1.0, 1.0, 0.1)
-    smoothness_weight: tuple[float, float, float] = (0.2, 0.2, 0.02)
-    terminal_weight: tuple[float, float, float] = (1.0, 1.0, 0.1)
-    margin_m_s: float = 0.01
-    margin_ramp_m_s: float = 0.05
-    wheel_polygon_sides: int = 8
-    steer_rate_linearisation: bool = True
-    steer_singular_speed_m_s: float = 0.02
-    lazy_wheel_rows: bool = True
-    steer_passes: int = 2
-    piece_tolerance_m_s: float = 1e-4
-    early_exit: bool = True
-    max_pieces: int = 0
-    prune_contained: bool = True
-    prune_bound: bool = True
-    prune_dominated: bool = True
-    piece_gap: float = 0.02
-    piece_gap_abs: float = 1e-3
-    active_tolerance_m_s: float = 1e-4
-    eps_abs: float = 1e-4
-    eps_rel: float = 1e-4
-    max_iter: int = 1000
-    polish: bool = False
-    check_termination: int = 5
-    casadi_solver: str = "daqp"
-    feasibility_tolerance: float = 1e-3
-    time_budget_s: float | None = None
-
-    def __post_init__(self) -> None:
-        if not (isinstance(self.horizon, int) and self.horizon >= 1):
-            raise ConfigurationError(f"horizon: must be an integer >= 1, got {self.horizon!r}")
-        check_fields(
-            self,
-            positive=("dt_s", "margin_ramp_m_s", "steer_singular_speed_m_s", "eps_abs", "eps_rel"),
-        )
-        check_fields(
-            self,
-            non_negative=(
-                "margin_m_s",
-                "piece_gap",
-                "piece_gap_abs",
-                "piece_tolerance_m_s",
-                "active_tolerance_m_s",
-                "feasibility_tolerance",
-            ),
-        )
-        check_fields(self, positive=("time_budget_s",), optional=True)
-        if self.piece_gap >= 1.0:
-            raise ConfigurationError(f"piece_gap: must be below 1, got {self.piece_gap!r}")
-        _positive_triple(self.tracking_weight, "tracking_weight", strict=True)
-        _positive_triple(self.smoothness_weight, "smoothness_weight", strict=False)
-        _positive_triple(self.terminal_weight, "terminal_weight", strict=False)
-        sides = self.wheel_polygon_sides
-        if not (isinstance(sides, int) and (sides == 0 or (sides >= 4 and sides % 2 == 0))):
-            raise ConfigurationError(
-                f"wheel_polygon_sides: must be 0 (off) or an even number >= 4, got {sides!r}"
-            )
-        if not (isinstance(self.max_pieces, int) and self.max_pieces >= 0):
-            raise ConfigurationError(
-                f"max_pieces: must be an integer >= 0 (0 = no cap), got {self.max_pieces!r}"
-            )
-        if not (isinstance(self.steer_passes, int) and self.steer_passes >= 1):
-            raise ConfigurationError(
-                f"steer_passes: must be an integer >= 1, got {self.steer_passes!r}"
-            )
-        if not (isinstance(self.check_termination, int) and self.check_termination >= 1):
-            raise ConfigurationError(
-                f"check_termination: must be an integer >= 1, got {self.check_termination!r}"
-            )
-        if not (isinstance(self.max_iter, int) and self.max_iter >= 1):
-            raise ConfigurationError(f"max_iter: must be an integer >= 1, got {self.max_iter!r}")
-        if self.casadi_solver not in CASADI_CONIC_SOLVERS:
-            raise ConfigurationError(
-                f"casadi_solver: unknown conic plugin {self.casadi_solver!r}; choose one of "
-                f"{CASADI_CONIC_SOLVERS}"
-            )
-
-    @property
-    def horizon_s(self) -> float:
-        """Length of the horizon in [s]."""
-        return self.horizon * self.dt_s
 
 
 @dataclass(frozen=True, eq=False)
@@ -319,14 +112,14 @@ class _Block:
 
 
 class QpLayout:
-    """The fixed structure of the tracker QP for one robot, settings and piece row count.
+    """The fixed structure of the tracker QP for one robot, problem and piece row count.
 
     Parameters
     ----------
     robot
         The drive.
-    settings
-        The tracker settings.
+    problem
+        The problem settings (horizon, weights, margins, rows).
     piece_rows
         Rows reserved per step for the smooth-set piece (the largest piece's row count).
 
@@ -336,23 +129,28 @@ class QpLayout:
     arrays and never modify their arguments.
     """
 
-    def __init__(self, robot: Robot, settings: TrackerSettings, piece_rows: int) -> None:
+    def __init__(self, robot: Robot, problem: ProblemSettings, piece_rows: int) -> None:
+        if not isinstance(problem, ProblemSettings):
+            raise ConfigurationError(
+                f"problem: expected ProblemSettings (a TrackerSettings' .problem), got "
+                f"{type(problem).__name__}"
+            )
         if piece_rows < 0:
             raise ConfigurationError(f"piece_rows: must be >= 0, got {piece_rows}")
         self.robot = robot
-        self.settings = settings
+        self.problem = problem
         self.piece_rows = int(piece_rows)
-        n_h, n_w = settings.horizon, robot.n_wheels
+        n_h, n_w = problem.horizon, robot.n_wheels
         self.n_vars = 3 * n_h
-        self._accel_step = robot.max_body_accel * settings.dt_s
-        self._q_diag = np.asarray(settings.tracking_weight, dtype=np.float64)
-        self._r_diag = np.asarray(settings.smoothness_weight, dtype=np.float64)
-        self._qf_diag = np.asarray(settings.terminal_weight, dtype=np.float64)
+        self._accel_step = robot.max_body_accel * problem.dt_s
+        self._q_diag = np.asarray(problem.tracking_weight, dtype=np.float64)
+        self._r_diag = np.asarray(problem.smoothness_weight, dtype=np.float64)
+        self._qf_diag = np.asarray(problem.terminal_weight, dtype=np.float64)
         contact = robot.contact_matrix
         self._mx = np.ascontiguousarray(contact[:, 0, :])
         self._my = np.ascontiguousarray(contact[:, 1, :])
-        self._singular2 = settings.steer_singular_speed_m_s**2
-        self._steer_step = robot.max_steer_rate_rad_s * settings.dt_s
+        self._singular2 = problem.steer_singular_speed_m_s**2
+        self._steer_step = robot.max_steer_rate_rad_s * problem.dt_s
         self._wheel_rows = self._wheel_polygon_rows()  # (W, 3) per step, two-sided
         self._wheel_bound = self._wheel_bound_value()
         rows: list[IntArray] = []
@@ -391,7 +189,7 @@ class QpLayout:
         rp = np.repeat(np.arange(n_h * m_p), 3)
         cp = (3 * np.repeat(k, m_p * 3) + np.tile(axis, n_h * m_p)).astype(np.int64)
         add("piece", rp, cp, np.zeros(rp.size), n_h * m_p)
-        if settings.steer_rate_linearisation:
+        if problem.steer_rate_linearisation:
             # row k*n_w+i: 3 entries at v_k, then 3 at v_{k-1} for k >= 1.
             r_now = np.repeat(np.arange(n_h * n_w), 3)
             c_now = (3 * np.repeat(k, n_w * 3) + np.tile(axis, n_h * n_w)).astype(np.int64)
@@ -456,7 +254,7 @@ class QpLayout:
     @cached_property
     def hessian(self) -> sp.csc_matrix:
         """P (3N, 3N), full symmetric CSC: constant across ticks."""
-        n_h = self.settings.horizon
+        n_h = self.problem.horizon
         q = np.tile(self._q_diag, n_h)
         q[-3:] += self._qf_diag
         r = np.tile(self._r_diag, n_h)
@@ -478,7 +276,7 @@ class QpLayout:
     # -- constant parts -------------------------------------------------------------------
     def _wheel_polygon_rows(self) -> FloatArray:
         """Two-sided polygon rows (n_w·S/2 kept, 3) in v for one step."""
-        sides = self.settings.wheel_polygon_sides
+        sides = self.problem.wheel_polygon_sides
         if sides == 0:
             return np.zeros((0, 3))
         phi = np.arange(sides // 2) * (2.0 * math.pi / sides)
@@ -490,12 +288,12 @@ class QpLayout:
         return rows[keep]
 
     def _wheel_bound_value(self) -> float:
-        sides = self.settings.wheel_polygon_sides
+        sides = self.problem.wheel_polygon_sides
         radius = self.robot.max_wheel_speed_rad_s * self.robot.wheel_radius_m
         return radius * math.cos(math.pi / sides) if sides else math.inf
 
     def _constant_bounds(self) -> tuple[FloatArray, FloatArray]:
-        n_h = self.settings.horizon
+        n_h = self.problem.horizon
         lo = np.full(self.n_rows, -np.inf)
         hi = np.full(self.n_rows, np.inf)
         acc = self.blocks["accel"]
@@ -523,7 +321,7 @@ class QpLayout:
     @cached_property
     def step_weights(self) -> FloatArray:
         """(N, 3) tracking weight of each step (Q, and Q + Q_f on the last)."""
-        out = np.tile(self._q_diag, (self.settings.horizon, 1))
+        out = np.tile(self._q_diag, (self.problem.horizon, 1))
         out[-1] += self._qf_diag
         out.setflags(write=False)
         return out
@@ -563,7 +361,7 @@ class QpLayout:
             )
         padded = np.zeros((self.piece_rows, 3))
         padded[:m] = piece_a
-        return np.tile(padded.reshape(-1), self.settings.horizon)
+        return np.tile(padded.reshape(-1), self.problem.horizon)
 
     def margin_targets(self, reference: FloatArray) -> FloatArray:
         """Return the (N,) depth the piece rows ask of ``v_k`` before any cap.
@@ -571,7 +369,7 @@ class QpLayout:
         ``margin_m_s``, ramped in with the reference's speed up to ``margin_ramp_m_s``;
         :meth:`piece_margins` then caps it at the depth ``v_0`` has.
         """
-        s = self.settings
+        s = self.problem
         speed = np.linalg.norm(reference, axis=-1)
         out: FloatArray = s.margin_m_s * np.minimum(1.0, speed / s.margin_ramp_m_s)
         return out
@@ -583,7 +381,7 @@ class QpLayout:
         m = piece_a.shape[0]
         depth0 = float(np.min(piece_a @ v0)) if m else math.inf
         margin = np.minimum(self.margin_targets(reference), max(depth0, 0.0))
-        out = np.full((self.settings.horizon, self.piece_rows), -np.inf)
+        out = np.full((self.problem.horizon, self.piece_rows), -np.inf)
         out[:, :m] = margin[:, None]
         return out
 
@@ -672,7 +470,7 @@ class QpLayout:
         lo, hi = self.base_bounds(v0)
         data = self.base_data()
         self.set_piece(data, lo, piece_a, v0, reference)
-        if self.settings.steer_rate_linearisation:
+        if self.problem.steer_rate_linearisation:
             self.set_steer(data, lo, hi, v0, linearisation)
         return q, constant, lo, hi, data
 
@@ -705,17 +503,17 @@ class QpLayout:
         hi[block.start : block.stop] = s_hi
 
 
-_LAYOUTS: dict[tuple[Robot, TrackerSettings, int], QpLayout] = {}
+_LAYOUTS: dict[tuple[Robot, ProblemSettings, int], QpLayout] = {}
 
 
-def qp_layout(robot: Robot, settings: TrackerSettings, piece_rows: int) -> QpLayout:
-    """Return the (cached) :class:`QpLayout` of a robot, settings and piece row count."""
-    key = (robot, settings, int(piece_rows))
+def qp_layout(robot: Robot, problem: ProblemSettings, piece_rows: int) -> QpLayout:
+    """Return the (cached) :class:`QpLayout` of a robot, problem and piece row count."""
+    key = (robot, problem, int(piece_rows))
     layout = _LAYOUTS.get(key)
     if layout is None:
         if len(_LAYOUTS) > 64:
             _LAYOUTS.clear()
-        layout = _LAYOUTS[key] = QpLayout(robot, settings, piece_rows)
+        layout = _LAYOUTS[key] = QpLayout(robot, problem, piece_rows)
     return layout
 
 
@@ -742,7 +540,7 @@ def check_horizon(values: ArrayLike, horizon: int, name: str) -> FloatArray:
 
 def build_qp(
     robot: Robot,
-    settings: TrackerSettings,
+    problem: ProblemSettings,
     v0: ArrayLike,
     reference: ArrayLike,
     piece: HalfSpaces,
@@ -754,7 +552,7 @@ def build_qp(
     ----------
     robot
         The drive.
-    settings
+    problem
         Horizon, weights, margins and which rows to add.
     v0
         (3,) present body velocity.
@@ -770,16 +568,16 @@ def build_qp(
     -------
     QpProblem
         Matrices and vectors in OSQP form; the layout is that of
-        ``qp_layout(robot, settings, piece.A.shape[0])``.
+        ``qp_layout(robot, problem, piece.A.shape[0])``.
     """
+    layout = qp_layout(robot, problem, piece.A.shape[0])
     v0_ = check_velocity(v0, "v0")
-    ref = check_horizon(reference, settings.horizon, "reference")
+    ref = check_horizon(reference, problem.horizon, "reference")
     lin = (
-        np.tile(v0_, (settings.horizon, 1))
+        np.tile(v0_, (problem.horizon, 1))
         if linearisation is None
-        else check_horizon(linearisation, settings.horizon, "linearisation")
+        else check_horizon(linearisation, problem.horizon, "linearisation")
     )
-    layout = qp_layout(robot, settings, piece.A.shape[0])
     q, constant, lo, hi, data = layout.assemble(v0_, ref, np.asarray(piece.A), lin)
     return QpProblem(
         P=layout.hessian.copy(), q=q, A=layout.matrix(data), l=lo, u=hi, constant=constant

@@ -17,7 +17,7 @@ from abc import ABC, abstractmethod
 from collections import OrderedDict
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -26,13 +26,8 @@ from mpc4wis.constraints import check_branches
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.model import BRANCH_FORWARD, BRANCH_REVERSED, Robot
 from mpc4wis.tracker.pieces import PieceSet, max_piece_rows
-from mpc4wis.tracker.problem import (
-    QpLayout,
-    TrackerSettings,
-    check_horizon,
-    check_velocity,
-    qp_layout,
-)
+from mpc4wis.tracker.problem import QpLayout, check_horizon, check_velocity, qp_layout
+from mpc4wis.tracker.settings import SearchSettings, TrackerSettings
 
 __all__ = ["QpResult", "Tracker", "TrackerSolution", "fallback_horizon"]
 
@@ -130,8 +125,9 @@ class _Tick:
         ref: FloatArray,
         pieces: PieceSet,
         layout: QpLayout,
+        search: SearchSettings,
     ) -> None:
-        s = layout.settings
+        s = search
         self.start, self.budget_start = start, budget_start
         self.key, self.v0, self.ref, self.pieces = key, v0, ref, pieces
         self.depth0 = pieces.depth(v0)
@@ -181,7 +177,10 @@ class Tracker(ABC):
     robot
         The drive.
     settings
-        Problem and solver settings.
+        The problem and the search (None: the defaults).
+    options
+        The backend's solver options, an instance of its :attr:`options_type` (None: the
+        defaults).
 
     Attributes
     ----------
@@ -199,11 +198,30 @@ class Tracker(ABC):
 
     #: Registry name of the backend.
     backend: ClassVar[str] = "abstract"
+    #: The backend's options class (a frozen dataclass; its defaults are the defaults).
+    options_type: ClassVar[type] = type(None)
 
-    def __init__(self, robot: Robot, settings: TrackerSettings | None = None) -> None:
+    def __init__(
+        self, robot: Robot, settings: TrackerSettings | None = None, options: Any = None
+    ) -> None:
+        if options is None:
+            options = self.options_type()
+        elif not isinstance(options, self.options_type):
+            raise ConfigurationError(
+                f"options: the {self.backend} backend takes {self.options_type.__name__}, "
+                f"got {type(options).__name__}"
+            )
+        #: The backend's solver options.
+        self.options = options
         self.robot = robot
         self.settings = settings if settings is not None else TrackerSettings()
-        self.layout = qp_layout(robot, self.settings, max_piece_rows(robot))
+        if not isinstance(self.settings, TrackerSettings):
+            raise ConfigurationError(
+                f"settings: expected TrackerSettings, got {type(self.settings)!r}"
+            )
+        self.problem = self.settings.problem
+        self.search = self.settings.search
+        self.layout = qp_layout(robot, self.problem, max_piece_rows(robot))
         self._piece_sets: OrderedDict[tuple[int, ...], PieceSet] = OrderedDict()
         # per piece: its last solution, dual and the tick that produced it (unshifted)
         self._warm: dict[_WarmKey, tuple[FloatArray, FloatArray | None, int]] = {}
@@ -264,7 +282,7 @@ class Tracker(ABC):
         key = _branch_key(self.robot, branches)
         found = self._piece_sets.get(key)
         if found is None:
-            found = PieceSet(self.robot, key, self.layout, self.settings.prune_contained)
+            found = PieceSet(self.robot, key, self.layout, self.search.prune_contained)
             self._piece_sets[key] = found
             if len(self._piece_sets) > 64:
                 self._piece_sets.popitem(last=False)
@@ -326,7 +344,7 @@ class Tracker(ABC):
 
     def _moved_plan(self, v0: FloatArray, planned: bool, shift_steps: int) -> FloatArray:
         """Return the last horizon moved ``shift_steps`` on when ``planned``, else v0 held."""
-        n_h = self.settings.horizon
+        n_h = self.problem.horizon
         last = self.last
         if last is None or not planned:
             return np.tile(v0, (n_h, 1))
@@ -343,9 +361,9 @@ class Tracker(ABC):
         last = self.last
         if last is None or last.fallback or last.branches != branches:
             return False
-        n_h = self.settings.horizon
+        n_h = self.problem.horizon
         now = self._last_v0 if shift_steps == 0 else last.horizon[min(shift_steps, n_h) - 1]
-        step = self.robot.max_body_accel * self.settings.dt_s
+        step = self.robot.max_body_accel * self.problem.dt_s
         return bool(np.all(np.abs(now - v0) <= 0.1 * step))
 
     # -- the tick -------------------------------------------------------------------------
@@ -405,23 +423,23 @@ class Tracker(ABC):
             When an input has the wrong shape or is not finite.
         """
         start = time.perf_counter()
-        s, layout = self.settings, self.layout
+        prob, s, layout = self.problem, self.search, self.layout
         key = _branch_key(self.robot, branches)
         v0_ = check_velocity(v0, "v0")
-        ref = check_horizon(reference, s.horizon, "reference")
+        ref = check_horizon(reference, prob.horizon, "reference")
         if not (isinstance(shift_steps, int) and shift_steps >= 0):
             raise ConfigurationError(f"shift_steps: must be an integer >= 0, got {shift_steps!r}")
         planned = self.on_plan(v0_, key, shift_steps)
         lin = (
             self._moved_plan(v0_, planned, shift_steps)
             if linearisation is None
-            else check_horizon(linearisation, s.horizon, "linearisation")
+            else check_horizon(linearisation, prob.horizon, "linearisation")
         )
         running = update_state and planned
         pieces = self.piece_set(key)
         # The budget starts once the pieces exist: building a branch vector's pieces is a
         # one-off set-up that prepare() moves out of the loop.
-        tick = _Tick(start, time.perf_counter(), key, v0_, ref, pieces, layout)
+        tick = _Tick(start, time.perf_counter(), key, v0_, ref, pieces, layout, s)
         q, _ = layout.cost_vector(v0_, ref)
         base_data, base_lo, base_hi = self._base_problem(v0_, lin)
 
@@ -453,7 +471,7 @@ class Tracker(ABC):
                 self._warm[wkey] = (x, raw.dual, self.ticks)
             else:
                 self._eval_warm[wkey] = (x, raw.dual)
-            horizon = x.reshape(s.horizon, 3)
+            horizon = x.reshape(prob.horizon, 3)
             cost = layout.cost(v0_, ref, horizon)
             # a tie (closer than solver accuracy at tight tolerances) keeps the piece tried
             # first, so that backends solved that accurately choose alike
@@ -469,7 +487,7 @@ class Tracker(ABC):
                 # only a converged optimum: an iterate cut off at max_iter or the time
                 # limit may have the wrong active set
                 skip |= pieces.dominated(p, active, tick.margins)
-        if best is not None and s.steer_rate_linearisation and s.steer_passes > 1:
+        if best is not None and prob.steer_rate_linearisation and s.steer_passes > 1:
             best = self._relinearise(tick, best, q)
             if update_state:
                 wkey = (key, int(tick.pieces.indices[best.piece]))
@@ -510,7 +528,7 @@ class Tracker(ABC):
         with them, so this is exact. A running piece keeps the rows (measured: its warm
         start then converges in fewer iterations with them than without).
         """
-        s = self.settings
+        s = self.search
         block = self.layout.blocks["wheel"]
         lazy = s.lazy_wheel_rows and not running and block.stop > block.start
         wheel = slice(block.start, block.stop)
@@ -547,7 +565,7 @@ class Tracker(ABC):
         layout = self.layout
         lo, hi = layout.base_bounds(v0)
         data = layout.base_data()
-        if self.settings.steer_rate_linearisation:
+        if self.problem.steer_rate_linearisation:
             layout.set_steer(data, lo, hi, v0, linearisation)
         return data, lo, hi
 
@@ -577,7 +595,7 @@ class Tracker(ABC):
         ax: FloatArray = self._a_matrix @ x
         n = self._checked_rows
         viol = max(float(np.max(lo[:n] - ax[:n])), float(np.max(ax[:n] - hi[:n])), 0.0)
-        if viol > self.settings.feasibility_tolerance:
+        if viol > self.search.feasibility_tolerance:
             tick.reasons.append(f"{raw.status} (violation {viol:.2g})")
             return None
         return x, ax
@@ -588,7 +606,7 @@ class Tracker(ABC):
         if block is None:
             return True
         rows = slice(block.start, block.stop)
-        return _within(ax, lo, hi, rows, -self.settings.active_tolerance_m_s)
+        return _within(ax, lo, hi, rows, -self.search.active_tolerance_m_s)
 
     def _active_piece_rows(
         self, tick: _Tick, p: int, ax: FloatArray, lo: FloatArray
@@ -596,16 +614,14 @@ class Tracker(ABC):
         """Return (N, m_p) True where a real row of piece ``p`` is active at ``ax``."""
         block = self.layout.blocks["piece"]
         slack = (ax[block.start : block.stop] - lo[block.start : block.stop]).reshape(
-            self.settings.horizon, -1
+            self.problem.horizon, -1
         )
-        out: NDArray[np.bool_] = (slack <= self.settings.active_tolerance_m_s) & tick.pieces.real[
-            p
-        ]
+        out: NDArray[np.bool_] = (slack <= self.search.active_tolerance_m_s) & tick.pieces.real[p]
         return out
 
     def _solution(self, tick: _Tick, best: _Best | None) -> TrackerSolution:
         """Return the tick's solution: the best horizon, or the safe deceleration."""
-        s, pieces = self.settings, tick.pieces
+        p, s, pieces = self.problem, self.search, tick.pieces
         if best is None:
             reasons = tick.reasons
             reason = (
@@ -613,7 +629,7 @@ class Tracker(ABC):
                 if reasons and all("infeasible" in r for r in reasons)
                 else ("no piece reachable" if not reasons else "failed: " + reasons[0])
             )
-            horizon = fallback_horizon(self.robot, tick.v0, s.horizon, s.dt_s)
+            horizon = fallback_horizon(self.robot, tick.v0, p.horizon, p.dt_s)
             inside = np.flatnonzero(tick.depth0 >= -s.piece_tolerance_m_s)
             piece_index = (
                 int(pieces.indices[inside[np.argmax(tick.depth0[inside])]]) if inside.size else -1
@@ -621,7 +637,7 @@ class Tracker(ABC):
             command, status = horizon[0].copy(), f"fallback: {reason}"
             cost = self.layout.cost(tick.v0, tick.ref, horizon)
         else:
-            step = self.robot.max_body_accel * s.dt_s
+            step = self.robot.max_body_accel * p.dt_s
             vmax = self.robot.max_body_velocity
             command = np.clip(
                 np.clip(best.horizon[0], tick.v0 - step, tick.v0 + step), -vmax, vmax
@@ -654,7 +670,7 @@ class Tracker(ABC):
         optimal without steering rows, so also with the new ones. This spares the solve in
         most ticks (and always from rest, where every row is on the singular line).
         """
-        s, layout = self.settings, self.layout
+        p, s, layout = self.problem, self.search, self.layout
         steer = slice(layout.blocks["steer"].start, layout.blocks["steer"].stop)
         for _ in range(s.steer_passes - 1):
             if best.steer_free and layout.steer_within_step(tick.v0, best.horizon):
@@ -676,7 +692,7 @@ class Tracker(ABC):
                 break
             x, ax = accepted
             moved = float(np.max(np.abs(x - x0)))
-            horizon = x.reshape(s.horizon, 3)
+            horizon = x.reshape(p.horizon, 3)
             best = _Best(
                 layout.cost(tick.v0, tick.ref, horizon),
                 best.piece,
@@ -691,7 +707,7 @@ class Tracker(ABC):
 
     def _time_left(self, tick: _Tick) -> float | None:
         """Return the time left of ``time_budget_s`` in [s] (None: no budget)."""
-        budget = self.settings.time_budget_s
+        budget = self.search.time_budget_s
         return None if budget is None else budget - (time.perf_counter() - tick.budget_start)
 
     @abstractmethod

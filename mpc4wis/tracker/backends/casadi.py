@@ -3,19 +3,71 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from mpc4wis.errors import ConfigurationError
+from mpc4wis.errors import ConfigurationError, check_fields
 from mpc4wis.model import Robot
-from mpc4wis.tracker.problem import TrackerSettings
 from mpc4wis.tracker.search import QpResult, Tracker
+from mpc4wis.tracker.settings import TrackerSettings
 
-__all__ = ["CasadiTracker"]
+__all__ = ["CASADI_CONIC_SOLVERS", "CasadiOptions", "CasadiTracker"]
 
 FloatArray = NDArray[np.float64]
+
+#: CasADi ``conic`` plugins that :class:`CasadiTracker` accepts.
+CASADI_CONIC_SOLVERS: tuple[str, ...] = ("qpoases", "daqp", "osqp", "proxqp", "highs", "qrqp")
+#: The methods of :class:`CasadiTracker`.
+CASADI_METHODS: tuple[str, ...] = ("conic", "nlp")
+
+
+@dataclass(frozen=True)
+class CasadiOptions:
+    """CasADi's options for the tracker.
+
+    Attributes
+    ----------
+    solver
+        The ``conic`` plugin that solves the QP (one of :data:`CASADI_CONIC_SOLVERS`).
+    method
+        ``"conic"``: the QP of :mod:`mpc4wis.tracker.problem`, for parity with the other
+        backends. ``"nlp"``: the same cost and linear rows, but the steering-rate limit
+        exact (see :class:`CasadiTracker`).
+    eps_abs, eps_rel
+        Tolerances of the plugins that take them (OSQP, ProxQP) and of IPOPT.
+    max_iter
+        Iteration limit of the iterative plugins.
+    polish, check_termination
+        OSQP plugin options (see :class:`~mpc4wis.tracker.backends.osqp.OsqpOptions`).
+    """
+
+    solver: str = "daqp"
+    method: str = "conic"
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
+    max_iter: int = 1000
+    polish: bool = False
+    check_termination: int = 5
+
+    def __post_init__(self) -> None:
+        if self.solver not in CASADI_CONIC_SOLVERS:
+            raise ConfigurationError(
+                f"solver: unknown conic plugin {self.solver!r}; choose one of "
+                f"{CASADI_CONIC_SOLVERS}"
+            )
+        if self.method not in CASADI_METHODS:
+            raise ConfigurationError(
+                f"method: unknown method {self.method!r}; choose one of {CASADI_METHODS}"
+            )
+        check_fields(self, positive=("eps_abs", "eps_rel"))
+        for key in ("max_iter", "check_termination"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigurationError(f"{key}: must be an integer >= 1, got {value!r}")
+
 
 _CONIC_OPTIONS: dict[str, Any] = {
     "qpoases": lambda s: {"printLevel": "none", "sparse": True},
@@ -43,10 +95,12 @@ class CasadiTracker(Tracker):
     Parameters
     ----------
     robot, settings
-        See :class:`Tracker`; ``settings.casadi_solver`` names the conic plugin.
-    method
-        ``"conic"`` (default): the QP of :mod:`mpc4wis.tracker.problem`, for parity with OSQP.
-        ``"nlp"``: the same cost and linear rows, but the steering-rate limit exact:
+        See :class:`~mpc4wis.tracker.search.Tracker`.
+    options
+        CasADi's options (None: the defaults); ``options.solver`` names the conic plugin.
+        With ``options.method`` ``"conic"`` (default) the QP of
+        :mod:`mpc4wis.tracker.problem` is solved, for parity with the other backends;
+        ``"nlp"`` keeps the same cost and linear rows, but the steering-rate limit exact:
         ``|cross(u_{k-1}, u_k)| <= tan(ω_max·dt)·dot(u_{k-1}, u_k)`` per wheel, i.e. the
         wheel angle turns by at most ``ω_max·dt`` per step; a wheel at rest at either end
         (its singular line) is unconstrained. Solved by IPOPT, warm-started from the QP
@@ -54,25 +108,24 @@ class CasadiTracker(Tracker):
     """
 
     backend: ClassVar[str] = "casadi"
+    options_type: ClassVar[type] = CasadiOptions
 
     def __init__(
         self,
         robot: Robot,
         settings: TrackerSettings | None = None,
-        method: str = "conic",
+        options: CasadiOptions | None = None,
     ) -> None:
-        super().__init__(robot, settings)
-        if method not in ("conic", "nlp"):
-            raise ConfigurationError(f"method: unknown method {method!r}; choose 'conic' or 'nlp'")
+        super().__init__(robot, settings, options)
         import casadi
 
         self._ca = casadi
-        self.method = method
-        s, layout = self.settings, self.layout
-        plugin = s.casadi_solver
+        o, layout = self.options, self.layout
+        self.method = o.method
+        plugin = o.solver
         if not casadi.has_conic(plugin):
             raise ConfigurationError(
-                f"casadi_solver: this CasADi build has no {plugin!r} conic plugin; choose "
+                f"solver: this CasADi build has no {plugin!r} conic plugin; choose "
                 "another of " + ", ".join(p for p in _CONIC_OPTIONS if casadi.has_conic(p))
             )
         hess = layout.hessian
@@ -83,14 +136,17 @@ class CasadiTracker(Tracker):
         self._a_sparsity = casadi.Sparsity(
             layout.n_rows, layout.n_vars, layout.indptr.tolist(), layout.indices.tolist()
         )
-        options = dict(_CONIC_OPTIONS[plugin](s))
-        options["error_on_fail"] = False
+        plugin_options = dict(_CONIC_OPTIONS[plugin](o))
+        plugin_options["error_on_fail"] = False
         self._conic = casadi.conic(
-            "mpc4wis_tracker", plugin, {"h": self._h_sparsity, "a": self._a_sparsity}, options
+            "mpc4wis_tracker",
+            plugin,
+            {"h": self._h_sparsity, "a": self._a_sparsity},
+            plugin_options,
         )
         self._inf = np.full(layout.n_vars, np.inf)
         self._nlp: Any = None
-        if method == "nlp":
+        if self.method == "nlp":
             self._nlp = self._build_nlp()
 
     def _solve_qp(
@@ -136,7 +192,7 @@ class CasadiTracker(Tracker):
     # -- exact steering-rate NLP -----------------------------------------------------------
     def _build_nlp(self) -> Any:
         ca = self._ca
-        s, layout, robot = self.settings, self.layout, self.robot
+        s, layout, robot = self.problem, self.layout, self.robot
         n_h, n_w = s.horizon, robot.n_wheels
         x = ca.SX.sym("x", layout.n_vars)
         v0 = ca.SX.sym("v0", 3)
@@ -167,7 +223,7 @@ class CasadiTracker(Tracker):
             "ipopt.print_level": 0,
             "ipopt.sb": "yes",
             "print_time": False,
-            "ipopt.tol": min(s.eps_abs, 1e-6),
+            "ipopt.tol": min(self.options.eps_abs, 1e-6),
             "ipopt.max_iter": 200,
             "error_on_fail": False,
         }
@@ -177,7 +233,7 @@ class CasadiTracker(Tracker):
         self, q: FloatArray, lo: FloatArray, hi: FloatArray, data: FloatArray, x0: FloatArray
     ) -> QpResult:
         # v_0 is recovered from the first accel rows' bounds (l = v_0 - a·dt).
-        v0 = lo[:3] + self.robot.max_body_accel * self.settings.dt_s
+        v0 = lo[:3] + self.robot.max_body_accel * self.problem.dt_s
         lbg = np.concatenate([lo[: self._n_lin], np.full(self._n_exact, -np.inf)])
         ubg = np.concatenate([hi[: self._n_lin], np.zeros(self._n_exact)])
         res = self._nlp(x0=x0, p=np.concatenate([v0, q, data]), lbg=lbg, ubg=ubg)

@@ -14,17 +14,18 @@ Uses the ``daqp`` package (a dependency of mpc4wis).
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.model import Robot
-from mpc4wis.tracker.problem import TrackerSettings
 from mpc4wis.tracker.search import QpResult, Tracker
+from mpc4wis.tracker.settings import TrackerSettings
 
-__all__ = ["DaqpTracker"]
+__all__ = ["DaqpOptions", "DaqpTracker"]
 
 FloatArray = NDArray[np.float64]
 
@@ -34,16 +35,33 @@ _DAQP_INF = 1e30
 _TIME_LIMIT = -7
 
 
+@dataclass(frozen=True)
+class DaqpOptions:
+    """DAQP's options for the tracker.
+
+    Attributes
+    ----------
+    max_iter
+        Iteration limit of the active-set method (DAQP's ``iter_limit``).
+    """
+
+    max_iter: int = 1000
+
+    def __post_init__(self) -> None:
+        value = self.max_iter
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ConfigurationError(f"max_iter: must be an integer >= 1, got {value!r}")
+
+
 class DaqpTracker(Tracker):
     """The tracker on DAQP (dense dual active-set).
 
     Parameters
     ----------
     robot, settings
-        See :class:`~mpc4wis.tracker.search.Tracker`; ``max_iter`` bounds DAQP's
-        iterations.
-    **daqp_settings
-        Extra DAQP settings (e.g. ``primal_tol=1e-6``); see the DAQP documentation.
+        See :class:`~mpc4wis.tracker.search.Tracker`.
+    options
+        DAQP's options (None: the defaults).
 
     Raises
     ------
@@ -52,11 +70,15 @@ class DaqpTracker(Tracker):
     """
 
     backend: ClassVar[str] = "daqp"
+    options_type: ClassVar[type] = DaqpOptions
 
     def __init__(
-        self, robot: Robot, settings: TrackerSettings | None = None, **daqp_settings: Any
+        self,
+        robot: Robot,
+        settings: TrackerSettings | None = None,
+        options: DaqpOptions | None = None,
     ) -> None:
-        super().__init__(robot, settings)
+        super().__init__(robot, settings, options)
         try:
             import daqp
         except ImportError as exc:  # an optional backend
@@ -70,7 +92,7 @@ class DaqpTracker(Tracker):
         # the velocity rows are the identity in layout order: simple bounds on x
         self._vel = np.arange(vel.start, vel.stop)
         self._general = np.setdiff1d(np.arange(layout.n_rows), self._vel)
-        self._settings = {"iter_limit": self.settings.max_iter, **daqp_settings}
+        self._settings = {"iter_limit": self.options.max_iter}
 
     def _solve_qp(
         self,

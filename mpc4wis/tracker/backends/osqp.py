@@ -2,18 +2,59 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
+from mpc4wis.errors import ConfigurationError, check_fields
 from mpc4wis.model import BRANCH_FORWARD, Robot
-from mpc4wis.tracker.problem import TrackerSettings
 from mpc4wis.tracker.search import QpResult, Tracker
+from mpc4wis.tracker.settings import TrackerSettings
 
-__all__ = ["OsqpTracker"]
+__all__ = ["OsqpOptions", "OsqpTracker"]
 
 FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class OsqpOptions:
+    """OSQP's options for the tracker.
+
+    Attributes
+    ----------
+    eps_abs, eps_rel
+        Absolute and relative tolerances.
+    max_iter
+        Iteration limit (the last iterate is kept when it passes the tracker's feasibility
+        check: a bounded solve time for the 100 Hz loop).
+    polish
+        Solution polishing (an active-set refinement to high accuracy; OSQP then prints a
+        line to stdout when no constraint is active).
+    check_termination
+        Check the termination criteria every this many iterations (warm-started ticks
+        often converge in fewer than OSQP's default 25).
+    rho
+        The ADMM step size at set-up (and for every cold solve).
+    """
+
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
+    max_iter: int = 1000
+    polish: bool = False
+    check_termination: int = 5
+    rho: float = 1.0
+
+    def __post_init__(self) -> None:
+        check_fields(self, positive=("eps_abs", "eps_rel", "rho"))
+        for key in ("max_iter", "check_termination"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigurationError(f"{key}: must be an integer >= 1, got {value!r}")
+        if not isinstance(self.polish, bool):
+            raise ConfigurationError(f"polish: expected True or False, got {self.polish!r}")
+
 
 #: OSQP's default time limit (none, in effect) in [s].
 _NO_TIME_LIMIT = 1e10
@@ -30,21 +71,24 @@ class OsqpTracker(Tracker):
     Parameters
     ----------
     robot, settings
-        See :class:`Tracker`.
-    **osqp_settings
-        Extra OSQP settings (e.g. ``scaling=0``, ``rho=0.1``); they override the defaults
-        derived from ``settings``.
+        See :class:`~mpc4wis.tracker.search.Tracker`.
+    options
+        OSQP's options (None: the defaults).
     """
 
     backend: ClassVar[str] = "osqp"
+    options_type: ClassVar[type] = OsqpOptions
 
     def __init__(
-        self, robot: Robot, settings: TrackerSettings | None = None, **osqp_settings: Any
+        self,
+        robot: Robot,
+        settings: TrackerSettings | None = None,
+        options: OsqpOptions | None = None,
     ) -> None:
-        super().__init__(robot, settings)
+        super().__init__(robot, settings, options)
         import osqp
 
-        s, layout = self.settings, self.layout
+        s, o, layout = self.problem, self.options, self.layout
         self._solved = osqp.SolverStatus.OSQP_SOLVED
         self._inaccurate = osqp.SolverStatus.OSQP_SOLVED_INACCURATE
         # The last iterate at the iteration limit is kept when it passes the tracker's
@@ -68,20 +112,19 @@ class OsqpTracker(Tracker):
         layout.set_piece(data, lo, piece_a, rest, np.tile(rest, (s.horizon, 1)))
         if s.steer_rate_linearisation:
             layout.set_steer(data, lo, hi, rest, np.tile(rest, (s.horizon, 1)))
-        options: dict[str, Any] = {
-            "rho": 1.0,
+        setup: dict[str, Any] = {
+            "rho": o.rho,
             "verbose": False,
-            "eps_abs": s.eps_abs,
-            "eps_rel": s.eps_rel,
-            "max_iter": s.max_iter,
-            "polishing": s.polish,
-            "check_termination": s.check_termination,
+            "eps_abs": o.eps_abs,
+            "eps_rel": o.eps_rel,
+            "max_iter": o.max_iter,
+            "polishing": o.polish,
+            "check_termination": o.check_termination,
             "warm_starting": True,
         }
-        options.update(osqp_settings)
-        self._rho0 = float(options["rho"])
+        self._rho0 = float(o.rho)
         self._solver = osqp.OSQP()
-        self._solver.setup(layout.hessian_upper, q, layout.matrix(data), lo, hi, **options)
+        self._solver.setup(layout.hessian_upper, q, layout.matrix(data), lo, hi, **setup)
         # The pybind solver object under osqp.OSQP (osqp >= 1.0): the public wrapper adds
         # ~60 µs of Python per call (derivative caches, info namespaces). Without it (a
         # future wrapper), the public update / warm_start / solve are used.
