@@ -33,7 +33,7 @@ from mpc4wis.can.driver import DriveBus
 from mpc4wis.can.loop import BENCH_SEGMENTS, LoopSettings, main, run_virtual
 from mpc4wis.can.protocol import AxisState, Codec
 from mpc4wis.can.sources import ScriptedSource
-from mpc4wis.flip_manager import MotionController
+from mpc4wis.flip_manager import FlipManager
 from mpc4wis.model import Robot, WheelCommand, forward_kinematics
 
 ROBOT = Robot.paper()
@@ -61,7 +61,7 @@ def test_cycle_work(benchmark: Any) -> None:
     for axis in SETTINGS.axes:  # fresh feedback and heartbeats, as the notifier would store
         drives._on_message(codec.encoder_estimates(axis.node_id, 0.01, 0.5))
         drives._on_message(codec.heartbeat(axis.node_id, 0, AxisState.CLOSED_LOOP_CONTROL))
-    controller = MotionController(ROBOT)
+    controller = FlipManager(ROBOT)
     controller.reset(np.zeros(4))
     script = ScriptedSource(BENCH_SEGMENTS, repeat=True)
     state: dict[str, Any] = {"t": 0.0, "pose": np.zeros(3)}

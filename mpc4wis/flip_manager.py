@@ -68,22 +68,19 @@ from numpy.typing import ArrayLike, NDArray
 
 from mpc4wis.constraints import smooth_set
 from mpc4wis.errors import ConfigurationError, check_fields
-from mpc4wis.model import SINGULAR_SPEED_M_S, Robot, WheelCommand
+from mpc4wis.model import POLICIES, SINGULAR_SPEED_M_S, Robot, WheelCommand
 
 __all__ = [
-    "CONTROLLER_POLICIES",
+    "POLICIES",
     "DiscontinuityEvent",
     "FlipManager",
     "FlipSettings",
     "FlipState",
-    "MotionController",
 ]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int8]
 
-#: Policies accepted by :class:`MotionController`.
-CONTROLLER_POLICIES: tuple[str, ...] = ("basic", "shortest", "sticky")
 
 _TWO_PI = 2.0 * math.pi
 _ANGLE_TOL = 1e-12
@@ -373,9 +370,9 @@ class FlipManager:
     ) -> None:
         if not isinstance(robot, Robot):
             raise ConfigurationError(f"robot: expected a Robot, got {type(robot)!r}")
-        if policy not in CONTROLLER_POLICIES:
+        if policy not in POLICIES:
             raise ConfigurationError(
-                f"policy: unknown policy {policy!r}; choose one of {CONTROLLER_POLICIES}"
+                f"policy: unknown policy {policy!r}; choose one of {POLICIES}"
             )
         settings = FlipSettings() if settings is None else settings
         if not isinstance(settings, FlipSettings):
@@ -833,20 +830,3 @@ class FlipManager:
             speed = speed * np.maximum(np.cos(steer - steer_meas), 0.0)
         self._target = steer
         return WheelCommand(steer_rad=steer, speed_rad_s=speed)
-
-
-class MotionController(FlipManager):
-    """The 100 Hz motion controller: a :class:`FlipManager` with a policy.
-
-    ``MotionController(robot, policy)`` is the entry point used by the simulator runner and
-    the CAN loop; see :class:`FlipManager` for the state machine and the counters.
-
-    Parameters
-    ----------
-    robot
-        The drive.
-    policy
-        ``"basic"``, ``"shortest"`` or ``"sticky"``.
-    settings
-        Thresholds and the thrash guard.
-    """

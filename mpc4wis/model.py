@@ -45,8 +45,15 @@ BRANCH_FORWARD = 1
 #: A wheel on its reversed branch points against it and drives backwards.
 BRANCH_REVERSED = -1
 
+#: How a branch is chosen for each wheel. ``"basic"`` is eq. (5) (`steerLimit2`): keep
+#: atan2's angle when it is within the limits, else flip it by π. ``"shortest"`` (the paper's
+#: baseline-2): of the valid orientations the one nearest the present steering. Both are
+#: functions of the command (:func:`inverse_kinematics`). ``"sticky"`` keeps every wheel's
+#: branch while it can realise the command: it needs the branch state that
+#: :class:`mpc4wis.flip_manager.FlipManager` keeps.
+POLICIES: tuple[str, ...] = ("basic", "shortest", "sticky")
+#: The policies :func:`inverse_kinematics` realises on its own (no branch state).
 Policy = Literal["basic", "shortest"]
-POLICIES: tuple[str, ...] = ("basic", "shortest")
 
 #: Contact speeds below this [m/s] count as the singular line: the direction is undefined.
 SINGULAR_SPEED_M_S = 1e-9
@@ -509,6 +516,11 @@ def inverse_kinematics(
         unreachable for a wheel; that wheel is then steered to the nearer limit and its
         speed is the projection of the contact velocity on that orientation.
     """
+    if policy == "sticky":
+        raise ConfigurationError(
+            "policy: 'sticky' keeps branch state; use mpc4wis.flip_manager.FlipManager, or "
+            "'basic' / 'shortest' here"
+        )
     if policy not in POLICIES:
         raise ConfigurationError(f"policy: unknown policy {policy!r}; choose one of {POLICIES}")
     u = contact_velocities(robot, v)

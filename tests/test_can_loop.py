@@ -41,7 +41,7 @@ from mpc4wis.cli import main as cli_main
 from mpc4wis.cli import robot as robot_cli
 from mpc4wis.constraints import in_smooth_set
 from mpc4wis.errors import ConfigurationError
-from mpc4wis.flip_manager import MotionController
+from mpc4wis.flip_manager import FlipManager
 from mpc4wis.model import Robot, WheelCommand
 from mpc4wis.sim.plant import Plant, PlantSettings
 
@@ -125,7 +125,7 @@ class Rig:
         self.drives = DriveBus(self.host_bus, settings, own_bus=True)
         self.sim.start()
         self.drives.start()
-        self.controller = MotionController(ROBOT)
+        self.controller = FlipManager(ROBOT)
         self.loop: CanLoop | None = None
 
     def run(
@@ -358,7 +358,7 @@ def test_cycle_stats_and_priority_message() -> None:
 def offline_reference(script: ScriptedSource, extra_s: float = 0.5) -> np.ndarray:
     """The same script, controller and plant without the bus (commands applied at once)."""
     plant = Plant(ROBOT, PlantSettings.noiseless())
-    controller = MotionController(ROBOT)
+    controller = FlipManager(ROBOT)
     controller.reset(np.array(plant.state.steer_rad))
     t = 0.0
     while (v := script.velocity_at(t)) is not None:
@@ -577,7 +577,7 @@ def test_arm_timeout_when_drives_never_answer(rig: Rig) -> None:
     assert_nothing_after_disarm(rig, report)
 
 
-class BrokenController(MotionController):
+class BrokenController(FlipManager):
     def step(
         self,
         t_s: float,

@@ -10,9 +10,9 @@ from hypothesis import strategies as st
 from mpc4wis.constraints import constraint_matrix, in_smooth_set, side_matrix
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.flip_manager import (
+    FlipManager,
     FlipSettings,
     FlipState,
-    MotionController,
     _ConeProjector,
     _Kinematics,
 )
@@ -37,7 +37,7 @@ class IdealWheels:
 
 
 def drive(
-    mc: MotionController,
+    mc: FlipManager,
     commands: list[np.ndarray] | np.ndarray,
     wheels: IdealWheels | None = None,
     t0_s: float = 0.0,
@@ -150,7 +150,7 @@ def test_the_sweep_crosses_a_delta_max_half_plane() -> None:
 
 def test_delta_max_crossing_gives_one_event_with_basic_and_none_with_sticky() -> None:
     seq = sweep_backward_to_left()
-    basic = MotionController(PAPER, "basic")
+    basic = FlipManager(PAPER, "basic")
     states, _commanded, _outputs, _ = drive(basic, seq)
     assert basic.discontinuities == 1
     assert len(basic.events) == 1
@@ -167,7 +167,7 @@ def test_delta_max_crossing_gives_one_event_with_basic_and_none_with_sticky() ->
         FlipState.RESUMING,
         FlipState.TRACKING,
     ]
-    sticky = MotionController(PAPER, "sticky")
+    sticky = FlipManager(PAPER, "sticky")
     states_s, *_ = drive(sticky, seq)
     assert sticky.discontinuities == 0
     assert sticky.wheel_flips == 0
@@ -176,7 +176,7 @@ def test_delta_max_crossing_gives_one_event_with_basic_and_none_with_sticky() ->
 
 
 def test_stop_and_resume_stay_within_the_acceleration_limits() -> None:
-    basic = MotionController(PAPER, "basic")
+    basic = FlipManager(PAPER, "basic")
     states, commanded, outputs, _ = drive(basic, sweep_backward_to_left())
     acc = np.abs(np.diff(commanded, axis=0)) / DT
     phases = np.array([s in (FlipState.STOPPING, FlipState.RESUMING) for s in states[1:]])
@@ -188,7 +188,7 @@ def test_stop_and_resume_stay_within_the_acceleration_limits() -> None:
 
 
 def test_repositioning_ends_when_the_measured_steering_arrives() -> None:
-    basic = MotionController(PAPER, "basic")
+    basic = FlipManager(PAPER, "basic")
     wheels = IdealWheels(PAPER)
     seq = sweep_backward_to_left()
     for k, v in enumerate(seq):
@@ -202,7 +202,7 @@ def test_repositioning_ends_when_the_measured_steering_arrives() -> None:
 
 def test_a_flip_at_rest_counts_but_is_no_event() -> None:
     for policy in ("basic", "shortest", "sticky"):
-        mc = MotionController(PAPER, policy)
+        mc = FlipManager(PAPER, policy)
         mc.reset(steer_rad=np.full(4, 2.0))  # near 120 deg: every policy drives forward
         seq = [polar(0.3, 120.0)] * 100 + [np.zeros(3)] * 100 + [polar(0.3, 140.0)] * 200
         states, *_ = drive(mc, seq, IdealWheels(PAPER, np.full(4, 2.0)))
@@ -216,8 +216,8 @@ def test_a_flip_at_rest_counts_but_is_no_event() -> None:
 @pytest.mark.parametrize("error_deg", [0.0, 30.0, 60.0, 89.0, 90.0, 120.0, 180.0])
 def test_align_drive_scales_each_wheel_by_the_cosine_of_its_steering_error(error_deg) -> None:
     v = polar(0.3, 10.0)
-    aligned = MotionController(PAPER, "basic")
-    plain = MotionController(PAPER, "basic", FlipSettings(align_drive=False))
+    aligned = FlipManager(PAPER, "basic")
+    plain = FlipManager(PAPER, "basic", FlipSettings(align_drive=False))
     target = plain.step(0.0, v, np.zeros(4), np.zeros(4), DT)
     measured = target.steer_rad.copy()
     measured[1] -= math.radians(error_deg)  # wheel 1 lags behind its target
@@ -233,14 +233,14 @@ def test_align_drive_scales_each_wheel_by_the_cosine_of_its_steering_error(error
 def test_a_command_the_wheels_have_not_realised_needs_no_stop() -> None:
     # The wheels stand still although the last command asked for 0.3 m/s (they are
     # still steering towards it): a flip now needs no stop and is no event.
-    mc = MotionController(PAPER, "basic")
+    mc = FlipManager(PAPER, "basic")
     rest = np.zeros(4)
     mc.step(0.0, polar(0.3, 120.0), np.full(4, math.radians(120.0)), rest, DT)
     mc.step(DT, polar(0.3, 140.0), np.full(4, math.radians(120.0)), rest, DT)
     assert mc.discontinuities == 0 and mc.wheel_flips == 4
     assert mc.state is FlipState.REPOSITIONING
     # Measured motion above moving_speed_m_s does need the stop.
-    mc = MotionController(PAPER, "basic")
+    mc = FlipManager(PAPER, "basic")
     moving = np.full(4, 0.3 / PAPER.wheel_radius_m)
     mc.step(0.0, polar(0.3, 120.0), np.full(4, math.radians(120.0)), moving, DT)
     mc.step(DT, polar(0.3, 140.0), np.full(4, math.radians(120.0)), moving, DT)
@@ -251,7 +251,7 @@ def test_driving_forward_then_backward_is_a_drive_reversal_not_a_flip() -> None:
     ramp = [polar(0.2 - 0.4 * k / 40, 0.0) for k in range(41)]
     seq = [polar(0.2, 0.0)] * 50 + ramp + [polar(0.2, 180.0)] * 50
     for policy in ("basic", "shortest", "sticky"):
-        mc = MotionController(PAPER, policy)
+        mc = FlipManager(PAPER, policy)
         drive(mc, seq)
         assert mc.discontinuities == 0
         assert mc.wheel_flips == 0
@@ -260,7 +260,7 @@ def test_driving_forward_then_backward_is_a_drive_reversal_not_a_flip() -> None:
 
 
 def test_sticky_honours_requested_branches() -> None:
-    mc = MotionController(PAPER, "sticky")
+    mc = FlipManager(PAPER, "sticky")
     seq = [polar(0.3, 100.0)] * 100
     wheels = drive(mc, seq)[3]
     assert np.all(mc.branches == 1)
@@ -280,7 +280,7 @@ def alternating(n_switch: int, period: int = 150) -> list[np.ndarray]:
 
 
 def test_without_thrash_guard_an_alternating_command_flips_every_time() -> None:
-    mc = MotionController(PAPER, "basic", FlipSettings(thrash_guard=False))
+    mc = FlipManager(PAPER, "basic", FlipSettings(thrash_guard=False))
     drive(mc, alternating(12))
     assert mc.discontinuities == 11
     assert mc.thrash_holds == 0
@@ -288,7 +288,7 @@ def test_without_thrash_guard_an_alternating_command_flips_every_time() -> None:
 
 def test_thrash_guard_limits_flips_on_an_alternating_command() -> None:
     guard = FlipSettings(thrash_max_flips=3, thrash_window_s=10.0, thrash_hold_s=5.0)
-    mc = MotionController(PAPER, "basic", guard)
+    mc = FlipManager(PAPER, "basic", guard)
     _states, _commanded, outputs, _ = drive(mc, alternating(12))
     assert mc.thrash_holds >= 1
     assert mc.discontinuities < 11
@@ -318,7 +318,7 @@ def test_cone_projection_is_the_nearest_point_of_the_smooth_set() -> None:
 
 
 def test_nan_command_is_a_counted_safe_stop() -> None:
-    mc = MotionController(PAPER, "sticky")
+    mc = FlipManager(PAPER, "sticky")
     nan = np.array([np.nan, 0.0, 0.0])
     seq = [polar(0.4, 30.0, 0.5)] * 100 + [nan] * 100
     _states, commanded, outputs, _ = drive(mc, seq)
@@ -334,7 +334,7 @@ def test_nan_command_is_a_counted_safe_stop() -> None:
 
 def test_wheel_speed_limit_scales_the_velocity_uniformly() -> None:
     robot = Robot.rectangular(max_wheel_speed_rad_s=4.0)
-    mc = MotionController(robot, "sticky", FlipSettings(align_drive=False))
+    mc = FlipManager(robot, "sticky", FlipSettings(align_drive=False))
     v = np.array([0.5, 0.2, 1.0])
     _, commanded, outputs, _ = drive(mc, [v] * 5)
     assert np.max(np.abs(outputs[-1].speed_rad_s)) == pytest.approx(4.0)
@@ -359,7 +359,7 @@ def test_wheel_speed_limit_scales_the_velocity_uniformly() -> None:
 )
 def test_outputs_stay_within_limits(policy, data, hold) -> None:
     robot = Robot.rectangular(max_wheel_speed_rad_s=8.0)
-    mc = MotionController(robot, policy, FlipSettings(thrash_guard=policy == "sticky"))
+    mc = FlipManager(robot, policy, FlipSettings(thrash_guard=policy == "sticky"))
     seq = [np.array(v) for v in data for _ in range(hold)]
     _, commanded, outputs, wheels = drive(mc, seq)
     for cmd in outputs:
@@ -378,14 +378,14 @@ def test_outputs_stay_within_limits(policy, data, hold) -> None:
 
 def test_bad_configuration_is_refused() -> None:
     with pytest.raises(ConfigurationError, match="policy"):
-        MotionController(PAPER, "greedy")
+        FlipManager(PAPER, "greedy")
     with pytest.raises(ConfigurationError, match="thrash_max_flips"):
         FlipSettings(thrash_max_flips=0)
     with pytest.raises(ConfigurationError, match="align_drive"):
         FlipSettings(align_drive=1)  # type: ignore[arg-type]
     with pytest.raises(ConfigurationError, match="flip_swing_rad"):
         FlipSettings(flip_swing_rad=4.0)
-    mc = MotionController(PAPER)
+    mc = FlipManager(PAPER)
     with pytest.raises(ConfigurationError, match="requested_branches"):
         mc.step(0.0, np.zeros(3), np.zeros(4), np.zeros(4), requested_branches=[1, 0, 1, 1])
     with pytest.raises(ConfigurationError, match="steer_rad"):
@@ -393,7 +393,7 @@ def test_bad_configuration_is_refused() -> None:
 
 
 def test_reset_forgets_everything() -> None:
-    mc = MotionController(PAPER, "basic")
+    mc = FlipManager(PAPER, "basic")
     drive(mc, sweep_backward_to_left())
     assert mc.discontinuities == 1
     mc.reset(steer_rad=np.full(4, 0.5), branches=[-1, -1, 1, 1])
@@ -407,7 +407,7 @@ def test_a_full_circle_wheel_wrapping_round_its_stop_is_a_flip() -> None:
     robot = Robot.rectangular(steer_min_deg=-180.0, steer_max_deg=180.0)
     seq = [polar(0.3, 160.0 + 40.0 * k / 200) for k in range(201)] + [polar(0.3, 200.0)] * 300
     wheels = IdealWheels(robot, np.full(4, math.radians(160.0)))
-    mc = MotionController(robot, "sticky")
+    mc = FlipManager(robot, "sticky")
     mc.reset(steer_rad=wheels.steer)
     states, *_ = drive(mc, seq, wheels)
     assert mc.discontinuities == 1

@@ -13,7 +13,7 @@ import pytest
 
 from mpc4wis.cli import main as cli_main
 from mpc4wis.errors import ConfigurationError, SolverError
-from mpc4wis.flip_manager import FlipSettings, FlipState, MotionController
+from mpc4wis.flip_manager import FlipManager, FlipSettings, FlipState
 from mpc4wis.model import Robot
 from mpc4wis.planning.follower import PathFollower
 from mpc4wis.planning.interfaces import PlannerContext, PlannerOutput
@@ -187,7 +187,7 @@ def test_timing_stats() -> None:
 
 
 def test_controller_instance_and_policy_are_used() -> None:
-    mc = MotionController(Robot.paper(), "basic", FlipSettings(thrash_guard=False))
+    mc = FlipManager(Robot.paper(), "basic", FlipSettings(thrash_guard=False))
     result = run_closed_loop("rectangle", "follow", mc, seed=0, time_limit_s=2.0)
     assert result.policy == "basic"
 
@@ -241,7 +241,7 @@ def test_registry_resolves_lazily_and_reports_bad_entries() -> None:
 
 
 def test_plot_marks_every_event() -> None:
-    mc = MotionController(Robot.paper(), "basic", FlipSettings(thrash_guard=False))
+    mc = FlipManager(Robot.paper(), "basic", FlipSettings(thrash_guard=False))
     result = run_closed_loop("figure-x", "follow", mc, seed=0, time_limit_s=20.0)
     assert result.discontinuities > 0
     ax = result.plot()

@@ -5,7 +5,7 @@
 rest). Every cycle it reads the newest feedback from the :class:`~mpc4wis.can.driver.DriveBus`,
 checks it, integrates the odometry (least-squares :func:`mpc4wis.model.forward_kinematics`
 of the measured wheel state), asks the velocity source (and the optional tracker) for a
-body velocity, lets the motion controller (``mpc4wis.flip_manager.MotionController``)
+body velocity, lets the motion controller (``mpc4wis.flip_manager.FlipManager``)
 turn it into a wheel command and sends it.
 
 Safety reactions and their bounds (``P`` = the control period, 10 ms by default; the
@@ -97,7 +97,7 @@ Tracker = Callable[[float, FloatArray, FloatArray], ArrayLike]
 
 
 class MotionControllerLike(Protocol):
-    """The part of ``mpc4wis.flip_manager.MotionController`` the loop uses."""
+    """The part of ``mpc4wis.flip_manager.FlipManager`` the loop uses."""
 
     def reset(self, steer_rad: ArrayLike | None = None) -> None:
         """Forget all state; the wheels stand at ``steer_rad``."""
@@ -487,14 +487,14 @@ def set_realtime_priority(priority: int) -> str:
 
 
 def default_controller(robot: Robot, policy: str = "sticky") -> MotionControllerLike:
-    """Return ``mpc4wis.flip_manager.MotionController(robot, policy)``."""
+    """Return ``mpc4wis.flip_manager.FlipManager(robot, policy)``."""
     try:
-        from mpc4wis.flip_manager import MotionController
+        from mpc4wis.flip_manager import FlipManager
     except ImportError as exc:  # pragma: no cover - ships with the package
         raise ConfigurationError(
             "controller: mpc4wis.flip_manager is not available; pass a controller"
         ) from exc
-    controller: MotionControllerLike = MotionController(robot, policy=policy)
+    controller: MotionControllerLike = FlipManager(robot, policy=policy)
     return controller
 
 

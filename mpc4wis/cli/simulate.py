@@ -12,7 +12,7 @@ from typing import Any
 
 from mpc4wis.cli.common import add_robot_arguments, robot_from_args
 from mpc4wis.errors import Mpc4wisError
-from mpc4wis.flip_manager import CONTROLLER_POLICIES
+from mpc4wis.flip_manager import POLICIES
 
 __all__ = ["register", "simulate_command"]
 
@@ -44,7 +44,7 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the run (default 0)")
     parser.add_argument(
         "--policy",
-        choices=CONTROLLER_POLICIES,
+        choices=POLICIES,
         default=None,
         help="motion-controller policy (default: the planner's, else sticky)",
     )

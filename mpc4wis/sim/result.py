@@ -51,7 +51,7 @@ class RunLog:
         (K, 3) the local planner's last body-velocity command (NaN where it was invalid).
     velocity_commanded
         (K, 3) what the motion controller asked the wheels to realise
-        (``MotionController.commanded_velocity``).
+        (``FlipManager.commanded_velocity``).
     velocity_actual
         (K, 3) the plant's body velocity (least-squares fit of the contact velocities).
     steer_rad, speed_rad_s

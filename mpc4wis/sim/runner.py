@@ -2,7 +2,7 @@
 
 One run is a multi-rate loop on the simulated clock::
 
-    global planner (1 Hz) ─► local planner (5 Hz) ─► MotionController (100 Hz) ─► Plant
+    global planner (1 Hz) ─► local planner (5 Hz) ─► FlipManager (100 Hz) ─► Plant
 
 The plant integrates physics in substeps of ``PlantSettings.physics_dt_s`` inside every
 control period. The planners see the world through localisation (a noisy pose, like AMCL)
@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mpc4wis.errors import ConfigurationError, InfeasibleProblemError, SolverError, check_fields
-from mpc4wis.flip_manager import CONTROLLER_POLICIES, FlipSettings, MotionController
+from mpc4wis.flip_manager import POLICIES, FlipManager, FlipSettings
 from mpc4wis.model import Robot, forward_kinematics
 from mpc4wis.planning.costmap import Costmap
 from mpc4wis.planning.global_planner import GlobalPlanner
@@ -146,10 +146,9 @@ def register_planner(
     """
     if not isinstance(name, str) or not name:
         raise ConfigurationError(f"name: a planner needs a non-empty name, got {name!r}")
-    if policy is not None and policy not in CONTROLLER_POLICIES:
+    if policy is not None and policy not in POLICIES:
         raise ConfigurationError(
-            f"policy: unknown policy {policy!r} for planner {name!r}; choose one of "
-            f"{CONTROLLER_POLICIES}"
+            f"policy: unknown policy {policy!r} for planner {name!r}; choose one of {POLICIES}"
         )
     if not (isinstance(factory, str) or callable(factory)):
         raise ConfigurationError(f"factory: planner {name!r} needs a callable or 'module:attr'")
@@ -311,7 +310,7 @@ def _scenario(scenario: Scenario | str | Path) -> Scenario:
 def run_closed_loop(
     scenario: Scenario | str | Path,
     planner: LocalPlanner | str,
-    controller: MotionController | str = "sticky",
+    controller: FlipManager | str = "sticky",
     seed: int = 0,
     *,
     plan_rate_hz: float = 5.0,
@@ -333,7 +332,7 @@ def run_closed_loop(
     planner
         A local planner, or the name of a registered one (see :func:`register_planner`).
     controller
-        A :class:`MotionController` (its robot is used), or a policy name
+        A :class:`FlipManager` (its robot is used), or a policy name
         (``"basic"``, ``"shortest"``, ``"sticky"``).
     seed
         Seed of everything random in the run (goal jitter, plant, localisation, odometry).
@@ -367,17 +366,17 @@ def run_closed_loop(
         raise ConfigurationError(f"seed: expected an integer >= 0, got {seed!r}")
     base = _scenario(scenario)
     spec = planner_spec(planner) if isinstance(planner, str) else None
-    if isinstance(controller, MotionController):
+    if isinstance(controller, FlipManager):
         mc = controller
         robot = mc.robot
     elif isinstance(controller, str):
         robot = Robot.paper() if robot is None else robot
         if flip_settings is None and spec is not None:
             flip_settings = spec.flip_settings
-        mc = MotionController(robot, controller, flip_settings)
+        mc = FlipManager(robot, controller, flip_settings)
     else:
         raise ConfigurationError(
-            f"controller: expected a MotionController or a policy name, got {controller!r}"
+            f"controller: expected a FlipManager or a policy name, got {controller!r}"
         )
     local = make_planner(planner, robot) if isinstance(planner, str) else planner
     if not isinstance(local, LocalPlanner):
