@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from mpc4wis.dwa_reference import PAPER_CONFIGS, DwaSettings, make_config
+from mpc4wis.dwa_reference import PAPER_CONFIGS, DwaSettings, make_planner
 from mpc4wis.model import Robot
 from mpc4wis.planning.costmap import Costmap, OccupancyGrid
 from mpc4wis.planning.interfaces import Goal, PlannerContext
@@ -53,7 +53,7 @@ CONTEXT = _context(COSTMAP, (0.3, 0.05, 0.2))
 
 @pytest.mark.parametrize("name", ["baseline-1", "aug-DWA-2", "aug-DWA-4"])
 def test_dwa_cycle(benchmark, name):  # type: ignore[no-untyped-def]
-    planner, _ = make_config(name, ROBOT)
+    planner = make_planner(name, ROBOT)
     out = planner.plan(CONTEXT)
     assert out.info["n_samples"] >= 2000 and out.info["status"] == "ok"
     benchmark(planner.plan, CONTEXT)
@@ -64,7 +64,7 @@ def main() -> int:
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 300
     print(f"DWA cycle, {DwaSettings().n_grid_samples} grid samples, {n} cycles each")
     for name in PAPER_CONFIGS:
-        planner, _ = make_config(name, ROBOT)
+        planner = make_planner(name, ROBOT)
         for _ in range(10):
             planner.plan(CONTEXT)
         times = np.empty(n)

@@ -346,10 +346,10 @@ def dwa_bench_context(robot: Any) -> Any:
 
 
 def _dwa_ticker(robot: Any) -> Callable[[], dict[str, Any]]:
-    from mpc4wis.dwa_reference import make_config
+    from mpc4wis.planning.registry import make_planner
 
     context = dwa_bench_context(robot)
-    planner, _ = make_config("aug-DWA-4", robot)
+    planner = make_planner("aug-DWA-4", robot)
 
     def tick() -> dict[str, Any]:
         t0 = time.perf_counter()

@@ -13,13 +13,15 @@ A Nav2-DWB-like dynamic-window planner for a 4WIS drive (section IV of the paper
   :class:`GoalHeadingCritic`.
 - The paper's critics: :class:`SwerveConstraintCritic` (simple and distance-based
   scoring, eqs. 12-13) and :class:`SmoothnessCritic` (eqs. 14-15).
-- The six configurations of Table I: :data:`PAPER_CONFIGS`, :func:`make_config`,
-  :func:`configuration`.
+- The six configurations of Table I: :data:`PAPER_CONFIGS`, :data:`TABLE_I` (policy,
+  scoring mode and preferred regions) and :func:`paper_critics` (each chain as data,
+  :class:`CriticParams`); the planners are built by name through the planner registry,
+  :func:`make_planner`.
 
 Examples
 --------
 >>> from mpc4wis.model import Robot
->>> planner, policy = make_config("aug-DWA-1", Robot.paper())
+>>> planner = make_planner("aug-DWA-1", Robot.paper())
 >>> [c.name for c in planner.critics][-2:]
 ['SwerveConstraint', 'Smoothness']
 """
@@ -50,14 +52,15 @@ from mpc4wis.planning.dwa.planner import DwaPlanner
 from mpc4wis.planning.dwa.presets import (
     PAPER_CONFIGS,
     PAPER_PARAMETERS,
-    Configuration,
-    augmented_critics,
-    configuration,
-    make_config,
-    make_planner,
+    TABLE_I,
+    PaperConfig,
+    build_critics,
+    paper_critics,
+    paper_flip_settings,
+    paper_policy,
     paper_swerve_scale,
 )
-from mpc4wis.planning.dwa.registry import CRITICS, make_critic
+from mpc4wis.planning.dwa.registry import CRITICS, CriticParams, critic_params, make_critic
 from mpc4wis.planning.dwa.swerve import (
     SmoothnessCritic,
     SwerveConstraintCritic,
@@ -65,14 +68,16 @@ from mpc4wis.planning.dwa.swerve import (
     simple_swerve_cost,
     smoothness_cost,
 )
+from mpc4wis.planning.registry import make_planner
 
 __all__ = [
     "CRITICS",
     "PAPER_CONFIGS",
     "PAPER_PARAMETERS",
+    "TABLE_I",
     "BaseCritic",
-    "Configuration",
     "Critic",
+    "CriticParams",
     "DwaContext",
     "DwaPlanner",
     "DwaSettings",
@@ -81,19 +86,22 @@ __all__ = [
     "GoalHeadingCritic",
     "ObstacleCritic",
     "OscillationCritic",
+    "PaperConfig",
     "PathAlignCritic",
     "PathDistCritic",
     "PathGeometry",
     "SmoothnessCritic",
     "SwerveConstraintCritic",
     "Trajectories",
-    "augmented_critics",
-    "configuration",
+    "build_critics",
+    "critic_params",
     "distance_swerve_cost",
     "dynamic_window",
-    "make_config",
     "make_critic",
     "make_planner",
+    "paper_critics",
+    "paper_flip_settings",
+    "paper_policy",
     "paper_swerve_scale",
     "rollout",
     "sample_velocities",

@@ -20,9 +20,8 @@ and writes into ``out_dir``:
 - ``<scenario>.png``: one trajectory figure per scenario like the paper's Fig. 5, one
   panel per configuration (the first seed), × at each discontinuity event.
 
-Configurations are the names of :data:`mpc4wis.dwa_reference.PAPER_CONFIGS` or of
-planners registered with :func:`mpc4wis.sim.runner.register_planner`; ``"paper"`` selects
-the six of Table I and ``"all"`` adds every registered planner.
+Configurations are names of the planner registry (:mod:`mpc4wis.planning.registry`);
+``"paper"`` selects the six of Table I and ``"all"`` every registered planner.
 """
 
 from __future__ import annotations
@@ -45,6 +44,7 @@ from mpc4wis.errors import ConfigurationError
 
 if TYPE_CHECKING:
     from mpc4wis.model import Robot
+    from mpc4wis.planning.registry import PlannerParams
     from mpc4wis.sim.result import RunResult
 
 __all__ = [
@@ -128,17 +128,16 @@ def resolve_scenarios(spec: str | Sequence[str]) -> tuple[str, ...]:
     return tuple(dict.fromkeys(names))
 
 
-def _registered_planners() -> tuple[str, ...]:
-    from mpc4wis.sim.runner import planner_names
-
-    return planner_names()
-
-
 def resolve_configs(spec: str | Sequence[str]) -> tuple[str, ...]:
-    """Return configuration names from ``"paper"``, ``"all"`` or a comma-separated list."""
-    from mpc4wis.dwa_reference import PAPER_CONFIGS
+    """Return configuration names from ``"paper"``, ``"all"`` or a comma-separated list.
 
-    registered = _registered_planners()
+    ``"paper"`` is the six of Table I, ``"all"`` every name of the planner registry (the
+    paper's first); any other item must be a registry name.
+    """
+    from mpc4wis.planning.dwa.presets import PAPER_CONFIGS
+    from mpc4wis.planning.registry import planner_names
+
+    registered = planner_names()
     names: list[str] = []
     for item in _split(spec):
         if item == "paper":
@@ -146,12 +145,12 @@ def resolve_configs(spec: str | Sequence[str]) -> tuple[str, ...]:
         elif item == "all":
             names.extend(PAPER_CONFIGS)
             names.extend(registered)
-        elif item in PAPER_CONFIGS or item in registered:
+        elif item in registered:
             names.append(item)
         else:
-            known = ", ".join([*PAPER_CONFIGS, *registered])
             raise ConfigurationError(
-                f"configs: unknown configuration {item!r}; choose from paper, all, {known}"
+                f"configs: unknown configuration {item!r}; choose from paper, all, "
+                f"{', '.join(registered)}"
             )
     return tuple(dict.fromkeys(names))
 
@@ -168,7 +167,7 @@ class RunSpec:
     scenario
         Scenario name or .toml path.
     config
-        Configuration name (Table I or a registered planner).
+        Configuration name: a registry name, or the label of ``params``.
     seed
         Seed of the run.
     time_limit_s
@@ -177,6 +176,8 @@ class RunSpec:
         Return the full :class:`~mpc4wis.sim.result.RunResult` too (for the figures).
     robot
         The drive; None = ``Robot.paper()``.
+    params
+        The configuration's parameters; None = the registry's for ``config``.
     """
 
     scenario: str
@@ -185,6 +186,7 @@ class RunSpec:
     time_limit_s: float | None = None
     keep_result: bool = False
     robot: Robot | None = None
+    params: PlannerParams | None = None
 
 
 def _empty_record(spec: RunSpec) -> dict[str, Any]:
@@ -195,30 +197,15 @@ def _empty_record(spec: RunSpec) -> dict[str, Any]:
 
 
 def _execute(spec: RunSpec) -> RunResult:
-    """Build the planner and controller of ``spec.config`` and run it."""
-    from mpc4wis.dwa_reference import PAPER_CONFIGS, configuration
+    """Build the stack of ``spec.config`` and run it."""
     from mpc4wis.model import Robot
-    from mpc4wis.sim.runner import planner_spec, run_closed_loop
+    from mpc4wis.sim.runner import run_closed_loop
 
-    robot = spec.robot or Robot.paper()
-    if spec.config in PAPER_CONFIGS:
-        config = configuration(spec.config)
-        return run_closed_loop(
-            spec.scenario,
-            config.make_planner(robot),
-            config.policy,
-            seed=spec.seed,
-            robot=robot,
-            flip_settings=config.flip_settings,
-            time_limit_s=spec.time_limit_s,
-        )
-    registered = planner_spec(spec.config)
     return run_closed_loop(
         spec.scenario,
-        spec.config,
-        registered.policy or "sticky",
+        spec.config if spec.params is None else spec.params,
         seed=spec.seed,
-        robot=robot,
+        robot=spec.robot or Robot.paper(),
         time_limit_s=spec.time_limit_s,
     )
 

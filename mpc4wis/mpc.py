@@ -38,6 +38,7 @@ from mpc4wis.tracker.backends import (
     DaqpTracker,
     OsqpOptions,
     OsqpTracker,
+    backend_class,
     make_tracker,
 )
 from mpc4wis.tracker.pieces import PieceSet, max_piece_rows
@@ -68,6 +69,7 @@ __all__ = [
     "Tracker",
     "TrackerSettings",
     "TrackerSolution",
+    "backend_class",
     "best_branches",
     "build_qp",
     "candidate_branches",

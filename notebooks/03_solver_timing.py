@@ -112,14 +112,18 @@ growth = {
 }
 
 # %%
+import dataclasses
+
 from mpc4wis.bench import dwa_bench_context
-from mpc4wis.dwa_reference import make_config
 from mpc4wis.planning.dwa.core import DwaSettings
+from mpc4wis.planning.registry import make_planner, planner_params
 
 context = dwa_bench_context(robot)
 dwa_medians = []
 for n in DWA_GRIDS:
-    planner, _ = make_config("aug-DWA-4", robot, settings=DwaSettings(samples=(n, n, n)))
+    params = planner_params("aug-DWA-4")
+    grid = dataclasses.replace(params, planner=DwaSettings(samples=(n, n, n)))
+    planner = make_planner(grid, robot)
     dwa_medians.append(np.median(tick_times_ms(lambda p=planner: p.plan(context), TICKS)))
 
 fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))

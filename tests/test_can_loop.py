@@ -33,6 +33,7 @@ from mpc4wis.can.loop import (
     LoopSettings,
     SafetyEvent,
     set_realtime_priority,
+    velocity_stack,
 )
 from mpc4wis.can.protocol import HOST_TO_DRIVE, AxisState, Cmd, Codec
 from mpc4wis.can.sim_drives import SimulatedDrives
@@ -139,8 +140,7 @@ class Rig:
         self.loop = CanLoop(
             ROBOT,
             self.drives,
-            controller or self.controller,
-            source,
+            velocity_stack(ROBOT, source, self.settings, controller or self.controller),
             LoopSettings(install_signal_handlers=signals, record_trace=True),
             cycle_hook=hook,
         )

@@ -19,7 +19,6 @@ from typing import Any
 import numpy as np
 import pytest
 
-from mpc4wis.dwa_reference import configuration
 from mpc4wis.model import Robot
 from mpc4wis.sim.result import RunResult
 from mpc4wis.sim.runner import run_closed_loop
@@ -65,18 +64,7 @@ def metrics(result: RunResult) -> dict[str, Any]:
 
 
 def run(scenario: str, planner: str) -> RunResult:
-    robot = Robot.paper()
-    if planner.startswith(("aug-", "baseline")):
-        config = configuration(planner)
-        return run_closed_loop(
-            scenario,
-            config.make_planner(robot),
-            config.policy,
-            seed=0,
-            robot=robot,
-            flip_settings=config.flip_settings,
-        )
-    return run_closed_loop(scenario, planner, "sticky", seed=0, robot=robot)
+    return run_closed_loop(scenario, planner, seed=0, robot=Robot.paper())
 
 
 EXPECTED: dict[str, dict[str, Any]] = json.loads(DATA.read_text()) if DATA.exists() else {}

@@ -1,3 +1,4 @@
+import dataclasses
 import itertools
 import math
 import pickle
@@ -10,22 +11,23 @@ from hypothesis import strategies as st
 
 from mpc4wis.dwa_reference import (
     PAPER_CONFIGS,
-    Configuration,
     DwaContext,
     DwaPlanner,
     DwaSettings,
+    PathDistCritic,
     PathGeometry,
     SmoothnessCritic,
     SwerveConstraintCritic,
-    configuration,
     dynamic_window,
-    make_config,
+    make_planner,
+    paper_swerve_scale,
     rollout,
     sample_velocities,
 )
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.model import Robot
 from mpc4wis.planning.interfaces import Goal, LocalPlanner, PlannerContext
+from mpc4wis.planning.registry import planner_params
 
 PAPER = Robot.paper()
 
@@ -72,7 +74,6 @@ def test_default_settings_follow_ros():
     s = DwaSettings()
     assert s.sim_time_s == 1.7
     assert s.n_grid_samples >= 2000
-    assert (s.path_distance_scale, s.goal_distance_scale) == (32.0, 24.0)
     assert s.forward_point_distance_m == 0.325
     assert s.times_s[-1] == pytest.approx(1.7) and s.times_s.size == 17
 
@@ -89,7 +90,7 @@ def test_default_settings_follow_ros():
         {"max_accel": (1.0, -1.0, 1.0)},
         {"max_speed_xy_m_s": 0.0},
         {"window_center": "imu"},
-        {"path_distance_scale": -1.0},
+        {"forward_point_distance_m": -1.0},
         {"planning_period_s": math.nan},
     ],
 )
@@ -208,7 +209,7 @@ def test_planner_rejects_objects_without_the_critic_interface():
 
 @pytest.mark.parametrize("name", ["baseline-1", "aug-DWA-2"])
 def test_planner_drives_to_the_goal_on_an_empty_map(name):
-    planner, _ = make_config(name, PAPER)
+    planner = make_planner(name, PAPER)
     goal = Goal(3.0, 1.0, stop=True)
     path = straight(3.0, 1.0)
     poses, outputs = drive(planner, [0.0, 0.0, 0.0], goal, path)
@@ -290,7 +291,7 @@ def test_swerve_critic_keeps_the_aug_planner_out_of_forbidden_regions():
     path = straight(-2.0)
     goal = Goal(-2.0, 0.0)
     present = np.array([0.2, 0.0, 0.0])
-    aug, _ = make_config("aug-DWA-3", PAPER)
+    aug = make_planner("aug-DWA-3", PAPER)
     out = aug.plan(context([0, 0, 0], present, path, goal))
     from mpc4wis.constraints import region_map
 
@@ -298,7 +299,7 @@ def test_swerve_critic_keeps_the_aug_planner_out_of_forbidden_regions():
 
 
 def test_reset_clears_critic_state():
-    planner, _ = make_config("aug-DWA-1", PAPER)
+    planner = make_planner("aug-DWA-1", PAPER)
     ctx = context([0, 0, 0], [0.2, 0, 0], straight(3.0), Goal(3.0, 0.0))
     first = planner.plan(ctx).velocity
     planner.plan(context([0, 0, 0], [-0.2, 0, 0], straight(-3.0), Goal(-3.0, 0.0)))
@@ -320,8 +321,9 @@ TABLE_I = {
 @pytest.mark.parametrize("name", PAPER_CONFIGS)
 def test_presets_follow_table_i(name):
     policy, mode, preferred = TABLE_I[name]
-    planner, got_policy = make_config(name, PAPER)
-    assert got_policy == policy and planner.name == name
+    params = planner_params(name)
+    planner = make_planner(name, PAPER)
+    assert params.policy == policy and planner.name == name
     swerve = [c for c in planner.critics if isinstance(c, SwerveConstraintCritic)]
     smooth = [c for c in planner.critics if isinstance(c, SmoothnessCritic)]
     if mode is None:
@@ -334,31 +336,43 @@ def test_presets_follow_table_i(name):
         (sm,) = smooth
         assert (sm.alpha_smoothness, sm.dv_max) == (2.0, 0.2)
         assert sm.scale * sm.alpha_smoothness < critic.scale * critic.alpha_swerve
-    config = configuration(name)
-    assert isinstance(config, Configuration)
-    assert config.policy == policy and config.shortest_transition == (policy == "shortest")
-    assert (config.scoring_mode, config.preferred_regions) == (mode, preferred)
+        assert critic.scale == paper_swerve_scale(PAPER)  # the "paper" rule
     # The paper's motion controller has no thrash guard; the wheels align before driving.
-    assert config.flip_settings.thrash_guard is False
-    assert config.flip_settings.align_drive is True
+    assert params.flip_manager.thrash_guard is False
+    assert params.flip_manager.align_drive is True
     if mode is not None:
         assert critic.present_velocity == "last_command"
-        assert critic.stationary_threshold_m_s == config.flip_settings.moving_speed_m_s
-    clone = pickle.loads(pickle.dumps(config))
-    built = clone.make_planner(PAPER)
+        assert critic.stationary_threshold_m_s == params.flip_manager.moving_speed_m_s
+    clone = pickle.loads(pickle.dumps(params))  # parameters travel to worker processes
+    built = make_planner(clone, PAPER)
     assert isinstance(built, DwaPlanner) and built.name == name
     assert [c.name for c in built.critics] == [c.name for c in planner.critics]
 
 
 def test_unknown_configuration_raises():
     with pytest.raises(ConfigurationError, match="aug-DWA-1"):
-        make_config("aug-DWA-9", PAPER)
+        make_planner("aug-DWA-9", PAPER)
 
 
 def test_swerve_parameters_can_be_overridden():
-    planner, _ = make_config("aug-DWA-1", PAPER, metric="exact", present_velocity="last_command")
+    params = planner_params("aug-DWA-1")
+    chain = tuple(
+        c.replace(metric="exact") if c.kind == "SwerveConstraint" else c for c in params.critics
+    )
+    planner = make_planner(dataclasses.replace(params, critics=chain), PAPER)
     (critic,) = [c for c in planner.critics if isinstance(c, SwerveConstraintCritic)]
     assert critic.metric == "exact" and critic.present_velocity == "last_command"
+
+
+def test_the_paper_scale_follows_the_chain_s_path_and_goal_weights():
+    params = planner_params("aug-DWA-2")
+    chain = tuple(c.replace(scale=64.0) if c.kind == "PathDist" else c for c in params.critics)
+    planner = make_planner(dataclasses.replace(params, critics=chain), PAPER)
+    (critic,) = [c for c in planner.critics if isinstance(c, SwerveConstraintCritic)]
+    (path,) = [c for c in planner.critics if isinstance(c, PathDistCritic)]
+    assert path.scale == 64.0
+    assert critic.scale == pytest.approx(paper_swerve_scale(PAPER, path_weight=64.0))
+    assert critic.scale > paper_swerve_scale(PAPER)
 
 
 @given(

@@ -20,7 +20,7 @@ from mpc4wis.experiments import (
     summarise,
     winner,
 )
-from mpc4wis.sim import runner
+from mpc4wis.planning.registry import PLANNERS, planner_names, register_planner
 from mpc4wis.sim.scenarios import SCENARIO_NAMES
 
 
@@ -42,7 +42,7 @@ def test_resolve_configs():
     assert resolve_configs("aug-DWA-2,baseline-2") == ("aug-DWA-2", "baseline-2")
     everything = resolve_configs("all")
     assert everything[: len(PAPER_CONFIGS)] == PAPER_CONFIGS
-    assert set(runner.planner_names()) <= set(everything)
+    assert set(planner_names()) <= set(everything)
     with pytest.raises(ConfigurationError, match="unknown configuration 'aug-DWA-7'"):
         resolve_configs("aug-DWA-7")
 
@@ -160,11 +160,11 @@ def test_failed_runs_are_recorded_not_dropped():
         def plan(self, context):
             raise RuntimeError("planner exploded")
 
-    runner.register_planner("test-broken", lambda robot: Broken())
+    register_planner("test-broken", lambda robot: Broken())
     try:
         rec, result = run_one(RunSpec("rectangle", "test-broken", 0, time_limit_s=2.0))
     finally:
-        runner.PLANNERS.pop("test-broken", None)
+        PLANNERS.pop("test-broken", None)
     assert result is None
     assert rec["status"] == "failed" and "planner exploded" in rec["error"]
     assert set(RECORD_FIELDS) <= set(rec)

@@ -11,15 +11,14 @@ from mpc4wis.model import Robot
 from mpc4wis.planning.costmap import Costmap, OccupancyGrid
 from mpc4wis.planning.interfaces import Goal, LocalPlanner, PlannerContext
 from mpc4wis.planning.mpc_planner import (
-    MPC_CONFIGS,
     DwaMpcPlanner,
     MpcPlanner,
     MpcPlannerSettings,
     PathPreview,
     preferred_direction,
-    register_mpc_planners,
     rollout_poses,
 )
+from mpc4wis.planning.registry import make_planner, planner_names
 
 PAPER = Robot.paper()
 FORWARD = np.ones(4, dtype=np.int8)
@@ -232,8 +231,7 @@ def test_no_flips_when_disabled():
 
 
 def test_dwa_mpc_keeps_the_dwa_choice_in_the_smooth_set():
-    pytest.importorskip("mpc4wis.dwa_reference")
-    planner = DwaMpcPlanner(PAPER)
+    planner = make_planner("dwa-mpc", PAPER)
     assert planner.name == "dwa-mpc"
     v = np.zeros(3)
     for k in range(5):
@@ -244,20 +242,19 @@ def test_dwa_mpc_keeps_the_dwa_choice_in_the_smooth_set():
 
 
 def test_registration():
-    from mpc4wis.sim.runner import make_planner, planner_names
-
-    register_mpc_planners()
-    assert set(MPC_CONFIGS) <= set(planner_names())
+    assert {"mpc-osqp", "mpc-casadi", "mpc-daqp", "dwa-mpc"} <= set(planner_names())
     planner = make_planner("mpc-casadi", PAPER)
-    assert planner.name == "mpc-casadi"
+    assert isinstance(planner, MpcPlanner) and planner.name == "mpc-casadi"
+    assert planner.backend == "casadi"
+    dwa_mpc = make_planner("dwa-mpc", PAPER)
+    assert isinstance(dwa_mpc, DwaMpcPlanner) and dwa_mpc.name == "dwa-mpc"
 
 
 @pytest.mark.parametrize("scenario", ["rectangle", "figure-x", "figure-8", "maze"])
 def test_mpc_osqp_reaches_every_goal(scenario):
     from mpc4wis.sim.runner import run_closed_loop
 
-    register_mpc_planners()
-    result = run_closed_loop(scenario, "mpc-osqp", "sticky", seed=1)
+    result = run_closed_loop(scenario, "mpc-osqp", seed=1)
     summary = result.summary()
     assert result.reached, summary
     assert summary["collisions"] == 0

@@ -56,18 +56,19 @@ def test_recorder_writes_events_with_their_fields(tmp_path) -> None:
 
 
 def test_can_loop_records_the_same_topics(tmp_path) -> None:
-    from mpc4wis.can.loop import default_controller, run_virtual
+    from mpc4wis.can.loop import run_virtual
     from mpc4wis.can.recording import LoopRecorder
     from mpc4wis.can.sources import ScriptedSource, Segment
+    from mpc4wis.flip_manager import FlipManager
     from mpc4wis.model import Robot
 
     robot = Robot.paper()
-    controller = default_controller(robot)
+    controller = FlipManager(robot)
     path = tmp_path / "loop.mcap"
     recorder = LoopRecorder(path, robot, controller)
     source = ScriptedSource([Segment(0.6, vx=0.2), Segment(0.6, vx=-0.2, vy=0.15)])
     try:
-        run = run_virtual(robot, source, controller=controller, cycle_hook=recorder)
+        run = run_virtual(robot, source, flip_manager=controller, cycle_hook=recorder)
     finally:
         recorder.close()
     messages = list(read_mcap(path))

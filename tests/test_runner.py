@@ -19,13 +19,7 @@ from mpc4wis.planning.follower import PathFollower
 from mpc4wis.planning.interfaces import PlannerContext, PlannerOutput
 from mpc4wis.sim.metrics import count_entries, timing_stats
 from mpc4wis.sim.result import SUMMARY_FIELDS
-from mpc4wis.sim.runner import (
-    PLANNERS,
-    make_planner,
-    planner_spec,
-    register_planner,
-    run_closed_loop,
-)
+from mpc4wis.sim.runner import run_closed_loop
 
 SHORT_S = 12.0
 
@@ -221,23 +215,6 @@ def test_a_changed_scenario_file_is_reloaded(tmp_path) -> None:
     own.write_text('name = "mine"\n[map]\nresolution_m = -1\n', encoding="utf-8")
     with pytest.raises(ConfigurationError, match=r"mine\.toml"):
         run_closed_loop(str(own), "follow", seed=0, time_limit_s=0.5)
-
-
-def test_registry_resolves_lazily_and_reports_bad_entries() -> None:
-    try:
-        register_planner("follow-copy", "mpc4wis.planning.follower:PathFollower")
-        assert isinstance(make_planner("follow-copy", Robot.paper()), PathFollower)
-        register_planner("broken", "mpc4wis.sim.no_such_module:Planner", policy="basic")
-        assert planner_spec("broken").policy == "basic"
-        with pytest.raises(ConfigurationError, match="cannot import"):
-            make_planner("broken", Robot.paper())
-        register_planner("recorder", Recorder)
-        assert isinstance(make_planner("recorder", Robot.paper()), Recorder)
-        with pytest.raises(ConfigurationError, match="policy"):
-            register_planner("x", Recorder, policy="fast")
-    finally:
-        for name in ("follow-copy", "broken", "recorder"):
-            PLANNERS.pop(name, None)
 
 
 def test_plot_marks_every_event() -> None:

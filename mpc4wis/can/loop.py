@@ -1,12 +1,12 @@
-"""The 100 Hz real-time loop: feedback -> odometry -> motion controller -> drive commands.
+"""The 100 Hz real-time loop: feedback -> odometry -> navigation stack -> drive commands.
 
 :class:`CanLoop` runs on absolute deadlines (``next_deadline += period`` on
 :func:`time.perf_counter`; it sleeps until ``spin_s`` before the deadline and busy-waits the
 rest). Every cycle it reads the newest feedback from the :class:`~mpc4wis.can.driver.DriveBus`,
 checks it, integrates the odometry (least-squares :func:`mpc4wis.model.forward_kinematics`
-of the measured wheel state), asks the velocity source (and the optional tracker) for a
-body velocity, lets the motion controller (``mpc4wis.flip_manager.FlipManager``)
-turn it into a wheel command and sends it.
+of the measured wheel state), steps the :class:`~mpc4wis.stack.NavigationStack` (the same
+stack the simulator runs: its planners or a velocity source, and the flip manager) with
+that state and sends the wheel command it returns.
 
 Safety reactions and their bounds (``P`` = the control period, 10 ms by default; the
 timeouts are fields of :class:`~mpc4wis.can.config.CanSettings`; the tests assert every
@@ -27,7 +27,7 @@ bound):
   that heartbeat at once; real ones at their heartbeat rate (add up to 100 ms).
 * **bus error** (``max_error_frames`` error frames within ``error_window_s``, or
   ``max_send_failures`` consecutive failed sends) -> stop all, as for an axis error.
-* **controller fault** (the controller raises or returns a NaN / wrongly shaped command)
+* **controller fault** (the stack raises or returns a NaN / wrongly shaped command)
   -> stop all.
 * **SIGINT / SIGTERM** (or :meth:`CanLoop.request_stop`) -> controlled stop starting in the
   next cycle (<= P), then disarm; a second one disarms at once.
@@ -62,17 +62,19 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from types import FrameType
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from mpc4wis.can.config import CanSettings
 from mpc4wis.can.driver import BusCounters, DriveBus, FeedbackSnapshot
 from mpc4wis.can.protocol import AxisState
-from mpc4wis.can.sources import ScriptedSource, Segment, VelocitySource
+from mpc4wis.can.sources import ScriptedSource, Segment
 from mpc4wis.errors import ConfigurationError
+from mpc4wis.flip_manager import FlipManager
 from mpc4wis.model import Robot, WheelCommand, forward_kinematics
+from mpc4wis.stack import NavigationStack, StackSettings, VelocitySource
 
 __all__ = [
     "CanLoop",
@@ -82,10 +84,8 @@ __all__ = [
     "LoopPhase",
     "LoopReport",
     "LoopSettings",
-    "MotionControllerLike",
     "SafetyEvent",
     "VirtualRun",
-    "default_controller",
     "main",
     "run_virtual",
     "set_realtime_priority",
@@ -93,26 +93,6 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 Clock = Callable[[], float]
-Tracker = Callable[[float, FloatArray, FloatArray], ArrayLike]
-
-
-class MotionControllerLike(Protocol):
-    """The part of ``mpc4wis.flip_manager.FlipManager`` the loop uses."""
-
-    def reset(self, steer_rad: ArrayLike | None = None) -> None:
-        """Forget all state; the wheels stand at ``steer_rad``."""
-        ...
-
-    def step(
-        self,
-        t_s: float,
-        v_cmd: ArrayLike,
-        steer_rad: ArrayLike,
-        speed_rad_s: ArrayLike,
-        dt_s: float = 0.01,
-    ) -> WheelCommand:
-        """Return the wheel command for one control period."""
-        ...
 
 
 class LoopPhase(enum.Enum):
@@ -486,16 +466,32 @@ def set_realtime_priority(priority: int) -> str:
     return f"SCHED_FIFO priority {priority}: granted"
 
 
-def default_controller(robot: Robot, policy: str = "sticky") -> MotionControllerLike:
-    """Return ``mpc4wis.flip_manager.FlipManager(robot, policy)``."""
-    try:
-        from mpc4wis.flip_manager import FlipManager
-    except ImportError as exc:  # pragma: no cover - ships with the package
-        raise ConfigurationError(
-            "controller: mpc4wis.flip_manager is not available; pass a controller"
-        ) from exc
-    controller: MotionControllerLike = FlipManager(robot, policy=policy)
-    return controller
+def velocity_stack(
+    robot: Robot,
+    source: VelocitySource,
+    can_settings: CanSettings,
+    flip_manager: FlipManager | None = None,
+) -> NavigationStack:
+    """Return a stack that follows ``source`` at the loop's rate (a velocity mission)."""
+    fm = FlipManager(robot) if flip_manager is None else flip_manager
+    settings = StackSettings(control_rate_hz=can_settings.control_rate_hz)
+    return NavigationStack(robot, fm, velocity_source=source, settings=settings)
+
+
+class _LoopSensing:
+    """The loop's odometry, as the stack's :class:`~mpc4wis.stack.Sensing`."""
+
+    def __init__(self) -> None:
+        self.pose_now = np.zeros(3)
+        self.velocity_now = np.zeros(3)
+
+    def pose(self, t_s: float) -> FloatArray:
+        """Return the integrated odometry pose (copied)."""
+        return self.pose_now.copy()
+
+    def velocity(self, t_s: float) -> FloatArray:
+        """Return the measured body velocity (copied)."""
+        return self.velocity_now.copy()
 
 
 class CanLoop:
@@ -507,15 +503,11 @@ class CanLoop:
         The drive.
     drives
         The drive bus (started by :meth:`run` if it is not yet).
-    controller
-        The motion controller + flip manager.
-    source
-        The velocity source.
+    stack
+        The navigation stack: planners or a velocity source, and the flip manager (see
+        :func:`velocity_stack`); its control rate must be the bus's.
     settings
         Timing options.
-    tracker
-        Optional ``tracker(t_s, v_ref, v_meas) -> v`` between the source and the controller
-        (the MPC tracker plugs in here).
     cycle_hook
         Optional callable run at the end of every cycle with a :class:`CycleInfo` (tests use
         it to inject faults at a known cycle).
@@ -527,11 +519,9 @@ class CanLoop:
         self,
         robot: Robot,
         drives: DriveBus,
-        controller: MotionControllerLike,
-        source: VelocitySource,
+        stack: NavigationStack,
         settings: LoopSettings = LoopSettings(),
         *,
-        tracker: Tracker | None = None,
         cycle_hook: Callable[[CycleInfo], None] | None = None,
         clock: Clock = time.perf_counter,
         sleep: Callable[[float], None] = time.sleep,
@@ -541,13 +531,18 @@ class CanLoop:
                 f"drives: {drives.settings.n_wheels} wheels configured on the bus, the robot "
                 f"has {robot.n_wheels}"
             )
+        if not isinstance(stack, NavigationStack) or stack.robot != robot:
+            raise ConfigurationError("stack: expected the NavigationStack of this robot")
+        if abs(stack.settings.control_rate_hz - drives.settings.control_rate_hz) > 1e-9:
+            raise ConfigurationError(
+                f"stack: its control rate {stack.settings.control_rate_hz} Hz differs from "
+                f"[can].control_rate_hz {drives.settings.control_rate_hz} Hz"
+            )
         self.robot = robot
         self.drives = drives
         self.can = drives.settings
-        self.controller = controller
-        self.source = source
+        self.stack = stack
         self.settings = settings
-        self.tracker = tracker
         self.cycle_hook = cycle_hook
         self._clock = clock
         self._sleep = sleep
@@ -569,12 +564,13 @@ class CanLoop:
 
     # -- run -----------------------------------------------------------------------------------
     def run(self, duration_s: float | None = None) -> LoopReport:
-        """Arm, run until the source finishes, ``duration_s`` elapses or a fault; disarm.
+        """Arm, run until the mission is over, ``duration_s`` elapses or a fault; disarm.
 
         Parameters
         ----------
         duration_s
-            Longest run time after arming in [s] (None = until the source finishes).
+            Longest run time after arming in [s] (None = until the mission is over: every
+            goal reached, or the velocity source finished).
 
         Returns
         -------
@@ -628,6 +624,7 @@ class CanLoop:
             else None
         )
 
+        sensing = _LoopSensing()
         t0 = clock()
         self.drives.arm(clear_errors=self.settings.clear_errors_on_arm)
         self.phase = LoopPhase.ARMING
@@ -741,7 +738,7 @@ class CanLoop:
                 if ready:
                     self.phase = LoopPhase.RUNNING
                     run_start = now
-                    self.controller.reset(np.array(snap.steer_rad))
+                    self.stack.reset(np.array(snap.steer_rad))
                     last_cmd = WheelCommand(np.array(snap.steer_rad), np.zeros(n))
                 elif now - t0 > self.can.arm_timeout_s:
                     missing = self._not_ready_nodes(snap)
@@ -769,37 +766,35 @@ class CanLoop:
             v_cmd = np.zeros(3)
             if self.phase is LoopPhase.RUNNING and run_start is not None:
                 t_run = now - run_start
-                out = self.source(t_run, pose.copy(), v_meas.copy())
+                sensing.pose_now, sensing.velocity_now = pose, v_meas
                 if duration_s is not None and t_run >= duration_s:
                     event(FaultKind.DURATION_ELAPSED, now, detail=f"{duration_s} s")
                     begin_stop(now)
-                elif out is None:
-                    event(FaultKind.SOURCE_FINISHED, now)
-                    begin_stop(now)
                 else:
-                    v_cmd = np.asarray(out, dtype=np.float64)
                     try:
-                        if self.tracker is not None:
-                            v_cmd = np.asarray(self.tracker(t_run, v_cmd, v_meas), dtype=float)
-                        cmd = self.controller.step(
-                            t_run, v_cmd, snap.steer_rad, snap.speed_rad_s, period
-                        )
-                        steer = np.asarray(cmd[0], dtype=np.float64)
-                        speed = np.asarray(cmd[1], dtype=np.float64)
-                        if (
-                            steer.shape != (n,)
-                            or speed.shape != (n,)
-                            or not (np.all(np.isfinite(steer)) and np.all(np.isfinite(speed)))
-                        ):
-                            raise ValueError(f"bad command {cmd!r}")
+                        cmd = self.stack.step(t_run, snap.steer_rad, snap.speed_rad_s, sensing)
+                        if cmd is not None:
+                            steer = np.asarray(cmd[0], dtype=np.float64)
+                            speed = np.asarray(cmd[1], dtype=np.float64)
+                            if (
+                                steer.shape != (n,)
+                                or speed.shape != (n,)
+                                or not (np.all(np.isfinite(steer)) and np.all(np.isfinite(speed)))
+                            ):
+                                raise ValueError(f"bad command {cmd!r}")
                     except Exception as exc:
                         event(
                             FaultKind.CONTROLLER_FAULT, now, detail=f"{type(exc).__name__}: {exc}"
                         )
                         begin_stop_all()
                     else:
-                        last_cmd = WheelCommand(steer, speed)
-                        self.drives.send_command(last_cmd)
+                        if cmd is None:
+                            event(FaultKind.SOURCE_FINISHED, now)
+                            begin_stop(now)
+                        else:
+                            v_cmd = np.array(self.stack.velocity_planned, dtype=np.float64)
+                            last_cmd = WheelCommand(steer, speed)
+                            self.drives.send_command(last_cmd)
 
             if self.phase is LoopPhase.STOPPING:
                 if stop_k >= stop_steps:
@@ -854,7 +849,7 @@ class CanLoop:
             final_phase=self.phase,
             started_at_s=t0,
             stop_speed_rad_s=stop_speed_max,
-            controller=_controller_info(self.controller),
+            controller=_controller_info(self.stack.flip_manager),
             realtime=realtime,
             trace=None if trace is None else {k: np.array(v) for k, v in trace.items()},
         )
@@ -998,10 +993,10 @@ BENCH_SEGMENTS = (
 
 def run_virtual(
     robot: Robot,
-    source: VelocitySource,
+    mission: VelocitySource | NavigationStack,
     *,
     can_settings: CanSettings | None = None,
-    controller: MotionControllerLike | None = None,
+    flip_manager: FlipManager | None = None,
     duration_s: float | None = None,
     loop_settings: LoopSettings = LoopSettings(),
     frame_log: str | Path | None = None,
@@ -1009,15 +1004,23 @@ def run_virtual(
     plant_settings: Any = None,
     channel: str | None = None,
     physics: Any = None,
-    tracker: Tracker | None = None,
     cycle_hook: Callable[[CycleInfo], None] | None = None,
 ) -> VirtualRun:
-    """Run the loop against simulated drives on a python-can virtual bus in this process."""
+    """Run the loop against simulated drives on a python-can virtual bus in this process.
+
+    ``mission`` is the navigation stack to run, or a velocity source (then the stack
+    follows it with ``flip_manager``, by default a sticky :class:`FlipManager`).
+    """
     import can
 
     from mpc4wis.can.sim_drives import SimulatedDrives
 
     settings = CanSettings.default(robot) if can_settings is None else can_settings
+    stack = (
+        mission
+        if isinstance(mission, NavigationStack)
+        else velocity_stack(robot, mission, settings, flip_manager)
+    )
     channel = channel or f"mpc4wis-{os.getpid()}-{time.monotonic_ns()}"
     host_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
     sim_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
@@ -1028,15 +1031,7 @@ def run_virtual(
     try:
         sim.start()
         drives.start()
-        loop = CanLoop(
-            robot,
-            drives,
-            controller if controller is not None else default_controller(robot),
-            source,
-            loop_settings,
-            tracker=tracker,
-            cycle_hook=cycle_hook,
-        )
+        loop = CanLoop(robot, drives, stack, loop_settings, cycle_hook=cycle_hook)
         report = loop.run(duration_s)
         time.sleep(2 * settings.encoder_period_s)
         return VirtualRun(report, sim.pose, sim.counters, sim.axis_states())

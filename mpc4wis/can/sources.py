@@ -1,9 +1,9 @@
-"""Velocity sources of the CAN loop: a scripted file, a callable (the planner stack), UDP/JSON.
+"""Velocity sources for a velocity mission of the stack: a scripted file, a callable, UDP/JSON.
 
-A source is called once per control cycle as ``source(t_s, pose, velocity)`` with the run
-time, the odometry pose ``(x, y, yaw)`` and the measured body velocity, and answers the
-body-velocity command ``(vx, vy, wz)`` or None when it has finished (the loop then stops
-the robot and disarms).
+Each is a :class:`mpc4wis.stack.VelocitySource`: called as ``source(t_s, pose, velocity)``
+with the run time, the pose estimate ``(x, y, yaw)`` and the measured body velocity, it
+answers the body-velocity command ``(vx, vy, wz)`` or None when it has finished (the CAN
+loop then stops the robot and disarms).
 
 Scripted file (TOML), e.g. ``examples/commands.toml``::
 
@@ -24,30 +24,16 @@ import tomllib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mpc4wis.errors import ConfigurationError
 
-__all__ = [
-    "CallableSource",
-    "ScriptedSource",
-    "Segment",
-    "UdpJsonSource",
-    "VelocitySource",
-]
+__all__ = ["CallableSource", "ScriptedSource", "Segment", "UdpJsonSource"]
 
 FloatArray = NDArray[np.float64]
-
-
-class VelocitySource(Protocol):
-    """Anything the loop can ask for a body-velocity command."""
-
-    def __call__(self, t_s: float, pose: FloatArray, velocity: FloatArray) -> ArrayLike | None:
-        """Return ``(vx, vy, wz)`` for run time ``t_s``, or None when finished."""
-        ...
 
 
 @dataclass(frozen=True)

@@ -253,8 +253,10 @@ def _stop_drives(proc: subprocess.Popen[str]) -> dict[str, Any] | None:
 
 def _cmd_robot(args: argparse.Namespace) -> int:
     from mpc4wis.can.driver import DriveBus
-    from mpc4wis.can.loop import CanLoop, LoopSettings, default_controller, run_virtual
-    from mpc4wis.can.sources import ScriptedSource, UdpJsonSource, VelocitySource
+    from mpc4wis.can.loop import CanLoop, LoopSettings, run_virtual, velocity_stack
+    from mpc4wis.can.sources import ScriptedSource, UdpJsonSource
+    from mpc4wis.flip_manager import FlipManager
+    from mpc4wis.stack import VelocitySource
 
     robot, settings = _robot_and_settings(args)
     loop_settings = LoopSettings(
@@ -276,19 +278,18 @@ def _cmd_robot(args: argparse.Namespace) -> int:
             "--interface virtual: nothing else is on an in-process virtual bus; add --simulate"
         )
     extra: dict[str, Any] = {}
-    controller = default_controller(robot, args.policy)
+    stack = velocity_stack(robot, source, settings, FlipManager(robot, args.policy))
     recorder = None
     if args.record is not None:
         from mpc4wis.can.recording import LoopRecorder
 
-        recorder = LoopRecorder(args.record, robot, controller)
+        recorder = LoopRecorder(args.record, robot, stack.flip_manager)
     try:
         if args.interface == "virtual":
             result = run_virtual(
                 robot,
-                source,
+                stack,
                 can_settings=settings,
-                controller=controller,
                 cycle_hook=recorder,
                 duration_s=args.duration_s,
                 loop_settings=loop_settings,
@@ -306,9 +307,7 @@ def _cmd_robot(args: argparse.Namespace) -> int:
                 # SCHED_FIFO, so that the thread inherits the loop's priority.
                 drives = DriveBus(bus, settings, frame_log=args.log, own_bus=True)
                 try:
-                    loop = CanLoop(
-                        robot, drives, controller, source, loop_settings, cycle_hook=recorder
-                    )
+                    loop = CanLoop(robot, drives, stack, loop_settings, cycle_hook=recorder)
                     report = loop.run(args.duration_s)
                     # The IDLE requests are sent; before the bus (and the simulated
                     # drives) close, wait for every heartbeat to confirm them.

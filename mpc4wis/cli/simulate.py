@@ -72,19 +72,17 @@ def register(subparsers: Any) -> None:
 
 def simulate_command(args: argparse.Namespace) -> int:
     """Run the ``simulate`` sub-command; return the exit code."""
-    from mpc4wis.model import Robot
-    from mpc4wis.sim.runner import planner_spec, run_closed_loop
+    from mpc4wis.planning.registry import planner_params
+    from mpc4wis.sim.runner import run_closed_loop
 
     try:
         robot = robot_from_args(args)
-        assert isinstance(robot, Robot)
-        spec = planner_spec(args.planner)
-        policy = args.policy or spec.policy or "sticky"
+        params = planner_params(args.planner)
         progress = not (args.json or args.no_progress) and sys.stderr.isatty()
         result = run_closed_loop(
             args.scenario,
-            args.planner,
-            policy,
+            params,
+            args.policy,
             args.seed,
             plan_rate_hz=args.plan_rate_hz,
             progress=progress,

@@ -30,14 +30,15 @@ inside the smooth set of the present branch vector:
 :class:`DwaMpcPlanner` (``dwa-mpc``) takes the stock DWA's chosen velocity as the reference
 instead, so that the tracker only adds the smooth-set constraint to the DWA.
 
-The configurations are registered with the runner's planner registry by
-:func:`register_mpc_planners`.
+The configurations ``mpc-osqp``, ``mpc-casadi``, ``mpc-daqp`` and ``dwa-mpc`` are entries of
+the planner registry (:mod:`mpc4wis.planning.registry`).
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
@@ -59,19 +60,14 @@ from mpc4wis.mpc import (
     fallback_horizon,
     make_tracker,
 )
-from mpc4wis.planning.interfaces import PlannerContext, PlannerOutput
-
-# The configurations live with the runner's registry (one table); re-exported here.
-from mpc4wis.sim.runner import MPC_CONFIGS, register_mpc_planners
+from mpc4wis.planning.interfaces import LocalPlanner, PlannerContext, PlannerOutput
 
 __all__ = [
-    "MPC_CONFIGS",
     "DwaMpcPlanner",
     "MpcPlanner",
     "MpcPlannerSettings",
     "PathPreview",
     "preferred_direction",
-    "register_mpc_planners",
     "rollout_poses",
 ]
 
@@ -796,15 +792,16 @@ class MpcPlanner:
 
 
 class DwaMpcPlanner(MpcPlanner):
-    """The ``dwa-mpc`` planner: the stock DWA's choice as the reference of the tracker.
+    """The ``dwa-mpc`` planner: a DWA's choice as the reference of the tracker.
 
     Parameters
     ----------
     robot, backend, settings, label
         See :class:`MpcPlanner`.
-    dwa_config
-        The paper configuration whose DWA supplies the reference (stock critics:
-        ``"baseline-1"``).
+    reference_planner
+        ``reference_planner(robot)`` returns the DWA that supplies the reference (the
+        registry's ``dwa-mpc`` uses the stock chain of ``baseline-1``); it is called again
+        for a new robot.
     """
 
     def __init__(
@@ -813,18 +810,19 @@ class DwaMpcPlanner(MpcPlanner):
         backend: str = "osqp",
         settings: MpcPlannerSettings | None = None,
         label: str | None = None,
-        dwa_config: str = "baseline-1",
+        *,
+        reference_planner: Callable[[Robot], LocalPlanner],
     ) -> None:
-        self.dwa_config = dwa_config
-        self._dwa: Any = None
+        self._reference_planner = reference_planner
+        self._dwa: LocalPlanner | None = None
+        self._dwa_robot: Robot | None = None
         super().__init__(robot, backend, settings, label or "dwa-mpc")
 
     def reset(self, robot: Robot) -> None:
         """Forget all state; rebuild the DWA for a new robot."""
-        from mpc4wis.dwa_reference import make_config
-
-        if self._dwa is None or self._robot is not robot:
-            self._dwa = make_config(self.dwa_config, robot)[0]
+        if self._dwa is None or self._dwa_robot is not robot:
+            self._dwa = self._reference_planner(robot)
+            self._dwa_robot = robot
         else:
             self._dwa.reset(robot)
         super().reset(robot)
@@ -833,6 +831,7 @@ class DwaMpcPlanner(MpcPlanner):
         self, context: PlannerContext, branches: tuple[int, ...]
     ) -> tuple[FloatArray, dict[str, Any]]:
         """Return the DWA's chosen velocity, held over the horizon."""
+        assert self._dwa is not None
         out = self._dwa.plan(context)
         v = np.asarray(out.velocity, dtype=np.float64)
         if v.shape != (3,) or not np.all(np.isfinite(v)):

@@ -40,17 +40,11 @@ def wrap_angle(angle: ArrayLike) -> FloatArray:
 
 @dataclass(frozen=True)
 class DwaSettings:
-    """Sampling, rollout and stock-critic settings of :class:`~mpc4wis.planning.dwa.DwaPlanner`.
+    """Sampling, rollout and local-plan settings of :class:`~mpc4wis.planning.dwa.DwaPlanner`.
 
     The defaults follow ROS 1 ``dwa_local_planner`` (``cfg/DWAPlanner.cfg``), the planner
-    the paper extends: ``sim_time`` 1.7 s, ``path_distance_bias`` 32, ``goal_distance_bias``
-    24, ``occdist_scale`` 0.01, ``forward_point_distance`` 0.325 m,
-    ``oscillation_reset_dist`` 0.05 m, ``oscillation_reset_angle`` 0.2 rad. ROS multiplies
-    the two biases by the costmap resolution because its distances are counted in cells,
-    so they are weights per metre; here distances are in metres and the biases are used
-    as they are. Nav2's DWB (``nav2_bringup/params/nav2_params.yaml``) keeps the same
-    numbers (``PathDist.scale`` 32, ``GoalDist.scale`` 24, ``PathAlign.scale`` 32,
-    ``GoalAlign.scale`` 24, ``BaseObstacle.scale`` 0.02, ``RotateToGoal.scale`` 32).
+    the paper extends: ``sim_time`` 1.7 s, ``forward_point_distance`` 0.325 m. The critics'
+    weights are the critics' own parameters (:mod:`mpc4wis.planning.dwa.critics`).
 
     Parameters
     ----------
@@ -89,29 +83,12 @@ class DwaSettings:
     path_spacing_m
         The local plan is thinned to vertices at least this far apart in [m] (grid paths
         have 0.05 m steps; fewer segments make the distance queries cheaper).
-    path_distance_scale
-        PathDist weight per metre of the end point's distance to the path (32).
-    goal_distance_scale
-        GoalDist weight per metre of the end point's distance to the local goal (24).
-    path_align_scale
-        PathAlign weight per metre of the nose point's distance to the path (ROS scales
-        ``alignment_costs_`` by the path bias, 32).
-    goal_align_scale
-        GoalAlign weight per metre of the nose point's distance to the front goal (ROS
-        ``goal_front_costs_``, the goal bias, 24).
     forward_point_distance_m
-        Distance of the nose point ahead of the robot in [m] (0.325).
-    obstacle_scale
-        Obstacle weight per unit of costmap cost in [0, 1]: ROS's ``occdist_scale`` 0.01
-        per cost unit on its 0..254 scale, i.e. 0.01 · 254 = 2.54.
-    goal_heading_scale
-        Weight per radian of heading error to a goal yaw (Nav2 ``RotateToGoal.scale``
-        32), blended in over ``goal_heading_activation_m``.
+        Distance of the nose point ahead of the robot in [m] (0.325), which the alignment
+        critics measure.
     goal_heading_activation_m
         The heading critic starts at this distance to a goal with a yaw and reaches full
         weight at the goal, while the alignment critics fade out, in [m].
-    oscillation_reset_dist_m, oscillation_reset_angle_rad
-        Motion after which the oscillation flags reset (0.05 m, 0.2 rad).
     """
 
     sim_time_s: float = 1.7
@@ -127,16 +104,8 @@ class DwaSettings:
     local_plan_length_m: float = 3.0
     prune_search_m: float = 1.0
     path_spacing_m: float = 0.1
-    path_distance_scale: float = 32.0
-    goal_distance_scale: float = 24.0
-    path_align_scale: float = 32.0
-    goal_align_scale: float = 24.0
     forward_point_distance_m: float = 0.325
-    obstacle_scale: float = 2.54
-    goal_heading_scale: float = 32.0
     goal_heading_activation_m: float = 1.0
-    oscillation_reset_dist_m: float = 0.05
-    oscillation_reset_angle_rad: float = 0.2
 
     def __post_init__(self) -> None:
         for key in (
@@ -148,18 +117,7 @@ class DwaSettings:
             "goal_heading_activation_m",
         ):
             check_positive(getattr(self, key), key)
-        for key in (
-            "prune_search_m",
-            "path_distance_scale",
-            "goal_distance_scale",
-            "path_align_scale",
-            "goal_align_scale",
-            "forward_point_distance_m",
-            "obstacle_scale",
-            "goal_heading_scale",
-            "oscillation_reset_dist_m",
-            "oscillation_reset_angle_rad",
-        ):
+        for key in ("prune_search_m", "forward_point_distance_m"):
             check_non_negative(getattr(self, key), key)
         if self.sim_dt_s > self.sim_time_s:
             raise ConfigurationError(

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.planning.dwa.context import DwaContext
-from mpc4wis.planning.dwa.core import DwaSettings, Trajectories, wrap_angle
+from mpc4wis.planning.dwa.core import Trajectories, wrap_angle
 
 __all__ = [
     "BaseCritic",
@@ -71,14 +71,18 @@ class BaseCritic:
     Parameters
     ----------
     scale
-        Weight of the critic's cost in the sum (>= 0).
+        Weight of the critic's cost in the sum (>= 0); None = the class's
+        ``default_scale`` (the ROS / Nav2 default of the stock critics).
     name
         Label used in diagnostics; defaults to the class's ``default_name``.
     """
 
     default_name = "critic"
+    default_scale = 1.0
 
-    def __init__(self, scale: float = 1.0, name: str | None = None) -> None:
+    def __init__(self, scale: float | None = None, name: str | None = None) -> None:
+        if scale is None:
+            scale = self.default_scale
         if not (isinstance(scale, int | float) and math.isfinite(scale) and scale >= 0):
             raise ConfigurationError(f"scale: must be a finite number >= 0, got {scale!r}")
         self.scale = float(scale)
@@ -126,9 +130,15 @@ def _projection(traj: Trajectories, context: DwaContext, which: str) -> tuple[Fl
 
 
 class PathDistCritic(BaseCritic):
-    """Distance of each trajectory's end point to the local path in [m] (ROS path_costs)."""
+    """Distance of each trajectory's end point to the local path in [m] (ROS path_costs).
+
+    Its weight per metre is ROS's ``path_distance_bias`` 32 (ROS multiplies the bias by the
+    costmap resolution because it counts distances in cells; here they are in metres),
+    Nav2 DWB's ``PathDist.scale`` 32.
+    """
 
     default_name = "PathDist"
+    default_scale = 32.0
 
     def score(self, traj: Trajectories) -> FloatArray:
         """Return the end point's distance to the path."""
@@ -142,9 +152,11 @@ class GoalDistCritic(BaseCritic):
     ROS measures it on the grid (a wavefront from the local goal); along a collision-free
     path the same quantity is the arc length still to go from the end point's foot on the
     path plus its lateral offset, so overshooting the goal costs as much as falling short.
+    Its weight per metre is ROS's ``goal_distance_bias`` 24 (Nav2 ``GoalDist.scale``).
     """
 
     default_name = "GoalDist"
+    default_scale = 24.0
 
     def score(self, traj: Trajectories) -> FloatArray:
         """Return ``|s_goal - s(end)| + d(end)``."""
@@ -167,10 +179,12 @@ class PathAlignCritic(BaseCritic):
     """Distance of the nose point (forward point of the end pose) to the path in [m].
 
     Keeps the robot facing along the path (ROS ``alignment_costs_``); switched off within
-    the forward-point distance of the goal and faded out near a goal with a yaw.
+    the forward-point distance of the goal and faded out near a goal with a yaw. ROS
+    scales ``alignment_costs_`` by the path bias: 32 per metre (Nav2 ``PathAlign.scale``).
     """
 
     default_name = "PathAlign"
+    default_scale = 32.0
 
     def score(self, traj: Trajectories) -> FloatArray:
         """Return the nose point's distance to the path."""
@@ -185,10 +199,12 @@ class GoalAlignCritic(BaseCritic):
     """Distance of the nose point to the front goal (the local goal pushed ahead) in [m].
 
     ROS ``goal_front_costs_``: the target is the local goal moved the forward-point
-    distance further along the path; measured like :class:`GoalDistCritic`.
+    distance further along the path; measured like :class:`GoalDistCritic`. ROS scales
+    it by the goal bias: 24 per metre (Nav2 ``GoalAlign.scale``).
     """
 
     default_name = "GoalAlign"
+    default_scale = 24.0
 
     def score(self, traj: Trajectories) -> FloatArray:
         """Return ``|s_goal + fwd - s(nose)| + d(nose)``."""
@@ -207,10 +223,13 @@ class ObstacleCritic(BaseCritic):
     The footprint is a circle: a pose is lethal where the costmap cost is 1 or the
     clearance is below the footprint radius (ROS's ``ObstacleCostFunction`` with
     ``sum_scores`` off). The clearance look-up is skipped when the costmap exposes a
-    ``robot_radius_m`` (its lethal radius) at least as large as the footprint.
+    ``robot_radius_m`` (its lethal radius) at least as large as the footprint. Its
+    weight per unit of cost in [0, 1] is ROS's ``occdist_scale`` 0.01 per cost unit on
+    its 0..254 scale, i.e. 0.01 · 254 = 2.54.
     """
 
     default_name = "Obstacle"
+    default_scale = 2.54
 
     def score(self, traj: Trajectories) -> FloatArray:
         """Return the maximum cost in [0, 1] over each rollout, or inf where it collides."""
@@ -235,10 +254,12 @@ class GoalHeadingCritic(BaseCritic):
 
     Nav2's ``RotateToGoal`` only acts within the goal tolerance; a holonomic base can turn
     while it translates, so the weight ramps from 0 at ``goal_heading_activation_m`` to 1
-    at the goal (see :attr:`DwaContext.heading_blend`).
+    at the goal (see :attr:`DwaContext.heading_blend`). Its weight per radian is Nav2's
+    ``RotateToGoal.scale`` 32.
     """
 
     default_name = "GoalHeading"
+    default_scale = 32.0
 
     def score(self, traj: Trajectories) -> FloatArray:
         """Return ``blend · |wrap(yaw_end - yaw_goal)|``."""
@@ -259,7 +280,8 @@ class OscillationCritic(BaseCritic):
     Parameters
     ----------
     reset_dist_m, reset_angle_rad
-        Motion that resets the flags.
+        Motion that resets the flags (ROS ``oscillation_reset_dist`` 0.05 m,
+        ``oscillation_reset_angle`` 0.2 rad).
     x_only_threshold_m_s
         vy and wz flags are only set while |vx| is at most this.
     deadband
@@ -276,7 +298,7 @@ class OscillationCritic(BaseCritic):
         reset_dist_m: float = 0.05,
         reset_angle_rad: float = 0.2,
         x_only_threshold_m_s: float = 0.05,
-        scale: float = 1.0,
+        scale: float | None = None,
         name: str | None = None,
         deadband: float = 0.01,
     ) -> None:
@@ -343,15 +365,14 @@ class OscillationCritic(BaseCritic):
         return dist > self.reset_dist_m or turn > self.reset_angle_rad
 
 
-def stock_critics(settings: DwaSettings | None = None) -> list[BaseCritic]:
-    """Return the stock DWA chain with the weights of ``settings`` (ROS defaults)."""
-    s = settings or DwaSettings()
+def stock_critics() -> list[BaseCritic]:
+    """Return the stock DWA chain (ROS ``dwa_local_planner``) with its default weights."""
     return [
-        OscillationCritic(s.oscillation_reset_dist_m, s.oscillation_reset_angle_rad),
-        ObstacleCritic(s.obstacle_scale),
-        GoalAlignCritic(s.goal_align_scale),
-        PathAlignCritic(s.path_align_scale),
-        PathDistCritic(s.path_distance_scale),
-        GoalDistCritic(s.goal_distance_scale),
-        GoalHeadingCritic(s.goal_heading_scale),
+        OscillationCritic(),
+        ObstacleCritic(),
+        GoalAlignCritic(),
+        PathAlignCritic(),
+        PathDistCritic(),
+        GoalDistCritic(),
+        GoalHeadingCritic(),
     ]

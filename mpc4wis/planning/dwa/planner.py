@@ -34,10 +34,9 @@ class DwaPlanner:
     robot
         The drive (its velocity and acceleration limits bound the window).
     settings
-        Sampling, rollout and stock-critic settings.
+        Sampling, rollout and local-plan settings.
     critics
-        The critic chain; None = :func:`~mpc4wis.planning.dwa.critics.stock_critics` of
-        ``settings``.
+        The critic chain; None = :func:`~mpc4wis.planning.dwa.critics.stock_critics`.
     name
         Planner label (the configuration name in experiments).
     """
@@ -53,7 +52,7 @@ class DwaPlanner:
             raise ConfigurationError(f"robot: expected a Robot, got {type(robot)!r}")
         self.robot = robot
         self.settings = settings or DwaSettings()
-        chain: list[Critic] = list(stock_critics(self.settings) if critics is None else critics)
+        chain: list[Critic] = list(stock_critics() if critics is None else critics)
         for k, critic in enumerate(chain):
             if not isinstance(critic, Critic):
                 raise ConfigurationError(

@@ -1,4 +1,4 @@
-"""The six planner configurations of the paper's Table I.
+"""The six planner configurations of the paper's Table I, as data.
 
 ==========  ==================  =============  =================
 Config      Shortest transition  Scoring mode   Preferred regions
@@ -11,10 +11,11 @@ aug-DWA-3   no                  simple         forward-only
 aug-DWA-4   no                  simple         forward-backward
 ==========  ==================  =============  =================
 
-"Shortest transition" is the motion controller's inverse-kinematics policy
-(``"shortest"`` vs ``"basic"``); the aug-DWA planners add the swerve-constraint and the
-smoothness critics to the stock chain with the paper's parameters (α_swerve 5.0,
-α_smoothness 2.0, γ 20.0, Δv_max 0.2).
+"Shortest transition" is the flip manager's policy (``"shortest"`` vs ``"basic"``); the
+aug-DWA planners add the swerve-constraint and the smoothness critics to the stock chain
+with the paper's parameters (α_swerve 5.0, α_smoothness 2.0, γ 20.0, Δv_max 0.2). The
+planners themselves are built through the planner registry
+(:func:`mpc4wis.planning.registry.make_planner`), which holds every name.
 
 Weights. The paper sets the swerve critic's maximum to about 60 % of the weight of the
 path- and goal-distance critics. Those critics are weighted per metre (32 and 24), so
@@ -26,32 +27,44 @@ paper robot). The swerve critic's scale is therefore
 maximum weighted cost ``k · α_swerve`` = 11.4 is 60 % of the path/goal spread of 19.0.
 The smoothness critic keeps scale 1 (maximum 2.0), the smallest weight of the chain as
 the paper asks (the obstacle critic's maximum is 2.54, the path critics' spread ~19).
+In parameters the swerve critic's scale ``"paper"`` stands for that rule, evaluated for
+the robot and the chain it runs with.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from functools import partial
-from typing import Any, Literal
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.flip_manager import FlipSettings
 from mpc4wis.model import Robot
 from mpc4wis.paper import PAPER_CONFIG_IDS
 from mpc4wis.planning.dwa.core import DwaSettings
-from mpc4wis.planning.dwa.critics import BaseCritic, stock_critics
-from mpc4wis.planning.dwa.planner import DwaPlanner
-from mpc4wis.planning.dwa.swerve import SmoothnessCritic, SwerveConstraintCritic
+from mpc4wis.planning.dwa.critics import (
+    BaseCritic,
+    GoalDistCritic,
+    PathDistCritic,
+    stock_critics,
+)
+from mpc4wis.planning.dwa.registry import (
+    CriticParams,
+    build_critic,
+    chain_names,
+    critic_params,
+)
 
 __all__ = [
     "PAPER_CONFIGS",
     "PAPER_PARAMETERS",
-    "Configuration",
-    "augmented_critics",
-    "configuration",
-    "make_config",
-    "make_planner",
+    "PAPER_SCALE",
+    "SWERVE_WEIGHT_FRACTION",
+    "TABLE_I",
+    "PaperConfig",
+    "build_critics",
+    "paper_critics",
     "paper_flip_settings",
+    "paper_policy",
     "paper_swerve_scale",
 ]
 
@@ -68,16 +81,52 @@ PAPER_PARAMETERS: dict[str, float] = {
 
 #: Swerve critic maximum relative to the path/goal critics' weight (section V).
 SWERVE_WEIGHT_FRACTION = 0.6
+#: The value of the swerve critic's ``scale`` that stands for the paper's weighting rule.
+PAPER_SCALE = "paper"
 
-_TABLE: dict[str, tuple[str, str | None, tuple[int, ...] | None]] = {
-    # name: (policy, scoring mode, preferred regions)
-    "baseline-1": ("basic", None, None),
-    "baseline-2": ("shortest", None, None),
-    "aug-DWA-1": ("basic", "distance", (0,)),
-    "aug-DWA-2": ("basic", "distance", (0, 1)),
-    "aug-DWA-3": ("basic", "simple", (0,)),
-    "aug-DWA-4": ("basic", "simple", (0, 1)),
+
+@dataclass(frozen=True)
+class PaperConfig:
+    """One row of Table I.
+
+    Attributes
+    ----------
+    policy
+        The flip manager's policy (``"shortest"`` is Table I's "shortest transition").
+    scoring_mode
+        The swerve critic's scoring mode, or None for the stock planner.
+    preferred_regions
+        The swerve critic's preferred regions, or None for the stock planner.
+    """
+
+    policy: str
+    scoring_mode: str | None
+    preferred_regions: tuple[int, ...] | None
+
+    @property
+    def shortest_transition(self) -> bool:
+        """Table I's "Shortest transition" column."""
+        return self.policy == "shortest"
+
+
+#: Table I by configuration name.
+TABLE_I: dict[str, PaperConfig] = {
+    "baseline-1": PaperConfig("basic", None, None),
+    "baseline-2": PaperConfig("shortest", None, None),
+    "aug-DWA-1": PaperConfig("basic", "distance", (0,)),
+    "aug-DWA-2": PaperConfig("basic", "distance", (0, 1)),
+    "aug-DWA-3": PaperConfig("basic", "simple", (0,)),
+    "aug-DWA-4": PaperConfig("basic", "simple", (0, 1)),
 }
+
+
+def _row(name: str) -> PaperConfig:
+    row = TABLE_I.get(name)
+    if row is None:
+        raise ConfigurationError(
+            f"name: unknown configuration {name!r}; choose one of {', '.join(PAPER_CONFIGS)}"
+        )
+    return row
 
 
 def paper_swerve_scale(
@@ -85,125 +134,106 @@ def paper_swerve_scale(
     settings: DwaSettings | None = None,
     alpha_swerve: float = PAPER_PARAMETERS["alpha_swerve"],
     fraction: float = SWERVE_WEIGHT_FRACTION,
+    path_weight: float = PathDistCritic.default_scale,
+    goal_weight: float = GoalDistCritic.default_scale,
 ) -> float:
     """Return the swerve critic's scale ``k`` with ``k · α_swerve = fraction · w · Δd``.
 
-    ``w`` is the mean of the path- and goal-distance weights per metre and
-    ``Δd = 2 · a_xy · period · sim_time`` the spread of the rollout end points over the
-    dynamic window (``a_xy`` the mean of the vx and vy acceleration limits).
+    ``w`` is the mean of the path- and goal-distance weights per metre (``path_weight``,
+    ``goal_weight``) and ``Δd = 2 · a_xy · period · sim_time`` the spread of the rollout
+    end points over the dynamic window (``a_xy`` the mean of the vx and vy acceleration
+    limits).
     """
     s = settings or DwaSettings()
     accel = s.accel_limits(robot)
     spread_m = 2.0 * float(0.5 * (accel[0] + accel[1])) * s.planning_period_s * s.sim_time_s
-    weight = 0.5 * (s.path_distance_scale + s.goal_distance_scale)
+    weight = 0.5 * (path_weight + goal_weight)
     return fraction * weight * spread_m / alpha_swerve
 
 
-def augmented_critics(
-    robot: Robot,
-    mode: Literal["simple", "distance"],
-    preferred: tuple[int, ...],
-    settings: DwaSettings | None = None,
-    **swerve_params: Any,
-) -> list[BaseCritic]:
-    """Return the stock chain plus the swerve-constraint and smoothness critics.
+def paper_critics(name: str) -> tuple[CriticParams, ...]:
+    """Return the critic chain of a Table I configuration as parameters.
 
-    Parameters
-    ----------
-    robot
-        The drive (for the swerve critic's scale).
-    mode, preferred
-        The swerve critic's scoring mode and preferred regions.
-    settings
-        Planner settings (stock weights).
-    **swerve_params
-        Overrides for :class:`SwerveConstraintCritic` (e.g. ``metric``,
-        ``present_velocity``, ``scale``).
+    The stock chain with its defaults; the aug-DWA configurations add the swerve-constraint
+    critic (scoring mode and preferred regions of Table I, the paper's α_swerve and γ,
+    eq. 13's distance, the scale of the paper's weighting rule) and the smoothness
+    critic (α_smoothness, Δv_max).
     """
-    s = settings or DwaSettings()
-    params: dict[str, Any] = {
-        "alpha_swerve": PAPER_PARAMETERS["alpha_swerve"],
-        "gamma": PAPER_PARAMETERS["gamma"],
-        "metric": "paper",
-    }
-    params.update(swerve_params)
-    params.setdefault("scale", paper_swerve_scale(robot, s, params["alpha_swerve"]))
-    return [
-        *stock_critics(s),
-        SwerveConstraintCritic(mode=mode, preferred=preferred, **params),
-        SmoothnessCritic(
-            alpha_smoothness=PAPER_PARAMETERS["alpha_smoothness"],
-            dv_max=PAPER_PARAMETERS["dv_max"],
-        ),
-    ]
-
-
-def make_planner(
-    robot: Robot,
-    name: str,
-    settings: DwaSettings | None = None,
-    **swerve_params: Any,
-) -> DwaPlanner:
-    """Return the planner of configuration ``name`` for ``robot``."""
-    _, mode, preferred = _row(name)
-    s = settings or DwaSettings()
-    if mode is None or preferred is None:
-        return DwaPlanner(robot, s, stock_critics(s), name=name)
-    critics = augmented_critics(robot, mode, preferred, s, **swerve_params)  # type: ignore[arg-type]
-    return DwaPlanner(robot, s, critics, name=name)
-
-
-def _row(name: str) -> tuple[str, str | None, tuple[int, ...] | None]:
-    if name not in _TABLE:
-        raise ConfigurationError(
-            f"name: unknown configuration {name!r}; choose one of {', '.join(PAPER_CONFIGS)}"
+    row = _row(name)
+    chain = [critic_params(c) for c in stock_critics()]
+    if row.scoring_mode is None or row.preferred_regions is None:
+        return tuple(chain)
+    chain.append(
+        CriticParams(
+            "SwerveConstraint",
+            values=(
+                ("mode", row.scoring_mode),
+                ("preferred", row.preferred_regions),
+                ("metric", "paper"),
+                ("alpha_swerve", PAPER_PARAMETERS["alpha_swerve"]),
+                ("gamma", PAPER_PARAMETERS["gamma"]),
+                ("scale", PAPER_SCALE),
+            ),
         )
-    return _TABLE[name]
+    )
+    chain.append(
+        CriticParams(
+            "Smoothness",
+            values=(
+                ("alpha_smoothness", PAPER_PARAMETERS["alpha_smoothness"]),
+                ("dv_max", PAPER_PARAMETERS["dv_max"]),
+            ),
+        )
+    )
+    # every argument, so that the chain describes itself completely
+    return tuple(_complete(c) for c in chain)
 
 
-@dataclass(frozen=True)
-class Configuration:
-    """A named planner + motion-controller pairing (one row of Table I).
+def _complete(params: CriticParams) -> CriticParams:
+    """Return ``params`` with every constructor argument (defaults filled in)."""
+    scale = params.params.get("scale")
+    overrides = {"scale": 1.0} if scale == PAPER_SCALE else None
+    full = critic_params(build_critic(params, overrides))
+    return full.replace(scale=scale) if scale == PAPER_SCALE else full
 
-    Attributes
-    ----------
-    name
-        Configuration id, e.g. ``"aug-DWA-2"``.
-    planner_factory
-        ``planner_factory(robot)`` returns a fresh planner (picklable, for worker
-        processes).
-    policy
-        Motion-controller inverse-kinematics policy (``"basic"`` or ``"shortest"``).
-    flip_settings
-        Settings for the flip manager (``mpc4wis.flip_manager.FlipSettings``), None for
-        its defaults.
-    scoring_mode
-        ``"simple"``, ``"distance"`` or None (stock planner).
-    preferred_regions
-        The swerve critic's preferred regions, None for the stock planner.
+
+def build_critics(
+    robot: Robot, settings: DwaSettings, chain: Sequence[CriticParams]
+) -> list[BaseCritic]:
+    """Return the critics of ``chain`` for ``robot``.
+
+    A swerve critic's scale ``"paper"`` is the paper's weighting rule
+    (:func:`paper_swerve_scale`) with the chain's own PathDist and GoalDist weights.
     """
-
-    name: str
-    planner_factory: Any
-    policy: str
-    flip_settings: Any = None
-    scoring_mode: str | None = None
-    preferred_regions: tuple[int, ...] | None = None
-    extra: dict[str, Any] = field(default_factory=dict, compare=False)
-
-    @property
-    def shortest_transition(self) -> bool:
-        """Table I's "Shortest transition" column."""
-        return self.policy == "shortest"
-
-    def make_planner(self, robot: Robot) -> DwaPlanner:
-        """Return a fresh planner for ``robot``."""
-        planner: DwaPlanner = self.planner_factory(robot)
-        return planner
+    chain_names(chain)
+    weights = {c.kind: c.params.get("scale") for c in chain}
+    out: list[BaseCritic] = []
+    for critic in chain:
+        overrides = None
+        if critic.params.get("scale") == PAPER_SCALE:
+            if critic.kind != "SwerveConstraint":
+                raise ConfigurationError(
+                    f"critics.{critic.name}.scale: {PAPER_SCALE!r} is the swerve critic's "
+                    "weighting rule; give a number"
+                )
+            path = weights.get("PathDist")
+            goal = weights.get("GoalDist")
+            alpha = critic.params.get("alpha_swerve", PAPER_PARAMETERS["alpha_swerve"])
+            overrides = {
+                "scale": paper_swerve_scale(
+                    robot,
+                    settings,
+                    alpha,
+                    path_weight=PathDistCritic.default_scale if path is None else path,
+                    goal_weight=GoalDistCritic.default_scale if goal is None else goal,
+                )
+            }
+        out.append(build_critic(critic, overrides))
+    return out
 
 
 def paper_flip_settings() -> FlipSettings:
-    """Return the motion-controller settings of the paper's configurations.
+    """Return the flip-manager settings of the paper's configurations.
 
     The paper's motion controller stops and flips whenever a command needs it and has no
     guard against flipping back and forth: the thrash guard is off, so baseline-1's
@@ -212,43 +242,6 @@ def paper_flip_settings() -> FlipSettings:
     return FlipSettings(thrash_guard=False)
 
 
-def configuration(
-    name: str,
-    settings: DwaSettings | None = None,
-    flip_settings: Any = None,
-    **swerve_params: Any,
-) -> Configuration:
-    """Return the :class:`Configuration` of one of :data:`PAPER_CONFIGS`."""
-    policy, mode, preferred = _row(name)
-    factory = partial(_factory, name=name, settings=settings, swerve_params=dict(swerve_params))
-    return Configuration(
-        name=name,
-        planner_factory=factory,
-        policy=policy,
-        flip_settings=paper_flip_settings() if flip_settings is None else flip_settings,
-        scoring_mode=mode,
-        preferred_regions=preferred,
-        extra=dict(swerve_params),
-    )
-
-
-def _factory(
-    robot: Robot, *, name: str, settings: DwaSettings | None, swerve_params: dict[str, Any]
-) -> DwaPlanner:
-    return make_planner(robot, name, settings, **swerve_params)
-
-
-def make_config(
-    name: str, robot: Robot, settings: DwaSettings | None = None, **swerve_params: Any
-) -> tuple[DwaPlanner, str]:
-    """Return ``(planner, motion_controller_policy)`` of configuration ``name``.
-
-    Examples
-    --------
-    >>> from mpc4wis.model import Robot
-    >>> planner, policy = make_config("aug-DWA-2", Robot.paper())
-    >>> planner.name, policy
-    ('aug-DWA-2', 'basic')
-    """
-    policy = _row(name)[0]
-    return make_planner(robot, name, settings, **swerve_params), policy
+def paper_policy(name: str) -> str:
+    """Return the flip-manager policy of a Table I configuration."""
+    return _row(name).policy

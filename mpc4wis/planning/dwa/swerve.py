@@ -174,7 +174,7 @@ class SwerveConstraintCritic(BaseCritic):
         stationary_proximity: bool = True,
         low_speed_fade: bool = True,
         yaw_weight_m: float | None = None,
-        scale: float = 1.0,
+        scale: float | None = None,
         name: str | None = None,
     ) -> None:
         super().__init__(scale, name)
@@ -307,7 +307,7 @@ class SmoothnessCritic(BaseCritic):
         alpha_smoothness: float = 2.0,
         dv_max: float = 0.2,
         present_velocity: PresentSource = "last_command",
-        scale: float = 1.0,
+        scale: float | None = None,
         name: str | None = None,
     ) -> None:
         super().__init__(scale, name)
