@@ -32,6 +32,7 @@ from mpc4wis.can.loop import (
     LoopReport,
     LoopSettings,
     SafetyEvent,
+    run_virtual,
     set_realtime_priority,
     velocity_stack,
 )
@@ -44,7 +45,11 @@ from mpc4wis.constraints import in_smooth_set
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.flip_manager import FlipManager
 from mpc4wis.model import Robot, WheelCommand
+from mpc4wis.planning.costmap import Costmap, OccupancyGrid
+from mpc4wis.planning.interfaces import Goal
+from mpc4wis.planning.registry import make_flip_manager, make_planner
 from mpc4wis.sim.plant import Plant, PlantSettings
+from mpc4wis.stack import NavigationStack
 
 ROBOT = Robot.paper()
 #: The paper layout with a feedback timeout of 8 encoder periods instead of 3: the tests run
@@ -377,7 +382,7 @@ def test_scripted_flip_reaches_the_expected_pose(rig: Rig) -> None:
     true_pose = rig.sim.pose
     expected = offline_reference(script)
     assert report.faults == ()
-    assert [e.kind for e in report.events] == [FaultKind.SOURCE_FINISHED, FaultKind.DISARMED]
+    assert [e.kind for e in report.events] == [FaultKind.MISSION_FINISHED, FaultKind.DISARMED]
     # The flip happened: one stop-and-reposition, all four wheels to the reversed branch.
     assert rig.controller.discontinuities == 1
     assert rig.controller.wheel_flips == 4
@@ -558,7 +563,7 @@ def test_malformed_and_unknown_frames_are_counted_and_ignored(rig: Rig) -> None:
 
     report = rig.run(ScriptedSource([Segment(1.0, 0.2)]), hook)
     assert report.faults == ()
-    assert event_of(report, FaultKind.SOURCE_FINISHED)
+    assert event_of(report, FaultKind.MISSION_FINISHED)
     c = report.counters
     assert c.malformed >= 10 and c.unknown >= 30
     assert rig.sim.counters.malformed >= 10  # the drives ignore them too
@@ -608,6 +613,30 @@ def test_duration_limit(rig: Rig) -> None:
     assert_controlled_stop(rig, report, event)
 
 
+def test_the_loop_steps_the_simulator_s_stack_to_a_goal() -> None:
+    # the same NavigationStack as in the simulator, here with the follower and one goal
+    costmap = Costmap(OccupancyGrid.empty((-2.0, -2.0, 3.0, 2.0), 0.05, border_m=0.1))
+    stack = NavigationStack(
+        ROBOT,
+        make_flip_manager("follow", ROBOT),
+        make_planner("follow", ROBOT),
+        goals=(Goal(0.8, 0.2, stop=True),),
+        costmap=costmap,
+    )
+    result = run_virtual(
+        ROBOT,
+        stack,
+        can_settings=SETTINGS,
+        duration_s=10.0,
+        loop_settings=LoopSettings(install_signal_handlers=False),
+        plant_settings=PlantSettings.noiseless(),
+    )
+    assert result.report.events[0].kind is FaultKind.MISSION_FINISHED
+    assert len(stack.stats.goal_times_s) == 1 and stack.stats.planner_times_s
+    assert np.hypot(*(result.true_pose[:2] - [0.8, 0.2])) < 0.25
+    assert result.report.faults == ()
+
+
 # -- command line ------------------------------------------------------------------------------
 @pytest.fixture
 def robot_file(tmp_path: Path) -> Path:
@@ -651,7 +680,7 @@ def test_cli_robot_virtual(
     assert out["final_phase"] == "disarmed"
     assert out["stats"]["cycles"] > 80
     assert {"work_p50_s", "work_p99_s", "deadline_misses"} <= set(out["stats"])
-    assert [e["kind"] for e in out["events"]] == ["source_finished", "disarmed"]
+    assert [e["kind"] for e in out["events"]] == ["mission_finished", "disarmed"]
     assert 0.05 < out["true_pose"][0] < 0.2
     assert len(list(can.BLFReader(str(log)))) > 1000
 
@@ -746,7 +775,7 @@ def test_two_processes_over_udp_multicast(
     )
     out = json.loads(capsys.readouterr().out)
     assert rc == 0, out["events"]
-    assert [e["kind"] for e in out["events"]] == ["source_finished", "disarmed"], out
+    assert [e["kind"] for e in out["events"]] == ["mission_finished", "disarmed"], out
     assert out["disarm_confirmed"] is True  # the loop waited for the heartbeats
     sim = out["sim"]
     assert set(sim["axis_states"].values()) == {"IDLE"}, sim

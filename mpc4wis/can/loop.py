@@ -117,7 +117,7 @@ class FaultKind(enum.Enum):
     ARM_TIMEOUT = "arm_timeout"
     CONTROLLER_FAULT = "controller_fault"
     STOP_TIMEOUT = "stop_timeout"
-    SOURCE_FINISHED = "source_finished"
+    MISSION_FINISHED = "mission_finished"
     DURATION_ELAPSED = "duration_elapsed"
     DISARMED = "disarmed"
 
@@ -133,7 +133,7 @@ REACTIONS: dict[FaultKind, str] = {
     FaultKind.ARM_TIMEOUT: "disarm",
     FaultKind.CONTROLLER_FAULT: "stop_all",
     FaultKind.STOP_TIMEOUT: "disarm",
-    FaultKind.SOURCE_FINISHED: "controlled_stop",
+    FaultKind.MISSION_FINISHED: "controlled_stop",
     FaultKind.DURATION_ELAPSED: "controlled_stop",
     FaultKind.DISARMED: "none",
 }
@@ -789,7 +789,7 @@ class CanLoop:
                         begin_stop_all()
                     else:
                         if cmd is None:
-                            event(FaultKind.SOURCE_FINISHED, now)
+                            event(FaultKind.MISSION_FINISHED, now)
                             begin_stop(now)
                         else:
                             v_cmd = np.array(self.stack.velocity_planned, dtype=np.float64)

@@ -1,0 +1,222 @@
+"""The navigation stack: rates as schedules on any clock, both missions, failures, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mpc4wis.errors import ConfigurationError, SolverError
+from mpc4wis.flip_manager import FlipManager
+from mpc4wis.model import Robot
+from mpc4wis.planning.costmap import Costmap, OccupancyGrid
+from mpc4wis.planning.global_planner import GlobalPlanner
+from mpc4wis.planning.interfaces import Goal, PlannerContext, PlannerOutput
+from mpc4wis.stack import NavigationStack, Sensing, StackSettings, goal_reached
+
+PAPER = Robot.paper()
+OPEN = Costmap(OccupancyGrid.empty((-3.0, -3.0, 3.0, 3.0), 0.05, border_m=0.1))
+STILL = np.zeros(4)
+
+
+class Fixed:
+    """A Sensing that reports a fixed pose and velocity and counts the questions."""
+
+    def __init__(self, pose=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0)) -> None:
+        self.pose_value = np.array(pose, dtype=float)
+        self.velocity_value = np.array(velocity, dtype=float)
+        self.asked: list[float] = []
+
+    def pose(self, t_s: float) -> np.ndarray:
+        self.asked.append(t_s)
+        return self.pose_value.copy()
+
+    def velocity(self, t_s: float) -> np.ndarray:
+        return self.velocity_value.copy()
+
+
+class Recorder:
+    """A planner that answers a constant velocity and records when it was asked."""
+
+    name = "recorder"
+
+    def __init__(self, velocity=(0.1, 0.0, 0.0), error: Exception | None = None) -> None:
+        self.velocity = np.array(velocity, dtype=float)
+        self.error = error
+        self.times: list[float] = []
+        self.resets = 0
+
+    def reset(self, robot: Robot) -> None:
+        self.resets += 1
+        self.times = []
+
+    def plan(self, context: PlannerContext) -> PlannerOutput:
+        self.times.append(context.t_s)
+        if self.error is not None:
+            raise self.error
+        return PlannerOutput(velocity=self.velocity, solve_time_s=1e-4)
+
+
+class CountingGlobal(GlobalPlanner):
+    def __init__(self, costmap: Costmap) -> None:
+        super().__init__(costmap)
+        self.times: list[float] = []
+
+    def plan(self, start_xy, goal_xy, t_s=None):  # type: ignore[no-untyped-def, override]
+        self.times.append(t_s)
+        return super().plan(start_xy, goal_xy, t_s=t_s)
+
+
+AHEAD = (Goal(2.0, 0.0, stop=True),)
+
+
+def goal_stack(planner=None, goals=AHEAD, **settings) -> NavigationStack:
+    return NavigationStack(
+        PAPER,
+        FlipManager(PAPER),
+        planner or Recorder(),
+        goals=goals,
+        costmap=OPEN,
+        global_planner=CountingGlobal(OPEN),
+        settings=StackSettings(**settings),
+    )
+
+
+def test_a_simulated_clock_plans_at_every_due_time() -> None:
+    stack, sensing = goal_stack(), Fixed()
+    planner, gplanner = stack.local_planner, stack.global_planner
+    for k in range(301):  # 3 s at 100 Hz
+        assert stack.step(k / 100.0, STILL, STILL, sensing) is not None
+    assert planner.times == pytest.approx(np.arange(16) * 0.2)
+    assert gplanner.times == pytest.approx([0.0, 1.0, 2.0, 3.0])
+    assert sensing.asked == planner.times  # sensing is asked only when planning
+
+
+def test_a_jittery_wall_clock_never_plans_twice_for_one_due_time() -> None:
+    stack, sensing = goal_stack(), Fixed()
+    planner = stack.local_planner
+    rng = np.random.default_rng(0)
+    times = np.arange(200) * 0.01 + rng.uniform(-0.003, 0.003, 200)
+    times = np.concatenate([np.maximum.accumulate(np.clip(times, 0.0, None)), [3.5, 3.51]])
+    for t in times:
+        stack.step(float(t), STILL, STILL, sensing)
+    planned = np.array(planner.times)
+    # one plan per 0.2 s window, the first at or after each due time ...
+    due = np.arange(10) * 0.2
+    first = [float(times[np.argmax(times >= d - 1e-8)]) for d in due]
+    assert planned[:10] == pytest.approx(first)
+    # ... and a gap of 1.5 s costs one plan, not seven
+    assert planned[10:] == pytest.approx([3.5])
+
+
+def test_a_velocity_mission_follows_its_source_and_ends_with_it() -> None:
+    answers = iter([(0.2, 0.0, 0.0)] * 5 + [None])
+    seen: list[float] = []
+
+    def source(t_s, pose, velocity):
+        seen.append(t_s)
+        return next(answers)
+
+    stack = NavigationStack(PAPER, FlipManager(PAPER), velocity_source=source)
+    sensing = Fixed()
+    commands = [stack.step(k / 100.0, STILL, STILL, sensing) for k in range(7)]
+    assert all(c is not None for c in commands[:5])
+    assert commands[5] is None and commands[6] is None  # over, and stays over
+    assert stack.finished and stack.stats.finished_at_s == pytest.approx(0.05)
+    assert seen == pytest.approx(np.arange(6) / 100.0)  # every step, no more after the end
+    assert np.array_equal(stack.velocity_planned, [0.2, 0.0, 0.0])
+
+
+def test_a_velocity_source_can_have_its_own_rate() -> None:
+    calls: list[float] = []
+
+    def source(t_s, pose, velocity):
+        calls.append(t_s)
+        return (0.0, 0.0, 0.0)
+
+    stack = NavigationStack(
+        PAPER,
+        FlipManager(PAPER),
+        velocity_source=source,
+        settings=StackSettings(velocity_rate_hz=10.0),
+    )
+    for k in range(100):
+        stack.step(k / 100.0, STILL, STILL, Fixed())
+    assert calls == pytest.approx(np.arange(10) * 0.1)
+
+
+def test_goals_are_taken_in_order_and_the_last_needs_rest() -> None:
+    goals = (Goal(0.0, 0.0), Goal(0.0, 0.0, stop=True))
+    stack = goal_stack(goals=goals)
+    moving = Fixed(velocity=(0.2, 0.0, 0.0))
+    assert stack.step(0.0, STILL, STILL, moving) is not None  # first reached, last not at rest
+    assert stack.goal_index == 1 and stack.stats.goal_times_s == [0.0]
+    assert stack.step(0.2, STILL, STILL, Fixed()) is None  # at rest now: done
+    assert stack.goal_index == 2 and stack.stats.finished_at_s == pytest.approx(0.2)
+    assert len(stack.stats.paths) == 1
+
+
+def test_a_failing_planner_is_counted_and_stops_the_robot() -> None:
+    stack = goal_stack(Recorder(error=SolverError("no solution")))
+    for k in range(40):
+        stack.step(k / 100.0, STILL, STILL, Fixed())
+    assert stack.stats.planner_failures == 2
+    assert np.isnan(stack.velocity_planned).all()
+    assert np.array_equal(stack.last_command, np.zeros(3))  # the planners see a stop
+    assert stack.flip_manager.invalid_commands == 40
+
+
+def test_reset_starts_the_mission_again() -> None:
+    stack = goal_stack()
+    for k in range(50):
+        stack.step(k / 100.0, STILL, STILL, Fixed())
+    resets = stack.local_planner.resets
+    stack.reset(steer_rad=np.full(4, 0.1))
+    assert stack.local_planner.resets == resets + 1
+    assert stack.stats.planner_times_s == [] and stack.goal_index == 0
+    stack.step(0.0, STILL, STILL, Fixed())
+    assert stack.local_planner.times == [0.0]
+
+
+def test_the_sim_sensing_is_a_sensing() -> None:
+    assert isinstance(Fixed(), Sensing)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"velocity_source": lambda t, p, v: None}, "velocity_source"),
+        ({"goals": ()}, "goals"),
+        ({"local": object()}, "local_planner"),
+    ],
+)
+def test_missions_must_be_whole(kwargs, match) -> None:
+    local = kwargs.pop("local", Recorder())
+    goals = kwargs.pop("goals", (Goal(1.0, 0.0),))
+    with pytest.raises(ConfigurationError, match=match):
+        NavigationStack(PAPER, FlipManager(PAPER), local, goals=goals, costmap=OPEN, **kwargs)
+
+
+def test_settings_and_parts_are_checked() -> None:
+    with pytest.raises(ConfigurationError, match=r"plan_rate_hz.*faster than the control rate"):
+        StackSettings(plan_rate_hz=200.0)
+    with pytest.raises(ConfigurationError, match="control_rate_hz"):
+        StackSettings(control_rate_hz=0.0)
+    other = Robot.rectangular(steer_min_deg=-150, steer_max_deg=150)
+    with pytest.raises(ConfigurationError, match="flip_manager: it was built for another robot"):
+        NavigationStack(PAPER, FlipManager(other), velocity_source=lambda t, p, v: None)
+    with pytest.raises(ConfigurationError, match="global_planner"):
+        NavigationStack(
+            PAPER, FlipManager(PAPER), Recorder(), goals=(Goal(1.0, 0.0),), costmap=object()
+        )
+
+
+def test_goal_reached_checks_position_heading_and_rest() -> None:
+    goal = Goal(1.0, 0.0, yaw_rad=0.5, xy_tolerance_m=0.1, yaw_tolerance_rad=0.1)
+    here = np.array([1.05, 0.0, 0.55])
+    still = np.zeros(3)
+    assert goal_reached(goal, here, still, False, 0.03, 0.05)
+    assert not goal_reached(goal, here + np.array([0.2, 0, 0]), still, False, 0.03, 0.05)
+    assert not goal_reached(goal, here + np.array([0, 0, 0.2]), still, False, 0.03, 0.05)
+    assert not goal_reached(goal, here, np.array([0.1, 0, 0]), True, 0.03, 0.05)
+    wrapped = np.array([1.0, 0.0, 0.5 - 2 * np.pi])
+    assert goal_reached(goal, wrapped, still, True, 0.03, 0.05)
