@@ -50,9 +50,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from mpc4wis.errors import ConfigurationError
+from mpc4wis.geometry import FloatArray
 
 __all__ = [
     "BENCH_CASES",
@@ -69,7 +69,6 @@ __all__ = [
     "run_cases",
 ]
 
-FloatArray = NDArray[np.float64]
 
 #: The control period the tracker must fit in [ms].
 CONTROL_PERIOD_MS = 10.0

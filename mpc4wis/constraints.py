@@ -34,6 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linprog
 
 from mpc4wis.errors import ConfigurationError
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import BRANCH_FORWARD, BRANCH_REVERSED, Robot, branches_from_wheel_state
 
 __all__ = [
@@ -54,7 +55,6 @@ __all__ = [
     "smooth_set",
 ]
 
-FloatArray = NDArray[np.float64]
 Metric = Literal["exact", "paper"]
 METRICS: tuple[str, ...] = ("exact", "paper")
 
@@ -624,7 +624,7 @@ def _number_regions(
     """Give region ids: forward = 0, backward = 1, then by solid angle (largest first)."""
     uniq = sorted(set(roots.tolist()))
     # Solid angles in the yaw-weighted metric (wz scaled by the RMS wheel radius).
-    rho = _characteristic_radius_m(robot)
+    rho = robot.characteristic_radius_m
     dirs = _fibonacci_sphere(20000) / np.array([1.0, 1.0, rho])
     sig_to_root = dict(zip(sigs.tolist(), roots.tolist(), strict=True))
     dir_sigs = signature(b, dirs).tolist()
@@ -669,11 +669,6 @@ def _unit_rows(b: FloatArray) -> FloatArray:
     return out
 
 
-def _characteristic_radius_m(robot: Robot) -> float:
-    """RMS distance of the wheels from the body origin in [m] (the default yaw weight)."""
-    return float(np.sqrt(np.mean(np.sum(robot.wheel_positions_m**2, axis=1)))) or 1.0
-
-
 # ---------------------------------------------------------------------------------------
 # Distances
 # ---------------------------------------------------------------------------------------
@@ -700,7 +695,7 @@ class DistanceField:
         if metric not in METRICS:
             raise ConfigurationError(f"metric: unknown metric {metric!r}; choose one of {METRICS}")
         if yaw_weight_m is None:
-            yaw_weight_m = 1.0 if metric == "paper" else _characteristic_radius_m(robot)
+            yaw_weight_m = 1.0 if metric == "paper" else robot.characteristic_radius_m
         if not (math.isfinite(yaw_weight_m) and yaw_weight_m > 0):
             raise ConfigurationError(f"yaw_weight_m: must be positive, got {yaw_weight_m!r}")
         self.robot = robot

@@ -28,12 +28,12 @@ Examples
 
 from __future__ import annotations
 
+from mpc4wis.geometry import rollout
 from mpc4wis.planning.dwa.context import DwaContext, PathGeometry
 from mpc4wis.planning.dwa.core import (
     DwaSettings,
     Trajectories,
     dynamic_window,
-    rollout,
     sample_velocities,
 )
 from mpc4wis.planning.dwa.critics import (

@@ -68,6 +68,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mpc4wis.constraints import smooth_set
 from mpc4wis.errors import ConfigurationError, check_fields
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import POLICIES, SINGULAR_SPEED_M_S, Robot, WheelCommand
 
 __all__ = [
@@ -78,7 +79,6 @@ __all__ = [
     "FlipState",
 ]
 
-FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int8]
 
 
@@ -385,9 +385,7 @@ class FlipManager:
         self._max_v = np.array(robot.max_body_velocity, dtype=np.float64)
         self._max_a = np.array(robot.max_body_accel, dtype=np.float64)
         self._max_w = float(robot.max_wheel_speed_rad_s)
-        self._yaw_weight_m = (
-            float(np.sqrt(np.mean(np.sum(robot.wheel_positions_m**2, axis=1)))) or 1.0
-        )
+        self._yaw_weight_m = robot.characteristic_radius_m
         self.reset()
 
     # -- state -----------------------------------------------------------------------------

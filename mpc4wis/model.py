@@ -23,6 +23,7 @@ import tomli_w
 from numpy.typing import ArrayLike, NDArray
 
 from mpc4wis.errors import ConfigurationError, check_fields
+from mpc4wis.geometry import FloatArray
 
 __all__ = [
     "BRANCH_FORWARD",
@@ -38,7 +39,6 @@ __all__ = [
     "wheel_directions",
 ]
 
-FloatArray = NDArray[np.float64]
 
 #: A wheel on its forward branch points along its contact velocity (positive drive speed).
 BRANCH_FORWARD = 1
@@ -197,6 +197,16 @@ class Robot:
     def unlimited(self) -> NDArray[np.bool_]:
         """(N,) True where a wheel's range is at least 2π (no discontinuity)."""
         return self.steer_range_rad >= _TWO_PI - 1e-12
+
+    @property
+    def characteristic_radius_m(self) -> float:
+        """RMS distance of the wheels from the body origin in [m].
+
+        The default metric weight of wz in [m/rad]: distances in the velocity space are
+        taken in ``(vx, vy, ρ·wz)``, so that a yaw rate counts as the speed it gives the
+        wheels. 1.0 when every wheel sits at the origin's distance 0.
+        """
+        return float(np.sqrt(np.mean(np.sum(self.wheel_positions_m**2, axis=1)))) or 1.0
 
     @property
     def contact_matrix(self) -> FloatArray:

@@ -38,6 +38,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mpc4wis.errors import ConfigurationError, InfeasibleProblemError, SolverError, check_fields
 from mpc4wis.flip_manager import FlipManager
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot, WheelCommand
 from mpc4wis.planning.costmap import Costmap
 from mpc4wis.planning.global_planner import GlobalPlanner
@@ -52,7 +53,6 @@ __all__ = [
     "goal_reached",
 ]
 
-FloatArray = NDArray[np.float64]
 
 #: A due time counts as reached this long before it [s] (rounding of k / rate).
 _DUE_EPS_S = 1e-8

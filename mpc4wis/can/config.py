@@ -36,14 +36,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from mpc4wis.errors import ConfigurationError, check_fields
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
 
 __all__ = ["AxisConfig", "CanSettings", "load_can_settings"]
 
-FloatArray = NDArray[np.float64]
 
 _TWO_PI = 2.0 * math.pi
 #: Largest node id of the CAN Simple id scheme (6 bits above the 5-bit command id).

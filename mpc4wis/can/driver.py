@@ -42,11 +42,11 @@ from mpc4wis.can.protocol import (
     UnknownFrameError,
 )
 from mpc4wis.errors import BusFaultError, ConfigurationError
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import WheelCommand
 
 __all__ = ["BusCounters", "DriveBus", "FeedbackSnapshot", "FrameLog"]
 
-FloatArray = NDArray[np.float64]
 Clock = Callable[[], float]
 
 

@@ -73,6 +73,7 @@ from mpc4wis.can.protocol import AxisState
 from mpc4wis.can.sources import ScriptedSource, Segment
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.flip_manager import FlipManager
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot, WheelCommand, forward_kinematics
 from mpc4wis.stack import NavigationStack, StackSettings, VelocitySource
 
@@ -91,7 +92,6 @@ __all__ = [
     "set_realtime_priority",
 ]
 
-FloatArray = NDArray[np.float64]
 Clock = Callable[[], float]
 
 

@@ -40,7 +40,7 @@ from typing import Any, Protocol
 
 import can
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from mpc4wis.can.config import CanSettings
 from mpc4wis.can.protocol import (
@@ -53,11 +53,11 @@ from mpc4wis.can.protocol import (
     UnknownFrameError,
 )
 from mpc4wis.errors import ConfigurationError
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot, WheelCommand
 
 __all__ = ["Physics", "PhysicsState", "SimCounters", "SimulatedDrives"]
 
-FloatArray = NDArray[np.float64]
 Clock = Callable[[], float]
 
 

@@ -27,13 +27,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from mpc4wis.errors import ConfigurationError
+from mpc4wis.geometry import FloatArray
 
 __all__ = ["CallableSource", "ScriptedSource", "Segment", "UdpJsonSource"]
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

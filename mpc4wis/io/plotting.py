@@ -153,7 +153,7 @@ def plot_region_map(
     if ax is None:
         _, ax = plt.subplots(figsize=(7, 3.8))
     rmap = region_map(robot)
-    rho = yaw_weight_m or float(np.sqrt(np.mean(np.sum(robot.wheel_positions_m**2, axis=1))))
+    rho = yaw_weight_m or robot.characteristic_radius_m
     az = np.linspace(-math.pi, math.pi, n)
     el = np.linspace(-math.pi / 2, math.pi / 2, n // 2)
     a, e = np.meshgrid(az, el)

@@ -36,7 +36,6 @@ from mpc4wis.errors import ConfigurationError
 
 __all__ = ["TOPICS", "McapRecorder", "read_mcap", "save_run_mcap"]
 
-FloatArray = NDArray[np.float64]
 #: A short vector: a sequence of numbers or a numpy array.
 Vector = Sequence[float] | NDArray[Any]
 

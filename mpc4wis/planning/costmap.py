@@ -21,10 +21,10 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
 from mpc4wis.errors import ConfigurationError, check_non_negative, check_positive
+from mpc4wis.geometry import FloatArray
 
 __all__ = ["Costmap", "OccupancyGrid"]
 
-FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 Interpolation = Literal["nearest", "bilinear"]
 

@@ -15,15 +15,13 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from mpc4wis.errors import ConfigurationError, check_fields
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
 from mpc4wis.planning.interfaces import PlannerContext, PlannerOutput
 
 __all__ = ["FollowerSettings", "PathFollower"]
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -20,11 +20,11 @@ from scipy import sparse
 from scipy.sparse import csgraph
 
 from mpc4wis.errors import ConfigurationError, InfeasibleProblemError
+from mpc4wis.geometry import FloatArray
 from mpc4wis.planning.costmap import Costmap
 
 __all__ = ["GlobalPlanner"]
 
-FloatArray = NDArray[np.float64]
 
 _AUTO_PLANNING_RESOLUTION_M = 0.1
 

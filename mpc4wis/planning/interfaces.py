@@ -13,12 +13,12 @@ from typing import TYPE_CHECKING, Any, Literal, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from mpc4wis.geometry import FloatArray
+
 if TYPE_CHECKING:
     from mpc4wis.model import Robot
 
 __all__ = ["CostmapLike", "Goal", "LocalPlanner", "PlannerContext", "PlannerOutput"]
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -44,10 +44,10 @@ from functools import lru_cache
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from mpc4wis.constraints import in_smooth_set
 from mpc4wis.errors import ConfigurationError, check_fields
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
 from mpc4wis.mpc import (
     BACKENDS,
@@ -70,8 +70,6 @@ __all__ = [
     "preferred_direction",
     "rollout_poses",
 ]
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

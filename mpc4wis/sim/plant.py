@@ -28,14 +28,13 @@ from typing import Any
 
 import control
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from mpc4wis.errors import ConfigurationError, check_fields
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot, WheelCommand
 
 __all__ = ["Plant", "PlantSettings", "PlantState"]
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

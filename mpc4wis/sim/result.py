@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mpc4wis.flip_manager import DiscontinuityEvent, FlipState
+from mpc4wis.geometry import FloatArray
 from mpc4wis.planning.interfaces import Goal
 from mpc4wis.sim.metrics import finite_or_none, timing_stats
 
@@ -21,7 +22,6 @@ if TYPE_CHECKING:
 
 __all__ = ["SUMMARY_FIELDS", "RunLog", "RunResult"]
 
-FloatArray = NDArray[np.float64]
 
 #: The metric fields every summary starts with, in this order.
 SUMMARY_FIELDS: tuple[str, ...] = (

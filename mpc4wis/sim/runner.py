@@ -28,10 +28,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from mpc4wis.errors import ConfigurationError, check_fields
 from mpc4wis.flip_manager import FlipManager, FlipSettings
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot, WheelCommand, forward_kinematics
 from mpc4wis.planning.costmap import Costmap
 from mpc4wis.planning.global_planner import GlobalPlanner
@@ -45,8 +45,6 @@ from mpc4wis.sim.world import LocalisationNoise, Localiser
 from mpc4wis.stack import NavigationStack, StackSettings
 
 __all__ = ["RunSettings", "run_closed_loop"]
-
-FloatArray = NDArray[np.float64]
 
 
 # ---------------------------------------------------------------------------------------

@@ -56,9 +56,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from mpc4wis.errors import ConfigurationError, InfeasibleProblemError
+from mpc4wis.geometry import FloatArray
 from mpc4wis.planning.costmap import Costmap, OccupancyGrid
 from mpc4wis.planning.interfaces import Goal
 
@@ -74,7 +74,6 @@ __all__ = [
     "scenario_path",
 ]
 
-FloatArray = NDArray[np.float64]
 
 #: The scenarios shipped with the package (files ``mpc4wis/scenarios/<name>.toml``).
 SCENARIO_NAMES: tuple[str, ...] = ("rectangle", "figure-x", "figure-8", "maze")

@@ -6,13 +6,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from mpc4wis.errors import ConfigurationError, check_non_negative, check_positive
+from mpc4wis.geometry import FloatArray
 
 __all__ = ["LocalisationNoise", "Localiser"]
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

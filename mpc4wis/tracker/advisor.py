@@ -33,8 +33,6 @@ __all__ = [
     "candidate_branches",
 ]
 
-FloatArray = NDArray[np.float64]
-
 
 @dataclass(frozen=True)
 class BranchCandidate:

@@ -16,12 +16,11 @@ from numpy.typing import NDArray
 from scipy.optimize import nnls
 
 from mpc4wis.constraints import HalfSpaces, smooth_set
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
 from mpc4wis.tracker.problem import QpLayout
 
 __all__ = ["PieceSet", "max_piece_rows"]
-
-FloatArray = NDArray[np.float64]
 
 
 def max_piece_rows(robot: Robot) -> int:

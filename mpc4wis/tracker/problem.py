@@ -56,12 +56,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from mpc4wis.constraints import HalfSpaces
 from mpc4wis.errors import ConfigurationError
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
 from mpc4wis.tracker.settings import ProblemSettings
 
 __all__ = ["QpLayout", "QpProblem", "build_qp", "qp_layout"]
 
-FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 

@@ -24,6 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mpc4wis.constraints import check_branches
 from mpc4wis.errors import ConfigurationError
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import BRANCH_FORWARD, BRANCH_REVERSED, Robot
 from mpc4wis.tracker.pieces import PieceSet, max_piece_rows
 from mpc4wis.tracker.problem import QpLayout, check_horizon, check_velocity, qp_layout
@@ -31,7 +32,6 @@ from mpc4wis.tracker.settings import SearchSettings, TrackerSettings
 
 __all__ = ["QpResult", "Tracker", "TrackerSolution", "fallback_horizon"]
 
-FloatArray = NDArray[np.float64]
 _WarmKey = tuple[tuple[int, ...], int]
 
 

@@ -7,9 +7,10 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from mpc4wis.errors import ConfigurationError
+from mpc4wis.geometry import FloatArray
 from mpc4wis.planning.dwa.core import DwaSettings
 
 if TYPE_CHECKING:
@@ -17,8 +18,6 @@ if TYPE_CHECKING:
     from mpc4wis.planning.interfaces import PlannerContext
 
 __all__ = ["DwaContext", "PathGeometry"]
-
-FloatArray = NDArray[np.float64]
 
 
 class PathGeometry:

@@ -13,9 +13,10 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from mpc4wis.errors import ConfigurationError, check_non_negative, check_positive
+from mpc4wis.geometry import FloatArray, rollout
 
 if TYPE_CHECKING:
     from mpc4wis.model import Robot
@@ -24,12 +25,10 @@ __all__ = [
     "DwaSettings",
     "Trajectories",
     "dynamic_window",
-    "rollout",
     "sample_velocities",
     "wrap_angle",
 ]
 
-FloatArray = NDArray[np.float64]
 WindowCenter = Literal["odometry", "last_command"]
 
 
@@ -254,46 +253,6 @@ def sample_velocities(
     return v, lo, hi
 
 
-def rollout(start_pose: ArrayLike, velocities: ArrayLike, times_s: ArrayLike) -> FloatArray:
-    """Integrate constant body velocities exactly (constant twist) from one start pose.
-
-    Parameters
-    ----------
-    start_pose
-        (3,) world pose ``(x, y, yaw)``.
-    velocities
-        (S, 3) body velocities ``(vx, vy, wz)`` held over the horizon.
-    times_s
-        (T,) times in [s] at which to return the poses.
-
-    Returns
-    -------
-    numpy.ndarray
-        (S, T, 3) world poses; yaw is not wrapped.
-    """
-    pose = np.asarray(start_pose, dtype=np.float64)
-    v = np.asarray(velocities, dtype=np.float64)
-    t = np.asarray(times_s, dtype=np.float64)
-    # A sampling grid holds few distinct yaw rates: do the trigonometry once per rate.
-    rates, index = np.unique(v[:, 2], return_inverse=True)
-    wz = rates[:, None]
-    th = wz * t  # (W, T)
-    small = np.abs(wz) < 1e-6
-    safe = np.where(small, 1.0, wz)
-    # sin(th)/wz and (1 - cos(th))/wz, with their Taylor limits at wz -> 0.
-    a = np.where(small, t * (1.0 - th * th / 6.0), np.sin(th) / safe)[index]
-    b = np.where(small, t * th * 0.5, (1.0 - np.cos(th)) / safe)[index]
-    vx, vy = v[:, 0:1], v[:, 1:2]
-    # Body-frame displacement rotated into the world: R(yaw0) @ [vx a - vy b, vx b + vy a].
-    c0, s0 = math.cos(pose[2]), math.sin(pose[2])
-    wx, wy = c0 * vx - s0 * vy, s0 * vx + c0 * vy  # (S, 1) world-frame initial velocity
-    out = np.empty((v.shape[0], t.size, 3))
-    out[..., 0] = pose[0] + wx * a - wy * b
-    out[..., 1] = pose[1] + wy * a + wx * b
-    out[..., 2] = pose[2] + th[index]
-    return out
-
-
 @dataclass(eq=False)
 class Trajectories:
     """The candidate velocities of one cycle and their rollouts.
@@ -320,7 +279,7 @@ class Trajectories:
     def simulate(
         cls, start_pose: ArrayLike, velocities: ArrayLike, times_s: ArrayLike
     ) -> Trajectories:
-        """Roll the velocities out from ``start_pose`` (see :func:`rollout`)."""
+        """Roll the velocities out from ``start_pose`` (:func:`mpc4wis.geometry.rollout`)."""
         v = np.array(velocities, dtype=np.float64)
         t = np.array(times_s, dtype=np.float64)
         pose = np.array(start_pose, dtype=np.float64)

@@ -19,9 +19,9 @@ import math
 from typing import Protocol, runtime_checkable
 
 import numpy as np
-from numpy.typing import NDArray
 
 from mpc4wis.errors import ConfigurationError
+from mpc4wis.geometry import FloatArray
 from mpc4wis.planning.dwa.context import DwaContext
 from mpc4wis.planning.dwa.core import Trajectories, wrap_angle
 
@@ -37,8 +37,6 @@ __all__ = [
     "PathDistCritic",
     "stock_critics",
 ]
-
-FloatArray = NDArray[np.float64]
 
 
 @runtime_checkable

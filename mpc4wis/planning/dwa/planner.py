@@ -7,9 +7,9 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from mpc4wis.errors import ConfigurationError
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
 from mpc4wis.planning.dwa.context import DwaContext
 from mpc4wis.planning.dwa.core import DwaSettings, Trajectories, sample_velocities
@@ -17,8 +17,6 @@ from mpc4wis.planning.dwa.critics import Critic, stock_critics
 from mpc4wis.planning.interfaces import PlannerContext, PlannerOutput
 
 __all__ = ["DwaPlanner"]
-
-FloatArray = NDArray[np.float64]
 
 
 class DwaPlanner:

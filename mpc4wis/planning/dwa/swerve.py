@@ -26,10 +26,11 @@ from collections.abc import Sequence
 from typing import Literal
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from mpc4wis.constraints import METRICS, DistanceField, RegionMap, region_map
 from mpc4wis.errors import ConfigurationError, check_positive
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot, contact_velocities
 from mpc4wis.planning.dwa.context import DwaContext
 from mpc4wis.planning.dwa.core import Trajectories
@@ -43,7 +44,6 @@ __all__ = [
     "smoothness_cost",
 ]
 
-FloatArray = NDArray[np.float64]
 ScoringMode = Literal["simple", "distance"]
 PresentSource = Literal["odometry", "last_command"]
 SCORING_MODES: tuple[str, ...] = ("simple", "distance")

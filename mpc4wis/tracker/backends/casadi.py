@@ -7,16 +7,15 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
-from numpy.typing import NDArray
 
 from mpc4wis.errors import ConfigurationError, check_fields
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
 from mpc4wis.tracker.search import QpResult, Tracker
 from mpc4wis.tracker.settings import TrackerSettings
 
 __all__ = ["CASADI_CONIC_SOLVERS", "CasadiOptions", "CasadiTracker"]
 
-FloatArray = NDArray[np.float64]
 
 #: CasADi ``conic`` plugins that :class:`CasadiTracker` accepts.
 CASADI_CONIC_SOLVERS: tuple[str, ...] = ("qpoases", "daqp", "osqp", "proxqp", "highs", "qrqp")

@@ -18,16 +18,15 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
-from numpy.typing import NDArray
 
 from mpc4wis.errors import ConfigurationError
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
 from mpc4wis.tracker.search import QpResult, Tracker
 from mpc4wis.tracker.settings import TrackerSettings
 
 __all__ = ["DaqpOptions", "DaqpTracker"]
 
-FloatArray = NDArray[np.float64]
 
 #: DAQP's infinity: bounds beyond it are absent.
 _DAQP_INF = 1e30

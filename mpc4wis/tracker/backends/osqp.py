@@ -6,16 +6,14 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
-from numpy.typing import NDArray
 
 from mpc4wis.errors import ConfigurationError, check_fields
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import BRANCH_FORWARD, Robot
 from mpc4wis.tracker.search import QpResult, Tracker
 from mpc4wis.tracker.settings import TrackerSettings
 
 __all__ = ["OsqpOptions", "OsqpTracker"]
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

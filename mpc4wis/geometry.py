@@ -1,0 +1,262 @@
+"""Plane geometry shared by every layer: angle wrapping, polylines, pose rollouts.
+
+Pure numpy (no I/O, no solver). The world frame follows REP-103 (x east, y north, yaw
+counter-clockwise); a pose is ``(x, y, yaw)`` in [m, m, rad] and a body velocity
+``(vx, vy, wz)`` in [m/s, m/s, rad/s].
+
+- :func:`wrap_angle` / :func:`wrap_angles`: one convention, (-π, π].
+- :class:`Polyline`: a path with arc length, vectorised projection of points and
+  interpolation.
+- :func:`rollout` (many constant velocities from one pose, the DWA's samples),
+  :func:`rollout_steps` (piecewise-constant velocities, a planned horizon) and
+  :func:`step_pose` (one step, odometry): poses integrated exactly, a constant twist
+  moving the body along a circular arc.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from mpc4wis.errors import ConfigurationError
+
+__all__ = [
+    "FloatArray",
+    "Polyline",
+    "rollout",
+    "rollout_steps",
+    "step_pose",
+    "wrap_angle",
+    "wrap_angles",
+]
+
+#: An array of float64 (the arrays of this package).
+FloatArray = NDArray[np.float64]
+
+_TWO_PI = 2.0 * math.pi
+#: Below this |wz·t| the twist integrals use their Taylor series (no division by wz).
+_SMALL_TURN = 1e-6
+
+
+def wrap_angle(angle: float) -> float:
+    """Return ``angle`` wrapped to (-π, π] [rad]."""
+    return float(math.pi - (math.pi - angle) % _TWO_PI)
+
+
+def wrap_angles(angles: ArrayLike) -> FloatArray:
+    """Return ``angles`` (any shape) wrapped to (-π, π] [rad], as :func:`wrap_angle`."""
+    out: FloatArray = np.pi - np.remainder(np.pi - np.asarray(angles, dtype=np.float64), _TWO_PI)
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# Pose rollouts
+# ---------------------------------------------------------------------------------------
+def _arc(wz: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Return ``sin(wz t)/wz`` and ``(1 - cos(wz t))/wz`` (their limits at ``wz -> 0``)."""
+    th = wz * t
+    small = np.abs(wz) < _SMALL_TURN
+    safe = np.where(small, 1.0, wz)
+    a = np.where(small, t * (1.0 - th * th / 6.0), np.sin(th) / safe)
+    b = np.where(small, t * th * 0.5, (1.0 - np.cos(th)) / safe)
+    return a, b
+
+
+def rollout(start_pose: ArrayLike, velocities: ArrayLike, times_s: ArrayLike) -> FloatArray:
+    """Return the poses of constant body velocities, each held from one start pose.
+
+    Parameters
+    ----------
+    start_pose
+        (3,) world pose ``(x, y, yaw)``.
+    velocities
+        (S, 3) body velocities ``(vx, vy, wz)``, each held over the whole time.
+    times_s
+        (T,) times in [s] at which to return the poses.
+
+    Returns
+    -------
+    numpy.ndarray
+        (S, T, 3) world poses; yaw is not wrapped.
+    """
+    pose = np.asarray(start_pose, dtype=np.float64)
+    v = np.asarray(velocities, dtype=np.float64).reshape(-1, 3)
+    t = np.asarray(times_s, dtype=np.float64)
+    # A sampling grid holds few distinct yaw rates: do the trigonometry once per rate.
+    rates, index = np.unique(v[:, 2], return_inverse=True)
+    a, b = _arc(rates[:, None], t[None, :])  # (W, T)
+    a, b = a[index], b[index]
+    vx, vy = v[:, 0:1], v[:, 1:2]
+    # Body-frame displacement rotated into the world: R(yaw0) @ [vx a - vy b, vx b + vy a].
+    c0, s0 = math.cos(pose[2]), math.sin(pose[2])
+    wx, wy = c0 * vx - s0 * vy, s0 * vx + c0 * vy  # (S, 1) world-frame initial velocity
+    out = np.empty((v.shape[0], t.size, 3))
+    out[..., 0] = pose[0] + wx * a - wy * b
+    out[..., 1] = pose[1] + wy * a + wx * b
+    out[..., 2] = pose[2] + rates[index][:, None] * t[None, :]
+    return out
+
+
+def rollout_steps(start_pose: ArrayLike, velocities: ArrayLike, dt_s: float) -> FloatArray:
+    """Return the poses after each step of piecewise-constant body velocities.
+
+    Parameters
+    ----------
+    start_pose
+        (3,) world pose ``(x, y, yaw)``.
+    velocities
+        (K, 3) body velocities, velocity k held over step k.
+    dt_s
+        Step length in [s].
+
+    Returns
+    -------
+    numpy.ndarray
+        (K, 3) world poses at the end of each step; yaw is not wrapped.
+    """
+    v = np.asarray(velocities, dtype=np.float64).reshape(-1, 3)
+    start = np.asarray(start_pose, dtype=np.float64)
+    a, b = _arc(v[:, 2], np.full(v.shape[0], float(dt_s)))
+    # the body-frame displacement of each step, then each rotated by the yaw before it
+    dx = v[:, 0] * a - v[:, 1] * b
+    dy = v[:, 0] * b + v[:, 1] * a
+    yaw = start[2] + np.concatenate([[0.0], np.cumsum(v[:, 2] * dt_s)])
+    c, s = np.cos(yaw[:-1]), np.sin(yaw[:-1])
+    out = np.empty((v.shape[0], 3))
+    out[:, 0] = start[0] + np.cumsum(c * dx - s * dy)
+    out[:, 1] = start[1] + np.cumsum(s * dx + c * dy)
+    out[:, 2] = yaw[1:]
+    return out
+
+
+def step_pose(pose: ArrayLike, velocity: ArrayLike, dt_s: float) -> FloatArray:
+    """Return ``pose`` moved by the body ``velocity`` held for ``dt_s`` [s] (yaw wrapped)."""
+    out = rollout_steps(pose, np.asarray(velocity, dtype=np.float64)[None, :], dt_s)[0]
+    out[2] = wrap_angle(float(out[2]))
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# Polylines
+# ---------------------------------------------------------------------------------------
+class Polyline:
+    """A path of points with arc length, projection of points and interpolation.
+
+    Segments of zero length are dropped; a single point (or points that all coincide) is
+    a path of length 0.
+
+    Parameters
+    ----------
+    points
+        (K, 2) vertices in [m], K >= 1, finite.
+
+    Attributes
+    ----------
+    points
+        (M, 2) the vertices kept (M >= 2).
+    deltas
+        (M-1, 2) segment vectors.
+    lengths
+        (M-1,) segment lengths in [m].
+    cumulative
+        (M,) arc length at each vertex in [m].
+    headings
+        (M-1,) direction of each segment in [rad], unwrapped along the path.
+    """
+
+    def __init__(self, points: ArrayLike) -> None:
+        p = np.array(points, dtype=np.float64).reshape(-1, 2)
+        if p.shape[0] == 0 or not np.all(np.isfinite(p)):
+            raise ConfigurationError("path: expected at least one finite (x, y) vertex")
+        step = np.hypot(*np.diff(p, axis=0).T) if p.shape[0] > 1 else np.zeros(0)
+        keep = np.concatenate([[True], step > 1e-9])
+        p = p[keep] if np.count_nonzero(keep) > 1 else np.vstack([p[:1], p[:1]])
+        self.points = p
+        self.deltas = p[1:] - p[:-1]
+        self.lengths = np.hypot(self.deltas[:, 0], self.deltas[:, 1])
+        self._inv_len2 = 1.0 / np.maximum(self.lengths**2, 1e-18)
+        self.cumulative = np.concatenate([[0.0], np.cumsum(self.lengths)])
+        self.headings = np.unwrap(np.arctan2(self.deltas[:, 1], self.deltas[:, 0]))
+        # float32 copies relative to the first vertex for the nearest-segment search
+        self._origin = p[0].copy()
+        rel = p[:-1] - self._origin
+        self._f32 = tuple(
+            np.asarray(x, dtype=np.float32)
+            for x in (rel[:, 0], rel[:, 1], self.deltas[:, 0], self.deltas[:, 1], self._inv_len2)
+        )
+
+    @property
+    def length_m(self) -> float:
+        """Total arc length in [m]."""
+        return float(self.cumulative[-1])
+
+    @property
+    def start(self) -> FloatArray:
+        """(2,) the first vertex."""
+        return self.points[0]
+
+    @property
+    def end(self) -> FloatArray:
+        """(2,) the last vertex."""
+        return self.points[-1]
+
+    def project(self, xy: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Return the distance of points to the polyline and the arc length of each foot.
+
+        The nearest segment is searched in float32 (a planner projects thousands of points
+        per cycle); distance and arc length are then measured on it in float64.
+
+        Parameters
+        ----------
+        xy
+            (P, 2) points (or one (2,) point).
+
+        Returns
+        -------
+        tuple
+            ``(distance (P,), arc_length (P,))`` in [m].
+        """
+        q = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        sx, sy, dx, dy, inv = self._f32
+        rx = (q[:, 0:1] - self._origin[0]).astype(np.float32) - sx
+        ry = (q[:, 1:2] - self._origin[1]).astype(np.float32) - sy
+        u = rx * dx
+        u += ry * dy
+        u *= inv
+        np.clip(u, 0.0, 1.0, out=u)
+        rx -= u * dx
+        ry -= u * dy
+        rx *= rx
+        ry *= ry
+        rx += ry
+        k = np.argmin(rx, axis=1)
+        start, delta = self.points[k], self.deltas[k]
+        rel = q - start
+        t = np.clip(np.einsum("ij,ij->i", rel, delta) * self._inv_len2[k], 0.0, 1.0)
+        err = rel - t[:, None] * delta
+        dist = np.sqrt(np.einsum("ij,ij->i", err, err))
+        arc = self.cumulative[k] + t * self.lengths[k]
+        return dist, arc
+
+    def arc_of(self, xy: ArrayLike) -> float:
+        """Return the arc length [m] of the point of the path nearest one point ``xy``."""
+        return float(self.project(xy)[1][0])
+
+    def point_at(self, arc_m: ArrayLike) -> FloatArray:
+        """Return the point(s) at arc length(s) ``arc_m`` [m], clipped to the ends."""
+        s = np.clip(np.asarray(arc_m, dtype=np.float64), 0.0, self.length_m)
+        out: FloatArray = np.stack(
+            [
+                np.interp(s, self.cumulative, self.points[:, 0]),
+                np.interp(s, self.cumulative, self.points[:, 1]),
+            ],
+            axis=-1,
+        )
+        return out
+
+    def segment_at(self, arc_m: float) -> int:
+        """Return the index of the segment that holds arc length ``arc_m`` [m]."""
+        k = np.searchsorted(self.cumulative, arc_m, side="right") - 1
+        return int(np.clip(k, 0, self.lengths.size - 1))
