@@ -28,8 +28,8 @@ Examples
 
 from __future__ import annotations
 
-from mpc4wis.geometry import rollout
-from mpc4wis.planning.dwa.context import DwaContext, PathGeometry
+from mpc4wis.geometry import Polyline, rollout
+from mpc4wis.planning.dwa.context import DwaContext
 from mpc4wis.planning.dwa.core import (
     DwaSettings,
     Trajectories,
@@ -89,7 +89,7 @@ __all__ = [
     "PaperConfig",
     "PathAlignCritic",
     "PathDistCritic",
-    "PathGeometry",
+    "Polyline",
     "SmoothnessCritic",
     "SwerveConstraintCritic",
     "Trajectories",

@@ -69,7 +69,7 @@ from numpy.typing import ArrayLike, NDArray
 from mpc4wis.constraints import smooth_set
 from mpc4wis.errors import ConfigurationError, check_fields
 from mpc4wis.geometry import FloatArray
-from mpc4wis.model import POLICIES, SINGULAR_SPEED_M_S, Robot, WheelCommand
+from mpc4wis.model import POLICIES, SINGULAR_SPEED_M_S, Robot, WheelCommand, wheel_kinematics
 
 __all__ = [
     "POLICIES",
@@ -80,10 +80,6 @@ __all__ = [
 ]
 
 IntArray = NDArray[np.int8]
-
-
-_TWO_PI = 2.0 * math.pi
-_ANGLE_TOL = 1e-12
 
 
 class FlipState(enum.Enum):
@@ -198,76 +194,6 @@ class FlipSettings:
                 )
 
 
-# ---------------------------------------------------------------------------------------
-# Lean single-velocity kinematics (the per-tick hot path)
-# ---------------------------------------------------------------------------------------
-class _Kinematics:
-    """Precomputed per-robot arrays for one body velocity at a time.
-
-    Mirrors :func:`mpc4wis.model.inverse_kinematics` and
-    :func:`mpc4wis.model.steer_for_branches` (the tests check that they agree) without their
-    input validation and broadcasting, which dominate the cost for a single velocity.
-    """
-
-    def __init__(self, robot: Robot) -> None:
-        m = robot.contact_matrix
-        self.mx = np.ascontiguousarray(m[:, 0, :])
-        self.my = np.ascontiguousarray(m[:, 1, :])
-        self.lo = np.array(robot.steer_min_rad, dtype=np.float64)
-        self.hi = np.array(robot.steer_max_rad, dtype=np.float64)
-        self.centre = 0.5 * (self.lo + self.hi)
-        self.radius_m = float(robot.wheel_radius_m)
-
-    def _in_range(self, angle: FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
-        lo, hi = self.lo - _ANGLE_TOL, self.hi + _ANGLE_TOL
-        base_ok = (angle >= lo) & (angle <= hi)
-        if base_ok.all():
-            return angle, base_ok
-        shifted = angle - _TWO_PI * np.round((angle - self.centre) / _TWO_PI)
-        shifted_ok = (shifted >= lo) & (shifted <= hi)
-        return np.where(base_ok, angle, shifted), base_ok | shifted_ok
-
-    def contact(self, v: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Return the contact velocity components ``(u_x, u_y)`` (N,) of every wheel."""
-        return self.mx @ v, self.my @ v
-
-    def candidates(
-        self, ux: FloatArray, uy: FloatArray
-    ) -> tuple[FloatArray, NDArray[np.bool_], FloatArray, NDArray[np.bool_]]:
-        """Return the forward and reversed angles and where each lies within the limits."""
-        theta = np.arctan2(uy, ux)
-        fwd, fwd_ok = self._in_range(theta)
-        rev, rev_ok = self._in_range(theta - np.where(theta > 0.0, math.pi, -math.pi))
-        return fwd, fwd_ok, rev, rev_ok
-
-    def command(
-        self,
-        ux: FloatArray,
-        uy: FloatArray,
-        choose_rev: NDArray[np.bool_],
-        fwd: FloatArray,
-        fwd_ok: NDArray[np.bool_],
-        rev: FloatArray,
-        rev_ok: NDArray[np.bool_],
-        previous: FloatArray,
-    ) -> tuple[FloatArray, FloatArray]:
-        """Return steering [rad] and drive speed [rad/s] on the chosen branch per wheel."""
-        speed_m_s = np.hypot(ux, uy)
-        steer = np.where(choose_rev, rev, fwd)
-        speed = np.where(choose_rev, -speed_m_s, speed_m_s)
-        valid = np.where(choose_rev, rev_ok, fwd_ok)
-        if not valid.all():  # ranges under π: steer to the nearer limit, project the speed
-            clipped = np.clip(steer, self.lo, self.hi)
-            along = ux * np.cos(clipped) + uy * np.sin(clipped)
-            steer = np.where(valid, steer, clipped)
-            speed = np.where(valid, speed, along)
-        singular = speed_m_s < SINGULAR_SPEED_M_S
-        if singular.any():
-            steer = np.where(singular, previous, steer)
-            speed = np.where(singular, 0.0, speed)
-        return steer, speed / self.radius_m
-
-
 class _ConeProjector:
     """Exact Euclidean projection onto the union of a smooth set's convex cones.
 
@@ -380,7 +306,7 @@ class FlipManager:
         self.robot = robot
         self.policy = policy
         self.settings = settings
-        self._kin = _Kinematics(robot)
+        self._kin = wheel_kinematics(robot)
         self._n = robot.n_wheels
         self._max_v = np.array(robot.max_body_velocity, dtype=np.float64)
         self._max_a = np.array(robot.max_body_accel, dtype=np.float64)
@@ -536,7 +462,7 @@ class FlipManager:
                 other_ok = np.where(cur_rev, fwd_ok, rev_ok)
                 choose_rev = np.where(cur_ok | ~other_ok, cur_rev, ~cur_rev)
         choose_rev = np.where(singular, cur_rev, choose_rev)
-        steer, speed = kin.command(ux, uy, choose_rev, fwd, fwd_ok, rev, rev_ok, self._target)
+        steer, speed, _ = kin.command(ux, uy, choose_rev, fwd, fwd_ok, rev, rev_ok, self._target)
         new = np.where(choose_rev, -1, 1).astype(np.int8)
         if not cause and np.any(new != self._branches):
             cause = "policy" if cur_ok.all() else "limit"
@@ -548,7 +474,8 @@ class FlipManager:
         assert self._target is not None
         ux, uy = kin.contact(v)
         fwd, fwd_ok, rev, rev_ok = kin.candidates(ux, uy)
-        return kin.command(ux, uy, branches < 0, fwd, fwd_ok, rev, rev_ok, self._target)
+        steer, speed, _ = kin.command(ux, uy, branches < 0, fwd, fwd_ok, rev, rev_ok, self._target)
+        return steer, speed
 
     def _flips(self, steer: FloatArray, new: IntArray) -> NDArray[np.bool_]:
         """Wheels that must re-orient: a flip to the other branch, or a wrap-around.

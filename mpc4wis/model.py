@@ -15,6 +15,7 @@ import math
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
@@ -31,12 +32,14 @@ __all__ = [
     "POLICIES",
     "Robot",
     "WheelCommand",
+    "WheelKinematics",
     "branches_from_wheel_state",
     "contact_velocities",
     "forward_kinematics",
     "inverse_kinematics",
     "steer_for_branches",
     "wheel_directions",
+    "wheel_kinematics",
 ]
 
 
@@ -58,6 +61,8 @@ Policy = Literal["basic", "shortest"]
 #: Contact speeds below this [m/s] count as the singular line: the direction is undefined.
 SINGULAR_SPEED_M_S = 1e-9
 _TWO_PI = 2.0 * math.pi
+#: Tolerance of the steering-limit checks [rad].
+_ANGLE_TOL = 1e-12
 _PAPER_WHEEL_NAMES = ("front_left", "rear_left", "rear_right", "front_right")
 
 
@@ -438,6 +443,100 @@ def _velocity(v: ArrayLike) -> FloatArray:
     return array
 
 
+class WheelKinematics:
+    """Eq. (1) and eq. (5) of one robot, with its per-wheel arrays computed once.
+
+    The one implementation of the wheel kinematics: :func:`contact_velocities`,
+    :func:`inverse_kinematics` and :func:`steer_for_branches` (validated, broadcasting
+    over leading axes) and the flip manager's 100 Hz step (one velocity, no validation)
+    all call these methods. Every method takes arrays of any leading shape ``(...)``;
+    per-wheel arrays are ``(..., N)``. Get the cached instance of a robot with
+    :func:`wheel_kinematics`.
+
+    Parameters
+    ----------
+    robot
+        The drive.
+    """
+
+    def __init__(self, robot: Robot) -> None:
+        m = robot.contact_matrix
+        self.robot = robot
+        self.mx = np.ascontiguousarray(m[:, 0, :])  # u_x = mx·v per wheel
+        self.my = np.ascontiguousarray(m[:, 1, :])  # u_y = my·v
+        self.lo = np.array(robot.steer_min_rad, dtype=np.float64)
+        self.hi = np.array(robot.steer_max_rad, dtype=np.float64)
+        self.centre = 0.5 * (self.lo + self.hi)
+        self.radius_m = float(robot.wheel_radius_m)
+
+    def contact(self, v: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Return eq. (1)'s contact velocity components ``(u_x, u_y)`` (..., N)."""
+        return v @ self.mx.T, v @ self.my.T
+
+    def _in_range(self, angle: FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
+        """Shift ``angle`` by a multiple of 2π into the wheel's range where possible.
+
+        Eq. (5) keeps atan2's value when it is valid, otherwise the representative
+        nearest the centre of the range; the mask tells where the result lies within the
+        limits.
+        """
+        lo, hi = self.lo - _ANGLE_TOL, self.hi + _ANGLE_TOL
+        base_ok = (angle >= lo) & (angle <= hi)
+        if base_ok.all():
+            return angle, base_ok
+        shifted = angle - _TWO_PI * np.round((angle - self.centre) / _TWO_PI)
+        shifted_ok = (shifted >= lo) & (shifted <= hi)
+        return np.where(base_ok, angle, shifted), base_ok | shifted_ok
+
+    def candidates(
+        self, ux: FloatArray, uy: FloatArray
+    ) -> tuple[FloatArray, NDArray[np.bool_], FloatArray, NDArray[np.bool_]]:
+        """Return the forward and reversed angles and where each lies within the limits."""
+        theta = np.arctan2(uy, ux)
+        fwd, fwd_ok = self._in_range(theta)
+        rev, rev_ok = self._in_range(theta - np.where(theta > 0.0, math.pi, -math.pi))
+        return fwd, fwd_ok, rev, rev_ok
+
+    def command(
+        self,
+        ux: FloatArray,
+        uy: FloatArray,
+        choose_rev: NDArray[np.bool_],
+        fwd: FloatArray,
+        fwd_ok: NDArray[np.bool_],
+        rev: FloatArray,
+        rev_ok: NDArray[np.bool_],
+        previous: FloatArray,
+    ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+        """Return steering [rad], drive speed [rad/s] and validity on the chosen branches.
+
+        A wheel that cannot point along its contact velocity on its branch (a range
+        under π) is steered to the nearer limit and driven at the projection of the
+        contact velocity on that orientation (validity False there); a wheel on its
+        singular line keeps ``previous`` with zero speed (and counts as valid).
+        """
+        speed_m_s = np.hypot(ux, uy)
+        steer = np.where(choose_rev, rev, fwd)
+        speed = np.where(choose_rev, -speed_m_s, speed_m_s)
+        valid = np.where(choose_rev, rev_ok, fwd_ok)
+        if not valid.all():
+            clipped = np.clip(steer, self.lo, self.hi)
+            along = ux * np.cos(clipped) + uy * np.sin(clipped)
+            steer = np.where(valid, steer, clipped)
+            speed = np.where(valid, speed, along)
+        singular = speed_m_s < SINGULAR_SPEED_M_S
+        if singular.any():
+            steer = np.where(singular, previous, steer)
+            speed = np.where(singular, 0.0, speed)
+        return steer, speed / self.radius_m, valid | singular
+
+
+@lru_cache(maxsize=64)
+def wheel_kinematics(robot: Robot) -> WheelKinematics:
+    """Return the (cached) :class:`WheelKinematics` of a robot."""
+    return WheelKinematics(robot)
+
+
 def contact_velocities(robot: Robot, v: ArrayLike) -> FloatArray:
     """Return each wheel's contact velocity ``u_i = (vx - wz·p_y, vy + wz·p_x)``.
 
@@ -453,9 +552,8 @@ def contact_velocities(robot: Robot, v: ArrayLike) -> FloatArray:
     numpy.ndarray
         (..., N, 2) contact velocities in [m/s].
     """
-    v = _velocity(v)
-    out: FloatArray = np.einsum("nij,...j->...ni", robot.contact_matrix, v)
-    return out
+    ux, uy = wheel_kinematics(robot).contact(_velocity(v))
+    return np.stack([ux, uy], axis=-1)
 
 
 def wheel_directions(robot: Robot, v: ArrayLike) -> FloatArray:
@@ -466,34 +564,8 @@ def wheel_directions(robot: Robot, v: ArrayLike) -> FloatArray:
     numpy.ndarray
         (..., N) directions in (-π, π] [rad]; 0 where the contact velocity vanishes.
     """
-    u = contact_velocities(robot, v)
-    return np.arctan2(u[..., 1], u[..., 0])
-
-
-def _in_range(angle: FloatArray, robot: Robot) -> tuple[FloatArray, NDArray[np.bool_]]:
-    """Shift ``angle`` by a multiple of 2π into the wheel's range where possible.
-
-    Returns the shifted angle (the candidate nearest the centre of the range) and a mask
-    telling where it lies within the limits.
-    """
-    lo, hi = robot.steer_min_rad, robot.steer_max_rad
-    centre = 0.5 * (lo + hi)
-    # Prefer the representative nearest 0 when it is valid (eq. 5 keeps atan2's value),
-    # otherwise the one nearest the centre of the range.
-    shifted = angle - _TWO_PI * np.round((angle - centre) / _TWO_PI)
-    tol = 1e-12
-    base_ok = (angle >= lo - tol) & (angle <= hi + tol)
-    shifted_ok = (shifted >= lo - tol) & (shifted <= hi + tol)
-    out = np.where(base_ok, angle, shifted)
-    return out, base_ok | shifted_ok
-
-
-def _candidates(robot: Robot, theta: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Return the forward and reversed steering candidates and their validity masks."""
-    fwd, fwd_ok = _in_range(theta, robot)
-    rev_raw = theta - math.pi * np.where(theta > 0, 1.0, -1.0)
-    rev, rev_ok = _in_range(rev_raw, robot)
-    return np.stack([fwd, rev]), np.stack([fwd_ok, rev_ok]).astype(float)
+    ux, uy = wheel_kinematics(robot).contact(_velocity(v))
+    return np.arctan2(uy, ux)
 
 
 def inverse_kinematics(
@@ -533,23 +605,17 @@ def inverse_kinematics(
         )
     if policy not in POLICIES:
         raise ConfigurationError(f"policy: unknown policy {policy!r}; choose one of {POLICIES}")
-    u = contact_velocities(robot, v)
-    speed_m_s = np.linalg.norm(u, axis=-1)
-    theta = np.arctan2(u[..., 1], u[..., 0])
-    previous = _previous(robot, previous_steer_rad, theta.shape)
-    cand, ok = _candidates(robot, theta)
+    kin = wheel_kinematics(robot)
+    ux, uy = kin.contact(_velocity(v))
+    previous = _previous(robot, previous_steer_rad, ux.shape)
+    fwd, fwd_ok, rev, rev_ok = kin.candidates(ux, uy)
     if policy == "basic":
-        choose_rev = ok[0] < 0.5
+        choose_rev = ~fwd_ok
     else:
-        dist = np.abs(cand - previous[None]) + np.where(ok > 0.5, 0.0, np.inf)
-        choose_rev = dist[1] < dist[0]
-    steer = np.where(choose_rev, cand[1], cand[0])
-    sign = np.where(choose_rev, -1.0, 1.0)
-    valid = np.where(choose_rev, ok[1], ok[0]) > 0.5
-    steer, speed = _project_unreachable(robot, u, steer, sign * speed_m_s, valid)
-    singular = speed_m_s < SINGULAR_SPEED_M_S
-    steer = np.where(singular, previous, steer)
-    speed = np.where(singular, 0.0, speed) / robot.wheel_radius_m
+        d_fwd = np.where(fwd_ok, np.abs(fwd - previous), np.inf)
+        d_rev = np.where(rev_ok, np.abs(rev - previous), np.inf)
+        choose_rev = d_rev < d_fwd
+    steer, speed, _ = kin.command(ux, uy, choose_rev, fwd, fwd_ok, rev, rev_ok, previous)
     return WheelCommand(steer_rad=steer, speed_rad_s=speed)
 
 
@@ -565,21 +631,6 @@ def _previous(robot: Robot, previous: ArrayLike | None, shape: tuple[int, ...]) 
             f"got shape {prev.shape}"
         )
     return np.broadcast_to(prev, shape).astype(float)
-
-
-def _project_unreachable(
-    robot: Robot,
-    u: FloatArray,
-    steer: FloatArray,
-    speed_m_s: FloatArray,
-    valid: NDArray[np.bool_],
-) -> tuple[FloatArray, FloatArray]:
-    """Clip wheels that cannot align with their contact velocity (ranges under π)."""
-    if np.all(valid):
-        return steer, speed_m_s
-    clipped = np.clip(steer, robot.steer_min_rad, robot.steer_max_rad)
-    along = u[..., 0] * np.cos(clipped) + u[..., 1] * np.sin(clipped)
-    return np.where(valid, steer, clipped), np.where(valid, speed_m_s, along)
 
 
 def steer_for_branches(
@@ -602,24 +653,17 @@ def steer_for_branches(
         cannot point along ``v`` within its limits (a flip is needed there). Where the mask
         is False the wheel's angle is clipped to its limits.
     """
-    u = contact_velocities(robot, v)
-    speed_m_s = np.linalg.norm(u, axis=-1)
-    theta = np.arctan2(u[..., 1], u[..., 0])
-    br = np.broadcast_to(np.asarray(branches), theta.shape)
+    kin = wheel_kinematics(robot)
+    ux, uy = kin.contact(_velocity(v))
+    br = np.broadcast_to(np.asarray(branches), ux.shape)
     if not np.all(np.isin(br, (BRANCH_FORWARD, BRANCH_REVERSED))):
         raise ConfigurationError("branches: each entry must be +1 (forward) or -1 (reversed)")
-    previous = _previous(robot, previous_steer_rad, theta.shape)
-    cand, ok = _candidates(robot, theta)
-    rev = br == BRANCH_REVERSED
-    steer = np.where(rev, cand[1], cand[0])
-    valid = np.where(rev, ok[1], ok[0]) > 0.5
-    steer, speed = _project_unreachable(
-        robot, u, steer, np.where(rev, -1.0, 1.0) * speed_m_s, valid
+    previous = _previous(robot, previous_steer_rad, ux.shape)
+    fwd, fwd_ok, rev, rev_ok = kin.candidates(ux, uy)
+    steer, speed, valid = kin.command(
+        ux, uy, br == BRANCH_REVERSED, fwd, fwd_ok, rev, rev_ok, previous
     )
-    singular = speed_m_s < SINGULAR_SPEED_M_S
-    steer = np.where(singular, previous, steer)
-    speed = np.where(singular, 0.0, speed) / robot.wheel_radius_m
-    return WheelCommand(steer, speed), valid | singular
+    return WheelCommand(steer, speed), valid
 
 
 def branches_from_wheel_state(

@@ -38,7 +38,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mpc4wis.errors import ConfigurationError, InfeasibleProblemError, SolverError, check_fields
 from mpc4wis.flip_manager import FlipManager
-from mpc4wis.geometry import FloatArray
+from mpc4wis.geometry import FloatArray, wrap_angle
 from mpc4wis.model import Robot, WheelCommand
 from mpc4wis.planning.costmap import Costmap
 from mpc4wis.planning.global_planner import GlobalPlanner
@@ -199,10 +199,9 @@ def goal_reached(
     dx, dy = pose[0] - goal.x_m, pose[1] - goal.y_m
     if dx * dx + dy * dy > goal.xy_tolerance_m**2:
         return False
-    if goal.yaw_rad is not None:
-        err = (pose[2] - goal.yaw_rad + math.pi) % (2.0 * math.pi) - math.pi
-        if abs(err) > goal.yaw_tolerance_rad:
-            return False
+    heading = goal.yaw_rad
+    if heading is not None and abs(wrap_angle(float(pose[2]) - heading)) > goal.yaw_tolerance_rad:
+        return False
     if goal.stop or last:
         speed = math.hypot(float(velocity[0]), float(velocity[1]))
         return speed <= rest_speed_m_s and abs(velocity[2]) <= rest_yaw_rate_rad_s

@@ -15,7 +15,7 @@ from mpc4wis.dwa_reference import (
     DwaPlanner,
     DwaSettings,
     PathDistCritic,
-    PathGeometry,
+    Polyline,
     SmoothnessCritic,
     SwerveConstraintCritic,
     dynamic_window,
@@ -139,56 +139,6 @@ def test_limits_from_settings_override_the_robot():
     np.testing.assert_allclose(np.max(np.abs(v), axis=0), [0.2, 0.1, 0.3])
 
 
-# -- rollouts -----------------------------------------------------------------------------------
-def test_pure_rotation_turns_in_place():
-    poses = rollout([1.0, 2.0, 0.3], [[0.0, 0.0, 0.8]], [0.5, 1.0])
-    np.testing.assert_allclose(poses[0, :, :2], [[1.0, 2.0], [1.0, 2.0]], atol=1e-12)
-    np.testing.assert_allclose(poses[0, :, 2], [0.3 + 0.4, 0.3 + 0.8])
-
-
-@pytest.mark.parametrize("yaw", [0.0, math.pi / 2, -2.0])
-def test_lateral_velocity_moves_left(yaw):
-    poses = rollout([0.0, 0.0, yaw], [[0.0, 0.25, 0.0]], [2.0])
-    left = np.array([-math.sin(yaw), math.cos(yaw)])
-    np.testing.assert_allclose(poses[0, 0, :2], 0.5 * left, atol=1e-12)
-
-
-def test_arc_has_the_right_radius():
-    v, w = 0.4, 0.8
-    poses = rollout([0.0, 0.0, 0.0], [[v, 0.0, w]], np.linspace(0.1, 3.0, 30))
-    centre = np.array([0.0, v / w])
-    np.testing.assert_allclose(np.linalg.norm(poses[0, :, :2] - centre, axis=1), v / w)
-
-
-@given(
-    st.floats(-0.5, 0.5),
-    st.floats(-0.5, 0.5),
-    st.floats(-1.0, 1.0),
-    st.floats(-math.pi, math.pi),
-)
-@settings(max_examples=40, deadline=None)
-def test_rollout_matches_fine_numerical_integration(vx, vy, wz, yaw):
-    t_end, n = 1.7, 4000
-    dt = t_end / n
-    pose = np.array([0.3, -0.2, yaw])
-    for _ in range(n):  # midpoint rule
-        mid = pose[2] + 0.5 * wz * dt
-        pose = pose + dt * np.array(
-            [vx * math.cos(mid) - vy * math.sin(mid), vx * math.sin(mid) + vy * math.cos(mid), wz]
-        )
-    exact = rollout([0.3, -0.2, yaw], [[vx, vy, wz]], [t_end])[0, 0]
-    np.testing.assert_allclose(exact, pose, atol=1e-6)
-
-
-def test_path_geometry_projection():
-    path = PathGeometry([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]])
-    dist, arc = path.project([[1.0, 0.5], [3.0, 1.0], [-1.0, 0.0], [2.0, 3.0]])
-    np.testing.assert_allclose(dist, [0.5, 1.0, 1.0, 1.0])
-    np.testing.assert_allclose(arc, [1.0, 3.0, 0.0, 4.0])
-    np.testing.assert_allclose(path.point_at(3.0), [2.0, 1.0])
-    assert path.length_m == 4.0
-
-
 # -- planner -------------------------------------------------------------------------------------
 def test_planner_implements_the_local_planner_protocol():
     planner = DwaPlanner(PAPER)
@@ -216,7 +166,7 @@ def test_planner_drives_to_the_goal_on_an_empty_map(name):
     assert np.hypot(*(poses[-1, :2] - goal.xy)) < 0.1
     assert max(np.hypot(*o.velocity[:2]) for o in outputs) > 0.3  # it really drives
     # It follows the straight path closely.
-    dist, _ = PathGeometry(path).project(poses[:, :2])
+    dist, _ = Polyline(path).project(poses[:, :2])
     assert np.max(dist) < 0.15
 
 
@@ -373,28 +323,6 @@ def test_the_paper_scale_follows_the_chain_s_path_and_goal_weights():
     assert path.scale == 64.0
     assert critic.scale == pytest.approx(paper_swerve_scale(PAPER, path_weight=64.0))
     assert critic.scale > paper_swerve_scale(PAPER)
-
-
-@given(
-    st.lists(st.tuples(st.floats(-5, 5), st.floats(-5, 5)), min_size=2, max_size=12),
-    st.lists(st.tuples(st.floats(-6, 6), st.floats(-6, 6)), min_size=1, max_size=20),
-)
-@settings(max_examples=60, deadline=None)
-def test_projection_matches_brute_force(vertices, points):
-    path = PathGeometry(vertices)
-    p = np.asarray(vertices, dtype=float)
-    q = np.asarray(points, dtype=float)
-    a, d = p[:-1], p[1:] - p[:-1]
-    len2 = np.maximum(np.sum(d * d, axis=1), 1e-18)
-    t = np.clip(np.einsum("pkj,kj->pk", q[:, None] - a, d) / len2, 0, 1)
-    foot = a + t[..., None] * d
-    brute = np.min(np.linalg.norm(q[:, None] - foot, axis=-1), axis=1)
-    dist, arc = path.project(q)
-    np.testing.assert_allclose(dist, brute, atol=1e-5)
-    assert np.all(arc >= -1e-12) and np.all(arc <= path.length_m + 1e-9)
-    # The arc length names a foot point at that distance.
-    feet = np.array([path.point_at(s) for s in arc])
-    np.testing.assert_allclose(np.linalg.norm(q - feet, axis=1), dist, atol=1e-5)
 
 
 def test_local_plan_starts_at_the_robot_and_is_pruned():

@@ -14,9 +14,8 @@ from mpc4wis.flip_manager import (
     FlipSettings,
     FlipState,
     _ConeProjector,
-    _Kinematics,
 )
-from mpc4wis.model import Robot, WheelCommand, inverse_kinematics, steer_for_branches
+from mpc4wis.model import Robot, WheelCommand
 
 DT = 0.01
 PAPER = Robot.paper()
@@ -85,50 +84,6 @@ angles = st.lists(st.floats(-2.2, 2.2), min_size=4, max_size=4).map(np.array)
 branch_vectors = st.lists(st.sampled_from([1, -1]), min_size=4, max_size=4).map(
     lambda b: np.array(b, dtype=np.int8)
 )
-
-
-@settings(max_examples=200, deadline=None)
-@given(v=velocities, previous=angles, branches=branch_vectors)
-def test_lean_kinematics_match_model(v, previous, branches) -> None:
-    kin = _Kinematics(PAPER)
-    ux, uy = kin.contact(v)
-    fwd, fwd_ok, rev, rev_ok = kin.candidates(ux, uy)
-    steer, speed = kin.command(ux, uy, branches < 0, fwd, fwd_ok, rev, rev_ok, previous)
-    ref, mask = steer_for_branches(PAPER, v, branches, previous)
-    np.testing.assert_allclose(steer, ref.steer_rad, atol=1e-12)
-    np.testing.assert_allclose(speed, ref.speed_rad_s, atol=1e-12)
-    singular = np.hypot(ux, uy) < 1e-9
-    np.testing.assert_array_equal(np.where(branches < 0, rev_ok, fwd_ok) | singular, mask)
-    for policy in ("basic", "shortest"):
-        ik = inverse_kinematics(PAPER, v, policy, previous)
-        if policy == "basic":
-            choose = ~fwd_ok
-        else:
-            d_f = np.where(fwd_ok, np.abs(fwd - previous), np.inf)
-            d_r = np.where(rev_ok, np.abs(rev - previous), np.inf)
-            choose = d_r < d_f
-        s2, w2 = kin.command(ux, uy, choose, fwd, fwd_ok, rev, rev_ok, previous)
-        np.testing.assert_allclose(s2, ik.steer_rad, atol=1e-12)
-        np.testing.assert_allclose(w2, ik.speed_rad_s, atol=1e-12)
-
-
-def test_lean_kinematics_match_model_for_a_narrow_asymmetric_robot() -> None:
-    robot = Robot.rectangular(
-        steer_min_deg=[-100, -80, -150, -60],
-        steer_max_deg=[60, 90, 20, 100],
-        allow_narrow_range=True,
-    )
-    kin = _Kinematics(robot)
-    rng = np.random.default_rng(1)
-    for _ in range(200):
-        v = rng.normal(size=3)
-        prev = rng.uniform(robot.steer_min_rad, robot.steer_max_rad)
-        ux, uy = kin.contact(v)
-        fwd, fwd_ok, rev, rev_ok = kin.candidates(ux, uy)
-        ik = inverse_kinematics(robot, v, "basic", prev)
-        s, w = kin.command(ux, uy, ~fwd_ok, fwd, fwd_ok, rev, rev_ok, prev)
-        np.testing.assert_allclose(s, ik.steer_rad, atol=1e-12)
-        np.testing.assert_allclose(w, ik.speed_rad_s, atol=1e-12)
 
 
 # ---------------------------------------------------------------------------------------

@@ -17,12 +17,14 @@ from mpc4wis.model import (
     inverse_kinematics,
     steer_for_branches,
     wheel_directions,
+    wheel_kinematics,
 )
 
 PAPER = Robot.paper()
 finite = st.floats(-2.0, 2.0, allow_nan=False, allow_infinity=False)
 velocities = arrays(np.float64, (3,), elements=finite)
 limits_deg = st.floats(95.0, 175.0)
+POLICY_NAMES = ["basic", "shortest"]
 
 
 def robots() -> st.SearchStrategy[Robot]:
@@ -113,6 +115,41 @@ def test_shortest_never_turns_farther(v: np.ndarray, prev: np.ndarray) -> None:
             a for a in (theta[i], theta[i] - math.pi * np.sign(theta[i])) if lo[i] <= a <= hi[i]
         ]
         assert abs(cmd.steer_rad[i] - prev[i]) <= min(abs(a - prev[i]) for a in options) + 1e-12
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    robots(), arrays(np.float64, (6, 3), elements=finite), st.sampled_from(["basic", "shortest"])
+)
+def test_batches_equal_single_velocities(robot: Robot, v: np.ndarray, policy: str) -> None:
+    # the flip manager's 100 Hz step calls the kinematics one velocity at a time
+    batch = inverse_kinematics(robot, v, policy)
+    kin = wheel_kinematics(robot)
+    assert wheel_kinematics(robot) is kin
+    for k in range(v.shape[0]):
+        one = inverse_kinematics(robot, v[k], policy)
+        np.testing.assert_allclose(one.steer_rad, batch.steer_rad[k], atol=1e-12)
+        np.testing.assert_allclose(one.speed_rad_s, batch.speed_rad_s[k], atol=1e-12)
+        ux, uy = kin.contact(v[k])
+        np.testing.assert_allclose(np.stack([ux, uy], -1), contact_velocities(robot, v[k]))
+
+
+def test_narrow_ranges_steer_to_the_nearer_limit() -> None:
+    robot = Robot.rectangular(
+        steer_min_deg=[-100, -80, -150, -60],
+        steer_max_deg=[60, 90, 20, 100],
+        allow_narrow_range=True,
+    )
+    rng = np.random.default_rng(1)
+    v = rng.normal(size=(500, 3))
+    cmd, ok = steer_for_branches(robot, v, np.ones(4))
+    assert np.all(cmd.steer_rad >= robot.steer_min_rad - 1e-12)
+    assert np.all(cmd.steer_rad <= robot.steer_max_rad + 1e-12)
+    assert not ok.all()  # some directions lie outside a wedge under 180 deg
+    # where a wheel cannot align, it drives the projection of its contact velocity
+    u = contact_velocities(robot, v)
+    along = u[..., 0] * np.cos(cmd.steer_rad) + u[..., 1] * np.sin(cmd.steer_rad)
+    np.testing.assert_allclose(cmd.speed_rad_s[~ok] * robot.wheel_radius_m, along[~ok])
 
 
 def test_singular_wheel_keeps_previous_angle() -> None:

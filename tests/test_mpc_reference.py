@@ -2,11 +2,10 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from mpc4wis.constraints import in_smooth_set
 from mpc4wis.errors import ConfigurationError
+from mpc4wis.geometry import Polyline, rollout_steps
 from mpc4wis.model import Robot
 from mpc4wis.planning.costmap import Costmap, OccupancyGrid
 from mpc4wis.planning.interfaces import Goal, LocalPlanner, PlannerContext
@@ -14,9 +13,8 @@ from mpc4wis.planning.mpc_planner import (
     DwaMpcPlanner,
     MpcPlanner,
     MpcPlannerSettings,
-    PathPreview,
+    path_curvature,
     preferred_direction,
-    rollout_poses,
 )
 from mpc4wis.planning.registry import make_planner, planner_names
 
@@ -63,29 +61,12 @@ def test_preferred_direction():
     )
 
 
-@settings(max_examples=30, deadline=None)
-@given(
-    st.tuples(st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(-1.0, 1.0)),
-    st.floats(-math.pi, math.pi),
-)
-def test_rollout_integrates_body_velocities(v, yaw):
-    poses = rollout_poses(np.array([1.0, 2.0, yaw]), np.tile(v, (20, 1)), 0.05)
-    assert poses.shape == (20, 3)
-    assert poses[-1, 2] == pytest.approx(yaw + 20 * 0.05 * v[2])
-    travelled = np.sum(np.hypot(*np.diff(np.vstack([[1.0, 2.0], poses[:, :2]]), axis=0).T))
-    assert travelled == pytest.approx(math.hypot(v[0], v[1]) * 1.0, rel=1e-6, abs=1e-9)
-
-
-def test_path_preview_geometry():
-    path = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]])
-    geo = PathPreview(path)
-    assert geo.total == pytest.approx(4.0)
-    assert geo.project(np.array([1.0, 0.3])) == pytest.approx(1.0)
-    assert np.allclose(geo.point(3.0), [2.0, 1.0])
-    assert np.allclose(geo.point(10.0), [2.0, 2.0])
-    assert geo.curvature(0.0, 1.0) == 0.0
-    assert geo.curvature(1.5, 2.5) == pytest.approx((math.pi / 2) / 1.0)
-    assert PathPreview(np.array([[1.0, 1.0], [1.0, 1.0]])).total < 1e-6
+def test_path_curvature():
+    geo = Polyline([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]])
+    assert path_curvature(geo, 0.0, 1.0) == 0.0
+    assert path_curvature(geo, 1.5, 2.5) == pytest.approx((math.pi / 2) / 1.0)
+    assert path_curvature(geo, 1.9, 2.0) == pytest.approx((math.pi / 2) / 0.2)  # 0.2 m at least
+    assert path_curvature(Polyline([[1.0, 1.0], [1.0, 1.0]]), 0.0, 1.0) == 0.0
 
 
 @pytest.mark.parametrize(
@@ -180,7 +161,7 @@ def test_an_obstacle_ahead_stops_the_robot():
     for k in range(60):
         out = planner.plan(context(pose=pose, velocity=v, costmap=wall, t_s=0.2 * k))
         v = out.velocity
-        pose = rollout_poses(pose, np.tile(v, (4, 1)), 0.05)[-1]  # 0.2 s at the command
+        pose = rollout_steps(pose, np.tile(v, (4, 1)), 0.05)[-1]  # 0.2 s at the command
         assert wall.clearance_at(pose[None, :2])[0] >= 0.3  # never in contact
     assert np.linalg.norm(v[:2]) < 0.05
     assert planner.collision_stops + planner.collision_slowdowns > 0
@@ -201,7 +182,7 @@ def test_a_slow_approach_to_a_wall_keeps_half_the_margin(start_x):
     for k in range(80):
         out = planner.plan(context(pose=pose, velocity=v, costmap=wall, t_s=0.2 * k))
         v = out.velocity
-        pose = rollout_poses(pose, np.tile(v, (4, 1)), 0.05)[-1]
+        pose = rollout_steps(pose, np.tile(v, (4, 1)), 0.05)[-1]
         gap = float(wall.clearance_at(pose[None, :2], "bilinear")[0])
         assert gap >= min(floor, start) - 0.005
 

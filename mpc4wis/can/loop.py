@@ -73,7 +73,7 @@ from mpc4wis.can.protocol import AxisState
 from mpc4wis.can.sources import ScriptedSource, Segment
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.flip_manager import FlipManager
-from mpc4wis.geometry import FloatArray
+from mpc4wis.geometry import FloatArray, step_pose
 from mpc4wis.model import Robot, WheelCommand, forward_kinematics
 from mpc4wis.stack import NavigationStack, StackSettings, VelocitySource
 
@@ -756,12 +756,7 @@ class CanLoop:
 
             if self.phase in (LoopPhase.RUNNING, LoopPhase.STOPPING, LoopPhase.STOP_ALL):
                 v_meas, _ = forward_kinematics(self.robot, snap.steer_rad, snap.speed_rad_s)
-                yaw = pose[2] + 0.5 * v_meas[2] * dt
-                c, s = math.cos(yaw), math.sin(yaw)
-                pose = pose + dt * np.array(
-                    [c * v_meas[0] - s * v_meas[1], s * v_meas[0] + c * v_meas[1], v_meas[2]]
-                )
-                pose[2] = math.remainder(pose[2], 2.0 * math.pi)
+                pose = step_pose(pose, v_meas, dt)
 
             v_cmd = np.zeros(3)
             if self.phase is LoopPhase.RUNNING and run_start is not None:

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from mpc4wis.errors import ConfigurationError
-from mpc4wis.geometry import FloatArray
+from mpc4wis.geometry import FloatArray, step_pose
 
 __all__ = ["CallableSource", "ScriptedSource", "Segment", "UdpJsonSource"]
 
@@ -106,18 +106,14 @@ class ScriptedSource:
         """Return the segment velocity at ``t_s``."""
         return self.velocity_at(t_s)
 
-    def ideal_pose(
-        self, dt_s: float = 0.001, initial_pose: ArrayLike = (0.0, 0.0, 0.0)
-    ) -> FloatArray:
-        """Return the pose after one pass if every command were followed exactly."""
+    def ideal_pose(self, initial_pose: ArrayLike = (0.0, 0.0, 0.0)) -> FloatArray:
+        """Return the pose after one pass if every command were followed exactly.
+
+        Each segment is a constant twist, integrated exactly (a circular arc).
+        """
         pose = np.array(initial_pose, dtype=np.float64)
         for seg in self.segments:
-            steps = max(1, math.ceil(seg.duration_s / dt_s))
-            h = seg.duration_s / steps
-            for _ in range(steps):
-                yaw = pose[2] + 0.5 * seg.wz * h
-                c, s = math.cos(yaw), math.sin(yaw)
-                pose += h * np.array([c * seg.vx - s * seg.vy, s * seg.vx + c * seg.vy, seg.wz])
+            pose = step_pose(pose, seg.velocity, seg.duration_s)
         return pose
 
     @classmethod

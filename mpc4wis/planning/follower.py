@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mpc4wis.errors import ConfigurationError, check_fields
-from mpc4wis.geometry import FloatArray
+from mpc4wis.geometry import FloatArray, Polyline, wrap_angle
 from mpc4wis.model import Robot
 from mpc4wis.planning.interfaces import PlannerContext, PlannerOutput
 
@@ -126,29 +126,20 @@ class PathFollower:
     # -- geometry ----------------------------------------------------------------------------
     def _carrot(self, xy: FloatArray, path: FloatArray) -> tuple[FloatArray, float, float]:
         """Return the carrot, the remaining path length [m] and the curvature ahead [1/m]."""
-        seg = np.diff(path, axis=0)
-        seg_len = np.hypot(seg[:, 0], seg[:, 1])
-        s_cum = np.concatenate([[0.0], np.cumsum(seg_len)])
-        # Nearest point on the polyline (projection onto every segment).
-        rel = xy - path[:-1]
-        t = np.clip(np.einsum("ij,ij->i", rel, seg) / np.maximum(seg_len**2, 1e-18), 0.0, 1.0)
-        foot = path[:-1] + t[:, None] * seg
-        d2 = np.sum((foot - xy) ** 2, axis=1)
-        i = int(np.argmin(d2))
-        s_here = float(s_cum[i] + t[i] * seg_len[i])
-        total = float(s_cum[-1])
+        line = Polyline(path)
+        s_here = line.arc_of(xy)
+        total = line.length_m
         remaining = max(total - s_here, 0.0)
         s_carrot = min(s_here + self.settings.lookahead_m, total)
-        carrot = np.array(
-            [np.interp(s_carrot, s_cum, path[:, 0]), np.interp(s_carrot, s_cum, path[:, 1])]
-        )
+        carrot = line.point_at(s_carrot)
         # Curvature: heading change of the path between here and the carrot per arc length.
-        j = int(np.searchsorted(s_cum, s_carrot, side="left"))
-        j = min(max(j, i + 1), len(seg) - 1) if len(seg) > 1 else 0
-        h0 = math.atan2(seg[i, 1], seg[i, 0])
-        h1 = math.atan2(seg[j, 1], seg[j, 0])
-        span = max(float(s_cum[j] - s_cum[i]), 1e-3)
-        curvature = abs(_wrap(h1 - h0)) / span if span > 0.05 else 0.0
+        n_seg = line.lengths.size
+        i = line.segment_at(s_here)
+        j = int(np.searchsorted(line.cumulative, s_carrot, side="left"))
+        j = min(max(j, i + 1), n_seg - 1) if n_seg > 1 else 0
+        span = max(float(line.cumulative[j] - line.cumulative[i]), 1e-3)
+        turn = wrap_angle(float(line.headings[j] - line.headings[i]))
+        curvature = abs(turn) / span if span > 0.05 else 0.0
         return carrot, remaining, curvature
 
     # -- planning ----------------------------------------------------------------------------
@@ -188,7 +179,7 @@ class PathFollower:
             yaw_ref = math.atan2(direction[1], direction[0])
         else:
             yaw_ref = yaw
-        yaw_err = _wrap(yaw_ref - yaw)
+        yaw_err = wrap_angle(yaw_ref - yaw)
         if abs(yaw_err) < s.yaw_deadband_rad:
             yaw_err = 0.0
         wz = float(np.clip(s.yaw_gain_1_s * yaw_err, -self._w_max, self._w_max))
@@ -212,8 +203,3 @@ class PathFollower:
         delta = v - last
         ratio = float(np.max(np.abs(delta) / (self._accel * dt)))
         return last + delta / ratio if ratio > 1.0 else v
-
-
-def _wrap(angle: float) -> float:
-    """Wrap an angle to (-π, π]."""
-    return math.pi - (math.pi - angle) % (2.0 * math.pi)

@@ -47,7 +47,7 @@ import numpy as np
 
 from mpc4wis.constraints import in_smooth_set
 from mpc4wis.errors import ConfigurationError, check_fields
-from mpc4wis.geometry import FloatArray
+from mpc4wis.geometry import FloatArray, Polyline, rollout_steps, wrap_angle, wrap_angles
 from mpc4wis.model import Robot
 from mpc4wis.mpc import (
     BACKENDS,
@@ -66,9 +66,8 @@ __all__ = [
     "DwaMpcPlanner",
     "MpcPlanner",
     "MpcPlannerSettings",
-    "PathPreview",
+    "path_curvature",
     "preferred_direction",
-    "rollout_poses",
 ]
 
 
@@ -250,7 +249,7 @@ def _clearance(robot: Robot, branches: tuple[int, ...], angles: FloatArray) -> F
         theta = angles if branch > 0 else angles - math.pi
         lo, hi = float(robot.steer_min_rad[i]), float(robot.steer_max_rad[i])
         centre = 0.5 * (lo + hi)
-        rel = np.remainder(theta - centre + math.pi, 2.0 * math.pi) - math.pi
+        rel = wrap_angles(theta - centre)
         out = np.minimum(out, 0.5 * (hi - lo) - np.abs(rel))
     return out
 
@@ -284,78 +283,20 @@ def preferred_direction(robot: Robot, branches: tuple[int, ...]) -> float:
     return _preferred(robot, tuple(int(b) for b in branches))
 
 
-def rollout_poses(pose: FloatArray, horizon: FloatArray, dt_s: float) -> FloatArray:
-    """Return the (N, 3) world poses reached by applying the body velocities in turn."""
-    out = np.empty((horizon.shape[0], 3))
-    x, y, yaw = (float(p) for p in pose)
-    for k, (vx, vy, wz) in enumerate(horizon):
-        mid = yaw + 0.5 * wz * dt_s
-        c, s = math.cos(mid), math.sin(mid)
-        x += (c * vx - s * vy) * dt_s
-        y += (s * vx + c * vy) * dt_s
-        yaw += wz * dt_s
-        out[k] = (x, y, yaw)
-    return out
+def path_curvature(path: Polyline, s0: float, s1: float) -> float:
+    """Return the largest heading change per arc length between two positions [1/m].
 
-
-def _wrap(angle: float) -> float:
-    return math.pi - (math.pi - angle) % (2.0 * math.pi)
-
-
-class PathPreview:
-    """Arc-length geometry of a polyline path (the global plan).
-
-    Parameters
-    ----------
-    path
-        (M, 2) points in [m], M >= 2.
+    The spread of the segment headings from arc length ``s0`` to ``s1``, over at least
+    0.2 m (a short window would turn a grid path's corner into a huge curvature).
     """
-
-    def __init__(self, path: FloatArray) -> None:
-        seg = np.diff(path, axis=0)
-        length = np.hypot(seg[:, 0], seg[:, 1])
-        keep = length > 1e-9
-        if not np.any(keep):
-            seg = np.array([[1e-9, 0.0]])
-            length = np.array([1e-9])
-            path = np.vstack([path[:1], path[:1] + seg])
-        else:
-            idx = np.concatenate([[0], np.flatnonzero(keep) + 1])
-            path = path[idx]
-            seg, length = np.diff(path, axis=0), length[keep]
-        self.path = path
-        self.seg = seg
-        self.length = length
-        self.s = np.concatenate([[0.0], np.cumsum(length)])
-        self.total = float(self.s[-1])
-        self.heading = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
-
-    def project(self, xy: FloatArray) -> float:
-        """Return the arc position [m] of the point of the path nearest ``xy``."""
-        rel = xy - self.path[:-1]
-        t = np.clip(np.einsum("ij,ij->i", rel, self.seg) / self.length**2, 0.0, 1.0)
-        foot = self.path[:-1] + t[:, None] * self.seg
-        i = int(np.argmin(np.sum((foot - xy) ** 2, axis=1)))
-        return float(self.s[i] + t[i] * self.length[i])
-
-    def point(self, s: FloatArray | float) -> FloatArray:
-        """Return the point(s) at arc position(s) ``s`` (clipped to the path)."""
-        s = np.clip(s, 0.0, self.total)
-        return np.stack(
-            [np.interp(s, self.s, self.path[:, 0]), np.interp(s, self.s, self.path[:, 1])],
-            axis=-1,
-        )
-
-    def curvature(self, s0: float, s1: float) -> float:
-        """Return the largest heading change per arc length between two positions [1/m]."""
-        if self.heading.size < 2 or s1 - s0 < 1e-6:
-            return 0.0
-        i0 = int(np.clip(np.searchsorted(self.s, s0, side="right") - 1, 0, self.heading.size - 1))
-        i1 = int(np.clip(np.searchsorted(self.s, s1, side="right") - 1, 0, self.heading.size - 1))
-        if i1 <= i0:
-            return 0.0
-        turn = float(np.max(self.heading[i0 : i1 + 1]) - np.min(self.heading[i0 : i1 + 1]))
-        return turn / max(s1 - s0, 0.2)
+    headings = path.headings
+    if headings.size < 2 or s1 - s0 < 1e-6:
+        return 0.0
+    i0, i1 = path.segment_at(s0), path.segment_at(s1)
+    if i1 <= i0:
+        return 0.0
+    turn = float(np.max(headings[i0 : i1 + 1]) - np.min(headings[i0 : i1 + 1]))
+    return turn / max(s1 - s0, 0.2)
 
 
 class MpcPlanner:
@@ -433,9 +374,9 @@ class MpcPlanner:
         path = np.asarray(context.path, dtype=np.float64)
         if path.ndim != 2 or path.shape[0] < 2 or path.shape[1] != 2:
             path = np.vstack([xy, goal.xy])
-        geo = PathPreview(path)
-        s_here = geo.project(xy)
-        remaining = max(geo.total - s_here, 0.0)
+        geo = Polyline(path)
+        s_here = geo.arc_of(xy)
+        remaining = max(geo.length_m - s_here, 0.0)
         to_goal = float(np.hypot(*(goal.xy - xy)))
         if to_goal < s.lookahead_m:
             remaining = max(remaining, to_goal)
@@ -445,14 +386,14 @@ class MpcPlanner:
         speed = self._v_max
         if s.max_speed_m_s is None:
             # the per-axis limits allow more than vx_max along the body diagonals
-            ahead_xy = geo.point(s_here + lookahead) - xy
+            ahead_xy = geo.point_at(s_here + lookahead) - xy
             if float(np.hypot(*ahead_xy)) > 1e-6:
                 body = math.atan2(ahead_xy[1], ahead_xy[0]) - yaw
                 speed = _box_speed(context.robot, body)
-        kappa = geo.curvature(s_here, s_here + lookahead)
+        kappa = path_curvature(geo, s_here, s_here + lookahead)
         if kappa > 1e-9:
             speed = min(speed, math.sqrt(s.lateral_accel_m_s2 / kappa))
-        probe = geo.point(s_here + np.linspace(0.0, lookahead, 6))
+        probe = geo.point_at(s_here + np.linspace(0.0, lookahead, 6))
         clearance = (
             float(np.min(context.costmap.clearance_at(np.vstack([xy[None], probe]))))
             - context.footprint_radius_m
@@ -465,7 +406,7 @@ class MpcPlanner:
             speed = min(speed, math.sqrt(2.0 * self._brake * remaining))
             speed = min(speed, s.position_gain_1_s * remaining)
             turning = goal.yaw_rad is not None and abs(
-                _wrap(float(goal.yaw_rad) - yaw)
+                wrap_angle(float(goal.yaw_rad) - yaw)
             ) > s.settle_fraction * float(goal.yaw_tolerance_rad)
             inside = to_goal <= s.settle_fraction * float(goal.xy_tolerance_m)
             if to_goal <= s.stop_radius_m or (inside and turning):
@@ -478,11 +419,11 @@ class MpcPlanner:
         else:
             speed = min(speed, math.sqrt(s.passing_speed_m_s**2 + 2.0 * self._brake * remaining))
         # -- heading policy
-        carrot = geo.point(s_here + lookahead)
+        carrot = geo.point_at(s_here + lookahead)
         direction = carrot - xy
         dist = float(np.hypot(*direction))
         travel = math.atan2(direction[1], direction[0])
-        ahead = geo.point(s_here + 2.0 * lookahead) - carrot
+        ahead = geo.point_at(s_here + 2.0 * lookahead) - carrot
         travels = [travel]
         if float(np.hypot(*ahead)) > 1e-3:
             travels.append(math.atan2(ahead[1], ahead[0]))
@@ -512,7 +453,9 @@ class MpcPlanner:
                 # that travel deepest at it costs no stop now; a stop goal settles at it)
                 yaw_window = float(goal.yaw_rad)
             # start turning early enough to arrive at the heading at the present speed
-            turn_time = abs(_wrap(yaw_window - yaw)) / (s.goal_yaw_rate_fraction * self._w_max)
+            turn_time = abs(wrap_angle(yaw_window - yaw)) / (
+                s.goal_yaw_rate_fraction * self._w_max
+            )
             near_goal = to_goal < max(
                 s.goal_yaw_distance_m, s.goal_yaw_distance_m + speed_now * turn_time
             )
@@ -528,7 +471,7 @@ class MpcPlanner:
             yaw_ref = float(goal.yaw_rad)
             policy = "goal"
         elif moving:
-            yaw_ref = _wrap(travel - preferred_direction(robot, branches))
+            yaw_ref = wrap_angle(travel - preferred_direction(robot, branches))
             policy = "smooth-set"
         else:
             yaw_ref = yaw
@@ -537,9 +480,9 @@ class MpcPlanner:
         n, dt = ts.horizon, ts.dt_s
         k = np.arange(1, n + 1)
         s_pred = s_here + np.minimum(speed * k * dt, remaining)
-        pos_pred = geo.point(s_pred)
-        pos_pred[0] = xy + (pos_pred[0] - geo.point(s_here))  # keep the lateral offset once
-        targets = geo.point(s_pred + lookahead)
+        pos_pred = geo.point_at(s_pred)
+        pos_pred[0] = xy + (pos_pred[0] - geo.point_at(s_here))  # keep the lateral offset once
+        targets = geo.point_at(s_pred + lookahead)
         to_target = targets - np.vstack([xy, pos_pred[:-1]])
         norms = np.hypot(to_target[:, 0], to_target[:, 1])
         unit = np.where(norms[:, None] > 1e-9, to_target / np.maximum(norms, 1e-12)[:, None], 0.0)
@@ -551,18 +494,18 @@ class MpcPlanner:
         # travel turns (along the path) from the present one to the carrot's while the
         # body direction of travel must not cross the set's gap: the yaw change is the
         # travel's turn minus the body direction's change, unwrapped inside the set.
-        turn = _wrap(yaw_ref - yaw)
+        turn = wrap_angle(yaw_ref - yaw)
         speed_last = float(np.hypot(last[0], last[1]))
         if moving and abs(turn) > s.yaw_deadband_rad:
             if speed_last > s.align_speed_m_s:
                 body_now = math.atan2(last[1], last[0])
-                body_ref = _wrap(travel - yaw_ref)
+                body_ref = wrap_angle(travel - yaw_ref)
                 pref = preferred_direction(robot, branches)
                 # body angles relative to the set's centre, unwrapped (no gap crossing)
-                d_body = _wrap(body_ref - pref) - _wrap(body_now - pref)
-                d_travel = _wrap(travel - (yaw + body_now))
+                d_body = wrap_angle(body_ref - pref) - wrap_angle(body_now - pref)
+                d_travel = wrap_angle(travel - (yaw + body_now))
                 topo = d_travel - d_body
-                if abs(_wrap(topo - turn)) < 1e-6:
+                if abs(wrap_angle(topo - turn)) < 1e-6:
                     turn = topo
             else:
                 other = turn - math.copysign(2.0 * math.pi, turn)
@@ -636,7 +579,7 @@ class MpcPlanner:
             self._turn = None
             return False
         s = self.settings
-        err = abs(_wrap(float(info.get("yaw_ref_rad", 0.0)) - float(context.pose[2])))
+        err = abs(wrap_angle(float(info.get("yaw_ref_rad", 0.0)) - float(context.pose[2])))
         dist = float(np.hypot(*(context.goal.xy - np.asarray(context.pose[:2]))))
         if (
             self._turn is None
@@ -756,7 +699,7 @@ class MpcPlanner:
         here = float(context.costmap.clearance_at(pose[None, :2], "bilinear")[0])
 
         def clear(horizon: FloatArray, limit: float) -> bool:
-            poses = rollout_poses(pose, horizon, dt)
+            poses = rollout_steps(pose, horizon, dt)
             gap = context.costmap.clearance_at(poses[:, :2], "bilinear")
             # moving away from an obstacle we are already too close to is allowed
             return bool(np.all((gap >= limit) | (gap >= here + 1e-6)))

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from mpc4wis.errors import ConfigurationError, check_fields
-from mpc4wis.geometry import FloatArray
+from mpc4wis.geometry import FloatArray, wrap_angle
 from mpc4wis.model import Robot, WheelCommand
 
 __all__ = ["Plant", "PlantSettings", "PlantState"]
@@ -326,7 +326,7 @@ class Plant:
         self._t_s = 0.0
         self._x = float(pose[0])
         self._y = float(pose[1])
-        self._yaw = _wrap(float(pose[2]))
+        self._yaw = wrap_angle(float(pose[2]))
         self._z = np.zeros((5, n))  # theta, omega, current, PID integral, PID filter
         self._z[0] = steer0
         self._speed_state = np.zeros(n)  # drive speeds without the ripple noise
@@ -534,7 +534,7 @@ class Plant:
         vx, vy = body[:, 0], body[:, 1]
         self._x += h * float(np.dot(vx, cm) - np.dot(vy, sm))
         self._y += h * float(np.dot(vx, sm) + np.dot(vy, cm))
-        self._yaw = _wrap(float(yaw_end[-1]))
+        self._yaw = wrap_angle(float(yaw_end[-1]))
         self._body = body[-1].copy()
 
     def _steer_linear(
@@ -627,8 +627,3 @@ class Plant:
                 speeds[k + 1] = speed
         self._speed_state = speeds[-1].copy()
         return speeds
-
-
-def _wrap(angle: float) -> float:
-    """Wrap an angle to (-π, π]."""
-    return float(math.pi - (math.pi - angle) % (2.0 * math.pi))

@@ -58,7 +58,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from mpc4wis.errors import ConfigurationError, InfeasibleProblemError
-from mpc4wis.geometry import FloatArray
+from mpc4wis.geometry import FloatArray, wrap_angle
 from mpc4wis.planning.costmap import Costmap, OccupancyGrid
 from mpc4wis.planning.interfaces import Goal
 
@@ -230,7 +230,7 @@ def estimate_travel_time_s(
         delta = goal.xy - position
         if float(np.linalg.norm(delta)) <= 1e-3:
             if goal.yaw_rad is not None:
-                total += abs(_wrap(goal.yaw_rad - yaw)) / max_yaw_rate_rad_s
+                total += abs(wrap_angle(goal.yaw_rad - yaw)) / max_yaw_rate_rad_s
         else:
             path = planner.plan(position, goal.xy)
             steps = np.diff(path, axis=0)
@@ -662,7 +662,7 @@ class _Parser:
                 None,
                 "x_m",
             )
-        return np.array([x, y, _wrap(yaw)])
+        return np.array([x, y, wrap_angle(yaw)])
 
     def goals(
         self, data: Mapping[str, Any], costmap: Costmap, xy_tol: float, yaw_tol_deg: float
@@ -696,7 +696,7 @@ class _Parser:
                     )
                 yaw = None
             else:
-                yaw = _wrap(math.radians(self.number(item, "yaw_deg", "goals", i)))
+                yaw = wrap_angle(math.radians(self.number(item, "yaw_deg", "goals", i)))
             tol = self.number(item, "xy_tolerance_m", "goals", i, default=xy_tol, positive=True)
             yaw_tol = self.number(
                 item, "yaw_tolerance_deg", "goals", i, default=yaw_tol_deg, positive=True
@@ -714,8 +714,3 @@ class _Parser:
                 )
             goals.append(Goal(x, y, yaw, tol, math.radians(yaw_tol), stop))
         return tuple(goals)
-
-
-def _wrap(angle: float) -> float:
-    """Wrap an angle to (-π, π]."""
-    return float(math.pi - (math.pi - angle) % (2.0 * math.pi))

@@ -9,7 +9,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from mpc4wis.errors import ConfigurationError, check_non_negative, check_positive
-from mpc4wis.geometry import FloatArray
+from mpc4wis.geometry import FloatArray, wrap_angle
 
 __all__ = ["LocalisationNoise", "Localiser"]
 
@@ -70,7 +70,7 @@ class LocalisationNoise:
         if pose.shape != (3,):
             raise ConfigurationError(f"true_pose: expected (x, y, yaw), got shape {pose.shape}")
         out = pose + rng.standard_normal(3) * self.white_std
-        out[2] = _wrap(out[2])
+        out[2] = wrap_angle(out[2])
         return out
 
     def localiser(self, rng: np.random.Generator) -> Localiser:
@@ -113,10 +113,5 @@ class Localiser:
         if pose.shape != (3,):
             raise ConfigurationError(f"true_pose: expected (x, y, yaw), got shape {pose.shape}")
         out = pose + self._bias + self._rng.standard_normal(3) * self.noise.white_std
-        out[2] = _wrap(out[2])
+        out[2] = wrap_angle(out[2])
         return out
-
-
-def _wrap(angle: float) -> float:
-    """Wrap an angle to (-π, π]."""
-    return float(math.pi - (math.pi - angle) % (2.0 * math.pi))

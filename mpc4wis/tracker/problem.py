@@ -56,7 +56,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mpc4wis.constraints import HalfSpaces
 from mpc4wis.errors import ConfigurationError
-from mpc4wis.geometry import FloatArray
+from mpc4wis.geometry import FloatArray, wrap_angles
 from mpc4wis.model import Robot
 from mpc4wis.tracker.settings import ProblemSettings
 
@@ -455,7 +455,7 @@ class QpLayout:
         speed2 = ux * ux + uy * uy
         ok = speed2 > self._singular2
         theta = np.arctan2(uy, ux)
-        dtheta = np.remainder(theta[1:] - theta[:-1] + math.pi, 2.0 * math.pi) - math.pi
+        dtheta = wrap_angles(theta[1:] - theta[:-1])
         return ux, uy, speed2, ok, dtheta, ok[1:] & ok[:-1]
 
     def assemble(

@@ -7,108 +7,15 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import ArrayLike
 
-from mpc4wis.errors import ConfigurationError
-from mpc4wis.geometry import FloatArray
+from mpc4wis.geometry import FloatArray, Polyline
 from mpc4wis.planning.dwa.core import DwaSettings
 
 if TYPE_CHECKING:
     from mpc4wis.model import Robot
     from mpc4wis.planning.interfaces import PlannerContext
 
-__all__ = ["DwaContext", "PathGeometry"]
-
-
-class PathGeometry:
-    """A polyline with vectorised point projection (distance and arc length).
-
-    Parameters
-    ----------
-    points
-        (K, 2) vertices in [m], K >= 1.
-    """
-
-    def __init__(self, points: ArrayLike) -> None:
-        p = np.array(points, dtype=np.float64).reshape(-1, 2)
-        if p.shape[0] == 0 or not np.all(np.isfinite(p)):
-            raise ConfigurationError("path: expected at least one finite (x, y) vertex")
-        if p.shape[0] == 1:
-            p = np.vstack([p, p])
-        self.points = p
-        self.starts = p[:-1]
-        self.deltas = p[1:] - p[:-1]
-        self.lengths = np.linalg.norm(self.deltas, axis=1)
-        self._inv_len2 = 1.0 / np.maximum(self.lengths**2, 1e-18)
-        self.cumulative = np.concatenate([[0.0], np.cumsum(self.lengths)])
-        # float32 copies relative to the first vertex for the nearest-segment search.
-        self._centre = p[0].copy()
-        rel = self.starts - self._centre
-        self._f32 = tuple(
-            np.asarray(x, dtype=np.float32)
-            for x in (rel[:, 0], rel[:, 1], self.deltas[:, 0], self.deltas[:, 1], self._inv_len2)
-        )
-
-    @property
-    def length_m(self) -> float:
-        """Total arc length in [m]."""
-        return float(self.cumulative[-1])
-
-    @property
-    def end(self) -> FloatArray:
-        """(2,) the last vertex."""
-        return self.points[-1]
-
-    def project(self, xy: ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """Return the distance to the polyline and the arc length of the foot point.
-
-        Parameters
-        ----------
-        xy
-            (P, 2) points.
-
-        Returns
-        -------
-        tuple
-            ``(distance (P,), arc_length (P,))`` in [m].
-        """
-        q = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        # Find the nearest segment in float32 (in place, (P, K-1) arrays) ...
-        sx, sy, dx, dy, inv = self._f32
-        centre = self._centre
-        qx = (q[:, 0:1] - centre[0]).astype(np.float32)
-        qy = (q[:, 1:2] - centre[1]).astype(np.float32)
-        rx = qx - sx
-        ry = qy - sy
-        u = rx * dx
-        u += ry * dy
-        u *= inv
-        np.clip(u, 0.0, 1.0, out=u)
-        rx -= u * dx
-        ry -= u * dy
-        rx *= rx
-        ry *= ry
-        rx += ry
-        k = np.argmin(rx, axis=1)
-        # ... then measure the distance to that segment in float64.
-        start, delta = self.starts[k], self.deltas[k]
-        rel = q - start
-        t = np.clip(np.einsum("ij,ij->i", rel, delta) * self._inv_len2[k], 0.0, 1.0)
-        err = rel - t[:, None] * delta
-        dist = np.sqrt(np.einsum("ij,ij->i", err, err))
-        arc = self.cumulative[k] + t * self.lengths[k]
-        return dist, arc
-
-    def point_at(self, arc_m: float) -> FloatArray:
-        """(2,) the point at arc length ``arc_m`` (clipped to the ends)."""
-        s = float(np.clip(arc_m, 0.0, self.length_m))
-        k = int(
-            np.clip(
-                np.searchsorted(self.cumulative, s, side="right") - 1, 0, self.lengths.size - 1
-            )
-        )
-        u = (s - self.cumulative[k]) / max(float(self.lengths[k]), 1e-18)
-        return self.starts[k] + min(u, 1.0) * self.deltas[k]
+__all__ = ["DwaContext"]
 
 
 def _local_plan(
@@ -117,18 +24,17 @@ def _local_plan(
     """Prune the global path to the local plan; return it and whether it reaches the end."""
     if path.shape[0] < 2:
         return path.reshape(-1, 2), True
-    full = PathGeometry(path)
-    reach = settings.prune_search_m + float(np.hypot(*(robot_xy - path[0])))
+    full = Polyline(path)
+    vertices = full.points
+    reach = settings.prune_search_m + float(np.hypot(*(robot_xy - vertices[0])))
     search = full.cumulative[:-1] <= reach
     search[0] = True
     n_seg = int(np.flatnonzero(search)[-1]) + 1
-    head = PathGeometry(path[: n_seg + 1])
-    _, s0 = head.project(robot_xy[None])
-    start = float(s0[0])
+    start = Polyline(vertices[: n_seg + 1]).arc_of(robot_xy)
     stop = start + settings.local_plan_length_m
     reaches_end = stop >= full.length_m
     inner = (full.cumulative > start) & (full.cumulative < stop)
-    pts = [full.point_at(start)[None], path[inner], full.point_at(stop)[None]]
+    pts = [full.point_at(start)[None], vertices[inner], full.point_at(stop)[None]]
     local = np.vstack(pts)
     # Thin to the requested spacing, keeping both ends.
     keep = [0]
@@ -171,7 +77,7 @@ class DwaContext:
 
     planner: PlannerContext
     settings: DwaSettings
-    local_path: PathGeometry
+    local_path: Polyline
     local_goal: FloatArray
     local_goal_arc_m: float
     reaches_goal: bool
@@ -198,7 +104,7 @@ class DwaContext:
         if path.shape[0] == 0:
             path = np.vstack([pose[:2], goal_xy])
         local, reaches = _local_plan(path, pose[:2], settings)
-        geometry = PathGeometry(local)
+        geometry = Polyline(local)
         goal_arc = geometry.length_m
         # Extend beyond the local goal along the last segment direction.
         if geometry.lengths.size and geometry.lengths[-1] > 1e-9:
@@ -210,7 +116,7 @@ class DwaContext:
                 offset / norm if norm > 1e-9 else np.array([math.cos(pose[2]), math.sin(pose[2])])
             )
         extension = max(settings.forward_point_distance_m, settings.path_spacing_m)
-        extended = PathGeometry(np.vstack([local, geometry.end + extension * direction]))
+        extended = Polyline(np.vstack([local, geometry.end + extension * direction]))
         goal_distance = float(np.hypot(*(goal_xy - pose[:2])))
         blend = 0.0
         if context.goal.yaw_rad is not None and reaches:

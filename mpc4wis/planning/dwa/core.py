@@ -26,15 +26,9 @@ __all__ = [
     "Trajectories",
     "dynamic_window",
     "sample_velocities",
-    "wrap_angle",
 ]
 
 WindowCenter = Literal["odometry", "last_command"]
-
-
-def wrap_angle(angle: ArrayLike) -> FloatArray:
-    """Wrap angles to [-π, π)."""
-    return np.asarray((np.asarray(angle, dtype=np.float64) + math.pi) % (2.0 * math.pi) - math.pi)
 
 
 @dataclass(frozen=True)

@@ -21,9 +21,9 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from mpc4wis.errors import ConfigurationError
-from mpc4wis.geometry import FloatArray
+from mpc4wis.geometry import FloatArray, wrap_angle, wrap_angles
 from mpc4wis.planning.dwa.context import DwaContext
-from mpc4wis.planning.dwa.core import Trajectories, wrap_angle
+from mpc4wis.planning.dwa.core import Trajectories
 
 __all__ = [
     "BaseCritic",
@@ -265,7 +265,7 @@ class GoalHeadingCritic(BaseCritic):
         yaw = ctx.planner.goal.yaw_rad
         if yaw is None or ctx.heading_blend == 0.0:
             return np.zeros(traj.n_samples)
-        return ctx.heading_blend * np.abs(wrap_angle(traj.end_poses[:, 2] - yaw))
+        return ctx.heading_blend * np.abs(wrap_angles(traj.end_poses[:, 2] - yaw))
 
 
 class OscillationCritic(BaseCritic):
@@ -359,7 +359,7 @@ class OscillationCritic(BaseCritic):
         if self._anchor is None:
             return True
         dist = float(np.hypot(*(self._pose[:2] - self._anchor[:2])))
-        turn = abs(float(wrap_angle(self._pose[2] - self._anchor[2])))
+        turn = abs(wrap_angle(float(self._pose[2] - self._anchor[2])))
         return dist > self.reset_dist_m or turn > self.reset_angle_rad
 
 

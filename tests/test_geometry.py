@@ -1,0 +1,149 @@
+"""Shared geometry: one angle wrap, one polyline, exact pose rollouts."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mpc4wis.errors import ConfigurationError
+from mpc4wis.geometry import (
+    Polyline,
+    rollout,
+    rollout_steps,
+    step_pose,
+    wrap_angle,
+    wrap_angles,
+)
+
+angles = st.floats(-50.0, 50.0, allow_nan=False)
+
+
+@given(angles)
+def test_wrap_is_one_convention_for_scalars_and_arrays(a):
+    w = wrap_angle(a)
+    assert -math.pi < w <= math.pi
+    assert math.isclose(math.cos(w), math.cos(a), abs_tol=1e-9)
+    assert math.isclose(math.sin(w), math.sin(a), abs_tol=1e-9)
+    assert wrap_angles(np.array([a]))[0] == w
+
+
+def test_wrap_keeps_pi_and_maps_minus_pi_to_it():
+    assert wrap_angle(math.pi) == math.pi
+    assert wrap_angle(-math.pi) == math.pi
+    np.testing.assert_array_equal(
+        wrap_angles([-math.pi, 0.0, 3 * math.pi]), [math.pi, 0.0, math.pi]
+    )
+
+
+def test_pure_rotation_turns_in_place():
+    poses = rollout([1.0, 2.0, 0.3], [[0.0, 0.0, 0.8]], [0.5, 1.0])
+    np.testing.assert_allclose(poses[0, :, :2], [[1.0, 2.0], [1.0, 2.0]], atol=1e-12)
+    np.testing.assert_allclose(poses[0, :, 2], [0.3 + 0.4, 0.3 + 0.8])
+
+
+@pytest.mark.parametrize("yaw", [0.0, math.pi / 2, -2.0])
+def test_lateral_velocity_moves_left(yaw):
+    poses = rollout([0.0, 0.0, yaw], [[0.0, 0.25, 0.0]], [2.0])
+    left = np.array([-math.sin(yaw), math.cos(yaw)])
+    np.testing.assert_allclose(poses[0, 0, :2], 0.5 * left, atol=1e-12)
+
+
+def test_arc_has_the_right_radius():
+    v, w = 0.4, 0.8
+    poses = rollout([0.0, 0.0, 0.0], [[v, 0.0, w]], np.linspace(0.1, 3.0, 30))
+    centre = np.array([0.0, v / w])
+    np.testing.assert_allclose(np.linalg.norm(poses[0, :, :2] - centre, axis=1), v / w)
+
+
+@given(
+    st.floats(-0.5, 0.5),
+    st.floats(-0.5, 0.5),
+    st.floats(-1.0, 1.0),
+    st.floats(-math.pi, math.pi),
+)
+@settings(max_examples=40, deadline=None)
+def test_rollout_matches_fine_numerical_integration(vx, vy, wz, yaw):
+    t_end, n = 1.7, 4000
+    dt = t_end / n
+    pose = np.array([0.3, -0.2, yaw])
+    for _ in range(n):  # midpoint rule
+        mid = pose[2] + 0.5 * wz * dt
+        pose = pose + dt * np.array(
+            [vx * math.cos(mid) - vy * math.sin(mid), vx * math.sin(mid) + vy * math.cos(mid), wz]
+        )
+    exact = rollout([0.3, -0.2, yaw], [[vx, vy, wz]], [t_end])[0, 0]
+    np.testing.assert_allclose(exact, pose, atol=1e-6)
+
+
+def test_polyline_projection():
+    path = Polyline([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]])
+    dist, arc = path.project([[1.0, 0.5], [3.0, 1.0], [-1.0, 0.0], [2.0, 3.0]])
+    np.testing.assert_allclose(dist, [0.5, 1.0, 1.0, 1.0])
+    np.testing.assert_allclose(arc, [1.0, 3.0, 0.0, 4.0])
+    np.testing.assert_allclose(path.point_at(3.0), [2.0, 1.0])
+    assert path.length_m == 4.0
+
+
+@given(
+    st.lists(st.tuples(st.floats(-5, 5), st.floats(-5, 5)), min_size=2, max_size=12),
+    st.lists(st.tuples(st.floats(-6, 6), st.floats(-6, 6)), min_size=1, max_size=20),
+)
+@settings(max_examples=60, deadline=None)
+def test_projection_matches_brute_force(vertices, points):
+    path = Polyline(vertices)
+    p = np.asarray(vertices, dtype=float)
+    q = np.asarray(points, dtype=float)
+    a, d = p[:-1], p[1:] - p[:-1]
+    len2 = np.maximum(np.sum(d * d, axis=1), 1e-18)
+    t = np.clip(np.einsum("pkj,kj->pk", q[:, None] - a, d) / len2, 0, 1)
+    foot = a + t[..., None] * d
+    brute = np.min(np.linalg.norm(q[:, None] - foot, axis=-1), axis=1)
+    dist, arc = path.project(q)
+    np.testing.assert_allclose(dist, brute, atol=1e-5)
+    assert np.all(arc >= -1e-12) and np.all(arc <= path.length_m + 1e-9)
+    # The arc length names a foot point at that distance.
+    feet = np.array([path.point_at(s) for s in arc])
+    np.testing.assert_allclose(np.linalg.norm(q - feet, axis=1), dist, atol=1e-5)
+
+
+@given(
+    st.tuples(st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(-1.0, 1.0)),
+    st.floats(-math.pi, math.pi),
+)
+@settings(max_examples=40, deadline=None)
+def test_steps_of_one_velocity_equal_one_constant_twist(v, yaw):
+    start = np.array([1.0, 2.0, yaw])
+    poses = rollout_steps(start, np.tile(v, (20, 1)), 0.05)
+    assert poses.shape == (20, 3)
+    once = rollout(start, [v], np.arange(1, 21) * 0.05)[0]
+    np.testing.assert_allclose(poses, once, atol=1e-12)
+    travelled = np.sum(np.hypot(*np.diff(np.vstack([start[:2], poses[:, :2]]), axis=0).T))
+    # chords of an arc: a shade shorter than the arc itself
+    assert travelled == pytest.approx(math.hypot(v[0], v[1]) * 1.0, rel=1e-3, abs=1e-9)
+
+
+def test_steps_follow_changing_velocities():
+    v = np.array([[0.5, 0.0, 0.0], [0.0, 0.0, math.pi], [0.5, 0.0, 0.0]])
+    poses = rollout_steps([0.0, 0.0, 0.0], v, 1.0)
+    np.testing.assert_allclose(poses[-1], [0.0, 0.0, math.pi], atol=1e-12)  # there and back
+    np.testing.assert_allclose(
+        step_pose([0.0, 0.0, 3.0], [0.0, 0.0, 1.0], 1.0)[2], 4.0 - 2 * math.pi
+    )
+
+
+def test_polyline_drops_repeated_points_and_handles_one_point():
+    line = Polyline([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 1.0]])
+    assert line.points.shape == (3, 2) and line.length_m == pytest.approx(2.0)
+    np.testing.assert_allclose(line.headings, [0.0, math.pi / 2])
+    assert line.segment_at(0.5) == 0 and line.segment_at(1.5) == 1 and line.segment_at(9.0) == 1
+    dot = Polyline([[2.0, 3.0]])
+    assert dot.length_m == 0.0
+    dist, arc = dot.project([[2.0, 4.0]])
+    np.testing.assert_allclose([dist[0], arc[0]], [1.0, 0.0])
+    np.testing.assert_allclose(dot.point_at(5.0), [2.0, 3.0])
+    with pytest.raises(ConfigurationError, match="finite"):
+        Polyline([[0.0, math.nan]])
