@@ -26,6 +26,7 @@ Configurations are names of the planner registry (:mod:`mpc4wis.planning.registr
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import time
@@ -128,16 +129,17 @@ def resolve_scenarios(spec: str | Sequence[str]) -> tuple[str, ...]:
     return tuple(dict.fromkeys(names))
 
 
-def resolve_configs(spec: str | Sequence[str]) -> tuple[str, ...]:
+def resolve_configs(spec: str | Sequence[str], extra: Sequence[str] = ()) -> tuple[str, ...]:
     """Return configuration names from ``"paper"``, ``"all"`` or a comma-separated list.
 
     ``"paper"`` is the six of Table I, ``"all"`` every name of the planner registry (the
-    paper's first); any other item must be a registry name.
+    paper's first); any other item must be a registry name or one of ``extra`` (the
+    labels of parameter files).
     """
     from mpc4wis.planning.dwa.presets import PAPER_CONFIGS
     from mpc4wis.planning.registry import planner_names
 
-    registered = planner_names()
+    registered = (*planner_names(), *extra)
     names: list[str] = []
     for item in _split(spec):
         if item == "paper":
@@ -532,6 +534,7 @@ def run_sweep(
     figures: bool = True,
     progress: bool = False,
     robot: Robot | None = None,
+    params: Sequence[PlannerParams] = (),
 ) -> SweepResult:
     """Run every scenario × configuration × seed and write the results.
 
@@ -562,9 +565,16 @@ def run_sweep(
         Show a tqdm progress bar over the runs.
     robot
         The drive (None = the paper robot).
+    params
+        Parameters of configurations (e.g. from parameter files): each runs under its
+        label (else its registry name) with these parameters, and is added to
+        ``configs`` when it is not there.
     """
     scenario_names = resolve_scenarios(scenarios)
-    config_names = resolve_configs(configs)
+    by_label = {p.run_label: p for p in params}
+    if len(by_label) != len(params):
+        raise ConfigurationError("params: two parameter sets run under one name; give labels")
+    config_names = tuple(dict.fromkeys([*resolve_configs(configs, tuple(by_label)), *by_label]))
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
         raise ConfigurationError(f"runs: expected an integer >= 1, got {runs!r}")
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
@@ -576,7 +586,15 @@ def run_sweep(
     out = None if out_dir is None else Path(out_dir)
     keep = figures and out is not None
     specs = [
-        RunSpec(s, c, seed + k, time_limit_s, keep_result=keep and k == 0, robot=robot)
+        RunSpec(
+            s,
+            c,
+            seed + k,
+            time_limit_s,
+            keep_result=keep and k == 0,
+            robot=robot,
+            params=by_label.get(c),
+        )
         for s in scenario_names
         for c in config_names
         for k in range(runs)
@@ -639,6 +657,8 @@ def _write(
     wall_s: float,
     figures: bool,
 ) -> None:
+    from mpc4wis.planning.params import params_to_mapping
+
     out.mkdir(parents=True, exist_ok=True)
     meta = {
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
@@ -649,12 +669,27 @@ def _write(
         "executor": executor,
         "jobs": jobs,
         "wall_time_s": wall_s,
+        "robot": _robot_meta(specs[0].robot if specs else None),
+        "params": {s.config: params_to_mapping(s.params) for s in specs if s.params is not None},
     }
     payload = {"meta": meta, "runs": [_jsonable(r) for r in sweep.records]}
     (out / "results.json").write_text(json.dumps(payload, indent=1, allow_nan=False) + "\n")
     (out / "table.md").write_text(sweep.table)
     if figures:
         sweep.figures = _figures(out, sweep)
+
+
+def _robot_meta(robot: Robot | None) -> dict[str, Any]:
+    """Return the robot's name, a digest of its geometry and limits, and its file."""
+    from mpc4wis.model import Robot
+
+    robot = robot or Robot.paper()
+    text = robot.to_toml()
+    return {
+        "name": robot.name,
+        "sha256": hashlib.sha256(text.encode()).hexdigest()[:16],
+        "toml": text,
+    }
 
 
 def _jsonable(record: dict[str, Any]) -> dict[str, Any]:

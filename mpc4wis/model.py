@@ -12,7 +12,6 @@ except :meth:`Robot.from_toml` / :meth:`Robot.to_toml`, which parse and emit tex
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -298,91 +297,38 @@ class Robot:
         Raises
         ------
         ConfigurationError
-            When the file is missing, is not valid TOML, or a key is wrong.
+            When the file cannot be read, is not valid TOML or a key is wrong (naming the
+            file, the key and its line).
         """
-        path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ConfigurationError(f"robot file {path}: cannot be read ({exc})") from exc
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigurationError(f"robot file {path}: not valid TOML: {exc}") from exc
-        return cls.from_mapping(data, source=str(path))
+        from mpc4wis.schema import read_toml
+
+        return cls.from_document(read_toml(path, "robot file"))
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], source: str = "robot") -> Robot:
         """Build a robot from the parsed TOML tables ``[robot]`` and ``[[wheels]]``."""
-        unknown = set(data) - {"robot", "wheels", "can"}
-        if unknown:
-            raise ConfigurationError(
-                f"{source}: unknown table(s) {sorted(unknown)}; expected [robot], [[wheels]]"
-            )
-        body = dict(data.get("robot", {}))
-        wheels = data.get("wheels")
-        if not isinstance(wheels, list) or len(wheels) < 2:
-            raise ConfigurationError(
-                f"{source}: [[wheels]] must list at least 2 wheels with x_m, y_m, "
-                "steer_min_deg and steer_max_deg"
-            )
-        wheel_keys = {"name", "x_m", "y_m", "steer_min_deg", "steer_max_deg"}
-        rows = []
-        for i, wheel in enumerate(wheels):
-            missing = sorted(wheel_keys - {"name"} - set(wheel))
-            extra = sorted(set(wheel) - wheel_keys)
-            if missing or extra:
-                raise ConfigurationError(
-                    f"{source}: wheels[{i}]: missing {missing} / unknown {extra}; each wheel "
-                    "needs x_m, y_m, steer_min_deg, steer_max_deg and may have a name"
-                )
-            rows.append(wheel)
-        scalar_keys = {
-            "name": str,
-            "wheel_radius_m": float,
-            "max_wheel_speed_rad_s": float,
-            "max_steer_rate_rad_s": float,
-            "allow_narrow_range": bool,
-        }
-        vector_keys = ("max_body_velocity", "max_body_accel")
-        extra = sorted(set(body) - set(scalar_keys) - set(vector_keys))
-        if extra:
-            raise ConfigurationError(
-                f"{source}: [robot]: unknown key(s) {extra}; allowed: "
-                f"{sorted([*scalar_keys, *vector_keys])}"
-            )
-        kwargs: dict[str, Any] = {}
-        for key, kind in scalar_keys.items():
-            if key in body:
-                value = body[key]
-                ok = isinstance(value, kind) or (kind is float and isinstance(value, int))
-                if not ok or isinstance(value, bool) is not (kind is bool):
-                    raise ConfigurationError(
-                        f"{source}: [robot].{key}: expected {kind.__name__}, got {value!r}"
-                    )
-                kwargs[key] = float(value) if kind is float else value
-        for key in vector_keys:
-            if key in body:
-                kwargs[key] = _frozen(body[key], f"{source}: [robot].{key}", (3,))
-        try:
-            positions = [[float(w["x_m"]), float(w["y_m"])] for w in rows]
-            lo = [math.radians(float(w["steer_min_deg"])) for w in rows]
-            hi = [math.radians(float(w["steer_max_deg"])) for w in rows]
-        except (TypeError, ValueError) as exc:
-            raise ConfigurationError(
-                f"{source}: [[wheels]]: values must be numbers ({exc})"
-            ) from exc
-        names = tuple(str(w.get("name", f"wheel_{i}")) for i, w in enumerate(rows))
+        from mpc4wis.schema import Document
+
+        return cls.from_document(Document("robot file", source, "", data))
+
+    @classmethod
+    def from_document(cls, document: Any) -> Robot:
+        """Build a robot from a parsed robot file (a :class:`mpc4wis.schema.Document`)."""
+        from mpc4wis.schema import RobotFile, validate
+
+        spec = validate(RobotFile, document)
+        kwargs = spec.robot.model_dump(exclude_none=True)
+        wheels = spec.wheels
         try:
             return cls(
-                wheel_positions_m=np.array(positions),
-                steer_min_rad=np.array(lo),
-                steer_max_rad=np.array(hi),
-                wheel_names=names,
+                wheel_positions_m=np.array([[w.x_m, w.y_m] for w in wheels]),
+                steer_min_rad=np.radians([w.steer_min_deg for w in wheels]),
+                steer_max_rad=np.radians([w.steer_max_deg for w in wheels]),
+                wheel_names=tuple(w.name or f"wheel_{i}" for i, w in enumerate(wheels)),
                 **kwargs,
             )
         except ConfigurationError as exc:
-            raise ConfigurationError(f"{source}: {exc}") from exc
+            raise ConfigurationError(f"{document.kind} {document.source}: {exc}") from exc
 
     def to_mapping(self) -> dict[str, Any]:
         """Return the TOML tables of this robot (degrees at this edge, as in files)."""

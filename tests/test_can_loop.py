@@ -285,7 +285,7 @@ def test_scripted_source() -> None:
         ("", "at least one"),
         ("[[segments]]\nvx = 1.0\n", "duration_s"),
         ("[[segments]]\nduration_s = -1.0\n", "duration_s"),
-        ("[[segments]]\nduration_s = 1.0\nvz = 2.0\n", "may have"),
+        ("[[segments]]\nduration_s = 1.0\nvz = 2.0\n", r"line 3: segments\[0\]\.vz: unknown key"),
         ("[other]\nx = 1\n", "segments"),
         ("[[segments]\n", "not valid TOML"),
     ],

@@ -29,8 +29,7 @@ Motor and wheel quantities are related by (``g`` the gear ratio, ``d`` the direc
 from __future__ import annotations
 
 import math
-import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -307,58 +306,49 @@ class CanSettings:
         cls, table: Mapping[str, Any] | None, robot: Robot, source: str = "[can]"
     ) -> CanSettings:
         """Build the settings from a parsed ``[can]`` table (None = the defaults)."""
+        from mpc4wis.schema import Document
+
         if table is None:
             return cls.default(robot)
-        if not isinstance(table, Mapping):
-            raise ConfigurationError(f"{source}: [can] must be a table, got {table!r}")
+        return cls.from_document(Document("robot file", source, "", {"can": table}), robot)
+
+    @classmethod
+    def from_document(cls, document: Any, robot: Robot) -> CanSettings:
+        """Build the settings from the ``[can]`` table of a parsed robot file."""
+        from mpc4wis.schema import CanTable, validate
+
+        table = document.data.get("can")
+        if table is None:
+            return cls.default(robot)
+        spec = validate(CanTable, document, table, ("can",))
         n = robot.n_wheels
-        known_axis = {
-            "steer_node_ids",
-            "drive_node_ids",
-            "steer_direction",
-            "drive_direction",
-            "steer_gear_ratio",
-            "drive_gear_ratio",
-            "steer_offset_deg",
-        }
-        scalars: dict[str, type] = {
-            "control_rate_hz": float,
-            "encoder_period_s": float,
-            "heartbeat_period_s": float,
-            "feedback_timeout_s": float,
-            "heartbeat_timeout_s": float,
-            "drive_watchdog_s": float,
-            "arm_timeout_s": float,
-            "stop_timeout_s": float,
-            "stop_decel_m_s2": float,
-            "max_error_frames": int,
-            "error_window_s": float,
-            "max_send_failures": int,
-        }
-        unknown = sorted(set(table) - known_axis - set(scalars))
-        if unknown:
-            raise ConfigurationError(
-                f"{source}: [can]: unknown key(s) {unknown}; allowed: "
-                f"{sorted(known_axis | set(scalars))}"
-            )
-        steer_ids = _per_wheel(table, "steer_node_ids", n, list(range(n)), int, source)
-        drive_ids = _per_wheel(table, "drive_node_ids", n, list(range(n, 2 * n)), int, source)
-        steer_dir = _per_wheel(table, "steer_direction", n, [1] * n, int, source)
-        drive_dir = _per_wheel(table, "drive_direction", n, [1] * n, int, source)
-        steer_gear = _per_wheel(table, "steer_gear_ratio", n, [1.0] * n, float, source)
-        drive_gear = _per_wheel(table, "drive_gear_ratio", n, [1.0] * n, float, source)
-        offsets = _per_wheel(table, "steer_offset_deg", n, [0.0] * n, float, source)
-        kwargs: dict[str, Any] = {}
-        for key, kind in scalars.items():
-            if key not in table:
-                continue
-            value = table[key]
-            ok = isinstance(value, kind) or (kind is float and isinstance(value, int))
-            if isinstance(value, bool) or not ok:
-                raise ConfigurationError(
-                    f"{source}: [can].{key}: expected {kind.__name__}, got {value!r}"
+
+        def per_wheel(key: str, default: list[Any]) -> list[Any]:
+            values = getattr(spec, key)
+            if values is None:
+                return default
+            if len(values) == 1:
+                return list(values) * n
+            if len(values) != n:
+                raise document.error(
+                    ("can", key),
+                    f"expected {n} values (one per wheel) or one value, got {len(values)}",
                 )
-            kwargs[key] = float(value) if kind is float else value
+            return list(values)
+
+        steer_ids = per_wheel("steer_node_ids", list(range(n)))
+        drive_ids = per_wheel("drive_node_ids", list(range(n, 2 * n)))
+        steer_dir = per_wheel("steer_direction", [1] * n)
+        drive_dir = per_wheel("drive_direction", [1] * n)
+        steer_gear = per_wheel("steer_gear_ratio", [1.0] * n)
+        drive_gear = per_wheel("drive_gear_ratio", [1.0] * n)
+        offsets = per_wheel("steer_offset_deg", [0.0] * n)
+        per_wheel_keys = {
+            k for k in CanTable.model_fields if k.endswith(("_ids", "ion", "_deg", "_ratio"))
+        }
+        kwargs = {
+            k: v for k, v in spec.model_dump(exclude_none=True).items() if k not in per_wheel_keys
+        }
         try:
             steer = tuple(
                 AxisConfig(
@@ -375,39 +365,12 @@ class CanSettings:
             )
             return cls(steer_axes=steer, drive_axes=drive, **kwargs)
         except ConfigurationError as exc:
-            raise ConfigurationError(f"{source}: [can]: {exc}") from exc
+            raise document.error(("can",), str(exc)) from exc
 
     @classmethod
     def from_toml(cls, path: str | Path, robot: Robot) -> CanSettings:
         """Read the ``[can]`` table of a robot file (the defaults when it has none)."""
         return load_can_settings(path, robot)
-
-
-def _per_wheel(
-    table: Mapping[str, Any],
-    key: str,
-    n: int,
-    default: Sequence[Any],
-    kind: type,
-    source: str,
-) -> list[Any]:
-    """Return ``table[key]`` as a list of ``n`` values (a scalar is broadcast)."""
-    if key not in table:
-        return list(default)
-    value = table[key]
-    values = list(value) if isinstance(value, list | tuple) else [value] * n
-    if len(values) != n:
-        raise ConfigurationError(
-            f"{source}: [can].{key}: expected {n} values (one per wheel) or one value, "
-            f"got {len(values)}"
-        )
-    for v in values:
-        ok = isinstance(v, kind) or (kind is float and isinstance(v, int))
-        if isinstance(v, bool) or not ok:
-            raise ConfigurationError(
-                f"{source}: [can].{key}: expected {kind.__name__} values, got {v!r}"
-            )
-    return values
 
 
 def load_can_settings(path: str | Path | None, robot: Robot) -> CanSettings:
@@ -418,13 +381,8 @@ def load_can_settings(path: str | Path | None, robot: Robot) -> CanSettings:
     ConfigurationError
         When the file cannot be read or the ``[can]`` table is wrong.
     """
+    from mpc4wis.schema import read_toml
+
     if path is None:
         return CanSettings.default(robot)
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigurationError(f"robot file {path}: cannot be read ({exc})") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigurationError(f"robot file {path}: not valid TOML: {exc}") from exc
-    return CanSettings.from_mapping(data.get("can"), robot, source=str(path))
+    return CanSettings.from_document(read_toml(path, "robot file"), robot)

@@ -20,7 +20,6 @@ import ipaddress
 import json
 import math
 import socket
-import tomllib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -121,48 +120,24 @@ class ScriptedSource:
         cls, data: Any, source: str = "commands", repeat: bool = False
     ) -> ScriptedSource:
         """Build a script from parsed TOML: ``{"segments": [{duration_s, vx, vy, wz}, ...]}``."""
-        if not isinstance(data, dict) or set(data) - {"segments"}:
-            keys = sorted(data) if isinstance(data, dict) else data
-            raise ConfigurationError(f"{source}: expected only [[segments]] tables, got {keys!r}")
-        rows = data.get("segments")
-        if not isinstance(rows, list) or not rows:
-            raise ConfigurationError(
-                f"{source}: [[segments]] must list at least one {{duration_s, vx, vy, wz}}"
-            )
-        segments = []
-        allowed = {"duration_s", "vx", "vy", "wz", "name"}
-        for i, row in enumerate(rows):
-            if not isinstance(row, dict) or "duration_s" not in row or set(row) - allowed:
-                raise ConfigurationError(
-                    f"{source}: segments[{i}]: needs duration_s and may have vx, vy, wz, name; "
-                    f"got {row!r}"
-                )
-            try:
-                segments.append(
-                    Segment(
-                        float(row["duration_s"]),
-                        float(row.get("vx", 0.0)),
-                        float(row.get("vy", 0.0)),
-                        float(row.get("wz", 0.0)),
-                    )
-                )
-            except (TypeError, ValueError) as exc:
-                raise ConfigurationError(f"{source}: segments[{i}]: {exc}") from exc
-            except ConfigurationError as exc:
-                raise ConfigurationError(f"{source}: segments[{i}].{exc}") from exc
-        return cls(segments, repeat=repeat)
+        from mpc4wis.schema import Document
+
+        return cls.from_document(Document("commands file", source, "", data), repeat)
+
+    @classmethod
+    def from_document(cls, document: Any, repeat: bool = False) -> ScriptedSource:
+        """Build a script from a parsed commands file (a :class:`mpc4wis.schema.Document`)."""
+        from mpc4wis.schema import CommandsFile, validate
+
+        spec = validate(CommandsFile, document)
+        return cls([Segment(s.duration_s, s.vx, s.vy, s.wz) for s in spec.segments], repeat)
 
     @classmethod
     def from_toml(cls, path: str | Path, repeat: bool = False) -> ScriptedSource:
         """Read a command file (see the module docstring)."""
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise ConfigurationError(f"commands file {path}: cannot be read ({exc})") from exc
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigurationError(f"commands file {path}: not valid TOML: {exc}") from exc
-        return cls.from_mapping(data, source=str(path), repeat=repeat)
+        from mpc4wis.schema import read_toml
+
+        return cls.from_document(read_toml(path, "commands file"), repeat)
 
 
 class CallableSource:

@@ -6,10 +6,19 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from mpc4wis.errors import ConfigurationError
+
 if TYPE_CHECKING:
     from mpc4wis.model import Robot
+    from mpc4wis.planning.registry import PlannerParams
 
-__all__ = ["add_robot_arguments", "robot_from_args"]
+__all__ = [
+    "add_planner_arguments",
+    "add_robot_arguments",
+    "check_output",
+    "params_from_args",
+    "robot_from_args",
+]
 
 
 def add_robot_arguments(parser: argparse.ArgumentParser) -> None:
@@ -38,3 +47,45 @@ def robot_from_args(args: argparse.Namespace) -> Robot:
             allow_narrow_range=limit < 90,
         )
     return Robot.paper()
+
+
+def add_planner_arguments(parser: argparse.ArgumentParser, default: str = "follow") -> None:
+    """Add ``--planner NAME`` and ``--config FILE`` (a parameter file)."""
+    parser.add_argument(
+        "--planner",
+        default=None,
+        metavar="NAME",
+        help=f"a name of the planner registry (default: the --config file's, else {default}; "
+        "`mpc4wis config --list` lists them)",
+    )
+    parser.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="PARAMS.toml",
+        help="a parameter file (`mpc4wis config --dump NAME` writes one)",
+    )
+    parser.set_defaults(default_planner=default)
+
+
+def params_from_args(args: argparse.Namespace) -> PlannerParams:
+    """Return the parameters selected by :func:`add_planner_arguments`."""
+    from mpc4wis.planning.params import load_params
+    from mpc4wis.planning.registry import planner_params
+
+    if args.config is not None:
+        return load_params(args.config, args.planner)
+    return planner_params(args.planner or args.default_planner)
+
+
+def check_output(path: Path | None, suffixes: tuple[str, ...], option: str) -> None:
+    """Refuse an output path before a run: a missing folder or an unknown suffix."""
+    if path is None:
+        return
+    if path.suffix.lower() not in suffixes:
+        raise ConfigurationError(
+            f"{option} {path}: write to a file ending in {' or '.join(suffixes)}"
+        )
+    folder = path.parent
+    if not folder.is_dir():
+        raise ConfigurationError(f"{option} {path}: the folder {folder} does not exist; create it")

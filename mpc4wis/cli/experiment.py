@@ -13,6 +13,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from mpc4wis.cli.common import add_robot_arguments, robot_from_args
+
 __all__ = ["register"]
 
 
@@ -34,7 +36,16 @@ def register(subparsers: Any) -> None:
     parser.add_argument(
         "--configs",
         default="paper",
-        help="'paper' (Table I), 'all' (plus registered planners) or comma-separated names",
+        help="'paper' (Table I), 'all' (every registry name) or comma-separated names",
+    )
+    parser.add_argument(
+        "--config",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="PARAMS.toml",
+        help="a parameter file; its configuration (its label, else its name) runs with these "
+        "parameters, and is added to --configs when missing (repeatable)",
     )
     parser.add_argument("--runs", type=int, default=10, help="seeds per scenario and config")
     parser.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
@@ -53,6 +64,7 @@ def register(subparsers: Any) -> None:
     parser.add_argument(
         "-o", "--output", type=Path, default=Path("results"), help="output directory"
     )
+    add_robot_arguments(parser)
     parser.set_defaults(func=_cmd_experiment)
 
 
@@ -61,7 +73,9 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
 
     matplotlib.use("Agg")
     from mpc4wis.experiments import run_sweep
+    from mpc4wis.planning.params import load_params
 
+    params = [load_params(path) for path in args.config]
     sweep = run_sweep(
         args.scenarios,
         args.configs,
@@ -74,6 +88,8 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
         time_limit_s=args.time_limit_s,
         figures=not args.no_figures,
         progress=not args.quiet,
+        robot=robot_from_args(args),
+        params=params,
     )
     if not args.quiet:
         print(sweep.table)

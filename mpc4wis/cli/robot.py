@@ -124,9 +124,16 @@ def register(subparsers: Any) -> None:
     )
     robot.add_argument(
         "--policy",
-        default="sticky",
+        default=None,
         choices=("basic", "shortest", "sticky"),
-        help="motion controller policy (default sticky)",
+        help="the flip manager's policy (default: the --config file's, else sticky)",
+    )
+    robot.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="PARAMS.toml",
+        help="a parameter file: its policy and [flip_manager] settings",
     )
     robot.add_argument(
         "--rt-priority",
@@ -256,6 +263,7 @@ def _cmd_robot(args: argparse.Namespace) -> int:
     from mpc4wis.can.loop import CanLoop, LoopSettings, run_virtual, velocity_stack
     from mpc4wis.can.sources import ScriptedSource, UdpJsonSource
     from mpc4wis.flip_manager import FlipManager
+    from mpc4wis.planning.params import load_params
     from mpc4wis.stack import VelocitySource
 
     robot, settings = _robot_and_settings(args)
@@ -278,7 +286,10 @@ def _cmd_robot(args: argparse.Namespace) -> int:
             "--interface virtual: nothing else is on an in-process virtual bus; add --simulate"
         )
     extra: dict[str, Any] = {}
-    stack = velocity_stack(robot, source, settings, FlipManager(robot, args.policy))
+    params = load_params(args.config) if args.config is not None else None
+    policy = args.policy or (params.policy if params is not None else "sticky")
+    flip = params.flip_manager if params is not None else None
+    stack = velocity_stack(robot, source, settings, FlipManager(robot, policy, flip))
     recorder = None
     if args.record is not None:
         from mpc4wis.can.recording import LoopRecorder

@@ -10,7 +10,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from mpc4wis.cli.common import add_robot_arguments, robot_from_args
+from mpc4wis.cli.common import (
+    add_planner_arguments,
+    add_robot_arguments,
+    check_output,
+    params_from_args,
+    robot_from_args,
+)
 from mpc4wis.errors import Mpc4wisError
 from mpc4wis.flip_manager import POLICIES
 
@@ -36,17 +42,13 @@ def register(subparsers: Any) -> None:
         default="maze",
         help="rectangle, figure-x, figure-8, maze, or the path of a scenario .toml file",
     )
-    parser.add_argument(
-        "--planner",
-        default="follow",
-        help="registered local planner (default follow; an unknown name lists the known ones)",
-    )
+    add_planner_arguments(parser)
     parser.add_argument("--seed", type=int, default=0, help="seed of the run (default 0)")
     parser.add_argument(
         "--policy",
         choices=POLICIES,
         default=None,
-        help="motion-controller policy (default: the planner's, else sticky)",
+        help="the flip manager's policy (default: the planner's)",
     )
     parser.add_argument(
         "--time-limit-s", type=float, default=None, help="override the scenario's time limit"
@@ -72,12 +74,13 @@ def register(subparsers: Any) -> None:
 
 def simulate_command(args: argparse.Namespace) -> int:
     """Run the ``simulate`` sub-command; return the exit code."""
-    from mpc4wis.planning.registry import planner_params
     from mpc4wis.sim.runner import run_closed_loop
 
     try:
+        check_output(args.output, (".png", ".svg", ".pdf"), "-o")
+        check_output(args.record, (".mcap",), "--record")
         robot = robot_from_args(args)
-        params = planner_params(args.planner)
+        params = params_from_args(args)
         progress = not (args.json or args.no_progress) and sys.stderr.isatty()
         result = run_closed_loop(
             args.scenario,

@@ -47,13 +47,11 @@ from __future__ import annotations
 import functools
 import itertools
 import math
-import re
-import tomllib
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -61,6 +59,15 @@ from mpc4wis.errors import ConfigurationError, InfeasibleProblemError
 from mpc4wis.geometry import FloatArray, wrap_angle
 from mpc4wis.planning.costmap import Costmap, OccupancyGrid
 from mpc4wis.planning.interfaces import Goal
+from mpc4wis.schema import (
+    Document,
+    MapTable,
+    ScenarioFile,
+    StartTable,
+    parse_toml,
+    read_toml,
+    validate,
+)
 
 if TYPE_CHECKING:
     from mpc4wis.planning.global_planner import GlobalPlanner
@@ -290,11 +297,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                 f"scenario: no scenario file at {str(path)!r} and no shipped scenario of that "
                 f"name; choose one of {', '.join(SCENARIO_NAMES)} or give an existing .toml file"
             )
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigurationError(f"scenario file {path}: cannot be read ({exc})") from exc
-    return parse_scenario(text, source=str(path))
+    document = read_toml(path, _KIND)
+    return parse_scenario(document.text, source=document.source)
 
 
 def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
@@ -306,411 +310,138 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     return _parse_cached(text, source)
 
 
+_KIND = "scenario file"
+
+
 @functools.lru_cache(maxsize=16)
 def _parse_cached(text: str, source: str) -> Scenario:
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigurationError(
-            f"scenario file {source}: not valid TOML: {exc}; fix the syntax there"
-        ) from exc
-    return _Parser(text, source).scenario(data)
+    document = parse_toml(text, source, _KIND)
+    return _build(document, validate(ScenarioFile, document))
 
 
-_HEADER = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_\-.\" ]+?)\s*\]\]?\s*$")
+def _build(doc: Document, spec: ScenarioFile) -> Scenario:
+    """Build the scenario of a checked file; what needs the map is checked here."""
+    costmap = _costmap(doc, spec.map)
+    start = _start(doc, spec.start, costmap)
+    goals = _goals(doc, spec, costmap)
+    scenario = Scenario(
+        name=spec.name or Path(doc.source).stem,
+        costmap=costmap,
+        start_pose=start,
+        goals=goals,
+        time_limit_s=spec.time_limit_s,
+        nominal_travel_time_s=1.0,
+        description=spec.description,
+        jitter_m=spec.jitter_m,
+        source=doc.source,
+    )
+    planner = _check_connected(doc, scenario)
+    nominal = spec.nominal_travel_time_s
+    if nominal is None:
+        nominal = scenario.estimate_travel_time_s(planner=planner)
+    return replace(scenario, nominal_travel_time_s=nominal)
 
 
-def _code_of(line: str) -> str:
-    """Return ``line`` without its comment and with the insides of strings blanked."""
-    out: list[str] = []
-    quote: str | None = None
-    for ch in line:
-        if quote is not None:
-            if ch == quote:
-                quote = None
-                out.append(ch)
-            else:
-                out.append("_")
-        elif ch in "\"'":
-            quote = ch
-            out.append(ch)
-        elif ch == "#":
-            break
-        else:
-            out.append(ch)
-    return "".join(out)
+def _check_connected(doc: Document, scenario: Scenario) -> GlobalPlanner:
+    """Plan from the start through every goal; a goal that cannot be reached is an error."""
+    from mpc4wis.planning.global_planner import GlobalPlanner
 
-
-class _Parser:
-    """Turns parsed TOML into a Scenario; every error names the key and its line."""
-
-    def __init__(self, text: str, source: str) -> None:
-        self.lines = text.splitlines()
-        self.source = source
-
-    # -- locating keys in the text -----------------------------------------------------------
-    def line_of(self, table: str | None, index: int | None, key: str | None) -> int | None:
-        """Return the 1-based line of ``key`` in ``[table]`` (or the ``index``-th one).
-
-        Without ``key`` (or when the key is absent) the line of the table's header; None
-        when neither is found. Comments, strings and multi-line arrays are skipped.
-        """
-        current: str | None = None
-        count = -1
-        header_line: int | None = None
-        depth = 0  # bracket depth of a multi-line value
-        key_pattern = None if key is None else re.compile(rf"^\s*\"?{re.escape(key)}\"?\s*=")
-        for number, raw in enumerate(self.lines, start=1):
-            code = _code_of(raw)
-            if depth == 0:
-                header = _HEADER.match(code)
-                if header:
-                    name = header.group(2).replace('"', "").replace(" ", "")
-                    if name == table:
-                        count += 1
-                    current = name
-                    if current == table and (index is None or count == index):
-                        header_line = number
-                        if key is None:
-                            return number
-                    continue
-                in_table = current == table and (index is None or count == index)
-                if in_table and key_pattern is not None and key_pattern.match(code):
-                    return number
-            depth = max(
-                0, depth + code.count("[") + code.count("{") - code.count("]") - code.count("}")
-            )
-        return header_line
-
-    def fail(
-        self,
-        message: str,
-        table: str | None = None,
-        index: int | None = None,
-        key: str | None = None,
-    ) -> ConfigurationError:
-        """Return an error naming the file, the key path and its line."""
-        where = ".".join(
-            part
-            for part in (
-                f"{table}[{index}]" if index is not None else table,
-                key,
-            )
-            if part
-        )
-        line = self.line_of(table, index, key)
-        if line is None and key is not None:
-            line = self.line_of(table, index, None)
-        at = f", line {line}" if line is not None else ""
-        return ConfigurationError(f"scenario file {self.source}{at}: {where or 'file'}: {message}")
-
-    # -- typed getters -------------------------------------------------------------------------
-    def number(
-        self,
-        data: Mapping[str, Any],
-        key: str,
-        table: str | None,
-        index: int | None = None,
-        default: float | None = None,
-        positive: bool = False,
-        minimum: float | None = None,
-    ) -> float:
-        """Return ``data[key]`` as a finite float (``default`` when absent and given)."""
-        if key not in data:
-            if default is not None:
-                return default
-            raise self.fail(f"missing; add `{key} = <number>`", table, index, key)
-        value = data[key]
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.fail(f"expected a number, got {value!r}", table, index, key)
-        value = float(value)
-        if not math.isfinite(value):
-            raise self.fail(f"must be finite, got {value!r}", table, index, key)
-        if positive and value <= 0:
-            raise self.fail(f"must be positive, got {value!r}", table, index, key)
-        if minimum is not None and value < minimum:
-            raise self.fail(f"must be >= {minimum}, got {value!r}", table, index, key)
-        return value
-
-    def numbers(
-        self,
-        data: Mapping[str, Any],
-        key: str,
-        table: str,
-        length: int,
-    ) -> list[list[float]]:
-        """Return ``data[key]``, a list of ``length``-number lists."""
-        value = data.get(key, [])
-        if not isinstance(value, list):
-            raise self.fail(f"expected a list of [{length} numbers] lists", table, None, key)
-        out: list[list[float]] = []
-        for k, item in enumerate(value):
-            ok = (
-                isinstance(item, list)
-                and len(item) == length
-                and all(isinstance(v, int | float) and not isinstance(v, bool) for v in item)
-                and all(math.isfinite(float(v)) for v in item)
-            )
-            if not ok:
-                raise self.fail(
-                    f"item {k} must be a list of {length} finite numbers, got {item!r}",
-                    table,
-                    None,
-                    key,
-                )
-            out.append([float(v) for v in item])
-        return out
-
-    def table(self, data: Mapping[str, Any], key: str, required: bool = True) -> dict[str, Any]:
-        """Return the sub-table ``[key]``."""
-        value = data.get(key)
-        if value is None:
-            if required:
-                raise self.fail(f"missing table; add a [{key}] section", None, None, key)
-            return {}
-        if not isinstance(value, dict):
-            raise self.fail(f"expected a table [{key}], got {value!r}", None, None, key)
-        return value
-
-    def check_keys(
-        self,
-        data: Mapping[str, Any],
-        allowed: Sequence[str],
-        table: str | None,
-        index: int | None = None,
-    ) -> None:
-        """Refuse keys that are not in ``allowed`` (typos)."""
-        for key in data:
-            if key not in allowed:
-                raise self.fail(
-                    f"unknown key; allowed keys are {', '.join(allowed)}", table, index, key
-                )
-
-    # -- the scenario --------------------------------------------------------------------------
-    def scenario(self, data: Mapping[str, Any]) -> Scenario:
-        """Validate ``data`` and build the scenario."""
-        top = (
-            "name",
-            "description",
-            "time_limit_s",
-            "nominal_travel_time_s",
-            "jitter_m",
-            "map",
-            "start",
-            "goal_defaults",
-            "goals",
-        )
-        self.check_keys(data, top, None)
-        name = data.get("name", Path(self.source).stem)
-        if not isinstance(name, str) or not name:
-            raise self.fail(f"expected a non-empty string, got {name!r}", None, None, "name")
-        description = data.get("description", "")
-        if not isinstance(description, str):
-            raise self.fail("expected a string", None, None, "description")
-        time_limit = self.number(data, "time_limit_s", None, positive=True)
-        jitter = self.number(data, "jitter_m", None, default=0.08, minimum=0.0)
-        costmap = self.costmap(self.table(data, "map"))
-        start = self.start(self.table(data, "start"), costmap)
-        defaults = self.table(data, "goal_defaults", required=False)
-        self.check_keys(defaults, ("xy_tolerance_m", "yaw_tolerance_deg"), "goal_defaults")
-        xy_tol = self.number(
-            defaults, "xy_tolerance_m", "goal_defaults", default=0.25, positive=True
-        )
-        yaw_tol = self.number(
-            defaults, "yaw_tolerance_deg", "goal_defaults", default=20.0, positive=True
-        )
-        goals = self.goals(data, costmap, xy_tol, yaw_tol)
-        scenario = Scenario(
-            name=name,
-            costmap=costmap,
-            start_pose=start,
-            goals=goals,
-            time_limit_s=time_limit,
-            nominal_travel_time_s=1.0,
-            description=description,
-            jitter_m=jitter,
-            source=self.source,
-        )
-        planner = self.check_connected(scenario)
-        if "nominal_travel_time_s" in data:
-            nominal = self.number(data, "nominal_travel_time_s", None, positive=True)
-        else:
-            nominal = scenario.estimate_travel_time_s(planner=planner)
-        return replace(scenario, nominal_travel_time_s=nominal)
-
-    def check_connected(self, scenario: Scenario) -> GlobalPlanner:
-        """Plan from the start through every goal; a goal that cannot be reached is an error."""
-        from mpc4wis.planning.global_planner import GlobalPlanner
-
-        planner = GlobalPlanner(scenario.costmap)
-        previous = scenario.start_pose[:2]
-        for i, goal in enumerate(scenario.goals):
-            try:
-                planner.plan(previous, goal.xy)
-            except InfeasibleProblemError as exc:
-                raise self.fail(
-                    f"goal ({goal.x_m}, {goal.y_m}) is not connected to the "
-                    f"{'start' if i == 0 else 'previous goal'} through free space ({exc}); "
-                    "open a passage or move the goal",
-                    "goals",
-                    i,
-                    "x_m",
-                ) from exc
-            previous = goal.xy
-        return planner
-
-    def costmap(self, table: Mapping[str, Any]) -> Costmap:
-        """Build the costmap from ``[map]``."""
-        allowed = (
-            "resolution_m",
-            "bounds_m",
-            "border_m",
-            "robot_radius_m",
-            "inflation_radius_m",
-            "rectangles",
-            "circles",
-            "walls",
-            "wall_thickness_m",
-            "rows",
-            "origin_m",
-        )
-        self.check_keys(table, allowed, "map")
-        res = self.number(table, "resolution_m", "map", default=0.05, positive=True)
-        if res > 0.5:
-            raise self.fail(f"{res} m is too coarse; use 0.02-0.1 m", "map", None, "resolution_m")
-        if "rows" in table:
-            if "bounds_m" in table:
-                raise self.fail(
-                    "give either rows (ASCII map) or bounds_m, not both", "map", None, "rows"
-                )
-            if "border_m" in table:
-                raise self.fail(
-                    "border_m belongs to a bounds_m map; draw the border into the rows",
-                    "map",
-                    None,
-                    "border_m",
-                )
-            rows = table["rows"]
-            if not isinstance(rows, list) or not all(isinstance(r, str) for r in rows):
-                raise self.fail("expected a list of strings ('#' = occupied)", "map", None, "rows")
-            origin = self.numbers(
-                {"origin_m": [table.get("origin_m", [0.0, 0.0])]}, "origin_m", "map", 2
-            )[0]
-            try:
-                grid = OccupancyGrid.from_rows(rows, res, origin)
-            except ConfigurationError as exc:
-                raise self.fail(str(exc), "map", None, "rows") from exc
-        else:
-            if "origin_m" in table:
-                raise self.fail(
-                    "origin_m belongs to an ASCII map (rows); use bounds_m",
-                    "map",
-                    None,
-                    "origin_m",
-                )
-            bounds = table.get("bounds_m")
-            ok = (
-                isinstance(bounds, list)
-                and len(bounds) == 4
-                and all(isinstance(b, int | float) and not isinstance(b, bool) for b in bounds)
-            )
-            if not ok:
-                raise self.fail(
-                    f"expected [x_min, y_min, x_max, y_max], got {bounds!r}",
-                    "map",
-                    None,
-                    "bounds_m" if "bounds_m" in table else None,
-                )
-            assert isinstance(bounds, list)
-            border = self.number(table, "border_m", "map", default=0.0, minimum=0.0)
-            try:
-                grid = OccupancyGrid.empty([float(b) for b in bounds], res, border)
-            except ConfigurationError as exc:
-                raise self.fail(str(exc), "map", None, "bounds_m") from exc
-        thickness = self.number(table, "wall_thickness_m", "map", default=0.2, positive=True)
-        steps: list[tuple[str, Callable[[OccupancyGrid, list[list[float]]], OccupancyGrid]]] = [
-            ("rectangles", lambda g, v: g.with_rectangles(v)),
-            ("circles", lambda g, v: g.with_circles(v)),
-            ("walls", lambda g, v: g.with_walls(v, thickness)),
-        ]
-        lengths = {"rectangles": 4, "circles": 3, "walls": 4}
-        for key, build in steps:
-            values = self.numbers(table, key, "map", lengths[key])
-            if values:
-                try:
-                    grid = build(grid, values)
-                except ConfigurationError as exc:
-                    raise self.fail(str(exc), "map", None, key) from exc
-        robot_radius = self.number(table, "robot_radius_m", "map", default=0.3, minimum=0.0)
-        inflation = self.number(table, "inflation_radius_m", "map", default=0.55, positive=True)
+    planner = GlobalPlanner(scenario.costmap)
+    previous = scenario.start_pose[:2]
+    for i, goal in enumerate(scenario.goals):
         try:
-            return Costmap(grid, inflation_radius_m=inflation, robot_radius_m=robot_radius)
+            planner.plan(previous, goal.xy)
+        except InfeasibleProblemError as exc:
+            raise doc.error(
+                ("goals", i, "x_m"),
+                f"goal ({goal.x_m}, {goal.y_m}) is not connected to the "
+                f"{'start' if i == 0 else 'previous goal'} through free space ({exc}); "
+                "open a passage or move the goal",
+            ) from exc
+        previous = goal.xy
+    return planner
+
+
+def _costmap(doc: Document, spec: MapTable) -> Costmap:
+    """Build the costmap from ``[map]``."""
+    given = spec.model_fields_set
+    if spec.rows is not None:
+        for key, message in (
+            ("bounds_m", "give either rows (ASCII map) or bounds_m, not both"),
+            ("border_m", "border_m belongs to a bounds_m map; draw the border into the rows"),
+        ):
+            if key in given:
+                raise doc.error(("map", key if key == "border_m" else "rows"), message)
+        try:
+            grid = OccupancyGrid.from_rows(
+                spec.rows, spec.resolution_m, spec.origin_m or (0.0, 0.0)
+            )
         except ConfigurationError as exc:
-            raise self.fail(str(exc), "map", None, "inflation_radius_m") from exc
+            raise doc.error(("map", "rows"), str(exc)) from exc
+    else:
+        if spec.origin_m is not None:
+            raise doc.error(
+                ("map", "origin_m"), "origin_m belongs to an ASCII map (rows); use bounds_m"
+            )
+        if spec.bounds_m is None:
+            raise doc.error(
+                ("map",), "missing; add bounds_m = [x_min, y_min, x_max, y_max] (or rows)"
+            )
+        try:
+            grid = OccupancyGrid.empty(
+                list(spec.bounds_m), spec.resolution_m, spec.border_m or 0.0
+            )
+        except ConfigurationError as exc:
+            raise doc.error(("map", "bounds_m"), str(exc)) from exc
+    steps: list[tuple[str, Callable[[OccupancyGrid], OccupancyGrid]]] = [
+        ("rectangles", lambda g: g.with_rectangles([list(r) for r in spec.rectangles])),
+        ("circles", lambda g: g.with_circles([list(c) for c in spec.circles])),
+        ("walls", lambda g: g.with_walls([list(w) for w in spec.walls], spec.wall_thickness_m)),
+    ]
+    for key, build in steps:
+        if getattr(spec, key):
+            try:
+                grid = build(grid)
+            except ConfigurationError as exc:
+                raise doc.error(("map", key), str(exc)) from exc
+    try:
+        return Costmap(
+            grid, inflation_radius_m=spec.inflation_radius_m, robot_radius_m=spec.robot_radius_m
+        )
+    except ConfigurationError as exc:
+        raise doc.error(("map", "inflation_radius_m"), str(exc)) from exc
 
-    def start(self, table: Mapping[str, Any], costmap: Costmap) -> FloatArray:
-        """Return the start pose from ``[start]``."""
-        self.check_keys(table, ("x_m", "y_m", "yaw_deg"), "start")
-        x = self.number(table, "x_m", "start")
-        y = self.number(table, "y_m", "start")
-        yaw = math.radians(self.number(table, "yaw_deg", "start", default=0.0))
-        if bool(costmap.collides(np.array([x, y]), costmap.robot_radius_m)):
-            raise self.fail(
-                f"the start ({x}, {y}) is closer than robot_radius_m = {costmap.robot_radius_m} m "
+
+def _start(doc: Document, spec: StartTable, costmap: Costmap) -> FloatArray:
+    """Return the start pose of ``[start]`` (in free space)."""
+    x, y = spec.x_m, spec.y_m
+    if bool(costmap.collides(np.array([x, y]), costmap.robot_radius_m)):
+        raise doc.error(
+            ("start", "x_m"),
+            f"the start ({x}, {y}) is closer than robot_radius_m = {costmap.robot_radius_m} m "
+            "to an obstacle or outside the map; move it into free space",
+        )
+    return np.array([x, y, wrap_angle(math.radians(spec.yaw_deg))])
+
+
+def _goals(doc: Document, spec: ScenarioFile, costmap: Costmap) -> tuple[Goal, ...]:
+    """Return the goals of ``[[goals]]`` (each in free space)."""
+    defaults = spec.goal_defaults
+    goals: list[Goal] = []
+    for i, item in enumerate(spec.goals):
+        x, y = item.x_m, item.y_m
+        if not bool(costmap.is_free(np.array([x, y]))):
+            raise doc.error(
+                ("goals", i, "x_m"),
+                f"goal ({x}, {y}) is closer than robot_radius_m = {costmap.robot_radius_m} m "
                 "to an obstacle or outside the map; move it into free space",
-                "start",
-                None,
-                "x_m",
             )
-        return np.array([x, y, wrap_angle(yaw)])
-
-    def goals(
-        self, data: Mapping[str, Any], costmap: Costmap, xy_tol: float, yaw_tol_deg: float
-    ) -> tuple[Goal, ...]:
-        """Return the goals from ``[[goals]]``."""
-        raw = data.get("goals")
-        if not isinstance(raw, list) or not raw:
-            raise self.fail(
-                "missing; add at least one [[goals]] table with x_m and y_m",
-                None,
-                None,
-                "goals" if "goals" in data else None,
-            )
-        allowed = ("x_m", "y_m", "yaw_deg", "xy_tolerance_m", "yaw_tolerance_deg", "stop")
-        goals: list[Goal] = []
-        for i, item in enumerate(raw):
-            if not isinstance(item, dict):
-                raise self.fail(f"expected a table, got {item!r}", "goals", i, None)
-            self.check_keys(item, allowed, "goals", i)
-            x = self.number(item, "x_m", "goals", i)
-            y = self.number(item, "y_m", "goals", i)
-            yaw_value = item.get("yaw_deg", "none")
-            yaw: float | None
-            if isinstance(yaw_value, str):
-                if yaw_value.strip().lower() not in ("none", "free"):
-                    raise self.fail(
-                        f'expected a number or "none" (free heading), got {yaw_value!r}',
-                        "goals",
-                        i,
-                        "yaw_deg",
-                    )
-                yaw = None
-            else:
-                yaw = wrap_angle(math.radians(self.number(item, "yaw_deg", "goals", i)))
-            tol = self.number(item, "xy_tolerance_m", "goals", i, default=xy_tol, positive=True)
-            yaw_tol = self.number(
-                item, "yaw_tolerance_deg", "goals", i, default=yaw_tol_deg, positive=True
-            )
-            stop = item.get("stop", False)
-            if not isinstance(stop, bool):
-                raise self.fail(f"expected true or false, got {stop!r}", "goals", i, "stop")
-            if not bool(costmap.is_free(np.array([x, y]))):
-                raise self.fail(
-                    f"goal ({x}, {y}) is closer than robot_radius_m = {costmap.robot_radius_m} m "
-                    "to an obstacle or outside the map; move it into free space",
-                    "goals",
-                    i,
-                    "x_m",
-                )
-            goals.append(Goal(x, y, yaw, tol, math.radians(yaw_tol), stop))
-        return tuple(goals)
+        yaw = None if item.yaw_deg is None else wrap_angle(math.radians(item.yaw_deg))
+        tol = defaults.xy_tolerance_m if item.xy_tolerance_m is None else item.xy_tolerance_m
+        yaw_tol = (
+            defaults.yaw_tolerance_deg
+            if item.yaw_tolerance_deg is None
+            else item.yaw_tolerance_deg
+        )
+        goals.append(Goal(x, y, yaw, tol, math.radians(yaw_tol), item.stop))
+    return tuple(goals)
