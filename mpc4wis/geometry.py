@@ -144,8 +144,8 @@ def step_pose(pose: ArrayLike, velocity: ArrayLike, dt_s: float) -> FloatArray:
 class Polyline:
     """A path of points with arc length, projection of points and interpolation.
 
-    Segments of zero length are dropped; a single point (or points that all coincide) is
-    a path of length 0.
+    Repeated points are kept (segments of length 0, which the projection handles); a
+    single point is a path of length 0.
 
     Parameters
     ----------
@@ -170,18 +170,18 @@ class Polyline:
         p = np.array(points, dtype=np.float64).reshape(-1, 2)
         if p.shape[0] == 0 or not np.all(np.isfinite(p)):
             raise ConfigurationError("path: expected at least one finite (x, y) vertex")
-        step = np.hypot(*np.diff(p, axis=0).T) if p.shape[0] > 1 else np.zeros(0)
-        keep = np.concatenate([[True], step > 1e-9])
-        p = p[keep] if np.count_nonzero(keep) > 1 else np.vstack([p[:1], p[:1]])
+        if p.shape[0] == 1:
+            p = np.vstack([p, p])
         self.points = p
+        self.starts = p[:-1]
         self.deltas = p[1:] - p[:-1]
-        self.lengths = np.hypot(self.deltas[:, 0], self.deltas[:, 1])
+        self.lengths = np.linalg.norm(self.deltas, axis=1)
         self._inv_len2 = 1.0 / np.maximum(self.lengths**2, 1e-18)
         self.cumulative = np.concatenate([[0.0], np.cumsum(self.lengths)])
-        self.headings = np.unwrap(np.arctan2(self.deltas[:, 1], self.deltas[:, 0]))
+        self.headings = _headings(self.deltas, self.lengths)
         # float32 copies relative to the first vertex for the nearest-segment search
         self._origin = p[0].copy()
-        rel = p[:-1] - self._origin
+        rel = self.starts - self._origin
         self._f32 = tuple(
             np.asarray(x, dtype=np.float32)
             for x in (rel[:, 0], rel[:, 1], self.deltas[:, 0], self.deltas[:, 1], self._inv_len2)
@@ -245,18 +245,28 @@ class Polyline:
         return float(self.project(xy)[1][0])
 
     def point_at(self, arc_m: ArrayLike) -> FloatArray:
-        """Return the point(s) at arc length(s) ``arc_m`` [m], clipped to the ends."""
+        """Return the point(s) (..., 2) at arc length(s) ``arc_m`` [m], clipped to the ends."""
         s = np.clip(np.asarray(arc_m, dtype=np.float64), 0.0, self.length_m)
-        out: FloatArray = np.stack(
-            [
-                np.interp(s, self.cumulative, self.points[:, 0]),
-                np.interp(s, self.cumulative, self.points[:, 1]),
-            ],
-            axis=-1,
+        k = np.clip(
+            np.searchsorted(self.cumulative, s, side="right") - 1, 0, self.lengths.size - 1
         )
+        u = (s - self.cumulative[k]) / np.maximum(self.lengths[k], 1e-18)
+        out: FloatArray = self.starts[k] + np.minimum(u, 1.0)[..., None] * self.deltas[k]
         return out
 
     def segment_at(self, arc_m: float) -> int:
         """Return the index of the segment that holds arc length ``arc_m`` [m]."""
         k = np.searchsorted(self.cumulative, arc_m, side="right") - 1
         return int(np.clip(k, 0, self.lengths.size - 1))
+
+
+def _headings(deltas: FloatArray, lengths: FloatArray) -> FloatArray:
+    """Return each segment's direction, unwrapped; a zero-length one keeps its neighbour's."""
+    raw = np.arctan2(deltas[:, 1], deltas[:, 0])
+    real = np.flatnonzero(lengths > 1e-9)
+    if real.size == 0:
+        return np.zeros(lengths.size)
+    # the last real segment at or before each one (the first real one before it starts)
+    last = np.maximum.accumulate(np.where(lengths > 1e-9, np.arange(lengths.size), -1))
+    out: FloatArray = np.unwrap(raw[np.where(last >= 0, last, real[0])])
+    return out

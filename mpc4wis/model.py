@@ -408,6 +408,7 @@ class WheelKinematics:
     def __init__(self, robot: Robot) -> None:
         m = robot.contact_matrix
         self.robot = robot
+        self.matrix = m  # (N, 2, 3): u_i = matrix[i] @ v
         self.mx = np.ascontiguousarray(m[:, 0, :])  # u_x = mx·v per wheel
         self.my = np.ascontiguousarray(m[:, 1, :])  # u_y = my·v
         self.lo = np.array(robot.steer_min_rad, dtype=np.float64)
@@ -416,8 +417,15 @@ class WheelKinematics:
         self.radius_m = float(robot.wheel_radius_m)
 
     def contact(self, v: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Return eq. (1)'s contact velocity components ``(u_x, u_y)`` (..., N)."""
-        return v @ self.mx.T, v @ self.my.T
+        """Return eq. (1)'s contact velocity components ``(u_x, u_y)`` (..., N).
+
+        One velocity (3,) takes two matrix-vector products (the flip manager's 100 Hz
+        step); a batch (..., 3) one einsum over every sample and wheel.
+        """
+        if v.ndim == 1:
+            return self.mx @ v, self.my @ v
+        u = np.einsum("nij,...j->...ni", self.matrix, v)
+        return u[..., 0], u[..., 1]
 
     def _in_range(self, angle: FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
         """Shift ``angle`` by a multiple of 2π into the wheel's range where possible.

@@ -135,11 +135,18 @@ def test_steps_follow_changing_velocities():
     )
 
 
-def test_polyline_drops_repeated_points_and_handles_one_point():
+def test_polyline_keeps_repeated_points_and_handles_one_point():
     line = Polyline([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 1.0]])
-    assert line.points.shape == (3, 2) and line.length_m == pytest.approx(2.0)
-    np.testing.assert_allclose(line.headings, [0.0, math.pi / 2])
-    assert line.segment_at(0.5) == 0 and line.segment_at(1.5) == 1 and line.segment_at(9.0) == 1
+    assert line.points.shape == (5, 2) and line.length_m == pytest.approx(2.0)
+    # a zero-length segment keeps its neighbour's heading (no spurious turn)
+    np.testing.assert_allclose(line.headings, [0.0, 0.0, 0.0, math.pi / 2])
+    dist, arc = line.project([[0.5, -0.5], [1.5, 0.5]])
+    np.testing.assert_allclose(dist, [0.5, 0.5])
+    np.testing.assert_allclose(arc, [0.5, 1.5])
+    np.testing.assert_allclose(
+        line.point_at([0.0, 1.0, 1.5, 9.0]), [[0, 0], [1, 0], [1, 0.5], [1, 1]]
+    )
+    assert line.segment_at(1.5) == 3 and line.segment_at(9.0) == 3
     dot = Polyline([[2.0, 3.0]])
     assert dot.length_m == 0.0
     dist, arc = dot.project([[2.0, 4.0]])
