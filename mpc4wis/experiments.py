@@ -19,6 +19,9 @@ and writes into ``out_dir``:
   standard deviation.
 - ``<scenario>.png``: one trajectory figure per scenario like the paper's Fig. 5, one
   panel per configuration (the first seed), × at each discontinuity event.
+- ``traces.npz``: those first-seed runs as compact traces (pose, wheel angles,
+  velocities at 10 Hz; :func:`mpc4wis.sim.traces.load_traces`), so that notebooks draw
+  them without running again.
 
 Configurations are names of the planner registry (:mod:`mpc4wis.planning.registry`);
 ``"paper"`` selects the six of Table I and ``"all"`` every registered planner.
@@ -709,14 +712,18 @@ def _jsonable(record: dict[str, Any]) -> dict[str, Any]:
 
 
 def _figures(out: Path, sweep: SweepResult) -> list[Path]:
+    """Write one trajectory figure per scenario and the kept runs' ``traces.npz``."""
     from mpc4wis.io.plotting import save_scenario_figure
+    from mpc4wis.sim.traces import save_traces
 
     paths = []
     order = list(dict.fromkeys((r["scenario"], r["config"]) for r in sweep.records))
+    keys = [key for key in order if key in sweep.results]
+    if keys:
+        save_traces(out / "traces.npz", [sweep.results[key].trace() for key in keys])
     by_scenario: dict[str, list[RunResult]] = {}
-    for key in order:
-        if key in sweep.results:
-            by_scenario.setdefault(key[0], []).append(sweep.results[key])
+    for key in keys:
+        by_scenario.setdefault(key[0], []).append(sweep.results[key])
     for scenario, results in by_scenario.items():
         stem = Path(scenario).stem if scenario.endswith(".toml") else scenario
         path = out / f"{stem}.png"

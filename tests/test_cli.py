@@ -3,6 +3,7 @@ import json
 import pytest
 
 from mpc4wis.cli import main
+from mpc4wis.planning.registry import planner_names
 
 
 def test_regions_json_paper(capsys: pytest.CaptureFixture[str]) -> None:
@@ -42,3 +43,25 @@ def test_planes_writes_png(tmp_path) -> None:
     out = tmp_path / "planes.png"
     assert main(["planes", "--steer-limit-deg", "120", "-o", str(out)]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("name", planner_names())
+def test_every_registry_name_simulates_and_records(name: str, tmp_path, capsys) -> None:
+    from mpc4wis.io.recording import read_mcap
+
+    record = tmp_path / "run.mcap"
+    args = ["simulate", "--scenario", "rectangle", "--planner", name, "--seed", "0"]
+    code = main([*args, "--time-limit-s", "1.0", "--json", "--record", str(record)])
+    assert code == 1  # one second reaches no goal
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["planner"] == name and summary["sim_time_s"] == pytest.approx(1.0)
+    topics = {m.topic for m in read_mcap(record)}
+    assert {"/ground_truth/odom", "/cmd_vel", "/joint_states"} <= topics
+
+
+def test_output_paths_are_checked_before_the_run(tmp_path, capsys) -> None:
+    missing = tmp_path / "nowhere" / "run.png"
+    assert main(["simulate", "--scenario", "rectangle", "-o", str(missing)]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["simulate", "--scenario", "rectangle", "--record", str(tmp_path / "r.bag")]) == 2
+    assert ".mcap" in capsys.readouterr().err

@@ -22,6 +22,7 @@ from mpc4wis.experiments import (
 )
 from mpc4wis.planning.registry import PLANNERS, planner_names, register_planner
 from mpc4wis.sim.scenarios import SCENARIO_NAMES
+from mpc4wis.sim.traces import load_traces
 
 
 # -- names ---------------------------------------------------------------------------------------
@@ -207,6 +208,11 @@ def test_ci_sized_sweep_writes_results_table_and_figure(tmp_path):
     assert table.count("| rectangle |") == 1 and "**" in table
     assert (tmp_path / "rectangle.png").stat().st_size > 10_000
     assert sweep.figures == [tmp_path / "rectangle.png"]
+    traces = load_traces(tmp_path / "traces.npz")
+    assert [t.planner for t in traces] == list(PAPER_CONFIGS)
+    by_config = {r["config"]: r for r in sweep.records}
+    for trace in traces:
+        assert trace.discontinuities == by_config[trace.planner]["discontinuities"]
 
 
 def test_dask_executor_on_a_local_cluster(tmp_path):

@@ -31,6 +31,7 @@ __all__ = [
     "plot_region_map",
     "plot_run",
     "plot_scenario_runs",
+    "plot_wheel_traces",
     "save_scenario_figure",
 ]
 
@@ -311,6 +312,59 @@ def plot_run(result: RunLike, ax: Axes | None = None) -> Axes:
     )
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, framealpha=0.8)
     return ax
+
+
+def plot_wheel_traces(result: Any, axes: Any = None) -> Any:
+    """Draw a run's wheel angles (with the limits) and its body velocity over time.
+
+    Parameters
+    ----------
+    result
+        A run or a trace whose ``log`` has ``t_s``, ``steer_rad``, ``velocity_commanded``
+        and ``velocity_actual`` (and, optionally, ``steer_limits_rad`` or ``robot``).
+    axes
+        Two axes (wheel angles, velocity); None = a new figure.
+
+    Returns
+    -------
+    numpy.ndarray
+        The two axes.
+    """
+    import matplotlib.pyplot as plt
+
+    log = result.log
+    if log is None or len(log) == 0:
+        raise ConfigurationError("result.log: the run has no log; run it with its log kept")
+    if axes is None:
+        _, axes = plt.subplots(2, 1, figsize=(9.0, 5.5), sharex=True)
+    ax_s, ax_v = axes[0], axes[1]
+    t = np.asarray(log.t_s)
+    steer = np.degrees(np.asarray(log.steer_rad))
+    for i in range(steer.shape[1]):
+        ax_s.plot(t, steer[:, i], lw=0.9, color=_WHEEL_COLOURS[i % len(_WHEEL_COLOURS)])
+    limits = getattr(result, "steer_limits_rad", None)
+    robot = getattr(result, "robot", None)
+    if (limits is None or len(limits) == 0) and robot is not None:
+        limits = np.stack([robot.steer_min_rad, robot.steer_max_rad], axis=-1)
+    if limits is not None and len(limits):
+        for value in np.unique(np.degrees(np.asarray(limits)).round(6)):
+            ax_s.axhline(value, color="0.5", ls="--", lw=0.7)
+    ax_s.set_ylabel("wheel angle [deg]")
+    ax_s.set_title(
+        f"{result.scenario} · {result.planner}: {result.discontinuities} discontinuities, "
+        f"{result.wheel_flips} wheel flips",
+        fontsize=9,
+    )
+    cmd, act = np.asarray(log.velocity_commanded), np.asarray(log.velocity_actual)
+    for k, (label, colour) in enumerate(
+        (("vx [m/s]", "tab:blue"), ("vy [m/s]", "tab:orange"), ("wz [rad/s]", "tab:green"))
+    ):
+        ax_v.plot(t, cmd[:, k], color=colour, lw=1.0, label=f"{label} commanded")
+        ax_v.plot(t, act[:, k], color=colour, lw=0.8, ls=":", label=f"{label} actual")
+    ax_v.set_xlabel("t [s]")
+    ax_v.set_ylabel("body velocity")
+    ax_v.legend(fontsize=7, ncol=3, loc="upper right")
+    return axes
 
 
 # -- solver timing -----------------------------------------------------------------------

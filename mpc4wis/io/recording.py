@@ -269,9 +269,7 @@ def save_run_mcap(result: Any, path: str | Path, rate_hz: float | None = None) -
 
 
 def _wheel_names(result: Any, n: int) -> list[str]:
-    world = getattr(result, "world", None)
-    robot = getattr(world, "robot", None)
-    names = getattr(robot, "wheel_names", None)
+    names = getattr(getattr(result, "robot", None), "wheel_names", None)
     if names and len(names) == n:
         return list(names)
     if n == 4:

@@ -18,7 +18,9 @@ from mpc4wis.sim.metrics import finite_or_none, timing_stats
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
+    from mpc4wis.model import Robot
     from mpc4wis.sim.scenarios import Scenario
+    from mpc4wis.sim.traces import RunTrace
 
 __all__ = ["SUMMARY_FIELDS", "RunLog", "RunResult"]
 
@@ -155,6 +157,8 @@ class RunResult:
         The time-stamped :class:`RunLog`, or None when the run was made without one.
     world
         The jittered :class:`~mpc4wis.sim.scenarios.Scenario` (map and goals), for plots.
+    robot
+        The drive that ran.
     """
 
     scenario: str
@@ -186,6 +190,7 @@ class RunResult:
     paths: tuple[FloatArray, ...]
     log: RunLog | None = None
     world: Scenario | None = field(default=None, repr=False)
+    robot: Robot | None = field(default=None, repr=False)
 
     @property
     def real_time_factor(self) -> float:
@@ -287,3 +292,9 @@ class RunResult:
         from mpc4wis.io.plotting import plot_run
 
         return plot_run(self, ax=ax)
+
+    def trace(self, rate_hz: float = 10.0) -> RunTrace:
+        """Return the run's compact :class:`~mpc4wis.sim.traces.RunTrace` at ``rate_hz``."""
+        from mpc4wis.sim.traces import trace_of
+
+        return trace_of(self, rate_hz)

@@ -452,6 +452,7 @@ def _result(
         paths=tuple(stats.paths),
         log=log.run_log(k_done, clearance),
         world=world,
+        robot=robot,
     )
 
 
