@@ -2,7 +2,7 @@
 
 Run with ``pytest benchmarks/bench_closed_loop.py`` (pytest-benchmark) or stand-alone with
 ``python benchmarks/bench_closed_loop.py`` for a table of real-time factors per scenario.
-The target of issue 3 is at least 50x real time (DESIGN.md asks >= 20x).
+The target is at least 50x real time (the floor is 20x).
 """
 
 from __future__ import annotations

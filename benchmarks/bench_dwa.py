@@ -4,7 +4,7 @@ Run with ``make bench`` (pytest-benchmark) or directly for median / p99::
 
     .venv/bin/python benchmarks/bench_dwa.py
 
-Target (DESIGN.md): at most 10 ms median on the 2-core development machine.
+Target: at most 10 ms median on the 2-core development machine.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ Run with ``make bench`` (pytest-benchmark) or, for p50 / p99 per case::
 
     .venv/bin/mpc4wis bench            # or: .venv/bin/python benchmarks/bench_mpc.py
 
-The cases are those of :mod:`mpc4wis.bench` (see its docstring). Targets (DESIGN.md):
+The cases are those of :mod:`mpc4wis.bench` (see its docstring). Targets:
 OSQP at most 1 ms p99 for all pieces of one tick, CasADi at most 8 ms p99, against the
 10 ms control period.
 """

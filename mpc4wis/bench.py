@@ -26,7 +26,7 @@ so that warm starts work as they do in a run:
 
 plus ``dwa-cycle``, one cycle of the paper's DWA planner (aug-DWA-4), when
 :mod:`mpc4wis.dwa_reference` is available. Figures are p50 / p99 / max in ms against the
-10 ms control period and the targets of DESIGN.md (OSQP 1 ms p99, CasADi 8 ms p99, DWA
+10 ms control period and the project's targets (OSQP 1 ms p99, CasADi 8 ms p99, DWA
 10 ms median; DAQP, our third backend, is held to OSQP's target).
 
 The host may be shared: every case runs in ``rounds`` rounds, the cases taking turns, and
@@ -89,7 +89,7 @@ class BenchCase:
     horizon
         Horizon N of the tracker (0 for the DWA).
     target_ms
-        The target of DESIGN.md in [ms].
+        The project's target for the case in [ms].
     target_stat
         Which statistic the target applies to (``"p99"`` or ``"p50"``).
     """

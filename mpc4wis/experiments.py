@@ -4,7 +4,9 @@
 (:func:`mpc4wis.sim.runner.run_closed_loop`) in worker processes, or on a Dask cluster,
 and writes into ``out_dir``:
 
-- ``results.json``: ``{"meta": {...}, "runs": [record, ...]}``, one record per run with
+- ``results.json``: ``{"meta": {...}, "runs": [record, ...]}``; ``meta`` says what ran
+  where (scenarios, configurations, seeds, time limit, executor, jobs, wall time, the
+  machine, the robot and the parameters of configured runs); one record per run with
   ``scenario, config, seed, policy, status, error, reached, goals_reached, n_goals,
   discontinuities, wheel_flips, travel_time_s, collisions, min_clearance_m, scrub_m``, the
   planner timings (``planner_calls, planner_time_mean_s / median_s / p99_s / max_s``),
@@ -16,7 +18,8 @@ and writes into ``out_dir``:
   discontinuity statistics cover every run that finished (ok or timeout), the travel
   time only the runs that reached every goal. The winner of each metric in each scenario
   is in bold, chosen like the paper: lowest median, then lowest mean, then lowest
-  standard deviation.
+  standard deviation. Then the medians beside the paper's (:func:`format_comparison`)
+  and the paper's trends checked on them (:func:`format_trends`).
 - ``<scenario>.png``: one trajectory figure per scenario like the paper's Fig. 5, one
   panel per configuration (the first seed), × at each discontinuity event.
 - ``traces.npz``: those first-seed runs as compact traces (pose, wheel angles,
@@ -32,6 +35,8 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
+import sys
 import time
 import traceback
 from collections.abc import Iterable, Iterator, Sequence
@@ -45,6 +50,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from mpc4wis.errors import ConfigurationError
+from mpc4wis.paper import SIM_TABLE_II
 
 if TYPE_CHECKING:
     from mpc4wis.model import Robot
@@ -56,6 +62,7 @@ __all__ = [
     "RECORD_FIELDS",
     "RunSpec",
     "SweepResult",
+    "format_comparison",
     "format_table",
     "format_trends",
     "paper_trends",
@@ -417,6 +424,45 @@ def format_table(summary: dict[str, dict[str, dict[str, Any]]], title: str = "")
     return "\n".join(lines) + "\n"
 
 
+def format_comparison(summary: dict[str, dict[str, dict[str, Any]]]) -> str:
+    """Return the medians beside the paper's Table II as Markdown, one row per configuration.
+
+    Each cell is ``count / time [s]`` of our medians, then the paper's in parentheses
+    (Gazebo, :data:`mpc4wis.paper.SIM_TABLE_II`) where the paper has that scenario and
+    configuration. Empty when the summary has no scenario of the paper.
+    """
+    scenarios = [s for s in summary if s in SIM_TABLE_II]
+    if not scenarios:
+        return ""
+    configs = list(dict.fromkeys(c for s in scenarios for c in summary[s]))
+    lines = [
+        "| config | " + " | ".join(scenarios) + " |",
+        "|---|" + "---:|" * len(scenarios),
+    ]
+    for config in configs:
+        cells = [config]
+        for scenario in scenarios:
+            stats = summary[scenario].get(config)
+            if stats is None:
+                cells.append("")
+                continue
+            text = (
+                f"{_fmt(stats['discontinuities']['median'])} / "
+                f"{_fmt(stats['travel_time_s']['median'])}"
+            )
+            paper = SIM_TABLE_II[scenario].get(config)
+            if paper is not None:
+                text += f" ({_fmt(paper[1])} / {_fmt(paper[4])})"
+            cells.append(text)
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append(
+        "Median discontinuity count / median travel time [s] per scenario, the paper's "
+        "Table II (Gazebo) in parentheses."
+    )
+    return "\n".join(lines) + "\n"
+
+
 _AUGMENTED = ("aug-DWA-1", "aug-DWA-2", "aug-DWA-3", "aug-DWA-4")
 
 
@@ -624,6 +670,9 @@ def run_sweep(
     ]
     summary = summarise(done)
     table = format_table(summary, "Discontinuity count and travel time")
+    comparison = format_comparison(summary)
+    if comparison:
+        table += "\n## Medians beside the paper's\n\n" + comparison
     trends = paper_trends(summary)
     if trends:
         table += "\nTrends of the paper's Table II (medians):\n\n" + format_trends(trends)
@@ -660,6 +709,7 @@ def _write(
     wall_s: float,
     figures: bool,
 ) -> None:
+    from mpc4wis.bench import cpu_name
     from mpc4wis.planning.params import params_to_mapping
 
     out.mkdir(parents=True, exist_ok=True)
@@ -672,6 +722,7 @@ def _write(
         "executor": executor,
         "jobs": jobs,
         "wall_time_s": wall_s,
+        "machine": {"cpu": cpu_name(), "cpus": os.cpu_count(), "python": sys.version.split()[0]},
         "robot": _robot_meta(specs[0].robot if specs else None),
         "params": {s.config: params_to_mapping(s.params) for s in specs if s.params is not None},
     }

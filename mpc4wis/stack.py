@@ -15,7 +15,7 @@ The stack has two missions. **Goals**: it takes the goals in order (a goal is re
 when the estimated pose is within its tolerance, and at rest where the goal asks for a
 stop), plans a path to the active goal on the costmap, replans at the global rate and
 asks the local planner for a body velocity at the planning rate. **Velocity commands**:
-a :class:`VelocitySource` (a script, a teleoperation or ROS ``/cmd_vel``) supplies the
+a :class:`VelocitySource` (a script, a callable, a UDP stream of JSON commands) supplies the
 body velocity at its rate instead. In both, the flip manager turns the latest body
 velocity into wheel commands at every step. :meth:`NavigationStack.step` returns None
 when the mission is over (every goal reached, or the source finished).

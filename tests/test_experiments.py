@@ -10,6 +10,7 @@ from mpc4wis.errors import ConfigurationError
 from mpc4wis.experiments import (
     RECORD_FIELDS,
     RunSpec,
+    format_comparison,
     format_table,
     format_trends,
     paper_trends,
@@ -115,6 +116,22 @@ def test_table_layout_and_bold_winners():
     assert "3/4" in by_config["aug-DWA-2"] and by_config["aug-DWA-2"].rstrip(" |").endswith("1")
 
 
+def test_comparison_puts_the_papers_medians_beside_ours():
+    recs = [
+        *synthetic(),
+        record("maze", "mpc-daqp", 0, 0, 120.0),
+        record("lab", "aug-DWA-1", 0, 1, 9.0),
+    ]
+    table = format_comparison(summarise(recs))
+    rows = {
+        line.split("|")[1].strip(): line for line in table.splitlines() if line.startswith("| ")
+    }
+    assert rows["config"].split("|")[2].strip() == "maze"  # a scenario the paper lacks is left out
+    assert "| 7.0 / 131.0 (8.0 / 128.2) |" in rows["baseline-2"]  # ours, then the paper's
+    assert rows["mpc-daqp"].endswith("| 0.0 / 120.0 |")  # no paper column for our trackers
+    assert format_comparison(summarise([record("lab", "follow", 0, 1, 9.0)])) == ""
+
+
 def trend_records(b1, b2, aug, aug_time, b2_time=130.0):
     recs = []
     for seed in range(3):
@@ -205,7 +222,8 @@ def test_ci_sized_sweep_writes_results_table_and_figure(tmp_path):
     assert data["meta"]["configs"] == list(PAPER_CONFIGS)
     check_records(data["runs"], ["rectangle"], PAPER_CONFIGS, 1)
     table = (tmp_path / "table.md").read_text()
-    assert table.count("| rectangle |") == 1 and "**" in table
+    assert table.count("| rectangle | baseline-1 |") == 1 and "**" in table
+    assert "| config | rectangle |" in table  # the medians beside the paper's
     assert (tmp_path / "rectangle.png").stat().st_size > 10_000
     assert sweep.figures == [tmp_path / "rectangle.png"]
     traces = load_traces(tmp_path / "traces.npz")

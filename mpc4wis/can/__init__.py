@@ -13,13 +13,19 @@ Modules
     :class:`~mpc4wis.can.sim_drives.SimulatedDrives`: eight controllers on a python-can bus,
     backed by the simulator's plant, with injectable faults.
 ``sources``
-    Velocity sources: a scripted TOML file, a callable (the planner stack), UDP/JSON.
+    Velocity sources for a velocity mission of the stack: a scripted TOML file, a
+    callable, UDP/JSON.
+``bus``
+    :func:`~mpc4wis.can.bus.open_bus`: a python-can bus by interface name (virtual,
+    loopback-scoped UDP multicast, SocketCAN).
 ``loop``
-    :class:`~mpc4wis.can.loop.CanLoop`: the 100 Hz loop with its safety reactions;
+    :class:`~mpc4wis.can.loop.CanLoop`: the 100 Hz loop around the
+    :class:`~mpc4wis.stack.NavigationStack`, with its safety reactions;
     ``python -m mpc4wis.can.loop --bench 60`` times it.
-``cli``
-    The ``robot`` and ``drives-sim`` subcommands.
+``recording``
+    The loop's run as MCAP, with the topics of a simulated run.
 
+The ``robot`` and ``drives-sim`` subcommands are in :mod:`mpc4wis.cli.robot`.
 Importing this package imports only the configuration and protocol layers; the loop, the
 driver and the simulated drives are imported from their modules.
 """

@@ -1,1 +1,1 @@
-"""Closed-loop simulation: plant, world, scenarios, global planner and runner."""
+"""Closed-loop simulation: plant, localisation noise, scenarios, runner, results, traces."""
