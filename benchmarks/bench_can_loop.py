@@ -3,14 +3,15 @@
 ``make bench`` runs them with pytest-benchmark:
 
 * ``test_cycle_work``: the work of one RUNNING cycle without any other thread in the
-  process: feedback snapshot, forward-kinematics odometry, the velocity source, the motion
-  controller and the eight cantools-encoded set-points, sent to a bus that drops them;
+  process: feedback snapshot, forward-kinematics odometry, one step of the loop's
+  navigation stack (the velocity source and the flip manager) and the eight
+  cantools-encoded set-points, sent to a bus that drops them;
 * ``test_loop_against_simulated_drives``: the loop itself for a few seconds against the
   simulated drives on a virtual bus (the plant and three receive threads share the
   interpreter, so its wall-clock work includes their GIL time); its p50 / p99 work, CPU time
   and deadline misses go to ``extra_info``.
 
-The 60 s run reported in the README::
+The 60 s run reported in docs/robot.md::
 
     .venv/bin/python -m mpc4wis.can.loop --bench 60
     .venv/bin/python benchmarks/bench_can_loop.py 60       # the same
@@ -20,7 +21,6 @@ Budget: the loop's own work under 20 % of the 10 ms period at p99.
 
 from __future__ import annotations
 
-import math
 import sys
 from typing import Any
 
@@ -30,15 +30,29 @@ import pytest
 
 from mpc4wis.can.config import CanSettings
 from mpc4wis.can.driver import DriveBus
-from mpc4wis.can.loop import BENCH_SEGMENTS, LoopSettings, main, run_virtual
+from mpc4wis.can.loop import BENCH_SEGMENTS, LoopSettings, main, run_virtual, velocity_stack
 from mpc4wis.can.protocol import AxisState, Codec
 from mpc4wis.can.sources import ScriptedSource
-from mpc4wis.flip_manager import FlipManager
-from mpc4wis.model import Robot, WheelCommand, forward_kinematics
+from mpc4wis.geometry import step_pose
+from mpc4wis.model import Robot, forward_kinematics
 
 ROBOT = Robot.paper()
 SETTINGS = CanSettings.default(ROBOT)
 PERIOD_S = SETTINGS.period_s
+
+
+class Odometry:
+    """The loop's odometry as the stack's sensing: the integrated pose, the measured velocity."""
+
+    def __init__(self) -> None:
+        self.pose_now = np.zeros(3)
+        self.velocity_now = np.zeros(3)
+
+    def pose(self, t_s: float) -> np.ndarray:
+        return self.pose_now
+
+    def velocity(self, t_s: float) -> np.ndarray:
+        return self.velocity_now
 
 
 class NullBus(can.BusABC):  # type: ignore[misc]
@@ -61,24 +75,20 @@ def test_cycle_work(benchmark: Any) -> None:
     for axis in SETTINGS.axes:  # fresh feedback and heartbeats, as the notifier would store
         drives._on_message(codec.encoder_estimates(axis.node_id, 0.01, 0.5))
         drives._on_message(codec.heartbeat(axis.node_id, 0, AxisState.CLOSED_LOOP_CONTROL))
-    controller = FlipManager(ROBOT)
-    controller.reset(np.zeros(4))
-    script = ScriptedSource(BENCH_SEGMENTS, repeat=True)
-    state: dict[str, Any] = {"t": 0.0, "pose": np.zeros(3)}
+    stack = velocity_stack(ROBOT, ScriptedSource(BENCH_SEGMENTS, repeat=True), SETTINGS)
+    stack.reset(np.zeros(4))
+    odometry = Odometry()
+    state = {"t": 0.0}
 
     def cycle() -> None:
         t = state["t"]
         snap = drives.snapshot()
         v_meas, _ = forward_kinematics(ROBOT, snap.steer_rad, snap.speed_rad_s)
-        pose = state["pose"]
-        yaw = pose[2] + 0.5 * v_meas[2] * PERIOD_S
-        c, s = math.cos(yaw), math.sin(yaw)
-        state["pose"] = pose + PERIOD_S * np.array(
-            [c * v_meas[0] - s * v_meas[1], s * v_meas[0] + c * v_meas[1], v_meas[2]]
-        )
-        v = script(t, state["pose"], v_meas)
-        cmd = controller.step(t, v, snap.steer_rad, snap.speed_rad_s, PERIOD_S)
-        drives.send_command(WheelCommand(cmd.steer_rad, cmd.speed_rad_s))
+        odometry.pose_now = step_pose(odometry.pose_now, v_meas, PERIOD_S)
+        odometry.velocity_now = v_meas
+        cmd = stack.step(t, snap.steer_rad, snap.speed_rad_s, odometry)
+        assert cmd is not None  # the script repeats
+        drives.send_command(cmd)
         state["t"] = t + PERIOD_S
 
     benchmark(cycle)

@@ -23,10 +23,15 @@
 # By default the notebook reads the sweep shipped in `docs/sweep` (`results.json`, one
 # record per run, and `traces.npz`, the first seed of every cell), which `make figures`
 # regenerates with
-# `mpc4wis experiment --scenarios all --configs paper,mpc-osqp,mpc-casadi,mpc-daqp,dwa-mpc --runs 10 --jobs 2 -o docs/sweep`.
+#
+# ```sh
+# mpc4wis experiment --scenarios all \
+#     --configs paper,mpc-osqp,mpc-casadi,mpc-daqp,dwa-mpc --runs 10 --jobs 2 -o docs/sweep
+# ```
+#
 # With `MPC4WIS_RERUN=1` it runs the sweep itself instead (`MPC4WIS_NB_SIZE=ci`: one
-# scenario, three configurations, one seed; otherwise the full 400 runs, about 13 minutes
-# on two cores) into `MPC4WIS_RESULTS`.
+# scenario, three configurations, one seed; otherwise the full 400 runs, about 10 minutes
+# on two cores) into `MPC4WIS_RESULTS` (default `results/rerun`).
 
 # %% tags=["parameters"]
 import os

@@ -99,5 +99,6 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
             f"{len(sweep.records)} runs ({failed} failed, {timeouts} timed out); wrote "
             f"{args.output / 'results.json'}, {args.output / 'table.md'}"
             + "".join(f", {p}" for p in sweep.figures)
+            + (f", {args.output / 'traces.npz'}" if sweep.figures else "")
         )
     return 0

@@ -359,11 +359,11 @@ def plot_wheel_traces(result: Any, axes: Any = None) -> Any:
     for k, (label, colour) in enumerate(
         (("vx [m/s]", "tab:blue"), ("vy [m/s]", "tab:orange"), ("wz [rad/s]", "tab:green"))
     ):
-        ax_v.plot(t, cmd[:, k], color=colour, lw=1.0, label=f"{label} commanded")
-        ax_v.plot(t, act[:, k], color=colour, lw=0.8, ls=":", label=f"{label} actual")
+        ax_v.plot(t, cmd[:, k], color=colour, lw=1.0, label=label)
+        ax_v.plot(t, act[:, k], color=colour, lw=0.8, ls=":")
     ax_v.set_xlabel("t [s]")
-    ax_v.set_ylabel("body velocity")
-    ax_v.legend(fontsize=7, ncol=3, loc="upper right")
+    ax_v.set_ylabel("body velocity\n(solid: commanded, dotted: actual)", fontsize=8)
+    ax_v.legend(fontsize=7, ncol=3, loc="lower right")
     return axes
 
 
