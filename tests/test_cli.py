@@ -65,3 +65,20 @@ def test_output_paths_are_checked_before_the_run(tmp_path, capsys) -> None:
     assert "does not exist" in capsys.readouterr().err
     assert main(["simulate", "--scenario", "rectangle", "--record", str(tmp_path / "r.bag")]) == 2
     assert ".mcap" in capsys.readouterr().err
+
+
+def test_a_reader_that_leaves_early_gets_no_traceback() -> None:
+    import subprocess
+    import sys
+
+    # The reader closes the pipe before the command has written anything (`| head -c 0`).
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mpc4wis.cli", "regions", "--steer-limit-deg", "150"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    assert proc.stdout is not None
+    proc.stdout.close()
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 141
+    assert b"Traceback" not in err and b"BrokenPipe" not in err, err.decode()
