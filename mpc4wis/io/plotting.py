@@ -1,4 +1,4 @@
-"""All matplotlib figures of mpc4wis; no other module imports matplotlib.
+"""All matplotlib figures of mpc4wis (elsewhere: type hints, and the CLI saving them).
 
 Every function takes optional axes and returns the figure it drew on, so notebooks can
 compose them and the CLI can save them.
