@@ -411,6 +411,10 @@ class Document:
         """Return an error that names the file, the key path of ``loc`` and its line."""
         line = self.line(loc)
         at = f", line {line}" if line is not None else ""
+        keys = [part for part in loc if isinstance(part, str)]
+        if keys and message.startswith(f"{keys[-1]}: "):
+            # a settings class's own error names its field; the path already says it
+            message = message[len(keys[-1]) + 2 :]
         return ConfigurationError(
             f"{self.kind} {self.source}{at}: {self.where(loc) or 'file'}: {message}"
         )

@@ -112,6 +112,12 @@ hold_time_s = 1.0
         ('name = "mpc-daqp"\n[tracker.osqp]\neps_abs = 1e-3\n', r"tracker\.osqp: unknown key"),
         ('name = "mpc-daqp"\n[tracker.daqp]\nmax_iter = 0\n', r"tracker\.daqp\.max_iter"),
         ('name = "mpc-daqp"\n[tracker.problem]\nhorizon = 0\n', r"tracker\.problem\.horizon"),
+        ('name = "mpc-daqp"\n[tracker]\nbackend = "qp"\n', r"line 3: tracker\.backend: unknown"),
+        ('name = "aug-DWA-2"\n[critics.PathDist]\nscale = -1.0\n', r"critics\.PathDist: scale"),
+        (
+            'name = "aug-DWA-2"\n[critics.SwerveConstraint]\nalpha_swerve = -1.0\n',
+            r"line 2: critics\.SwerveConstraint: alpha_swerve: must be",
+        ),
     ],
 )
 def test_errors_name_the_file_the_key_and_the_line(text: str, match: str) -> None:

@@ -50,13 +50,13 @@ from mpc4wis.errors import ConfigurationError, check_fields
 from mpc4wis.geometry import FloatArray, Polyline, rollout_steps, wrap_angle, wrap_angles
 from mpc4wis.model import Robot
 from mpc4wis.mpc import (
-    BACKENDS,
     BackendOptions,
     FlipAdvisor,
     FlipAdvisorSettings,
     Tracker,
     TrackerSettings,
     TrackerSolution,
+    backend_class,
     fallback_horizon,
     make_tracker,
 )
@@ -307,7 +307,8 @@ class MpcPlanner:
     robot
         The drive (None = taken from the first context).
     backend
-        Tracker backend, ``"osqp"`` or ``"casadi"``.
+        Tracker backend, a name of :data:`mpc4wis.mpc.BACKENDS` (``"osqp"``, ``"casadi"``,
+        ``"daqp"``).
     settings
         Planner settings.
     label
@@ -321,10 +322,7 @@ class MpcPlanner:
         settings: MpcPlannerSettings | None = None,
         label: str | None = None,
     ) -> None:
-        if backend not in BACKENDS:
-            raise ConfigurationError(
-                f"backend: unknown tracker backend {backend!r}; choose one of {sorted(BACKENDS)}"
-            )
+        backend_class(backend)  # an unknown name fails here, before any robot is given
         self.backend = backend
         self.settings = settings if settings is not None else MpcPlannerSettings()
         self.name = label or f"mpc-{backend}"

@@ -41,9 +41,9 @@ from pydantic import StrictFloat, create_model
 
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.model import POLICIES
-from mpc4wis.mpc import BACKENDS, backend_class
+from mpc4wis.mpc import backend_class
+from mpc4wis.planning.dwa.presets import check_critic
 from mpc4wis.planning.dwa.registry import (
-    CRITICS,
     CriticParams,
     constructor_parameters,
     critic_class,
@@ -187,21 +187,21 @@ def _critics(
         kind = given.get("class") if isinstance(given, Mapping) else None
         old = by_name.get(name)
         kind = kind or (old.kind if old is not None else name)
-        if kind not in CRITICS:
-            raise doc.error(
-                ("critics", name),
-                f"unknown critic class {kind!r}; choose one of {', '.join(sorted(CRITICS))} "
-                "(or give `class = ...`)",
-            )
+        try:
+            critic_class(kind)
+        except ConfigurationError as exc:
+            raise doc.error(("critics", name), f"{exc} (or give `class = ...`)") from exc
         changes = _given(doc, ("critics", name), given, _critic_layout(kind))
         changes.pop("class", None)
         if changes.get("scale") == _NONE:
             changes["scale"] = None
         start = old if old is not None and old.kind == kind else CriticParams(name, kind)
         try:
-            out.append(start.replace(**changes))
+            critic = start.replace(**changes)
+            check_critic(critic)
         except ConfigurationError as exc:
             raise doc.error(("critics", name), str(exc)) from exc
+        out.append(critic)
     return tuple(out)
 
 
@@ -214,11 +214,10 @@ def _tracker(doc: Document, base: MpcPlannerSettings, backend: str) -> tuple[Any
     if not isinstance(table, Mapping):
         raise doc.error(("tracker",), "expected a table [tracker]")
     new_backend = table.get("backend", backend)
-    if new_backend not in BACKENDS:
-        raise doc.error(
-            ("tracker", "backend"),
-            f"unknown backend {new_backend!r}; choose one of {', '.join(BACKENDS)}",
-        )
+    try:
+        options_type = backend_class(new_backend).options_type
+    except ConfigurationError as exc:
+        raise doc.error(("tracker", "backend"), str(exc)) from exc
     allowed = ("backend", "problem", "search", new_backend)
     for key in table:
         if key not in allowed:
@@ -229,7 +228,7 @@ def _tracker(doc: Document, base: MpcPlannerSettings, backend: str) -> tuple[Any
             )
     problem = _merge(doc, ("tracker", "problem"), base.tracker.problem)
     search = _merge(doc, ("tracker", "search"), base.tracker.search)
-    defaults = backend_class(new_backend).options_type()
+    defaults = options_type()
     solver = base.solver if new_backend == backend else None
     solver = _merge(doc, ("tracker", new_backend), solver or defaults)
     if solver == defaults:

@@ -62,6 +62,7 @@ __all__ = [
     "TABLE_I",
     "PaperConfig",
     "build_critics",
+    "check_critic",
     "paper_critics",
     "paper_flip_settings",
     "paper_policy",
@@ -189,11 +190,20 @@ def paper_critics(name: str) -> tuple[CriticParams, ...]:
     return tuple(_complete(c) for c in chain)
 
 
+def check_critic(params: CriticParams) -> BaseCritic:
+    """Build the critic of ``params`` to check its arguments, robot or not.
+
+    The paper's swerve scale rule needs the robot, so a ``"paper"`` scale is built with a
+    stand-in weight of 1; every other argument is checked by the critic itself.
+    """
+    overrides = {"scale": 1.0} if params.params.get("scale") == PAPER_SCALE else None
+    return build_critic(params, overrides)
+
+
 def _complete(params: CriticParams) -> CriticParams:
     """Return ``params`` with every constructor argument (defaults filled in)."""
     scale = params.params.get("scale")
-    overrides = {"scale": 1.0} if scale == PAPER_SCALE else None
-    full = critic_params(build_critic(params, overrides))
+    full = critic_params(check_critic(params))
     return full.replace(scale=scale) if scale == PAPER_SCALE else full
 
 
