@@ -30,7 +30,14 @@ import pytest
 
 from mpc4wis.can.config import CanSettings
 from mpc4wis.can.driver import DriveBus
-from mpc4wis.can.loop import BENCH_SEGMENTS, LoopSettings, main, run_virtual, velocity_stack
+from mpc4wis.can.loop import (
+    BENCH_SEGMENTS,
+    LoopSensing,
+    LoopSettings,
+    main,
+    run_virtual,
+    velocity_stack,
+)
 from mpc4wis.can.protocol import AxisState, Codec
 from mpc4wis.can.sources import ScriptedSource
 from mpc4wis.geometry import step_pose
@@ -39,20 +46,6 @@ from mpc4wis.model import Robot, forward_kinematics
 ROBOT = Robot.paper()
 SETTINGS = CanSettings.default(ROBOT)
 PERIOD_S = SETTINGS.period_s
-
-
-class Odometry:
-    """The loop's odometry as the stack's sensing: the integrated pose, the measured velocity."""
-
-    def __init__(self) -> None:
-        self.pose_now = np.zeros(3)
-        self.velocity_now = np.zeros(3)
-
-    def pose(self, t_s: float) -> np.ndarray:
-        return self.pose_now
-
-    def velocity(self, t_s: float) -> np.ndarray:
-        return self.velocity_now
 
 
 class NullBus(can.BusABC):  # type: ignore[misc]
@@ -77,7 +70,7 @@ def test_cycle_work(benchmark: Any) -> None:
         drives._on_message(codec.heartbeat(axis.node_id, 0, AxisState.CLOSED_LOOP_CONTROL))
     stack = velocity_stack(ROBOT, ScriptedSource(BENCH_SEGMENTS, repeat=True), SETTINGS)
     stack.reset(np.zeros(4))
-    odometry = Odometry()
+    odometry = LoopSensing()  # the loop's own sensing, copies and all
     state = {"t": 0.0}
 
     def cycle() -> None:

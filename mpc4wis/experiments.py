@@ -35,8 +35,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
-import sys
 import time
 import traceback
 from collections.abc import Iterable, Iterator, Sequence
@@ -210,14 +208,13 @@ def _empty_record(spec: RunSpec) -> dict[str, Any]:
 
 def _execute(spec: RunSpec) -> RunResult:
     """Build the stack of ``spec.config`` and run it."""
-    from mpc4wis.model import Robot
     from mpc4wis.sim.runner import run_closed_loop
 
     return run_closed_loop(
         spec.scenario,
         spec.config if spec.params is None else spec.params,
         seed=spec.seed,
-        robot=spec.robot or Robot.paper(),
+        robot=spec.robot,
         time_limit_s=spec.time_limit_s,
     )
 
@@ -709,7 +706,7 @@ def _write(
     wall_s: float,
     figures: bool,
 ) -> None:
-    from mpc4wis.bench import cpu_name
+    from mpc4wis.bench import machine_info
     from mpc4wis.planning.params import params_to_mapping
 
     out.mkdir(parents=True, exist_ok=True)
@@ -722,7 +719,7 @@ def _write(
         "executor": executor,
         "jobs": jobs,
         "wall_time_s": wall_s,
-        "machine": {"cpu": cpu_name(), "cpus": os.cpu_count(), "python": sys.version.split()[0]},
+        "machine": machine_info(),
         "robot": _robot_meta(specs[0].robot if specs else None),
         "params": {s.config: params_to_mapping(s.params) for s in specs if s.params is not None},
     }

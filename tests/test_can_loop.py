@@ -38,7 +38,7 @@ from mpc4wis.can.loop import (
 )
 from mpc4wis.can.protocol import HOST_TO_DRIVE, AxisState, Cmd, Codec
 from mpc4wis.can.sim_drives import SimulatedDrives
-from mpc4wis.can.sources import CallableSource, ScriptedSource, Segment, UdpJsonSource
+from mpc4wis.can.sources import ScriptedSource, Segment, UdpJsonSource
 from mpc4wis.cli import main as cli_main
 from mpc4wis.cli import robot as robot_cli
 from mpc4wis.constraints import in_smooth_set
@@ -295,21 +295,6 @@ def test_bad_command_files(tmp_path: Path, text: str, match: str) -> None:
     path.write_text(text, encoding="utf-8")
     with pytest.raises(ConfigurationError, match=match):
         ScriptedSource.from_toml(path)
-
-
-def test_callable_source_holds_between_calls() -> None:
-    calls: list[float] = []
-
-    def planner(t: float, pose: np.ndarray, v: np.ndarray) -> list[float] | None:
-        calls.append(t)
-        return None if t > 1.0 else [t, 0.0, 0.0]
-
-    src = CallableSource(planner, rate_hz=5.0)
-    outs = [src(k * 0.01, np.zeros(3), np.zeros(3)) for k in range(100)]
-    assert len(calls) == 5 and outs[19] is not None
-    assert np.asarray(outs[19])[0] == pytest.approx(0.0)
-    assert np.asarray(outs[20])[0] == pytest.approx(0.2)
-    assert src(1.2, np.zeros(3), np.zeros(3)) is None
 
 
 def test_udp_json_source() -> None:

@@ -13,8 +13,7 @@ Modules
     :class:`~mpc4wis.can.sim_drives.SimulatedDrives`: eight controllers on a python-can bus,
     backed by the simulator's plant, with injectable faults.
 ``sources``
-    Velocity sources for a velocity mission of the stack: a scripted TOML file, a
-    callable, UDP/JSON.
+    Velocity sources for a velocity mission of the stack: a scripted TOML file, UDP/JSON.
 ``bus``
     :func:`~mpc4wis.can.bus.open_bus`: a python-can bus by interface name (virtual,
     loopback-scoped UDP multicast, SocketCAN).
@@ -30,7 +29,7 @@ Importing this package imports only the configuration and protocol layers; the l
 driver and the simulated drives are imported from their modules.
 """
 
-from mpc4wis.can.config import AxisConfig, CanSettings, load_can_settings
+from mpc4wis.can.config import AxisConfig, CanSettings, load_can_settings, load_robot_file
 from mpc4wis.can.protocol import AxisError, AxisState, Cmd, Codec
 
 __all__ = [
@@ -41,4 +40,5 @@ __all__ = [
     "Cmd",
     "Codec",
     "load_can_settings",
+    "load_robot_file",
 ]

@@ -41,7 +41,7 @@ from mpc4wis.errors import ConfigurationError, check_fields
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
 
-__all__ = ["AxisConfig", "CanSettings", "load_can_settings"]
+__all__ = ["AxisConfig", "CanSettings", "load_can_settings", "load_robot_file"]
 
 
 _TWO_PI = 2.0 * math.pi
@@ -343,11 +343,10 @@ class CanSettings:
         steer_gear = per_wheel("steer_gear_ratio", [1.0] * n)
         drive_gear = per_wheel("drive_gear_ratio", [1.0] * n)
         offsets = per_wheel("steer_offset_deg", [0.0] * n)
-        per_wheel_keys = {
-            k for k in CanTable.model_fields if k.endswith(("_ids", "ion", "_deg", "_ratio"))
-        }
         kwargs = {
-            k: v for k, v in spec.model_dump(exclude_none=True).items() if k not in per_wheel_keys
+            k: v
+            for k, v in spec.model_dump(exclude_none=True).items()
+            if k not in CanTable.per_wheel_keys
         }
         try:
             steer = tuple(
@@ -371,6 +370,26 @@ class CanSettings:
     def from_toml(cls, path: str | Path, robot: Robot) -> CanSettings:
         """Read the ``[can]`` table of a robot file (the defaults when it has none)."""
         return load_can_settings(path, robot)
+
+
+def load_robot_file(path: str | Path | None) -> tuple[Robot, CanSettings]:
+    """Return the robot of a robot file and its CAN settings, reading the file once.
+
+    None = the paper robot with the default CAN layout.
+
+    Raises
+    ------
+    ConfigurationError
+        When the file cannot be read, or its robot or ``[can]`` tables are wrong.
+    """
+    from mpc4wis.schema import read_toml
+
+    if path is None:
+        robot = Robot.paper()
+        return robot, CanSettings.default(robot)
+    document = read_toml(path, "robot file")
+    robot = Robot.from_document(document)
+    return robot, CanSettings.from_document(document, robot)
 
 
 def load_can_settings(path: str | Path | None, robot: Robot) -> CanSettings:

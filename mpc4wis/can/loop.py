@@ -67,7 +67,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from mpc4wis.can.config import CanSettings
+from mpc4wis.can.config import CanSettings, load_robot_file
 from mpc4wis.can.driver import BusCounters, DriveBus, FeedbackSnapshot
 from mpc4wis.can.protocol import AxisState
 from mpc4wis.can.sources import ScriptedSource, Segment
@@ -84,6 +84,7 @@ __all__ = [
     "FaultKind",
     "LoopPhase",
     "LoopReport",
+    "LoopSensing",
     "LoopSettings",
     "SafetyEvent",
     "VirtualRun",
@@ -478,8 +479,8 @@ def velocity_stack(
     return NavigationStack(robot, fm, velocity_source=source, settings=settings)
 
 
-class _LoopSensing:
-    """The loop's odometry, as the stack's :class:`~mpc4wis.stack.Sensing`."""
+class LoopSensing:
+    """The loop's odometry, as the stack's :class:`~mpc4wis.stack.Sensing` (set every cycle)."""
 
     def __init__(self) -> None:
         self.pose_now = np.zeros(3)
@@ -624,7 +625,7 @@ class CanLoop:
             else None
         )
 
-        sensing = _LoopSensing()
+        sensing = LoopSensing()
         t0 = clock()
         self.drives.arm(clear_errors=self.settings.clear_errors_on_arm)
         self.phase = LoopPhase.ARMING
@@ -940,16 +941,13 @@ class CanLoop:
         return fast, slow
 
 
-def _controller_info(controller: object) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key in ("discontinuities", "wheel_flips"):
-        value = getattr(controller, key, None)
-        if isinstance(value, int | np.integer):
-            out[key] = int(value)
-    state = getattr(controller, "state", None)
-    if isinstance(state, enum.Enum):
-        out["state"] = str(state.name)
-    return out
+def _controller_info(fm: FlipManager) -> dict[str, Any]:
+    """Return the flip manager's counts and state, for the loop's report."""
+    return {
+        "discontinuities": int(fm.discontinuities),
+        "wheel_flips": int(fm.wheel_flips),
+        "state": fm.state.name,
+    }
 
 
 # -- one-process simulation ---------------------------------------------------------------------
@@ -1055,10 +1053,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
     args = parser.parse_args(argv)
-    robot = Robot.paper() if args.robot is None else Robot.from_toml(args.robot)
-    from mpc4wis.can.config import load_can_settings
-
-    settings = load_can_settings(args.robot, robot)
+    robot, settings = load_robot_file(args.robot)
     result = run_virtual(
         robot,
         ScriptedSource(BENCH_SEGMENTS, repeat=True),

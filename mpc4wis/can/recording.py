@@ -9,7 +9,7 @@ discontinuity event (``/discontinuity_events``). See :mod:`mpc4wis.io.recording`
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -18,6 +18,7 @@ from mpc4wis.model import forward_kinematics
 
 if TYPE_CHECKING:
     from mpc4wis.can.loop import CycleInfo
+    from mpc4wis.flip_manager import FlipManager
     from mpc4wis.model import Robot
 
 __all__ = ["LoopRecorder"]
@@ -33,11 +34,13 @@ class LoopRecorder:
     robot
         The drive (wheel names and kinematics).
     controller
-        The loop's motion controller; its ``commanded_velocity`` and ``events`` are recorded
-        when it has them.
+        The loop's flip manager, whose ``commanded_velocity`` and ``events`` are recorded
+        (None: odometry and joints only).
     """
 
-    def __init__(self, path: str | Path, robot: Robot, controller: Any = None) -> None:
+    def __init__(
+        self, path: str | Path, robot: Robot, controller: FlipManager | None = None
+    ) -> None:
         self.robot = robot
         self.controller = controller
         self._rec = McapRecorder(path, robot.wheel_names)
@@ -50,10 +53,10 @@ class LoopRecorder:
         v, _ = forward_kinematics(self.robot, snap.steer_rad, snap.speed_rad_s)
         self._rec.odometry("/localization/odom", t, info.pose, v)
         self._rec.joints(t, snap.steer_rad, None, snap.speed_rad_s)
-        commanded = getattr(self.controller, "commanded_velocity", None)
-        if commanded is not None:
-            self._rec.twist("/cmd_vel", t, np.asarray(commanded, dtype=float))
-        events = tuple(getattr(self.controller, "events", ()))
+        if self.controller is None:
+            return
+        self._rec.twist("/cmd_vel", t, np.asarray(self.controller.commanded_velocity, dtype=float))
+        events = self.controller.events
         for ev in events[self._events_seen :]:
             self._rec.event(t, ev.wheels, ev.from_branches, ev.to_branches, ev.velocity, ev.cause)
         self._events_seen = len(events)

@@ -1,9 +1,10 @@
-"""Velocity sources for a velocity mission of the stack: a scripted file, a callable, UDP/JSON.
+"""Velocity sources for a velocity mission of the stack: a scripted file, UDP/JSON.
 
 Each is a :class:`mpc4wis.stack.VelocitySource`: called as ``source(t_s, pose, velocity)``
 with the run time, the pose estimate ``(x, y, yaw)`` and the measured body velocity, it
 answers the body-velocity command ``(vx, vy, wz)`` or None when it has finished (the CAN
-loop then stops the robot and disarms).
+loop then stops the robot and disarms). Any function of that signature is a source too;
+the stack asks it at ``StackSettings.velocity_rate_hz`` and holds its answer in between.
 
 Scripted file (TOML), e.g. ``examples/commands.toml``::
 
@@ -20,7 +21,7 @@ import ipaddress
 import json
 import math
 import socket
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,7 +32,7 @@ from numpy.typing import ArrayLike
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.geometry import FloatArray, step_pose
 
-__all__ = ["CallableSource", "ScriptedSource", "Segment", "UdpJsonSource"]
+__all__ = ["ScriptedSource", "Segment", "UdpJsonSource"]
 
 
 @dataclass(frozen=True)
@@ -138,41 +139,6 @@ class ScriptedSource:
         from mpc4wis.schema import read_toml
 
         return cls.from_document(read_toml(path, "commands file"), repeat)
-
-
-class CallableSource:
-    """Call a planner function at its own rate and hold its answer in between.
-
-    Parameters
-    ----------
-    function
-        ``function(t_s, pose, velocity) -> (vx, vy, wz) | None``, e.g. a closure over the
-        global planner and a local planner.
-    rate_hz
-        Call rate in [Hz] (5 Hz for the paper's DWA); None = every cycle.
-    """
-
-    def __init__(
-        self,
-        function: Callable[[float, FloatArray, FloatArray], ArrayLike | None],
-        rate_hz: float | None = None,
-    ) -> None:
-        if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz > 0):
-            raise ConfigurationError(f"rate_hz: must be positive, got {rate_hz!r}")
-        self.function = function
-        self.rate_hz = rate_hz
-        self._next_s = -math.inf
-        self._held: FloatArray | None = np.zeros(3)
-        self.calls = 0
-
-    def __call__(self, t_s: float, pose: FloatArray, velocity: FloatArray) -> ArrayLike | None:
-        """Return the held command, refreshing it when the planner is due."""
-        if t_s >= self._next_s:
-            out = self.function(t_s, pose, velocity)
-            self.calls += 1
-            self._held = None if out is None else np.asarray(out, dtype=np.float64).copy()
-            self._next_s = t_s + (0.0 if self.rate_hz is None else 1.0 / self.rate_hz)
-        return None if self._held is None else self._held.copy()
 
 
 class UdpJsonSource:

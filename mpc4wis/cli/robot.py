@@ -33,19 +33,13 @@ from mpc4wis.can.bus import (
     INTERFACES,
     open_bus,
 )
+from mpc4wis.can.config import load_robot_file
 from mpc4wis.errors import BusFaultError, ConfigurationError
+from mpc4wis.model import POLICIES
 
 __all__ = ["register"]
 
 _READY = "drives-sim: ready"
-
-
-def _robot_and_settings(args: argparse.Namespace) -> tuple[Any, Any]:
-    from mpc4wis.can.config import load_can_settings
-    from mpc4wis.model import Robot
-
-    robot = Robot.paper() if args.robot is None else Robot.from_toml(args.robot)
-    return robot, load_can_settings(args.robot, robot)
 
 
 def _add_bus_arguments(parser: argparse.ArgumentParser, interfaces: Sequence[str]) -> None:
@@ -125,7 +119,7 @@ def register(subparsers: Any) -> None:
     robot.add_argument(
         "--policy",
         default=None,
-        choices=("basic", "shortest", "sticky"),
+        choices=POLICIES,
         help="the flip manager's policy (default: the --config file's, else sticky)",
     )
     robot.add_argument(
@@ -167,7 +161,7 @@ def register(subparsers: Any) -> None:
 def _cmd_drives_sim(args: argparse.Namespace) -> int:
     from mpc4wis.can.sim_drives import SimulatedDrives
 
-    robot, settings = _robot_and_settings(args)
+    robot, settings = load_robot_file(args.robot)
     bus = open_bus(args.interface, args.channel, args.port)
     done = threading.Event()
 
@@ -264,9 +258,10 @@ def _cmd_robot(args: argparse.Namespace) -> int:
     from mpc4wis.can.sources import ScriptedSource, UdpJsonSource
     from mpc4wis.flip_manager import FlipManager
     from mpc4wis.planning.params import load_params
+    from mpc4wis.planning.registry import make_flip_manager
     from mpc4wis.stack import VelocitySource
 
-    robot, settings = _robot_and_settings(args)
+    robot, settings = load_robot_file(args.robot)
     loop_settings = LoopSettings(
         realtime_priority=args.rt_priority, clear_errors_on_arm=args.clear_errors
     )
@@ -287,9 +282,11 @@ def _cmd_robot(args: argparse.Namespace) -> int:
         )
     extra: dict[str, Any] = {}
     params = load_params(args.config) if args.config is not None else None
-    policy = args.policy or (params.policy if params is not None else "sticky")
-    flip = params.flip_manager if params is not None else None
-    stack = velocity_stack(robot, source, settings, FlipManager(robot, policy, flip))
+    if params is None:
+        fm = FlipManager(robot, args.policy or "sticky")
+    else:
+        fm = make_flip_manager(params, robot, args.policy)
+    stack = velocity_stack(robot, source, settings, fm)
     recorder = None
     if args.record is not None:
         from mpc4wis.can.recording import LoopRecorder

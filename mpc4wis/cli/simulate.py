@@ -17,8 +17,7 @@ from mpc4wis.cli.common import (
     params_from_args,
     robot_from_args,
 )
-from mpc4wis.errors import Mpc4wisError
-from mpc4wis.flip_manager import POLICIES
+from mpc4wis.model import POLICIES
 
 __all__ = ["register", "simulate_command"]
 
@@ -76,38 +75,34 @@ def simulate_command(args: argparse.Namespace) -> int:
     """Run the ``simulate`` sub-command; return the exit code."""
     from mpc4wis.sim.runner import run_closed_loop
 
-    try:
-        check_output(args.output, (".png", ".svg", ".pdf"), "-o")
-        check_output(args.record, (".mcap",), "--record")
-        robot = robot_from_args(args)
-        params = params_from_args(args)
-        progress = not (args.json or args.no_progress) and sys.stderr.isatty()
-        result = run_closed_loop(
-            args.scenario,
-            params,
-            args.policy,
-            args.seed,
-            plan_rate_hz=args.plan_rate_hz,
-            progress=progress,
-            time_limit_s=args.time_limit_s,
-            robot=robot,
-        )
-        if args.output is not None:
-            import matplotlib
+    check_output(args.output, (".png", ".svg", ".pdf"), "-o")
+    check_output(args.record, (".mcap",), "--record")
+    robot = robot_from_args(args)
+    params = params_from_args(args)
+    progress = not (args.json or args.no_progress) and sys.stderr.isatty()
+    result = run_closed_loop(
+        args.scenario,
+        params,
+        args.policy,
+        args.seed,
+        plan_rate_hz=args.plan_rate_hz,
+        progress=progress,
+        time_limit_s=args.time_limit_s,
+        robot=robot,
+    )
+    if args.output is not None:
+        import matplotlib
 
-            matplotlib.use("Agg")
-            import matplotlib.pyplot as plt
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
 
-            fig, ax = plt.subplots(figsize=(8.0, 6.5))
-            result.plot(ax)
-            fig.tight_layout()
-            fig.savefig(args.output, dpi=150)
-            plt.close(fig)
-        if args.record is not None:
-            result.save_mcap(args.record)
-    except Mpc4wisError as exc:
-        print(f"mpc4wis simulate: error: {exc}", file=sys.stderr)
-        return 2
+        fig, ax = plt.subplots(figsize=(8.0, 6.5))
+        result.plot(ax)
+        fig.tight_layout()
+        fig.savefig(args.output, dpi=150)
+        plt.close(fig)
+    if args.record is not None:
+        result.save_mcap(args.record)
     if args.json:
         print(result.to_json())
     else:

@@ -269,10 +269,18 @@ def _dwa(
     return DwaPlanner(robot, settings, build_critics(robot, settings, critics), name=label)
 
 
-def make_flip_manager(params: PlannerParams | str, robot: Robot) -> FlipManager:
-    """Return the flip manager a configuration runs with (its policy and settings)."""
+def make_flip_manager(
+    params: PlannerParams | str,
+    robot: Robot,
+    policy: str | None = None,
+    settings: FlipSettings | None = None,
+) -> FlipManager:
+    """Return the flip manager a configuration runs with.
+
+    ``policy`` and ``settings`` override the configuration's (None: keep them).
+    """
     p = planner_params(params) if isinstance(params, str) else params
-    return FlipManager(robot, p.policy, p.flip_manager)
+    return FlipManager(robot, policy or p.policy, settings or p.flip_manager)
 
 
 # -- the built-in entries ------------------------------------------------------------------

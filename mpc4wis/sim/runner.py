@@ -36,7 +36,12 @@ from mpc4wis.model import Robot, WheelCommand, forward_kinematics
 from mpc4wis.planning.costmap import Costmap
 from mpc4wis.planning.global_planner import GlobalPlanner
 from mpc4wis.planning.interfaces import LocalPlanner
-from mpc4wis.planning.registry import PlannerParams, make_planner, planner_params
+from mpc4wis.planning.registry import (
+    PlannerParams,
+    make_flip_manager,
+    make_planner,
+    planner_params,
+)
 from mpc4wis.sim.metrics import count_entries
 from mpc4wis.sim.plant import Plant, PlantSettings, PlantState
 from mpc4wis.sim.result import RunLog, RunResult
@@ -193,8 +198,7 @@ def _stack_parts(
     elif flip_manager is None or isinstance(flip_manager, str):
         robot = Robot.paper() if robot is None else robot
         if isinstance(params, PlannerParams):
-            policy = flip_manager or params.policy
-            fm = FlipManager(robot, policy, flip_settings or params.flip_manager)
+            fm = make_flip_manager(params, robot, flip_manager, flip_settings)
         else:
             fm = FlipManager(robot, flip_manager or "sticky", flip_settings)
     else:
