@@ -198,6 +198,11 @@ class Robot:
         return self.steer_max_rad - self.steer_min_rad
 
     @property
+    def steer_limits_rad(self) -> FloatArray:
+        """(N, 2) each wheel's ``(steer_min_rad, steer_max_rad)`` in [rad]."""
+        return np.stack([self.steer_min_rad, self.steer_max_rad], axis=-1)
+
+    @property
     def unlimited(self) -> NDArray[np.bool_]:
         """(N,) True where a wheel's range is at least 2π (no discontinuity)."""
         return self.steer_range_rad >= _TWO_PI - 1e-12

@@ -289,7 +289,7 @@ class NavigationStack:
         if velocity_source is None and global_planner is None:
             if not isinstance(costmap, Costmap):
                 raise ConfigurationError("global_planner: give one, or a Costmap to build one on")
-            global_planner = GlobalPlanner(costmap, 1.0 / self.settings.global_rate_hz)
+            global_planner = GlobalPlanner(costmap)  # replanned on the stack's schedule
         self.global_planner = global_planner
         s = self.settings
         self._plan = _Schedule(s.velocity_rate_hz if velocity_source else s.plan_rate_hz)

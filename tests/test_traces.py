@@ -56,3 +56,21 @@ def test_unreadable_traces_say_so(tmp_path) -> None:
     bad.write_bytes(b"not a zip")
     with pytest.raises(ConfigurationError, match="cannot be read"):
         load_traces(bad)
+
+
+def test_a_trace_of_a_users_scenario_draws_its_map(run, tmp_path) -> None:
+    import matplotlib.pyplot as plt
+
+    from mpc4wis.sim.scenarios import scenario_path
+
+    text = scenario_path("rectangle").read_text(encoding="utf-8")
+    assert 'name = "rectangle"' in text
+    path = tmp_path / "room.toml"
+    path.write_text(text.replace('name = "rectangle"', 'name = "my-room"'), encoding="utf-8")
+    mine = run_closed_loop(path, "follow", seed=0, time_limit_s=1.0)
+    back = load_traces(save_traces(tmp_path / "t.npz", [mine.trace()]))[0]
+    assert back.scenario == "my-room" and back.source == str(path)
+    assert back.world.name == "my-room"
+    back.plot()
+    plt.close("all")
+    assert run.trace().source == ""  # a shipped scenario is loaded by its name

@@ -59,7 +59,9 @@ def register(subparsers: Any) -> None:
     parser.add_argument(
         "--time-limit-s", type=float, default=None, help="override every scenario's time limit"
     )
-    parser.add_argument("--no-figures", action="store_true", help="skip the trajectory figures")
+    parser.add_argument(
+        "--no-figures", action="store_true", help="skip the trajectory figures and traces.npz"
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no table")
     parser.add_argument(
         "-o", "--output", type=Path, default=Path("results"), help="output directory"

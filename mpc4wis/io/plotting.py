@@ -129,7 +129,7 @@ def plot_discontinuity_planes(robot: Robot, ax: Any = None, wz_max_rad_s: float 
     ax.set_xlim(-1, 1)
     ax.set_ylim(-1, 1)
     ax.set_zlim(-wz_max_rad_s, wz_max_rad_s)
-    limits = np.degrees(np.stack([robot.steer_min_rad, robot.steer_max_rad], axis=1))
+    limits = np.degrees(robot.steer_limits_rad)
     ax.set_title(f"discontinuity half-planes, limits {_limits_label(limits)}")
     ax.legend(loc="upper left", fontsize="small")
     return ax.figure
@@ -321,7 +321,7 @@ def plot_wheel_traces(result: Any, axes: Any = None) -> Any:
     ----------
     result
         A run or a trace whose ``log`` has ``t_s``, ``steer_rad``, ``velocity_commanded``
-        and ``velocity_actual`` (and, optionally, ``steer_limits_rad`` or ``robot``).
+        and ``velocity_actual``, and its ``steer_limits_rad`` ((N, 2), empty: none drawn).
     axes
         Two axes (wheel angles, velocity); None = a new figure.
 
@@ -342,13 +342,8 @@ def plot_wheel_traces(result: Any, axes: Any = None) -> Any:
     steer = np.degrees(np.asarray(log.steer_rad))
     for i in range(steer.shape[1]):
         ax_s.plot(t, steer[:, i], lw=0.9, color=_WHEEL_COLOURS[i % len(_WHEEL_COLOURS)])
-    limits = getattr(result, "steer_limits_rad", None)
-    robot = getattr(result, "robot", None)
-    if (limits is None or len(limits) == 0) and robot is not None:
-        limits = np.stack([robot.steer_min_rad, robot.steer_max_rad], axis=-1)
-    if limits is not None and len(limits):
-        for value in np.unique(np.degrees(np.asarray(limits)).round(6)):
-            ax_s.axhline(value, color="0.5", ls="--", lw=0.7)
+    for value in np.unique(np.degrees(np.asarray(result.steer_limits_rad)).round(6)):
+        ax_s.axhline(value, color="0.5", ls="--", lw=0.7)
     ax_s.set_ylabel("wheel angle [deg]")
     ax_s.set_title(
         f"{result.scenario} · {result.planner}: {result.discontinuities} discontinuities, "

@@ -249,14 +249,9 @@ def save_run_mcap(result: Any, path: str | Path, rate_hz: float | None = None) -
     if log is None:
         raise ConfigurationError("result: the run has no log; run it with its log kept")
     t = np.asarray(log.t_s)
-    step = 1
-    if rate_hz is not None and len(t) > 1:
-        if rate_hz <= 0:
-            raise ConfigurationError(f"rate_hz: must be positive, got {rate_hz}")
-        step = max(1, round(1.0 / (rate_hz * float(np.median(np.diff(t))))))
     names = _wheel_names(result, log.steer_rad.shape[1])
     with McapRecorder(path, names) as rec:
-        for k in range(0, len(t), step):
+        for k in log.every(rate_hz):
             tk = float(t[k])
             rec.odometry("/ground_truth/odom", tk, log.pose[k], log.velocity_actual[k])
             rec.odometry("/localization/odom", tk, log.pose_estimate[k], log.velocity_actual[k])

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from mpc4wis.errors import ConfigurationError
 from mpc4wis.flip_manager import DiscontinuityEvent, FlipState
 from mpc4wis.geometry import FloatArray
 from mpc4wis.planning.interfaces import Goal
@@ -90,6 +91,16 @@ class RunLog:
 
     def __len__(self) -> int:
         return int(self.t_s.shape[0])
+
+    def every(self, rate_hz: float | None) -> NDArray[np.intp]:
+        """Return the indices of ticks about ``1 / rate_hz`` apart (None: every tick)."""
+        n = len(self)
+        if rate_hz is None or n < 2:
+            return np.arange(n)
+        if not rate_hz > 0:
+            raise ConfigurationError(f"rate_hz: must be positive, got {rate_hz}")
+        step = max(1, round(1.0 / (rate_hz * float(np.median(np.diff(self.t_s))))))
+        return np.arange(0, n, step)
 
     def states(self) -> list[FlipState]:
         """Return the flip-manager state of every tick as :class:`FlipState` members."""
@@ -292,6 +303,11 @@ class RunResult:
         from mpc4wis.io.plotting import plot_run
 
         return plot_run(self, ax=ax)
+
+    @property
+    def steer_limits_rad(self) -> FloatArray:
+        """(N, 2) the robot's steering limits in [rad] (empty without a robot)."""
+        return np.zeros((0, 2)) if self.robot is None else self.robot.steer_limits_rad
 
     def trace(self, rate_hz: float = 10.0) -> RunTrace:
         """Return the run's compact :class:`~mpc4wis.sim.traces.RunTrace` at ``rate_hz``."""

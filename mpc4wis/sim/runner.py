@@ -76,9 +76,10 @@ class RunSettings:
 
     localisation: LocalisationNoise = field(default_factory=LocalisationNoise)
     odometry_noise_std: tuple[float, float, float] = (0.005, 0.005, 0.01)
-    footprint_radius_m: float = 0.3
-    rest_speed_m_s: float = 0.03
-    rest_yaw_rate_rad_s: float = 0.05
+    # the stack's defaults: the runner hands these to it (and measures clearance with the first)
+    footprint_radius_m: float = StackSettings.footprint_radius_m
+    rest_speed_m_s: float = StackSettings.rest_speed_m_s
+    rest_yaw_rate_rad_s: float = StackSettings.rest_yaw_rate_rad_s
     log: bool = True
 
     def __post_init__(self) -> None:
@@ -100,16 +101,24 @@ class RunSettings:
 _GLOBAL_PLANNERS: weakref.WeakKeyDictionary[Costmap, GlobalPlanner] = weakref.WeakKeyDictionary()
 
 
-def _global_planner(costmap: Costmap, period_s: float) -> GlobalPlanner:
-    """Return a global planner for ``costmap``, reusing its graph across runs."""
+def _global_planner(costmap: Costmap) -> GlobalPlanner:
+    """Return a global planner for ``costmap``, reusing its graph across runs.
+
+    The stack schedules the replanning, so the planner's own replan period is not used.
+    """
     planner = _GLOBAL_PLANNERS.get(costmap)
     if planner is None:
-        planner = GlobalPlanner(costmap, replan_period_s=period_s)
+        planner = GlobalPlanner(costmap)
         _GLOBAL_PLANNERS[costmap] = planner
     return planner
 
 
-def _ratio(control_rate_hz: float, rate_hz: float, name: str) -> int:
+def _check_divides(control_rate_hz: float, rate_hz: float, name: str) -> None:
+    """Refuse a planner rate that does not divide the control rate.
+
+    The stack runs a planner at the first control tick at or after each due time; with a
+    rate that divides the control rate, those calls are evenly spaced.
+    """
     if not (isinstance(rate_hz, int | float) and math.isfinite(rate_hz) and rate_hz > 0):
         raise ConfigurationError(f"{name}: must be a positive rate in Hz, got {rate_hz!r}")
     ratio = control_rate_hz / rate_hz
@@ -117,9 +126,8 @@ def _ratio(control_rate_hz: float, rate_hz: float, name: str) -> int:
     if k < 1 or abs(ratio - k) > 1e-9 * ratio:
         raise ConfigurationError(
             f"{name}: {rate_hz} Hz must divide the control rate {control_rate_hz} Hz "
-            "(the loop runs every planner on whole control ticks)"
+            "(so that the planner's calls fall on evenly spaced control ticks)"
         )
-    return int(k)
 
 
 _SCENARIOS: dict[tuple[str, int, int], Scenario] = {}
@@ -277,8 +285,8 @@ def run_closed_loop(
     robot, local, fm = _stack_parts(planner, flip_manager, robot, flip_settings)
     if not (math.isfinite(control_rate_hz) and control_rate_hz > 0):
         raise ConfigurationError(f"control_rate_hz: must be positive, got {control_rate_hz!r}")
-    _ratio(control_rate_hz, plan_rate_hz, "plan_rate_hz")
-    _ratio(control_rate_hz, global_rate_hz, "global_rate_hz")
+    _check_divides(control_rate_hz, plan_rate_hz, "plan_rate_hz")
+    _check_divides(control_rate_hz, global_rate_hz, "global_rate_hz")
     limit_s = base.time_limit_s if time_limit_s is None else float(time_limit_s)
     if not (math.isfinite(limit_s) and limit_s > 0):
         raise ConfigurationError(f"time_limit_s: must be a positive duration, got {limit_s!r}")
@@ -306,7 +314,7 @@ def run_closed_loop(
         local,
         goals=world.goals,
         costmap=world.costmap,
-        global_planner=_global_planner(world.costmap, 1.0 / global_rate_hz),
+        global_planner=_global_planner(world.costmap),
         settings=StackSettings(
             control_rate_hz=control_rate_hz,
             plan_rate_hz=plan_rate_hz,

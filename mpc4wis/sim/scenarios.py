@@ -149,6 +149,11 @@ class Scenario:
         """(K, 2) goal positions in [m]."""
         return np.array([[g.x_m, g.y_m] for g in self.goals], dtype=np.float64)
 
+    @property
+    def shipped(self) -> bool:
+        """True when the scenario is one of :data:`SCENARIO_NAMES`, read from its own file."""
+        return self.name in SCENARIO_NAMES and self.source == str(scenario_path(self.name))
+
     def jittered(self, rng: np.random.Generator) -> Scenario:
         """Return a copy whose goals are moved by up to ``jitter_m`` (seeded by ``rng``).
 

@@ -82,6 +82,9 @@ class RunTrace:
         The resampled :class:`TraceLog`.
     steer_limits_rad
         (N, 2) the robot's steering limits, for the wheel-angle figure.
+    source
+        The scenario file of a run on a user's scenario ("" for a shipped one, loaded by
+        name).
     """
 
     scenario: str
@@ -100,13 +103,14 @@ class RunTrace:
     event_poses: FloatArray
     log: TraceLog
     steer_limits_rad: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    source: str = ""
 
     @cached_property
     def world(self) -> Scenario:
-        """The run's scenario (loaded by name or path: the map the figures draw)."""
+        """The run's scenario, for the map the figures draw: its file, else its name."""
         from mpc4wis.sim.scenarios import load_scenario
 
-        return load_scenario(self.scenario)
+        return load_scenario(self.source or self.scenario)
 
     def plot(self, ax: Axes | None = None) -> Axes:
         """Draw the run over its map, as :meth:`RunResult.plot` does."""
@@ -126,23 +130,19 @@ def trace_of(result: RunResult, rate_hz: float = 10.0) -> RunTrace:
     log = result.log
     if log is None or len(log) == 0:
         raise ConfigurationError("result: the run has no log; run it with its log kept")
-    t = np.asarray(log.t_s)
-    step = max(1, round(1.0 / (rate_hz * float(np.median(np.diff(t))))) if len(t) > 1 else 1)
-    pick = np.unique(np.concatenate([np.arange(0, len(t), step), [len(t) - 1]]))
+    pick = np.union1d(log.every(rate_hz), [len(log) - 1])  # the last sample too
     arrays = {
         name: np.asarray(getattr(log, name))[pick].astype(np.float32) for name in _LOG_ARRAYS
     }
-    limits = np.zeros((0, 2))
-    robot = result.robot
-    if robot is not None:
-        limits = np.stack([robot.steer_min_rad, robot.steer_max_rad], axis=-1)
+    world = result.world
     return RunTrace(
         **{key: getattr(result, key) for key in _SCALARS},
         goals=result.goals,
         paths=tuple(np.asarray(p, dtype=np.float32) for p in result.paths),
         event_poses=np.asarray(result.event_poses, dtype=np.float32),
         log=TraceLog(**arrays),
-        steer_limits_rad=limits,
+        steer_limits_rad=result.steer_limits_rad,
+        source="" if world is None or world.shipped else world.source,
     )
 
 
@@ -160,6 +160,7 @@ def save_traces(path: str | Path, traces: Sequence[RunTrace]) -> Path:
                     for g in tr.goals
                 ],
                 "n_paths": len(tr.paths),
+                "source": tr.source,
             }
         )
         for name in _LOG_ARRAYS:
