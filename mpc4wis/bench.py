@@ -24,10 +24,10 @@ so that warm starts work as they do in a run:
     the robot really asks for, with the references, branch vectors, shifts and stops of
     a run. Recording runs the scenario once per backend and horizon (seconds).
 
-plus ``dwa-cycle``, one cycle of the paper's DWA planner (aug-DWA-4), when
-:mod:`mpc4wis.dwa_reference` is available. Figures are p50 / p99 / max in ms against the
-10 ms control period and the project's targets (OSQP 1 ms p99, CasADi 8 ms p99, DWA
-10 ms median; DAQP, our third backend, is held to OSQP's target).
+plus ``dwa-cycle``, one cycle of the paper's DWA planner (aug-DWA-4). Figures are p50 /
+p99 / max in ms against the 10 ms control period and the project's targets (OSQP 1 ms
+p99, CasADi 8 ms p99, DWA 10 ms median; DAQP, our third backend, is held to OSQP's
+target).
 
 The host may be shared: every case runs in ``rounds`` rounds, the cases taking turns, and
 p50 / p99 are the medians over the rounds (``p99_range`` gives the lowest and highest
@@ -83,9 +83,9 @@ class BenchCase:
     name
         Case name (``<backend>-<kind>-N<horizon>`` or ``dwa-cycle``).
     backend
-        ``"osqp"``, ``"casadi"`` or ``"dwa"``.
+        ``"osqp"``, ``"casadi"``, ``"daqp"`` or ``"dwa"``.
     kind
-        ``"track"``, ``"boundary"``, ``"rest"``, ``"all"`` or ``"cycle"``.
+        ``"track"``, ``"boundary"``, ``"rest"``, ``"all"``, ``"closed-loop"`` or ``"cycle"``.
     horizon
         Horizon N of the tracker (0 for the DWA).
     target_ms
@@ -457,11 +457,6 @@ def run_cases(
     if rounds < 1 or ticks < 1:
         raise ConfigurationError(f"rounds and ticks: must be >= 1, got {rounds} and {ticks}")
     cases = [BENCH_CASES[n] for n in chosen]
-    if any(c.backend == "dwa" for c in cases):
-        try:
-            import mpc4wis.dwa_reference  # noqa: F401
-        except ImportError:
-            cases = [c for c in cases if c.backend != "dwa"]
     tickers = {c.name: make_ticker(c, budget_ms=budget_ms) for c in cases}
     for tick in tickers.values():
         for _ in range(warmup):

@@ -15,6 +15,8 @@ __all__ = [
     "Mpc4wisError",
     "SolverError",
     "check_fields",
+    "check_flags",
+    "check_integer",
     "check_non_negative",
     "check_positive",
 ]
@@ -71,6 +73,25 @@ def check_non_negative(value: object, name: str) -> float:
     if out is None or out < 0.0:
         raise ConfigurationError(f"{name}: must be a finite number >= 0, got {value!r}")
     return out
+
+
+def check_integer(value: object, name: str, minimum: int = 1, note: str = "") -> int:
+    """Return ``value``, or raise :class:`ConfigurationError` naming ``name``.
+
+    ``value`` must be an ``int`` (not a bool) of at least ``minimum``; ``note`` follows the
+    bound in the message (e.g. ``" (0 = no cap)"``).
+    """
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ConfigurationError(f"{name}: must be an integer >= {minimum}{note}, got {value!r}")
+    return value
+
+
+def check_flags(obj: object, names: Iterable[str], prefix: str = "") -> None:
+    """Raise :class:`ConfigurationError` unless each named attribute is True or False."""
+    for key in names:
+        value = getattr(obj, key)
+        if not isinstance(value, bool):
+            raise ConfigurationError(f"{prefix}{key}: expected True or False, got {value!r}")
 
 
 def check_fields(

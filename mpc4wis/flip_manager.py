@@ -67,7 +67,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mpc4wis.constraints import smooth_set
-from mpc4wis.errors import ConfigurationError, check_fields
+from mpc4wis.errors import ConfigurationError, check_fields, check_flags
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import POLICIES, SINGULAR_SPEED_M_S, Robot, WheelCommand, wheel_kinematics
 
@@ -187,11 +187,7 @@ class FlipSettings:
             raise ConfigurationError(
                 f"thrash_max_flips: must be an integer >= 1, got {self.thrash_max_flips!r}"
             )
-        for key in ("thrash_guard", "align_drive"):
-            if not isinstance(getattr(self, key), bool):
-                raise ConfigurationError(
-                    f"{key}: expected True or False, got {getattr(self, key)!r}"
-                )
+        check_flags(self, ("thrash_guard", "align_drive"))
 
 
 class _ConeProjector:

@@ -326,7 +326,7 @@ def exact_piece_optima(branches, v0, ref):
         if not piece.contains(v0, margin=-1e-9):
             continue
         qp = build_qp(PAPER, exact.problem, v0, ref, piece, None)
-        raw = exact._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
+        raw = exact._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None)
         assert raw.ok
         m = piece.A.shape[0]
         block = qp_layout(PAPER, exact.problem, m).blocks["piece"]
@@ -526,7 +526,7 @@ class _FailingTracker(Tracker):
 
     backend = "failing"
 
-    def _solve_qp(self, q, lo, hi, data, warm, update_state, time_limit_s=None):
+    def _solve_qp(self, q, lo, hi, data, warm, time_limit_s=None):
         return QpResult(None, "failed (test double)", False)
 
 

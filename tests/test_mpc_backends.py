@@ -77,8 +77,8 @@ def test_backends_agree_on_one_qp(osqp_tracker, other_tracker, branches, a, b, s
     v0, ref = start_and_reference(branches, a, b, scale, drift)
     piece = next(p for p in smooth_set(PAPER, branches) if p.contains(v0))
     qp = build_qp(PAPER, PRECISE.problem, v0, ref, piece, ref)
-    x_o = osqp_tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
-    x_c = other_tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
+    x_o = osqp_tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None)
+    x_c = other_tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None)
     assert x_o.ok and x_c.ok, (x_o.status, x_c.status)
     f_o, f_c = qp.objective(x_o.x), qp.objective(x_c.x)
     assert abs(f_o - f_c) <= 1e-4 * max(abs(f_c), 1e-3)
@@ -108,9 +108,9 @@ def test_the_tick_solves_exactly_the_built_qp():
     seen = []
 
     class Spy(OsqpTracker):
-        def _solve_qp(self, q, lo, hi, data, warm, update_state, time_limit_s=None):
+        def _solve_qp(self, q, lo, hi, data, warm, time_limit_s=None):
             seen.append((q.copy(), lo.copy(), hi.copy(), data.copy()))
-            return super()._solve_qp(q, lo, hi, data, warm, update_state, time_limit_s)
+            return super()._solve_qp(q, lo, hi, data, warm, time_limit_s)
 
     v0 = np.array([0.2, 0.05, 0.1])
     ref = np.tile([0.3, 0.2, 0.4], (10, 1))
@@ -356,9 +356,9 @@ def test_an_ample_time_budget_changes_nothing(backend):
 def test_osqp_stops_at_its_time_limit():
     tracker = OsqpTracker(PAPER, options=OsqpOptions(eps_abs=1e-12, eps_rel=1e-12, max_iter=10**6))
     qp = build_qp(PAPER, tracker.problem, np.zeros(3), VMAX, smooth_set(PAPER, (1,) * 4)[0])
-    raw = tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False, time_limit_s=1e-5)
+    raw = tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, time_limit_s=1e-5)
     assert raw.status == "time_limit"
-    again = tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
+    again = tracker._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None)
     assert again.status != "time_limit"  # the limit is lifted for the next solve
 
 
@@ -391,7 +391,7 @@ def test_a_skipped_steering_pass_leaves_an_optimum_of_the_new_rows(branches, a, 
     # solving the skipped pass (rows linearised about the first solution) does no better
     piece = smooth_set(PAPER, branches)[first.piece_index]
     qp = build_qp(PAPER, two.problem, v0, ref, piece, first.horizon)
-    exact = precise("daqp", two)._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None, False)
+    exact = precise("daqp", two)._solve_qp(qp.q, qp.l, qp.u, qp.A.data, None)
     assert exact.ok
     assert qp.violation(first.horizon.reshape(-1)) <= 1e-6
     assert qp.objective(exact.x) >= qp.objective(first.horizon.reshape(-1)) - 1e-6

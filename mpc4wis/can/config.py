@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from mpc4wis.errors import ConfigurationError, check_fields
+from mpc4wis.errors import ConfigurationError, check_fields, check_integer
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
 
@@ -186,10 +186,8 @@ class CanSettings:
             raise ConfigurationError(
                 f"[can].stop_decel_m_s2: must be positive, got {self.stop_decel_m_s2!r}"
             )
-        for key in ("max_error_frames", "max_send_failures"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigurationError(f"[can].{key}: must be an integer >= 1, got {value!r}")
+        check_integer(self.max_error_frames, "[can].max_error_frames")
+        check_integer(self.max_send_failures, "[can].max_send_failures")
         if self.feedback_timeout_s < self.encoder_period_s:
             raise ConfigurationError(
                 f"[can].feedback_timeout_s ({self.feedback_timeout_s}) is shorter than one "

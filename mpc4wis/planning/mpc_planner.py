@@ -754,14 +754,12 @@ class DwaMpcPlanner(MpcPlanner):
     ) -> None:
         self._reference_planner = reference_planner
         self._dwa: LocalPlanner | None = None
-        self._dwa_robot: Robot | None = None
         super().__init__(robot, backend, settings, label or "dwa-mpc")
 
     def reset(self, robot: Robot) -> None:
         """Forget all state; rebuild the DWA for a new robot."""
-        if self._dwa is None or self._dwa_robot is not robot:
+        if self._dwa is None or self._robot is not robot:  # _robot: the last reset's
             self._dwa = self._reference_planner(robot)
-            self._dwa_robot = robot
         else:
             self._dwa.reset(robot)
         super().reset(robot)

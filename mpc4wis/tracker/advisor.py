@@ -22,6 +22,7 @@ from mpc4wis.model import (
     contact_velocities,
     inverse_kinematics,
 )
+from mpc4wis.tracker.problem import check_horizon
 from mpc4wis.tracker.search import Tracker, TrackerSolution
 
 __all__ = [
@@ -138,11 +139,8 @@ def best_branches(
         more: its smooth set suits the turn of the horizon but is small for the
         translation that follows (the returned cost is the true one).
     """
-    s = tracker.problem
     robot = tracker.robot
-    ref = np.array(reference, dtype=np.float64)
-    if ref.shape == (3,):
-        ref = np.tile(ref, (s.horizon, 1))
+    ref = check_horizon(reference, tracker.problem.horizon, "reference")
     best: BranchCandidate | None = None
     best_rank = math.inf
     zero = np.zeros(3)
@@ -301,10 +299,8 @@ class FlipAdvisor:
 
     def penalty(self, reference: ArrayLike, at_rest: bool = False) -> float:
         """Return the cost of the time a flip loses, for this reference."""
-        s, ts = self.settings, self.tracker.problem
-        ref = np.array(reference, dtype=np.float64)
-        if ref.shape == (3,):
-            ref = np.tile(ref, (ts.horizon, 1))
+        s = self.settings
+        ref = check_horizon(reference, self.tracker.problem.horizon, "reference")
         still = float(np.sum(self.tracker.layout.step_weights * ref * ref))
         lost_s = s.reposition_time_s + (0.0 if at_rest else s.stop_time_s)
         return s.weight * still * lost_s / s.amortisation_time_s
@@ -349,7 +345,8 @@ class FlipAdvisor:
         if in_refractory:
             self._losing_since = None
             return FlipAdvice(None, stay.cost, math.inf)
-        if not stay.cost > self.penalty(reference, rest) * (1.0 + s.min_gain) + s.min_gain_abs:
+        penalty = self.penalty(reference, rest)
+        if not stay.cost > penalty * (1.0 + s.min_gain) + s.min_gain_abs:
             # no alternative can pay (its cost from rest is >= 0): skip the pricing
             self._losing_since = None
             return FlipAdvice(None, stay.cost, math.inf)
@@ -359,7 +356,7 @@ class FlipAdvisor:
         if alternative is None:
             self._losing_since = None
             return FlipAdvice(None, stay.cost, math.inf)
-        flip_cost = alternative.cost + self.penalty(reference, rest)
+        flip_cost = alternative.cost + penalty
         if not stay.cost > flip_cost * (1.0 + s.min_gain) + s.min_gain_abs:
             self._losing_since = None
             return FlipAdvice(None, stay.cost, flip_cost, alternative)

@@ -462,7 +462,7 @@ class Tracker(ABC):
             donor = None if best is None else (best.horizon.reshape(-1), best.dual)
             warm = self._warm_start(wkey, donor, evaluation=not update_state)
             raw, accepted = self._solve_piece(
-                tick, q, data, lo, base_hi, warm, update_state, running and self._is_running(wkey)
+                tick, q, data, lo, base_hi, warm, running and self._is_running(wkey)
             )
             if accepted is None:
                 continue
@@ -514,7 +514,6 @@ class Tracker(ABC):
         lo: FloatArray,
         hi: FloatArray,
         warm: tuple[FloatArray, FloatArray | None] | None,
-        update_state: bool,
         running: bool,
     ) -> tuple[QpResult, tuple[FloatArray, FloatArray] | None]:
         """Solve one piece's QP; return the solver's answer and ``(x, A x)`` if usable.
@@ -535,9 +534,7 @@ class Tracker(ABC):
         if lazy:
             lo_r, hi_r = lo.copy(), hi.copy()
             lo_r[wheel], hi_r[wheel] = -np.inf, np.inf
-            raw = self._solve_qp(
-                q, lo_r, hi_r, data, warm, update_state, _limit(self._time_left(tick))
-            )
+            raw = self._solve_qp(q, lo_r, hi_r, data, warm, _limit(self._time_left(tick)))
             accepted = self._accept(tick, raw, data, lo_r, hi_r)
             if accepted is None:
                 return raw, None
@@ -550,7 +547,7 @@ class Tracker(ABC):
                 tick.reasons.append("time budget spent before the wheel-speed rows")
                 return raw, None
             warm = (x, raw.dual)
-        raw = self._solve_qp(q, lo, hi, data, warm, update_state, _limit(self._time_left(tick)))
+        raw = self._solve_qp(q, lo, hi, data, warm, _limit(self._time_left(tick)))
         return raw, self._accept(tick, raw, data, lo, hi)
 
     def _is_running(self, wkey: _WarmKey) -> bool:
@@ -685,7 +682,7 @@ class Tracker(ABC):
             if left is not None and left <= 0.0:
                 tick.truncated = True
                 break
-            raw = self._solve_qp(q, lo, hi, data, (x0, best.dual), False, _limit(left))
+            raw = self._solve_qp(q, lo, hi, data, (x0, best.dual), _limit(left))
             accepted = self._accept(tick, raw, data, lo, hi)
             if accepted is None:
                 tick.reasons.pop()  # the last good horizon stands
@@ -718,7 +715,6 @@ class Tracker(ABC):
         hi: FloatArray,
         data: FloatArray,
         warm: tuple[FloatArray, FloatArray | None] | None,
-        update_state: bool,
         time_limit_s: float | None = None,
     ) -> QpResult:
         """Solve the layout's QP with these vectors and A values; never raise on failure.

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from mpc4wis.errors import ConfigurationError, check_fields
+from mpc4wis.errors import ConfigurationError, check_fields, check_flags, check_integer
 
 __all__ = ["ProblemSettings", "SearchSettings", "TrackerSettings"]
 
@@ -33,11 +33,6 @@ def _positive_triple(value: tuple[float, float, float], name: str, strict: bool)
     if np.any(arr < 0) or (strict and np.any(arr <= 0)):
         kind = "positive" if strict else "non-negative"
         raise ConfigurationError(f"{name}: every weight must be {kind}, got {list(value)}")
-
-
-def _check_int(value: object, name: str, minimum: int, note: str = "") -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ConfigurationError(f"{name}: must be an integer >= {minimum}{note}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -82,7 +77,7 @@ class ProblemSettings:
     steer_singular_speed_m_s: float = 0.02
 
     def __post_init__(self) -> None:
-        _check_int(self.horizon, "horizon", 1)
+        check_integer(self.horizon, "horizon")
         check_fields(self, positive=("dt_s", "margin_ramp_m_s", "steer_singular_speed_m_s"))
         check_fields(self, non_negative=("margin_m_s",))
         _positive_triple(self.tracking_weight, "tracking_weight", strict=True)
@@ -93,11 +88,7 @@ class ProblemSettings:
             raise ConfigurationError(
                 f"wheel_polygon_sides: must be 0 (off) or an even number >= 4, got {sides!r}"
             )
-        if not isinstance(self.steer_rate_linearisation, bool):
-            raise ConfigurationError(
-                "steer_rate_linearisation: expected True or False, got "
-                f"{self.steer_rate_linearisation!r}"
-            )
+        check_flags(self, ("steer_rate_linearisation",))
 
     @property
     def horizon_s(self) -> float:
@@ -200,19 +191,12 @@ class SearchSettings:
         check_fields(self, positive=("time_budget_s",), optional=True)
         if self.piece_gap >= 1.0:
             raise ConfigurationError(f"piece_gap: must be below 1, got {self.piece_gap!r}")
-        _check_int(self.max_pieces, "max_pieces", 0, " (0 = no cap)")
-        _check_int(self.steer_passes, "steer_passes", 1)
-        for key in (
-            "lazy_wheel_rows",
-            "early_exit",
-            "prune_contained",
-            "prune_bound",
-            "prune_dominated",
-        ):
-            if not isinstance(getattr(self, key), bool):
-                raise ConfigurationError(
-                    f"{key}: expected True or False, got {getattr(self, key)!r}"
-                )
+        check_integer(self.max_pieces, "max_pieces", 0, " (0 = no cap)")
+        check_integer(self.steer_passes, "steer_passes")
+        check_flags(
+            self,
+            ("lazy_wheel_rows", "early_exit", "prune_contained", "prune_bound", "prune_dominated"),
+        )
 
 
 _PARTS = {"problem": ProblemSettings, "search": SearchSettings}

@@ -8,7 +8,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from mpc4wis.errors import ConfigurationError, check_fields
+from mpc4wis.errors import ConfigurationError, check_fields, check_integer
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
 from mpc4wis.tracker.search import QpResult, Tracker
@@ -62,10 +62,8 @@ class CasadiOptions:
                 f"method: unknown method {self.method!r}; choose one of {CASADI_METHODS}"
             )
         check_fields(self, positive=("eps_abs", "eps_rel"))
-        for key in ("max_iter", "check_termination"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigurationError(f"{key}: must be an integer >= 1, got {value!r}")
+        check_integer(self.max_iter, "max_iter")
+        check_integer(self.check_termination, "check_termination")
 
 
 _CONIC_OPTIONS: dict[str, Any] = {
@@ -120,7 +118,6 @@ class CasadiTracker(Tracker):
 
         self._ca = casadi
         o, layout = self.options, self.layout
-        self.method = o.method
         plugin = o.solver
         if not casadi.has_conic(plugin):
             raise ConfigurationError(
@@ -145,7 +142,7 @@ class CasadiTracker(Tracker):
         )
         self._inf = np.full(layout.n_vars, np.inf)
         self._nlp: Any = None
-        if self.method == "nlp":
+        if o.method == "nlp":
             self._nlp = self._build_nlp()
 
     def _solve_qp(
@@ -155,7 +152,6 @@ class CasadiTracker(Tracker):
         hi: FloatArray,
         data: FloatArray,
         warm: tuple[FloatArray, FloatArray | None] | None,
-        update_state: bool,
         time_limit_s: float | None = None,
     ) -> QpResult:
         # CasADi's conic plugins take no per-call time limit: only the piece loop keeps

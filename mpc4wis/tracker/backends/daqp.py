@@ -19,7 +19,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from mpc4wis.errors import ConfigurationError
+from mpc4wis.errors import ConfigurationError, check_integer
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
 from mpc4wis.tracker.search import QpResult, Tracker
@@ -47,9 +47,7 @@ class DaqpOptions:
     max_iter: int = 1000
 
     def __post_init__(self) -> None:
-        value = self.max_iter
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ConfigurationError(f"max_iter: must be an integer >= 1, got {value!r}")
+        check_integer(self.max_iter, "max_iter")
 
 
 class DaqpTracker(Tracker):
@@ -80,7 +78,7 @@ class DaqpTracker(Tracker):
         super().__init__(robot, settings, options)
         try:
             import daqp
-        except ImportError as exc:  # an optional backend
+        except ImportError as exc:  # a dependency, but a broken install says so clearly
             raise ConfigurationError(
                 'backend "daqp": the daqp package is not installed; pip install "daqp>=0.11"'
             ) from exc
@@ -100,7 +98,6 @@ class DaqpTracker(Tracker):
         hi: FloatArray,
         data: FloatArray,
         warm: tuple[FloatArray, FloatArray | None] | None,
-        update_state: bool,
         time_limit_s: float | None = None,
     ) -> QpResult:
         self._a_matrix.data[:] = data

@@ -7,7 +7,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from mpc4wis.errors import ConfigurationError, check_fields
+from mpc4wis.errors import check_fields, check_flags, check_integer
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import BRANCH_FORWARD, Robot
 from mpc4wis.tracker.search import QpResult, Tracker
@@ -46,12 +46,9 @@ class OsqpOptions:
 
     def __post_init__(self) -> None:
         check_fields(self, positive=("eps_abs", "eps_rel", "rho"))
-        for key in ("max_iter", "check_termination"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigurationError(f"{key}: must be an integer >= 1, got {value!r}")
-        if not isinstance(self.polish, bool):
-            raise ConfigurationError(f"polish: expected True or False, got {self.polish!r}")
+        check_integer(self.max_iter, "max_iter")
+        check_integer(self.check_termination, "check_termination")
+        check_flags(self, ("polish",))
 
 
 #: OSQP's default time limit (none, in effect) in [s].
@@ -104,12 +101,8 @@ class OsqpTracker(Tracker):
         forward = tuple([BRANCH_FORWARD] * robot.n_wheels)
         first = self.piece_set(forward)
         piece_a = first.pieces[0].A if len(first) else np.zeros((0, 3))
-        q, _ = layout.cost_vector(rest, np.tile(rest, (s.horizon, 1)))
-        lo, hi = layout.base_bounds(rest)
-        data = layout.base_data()
-        layout.set_piece(data, lo, piece_a, rest, np.tile(rest, (s.horizon, 1)))
-        if s.steer_rate_linearisation:
-            layout.set_steer(data, lo, hi, rest, np.tile(rest, (s.horizon, 1)))
+        held = np.tile(rest, (s.horizon, 1))
+        q, _, lo, hi, data = layout.assemble(rest, held, piece_a, held)
         setup: dict[str, Any] = {
             "rho": o.rho,
             "verbose": False,
@@ -120,7 +113,6 @@ class OsqpTracker(Tracker):
             "check_termination": o.check_termination,
             "warm_starting": True,
         }
-        self._rho0 = float(o.rho)
         self._solver = osqp.OSQP()
         self._solver.setup(layout.hessian_upper, q, layout.matrix(data), lo, hi, **setup)
         # The pybind solver object under osqp.OSQP (osqp >= 1.0): the public wrapper adds
@@ -144,7 +136,6 @@ class OsqpTracker(Tracker):
         hi: FloatArray,
         data: FloatArray,
         warm: tuple[FloatArray, FloatArray | None] | None,
-        update_state: bool,
         time_limit_s: float | None = None,
     ) -> QpResult:
         x0, y0 = (self._zeros_x, self._zeros_y) if warm is None else warm
@@ -155,7 +146,7 @@ class OsqpTracker(Tracker):
         ext = self._ext
         if warm is None:
             # a cold solve starts from the set-up rho, not one adapted to another problem
-            self._solver.update_settings(rho=self._rho0)
+            self._solver.update_settings(rho=float(self.options.rho))
         if time_limit_s is not None or self._time_limited:
             # OSQP counts the data update and the solve against its time limit
             self._solver.update_settings(time_limit=time_limit_s or _NO_TIME_LIMIT)
