@@ -16,6 +16,7 @@ counter-clockwise); a pose is ``(x, y, yaw)`` in [m, m, rad] and a body velocity
 from __future__ import annotations
 
 import math
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -178,11 +179,20 @@ class Polyline:
         self.lengths = np.linalg.norm(self.deltas, axis=1)
         self._inv_len2 = 1.0 / np.maximum(self.lengths**2, 1e-18)
         self.cumulative = np.concatenate([[0.0], np.cumsum(self.lengths)])
-        self.headings = _headings(self.deltas, self.lengths)
-        # float32 copies relative to the first vertex for the nearest-segment search
         self._origin = p[0].copy()
+
+    # Both are made on first use: the DWA builds several polylines per cycle and reads
+    # neither on most of them.
+    @cached_property
+    def headings(self) -> FloatArray:
+        """(M-1,) direction of each segment in [rad], unwrapped along the path."""
+        return _headings(self.deltas, self.lengths)
+
+    @cached_property
+    def _f32(self) -> tuple[NDArray[np.float32], ...]:
+        """Float32 copies relative to the first vertex, for the nearest-segment search."""
         rel = self.starts - self._origin
-        self._f32 = tuple(
+        return tuple(
             np.asarray(x, dtype=np.float32)
             for x in (rel[:, 0], rel[:, 1], self.deltas[:, 0], self.deltas[:, 1], self._inv_len2)
         )

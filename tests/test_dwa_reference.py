@@ -26,6 +26,7 @@ from mpc4wis.dwa_reference import (
 )
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.model import Robot
+from mpc4wis.planning.dwa import presets
 from mpc4wis.planning.interfaces import Goal, LocalPlanner, PlannerContext
 from mpc4wis.planning.registry import planner_params
 
@@ -274,6 +275,9 @@ def test_presets_follow_table_i(name):
     params = planner_params(name)
     planner = make_planner(name, PAPER)
     assert params.policy == policy and planner.name == name
+    row = presets.TABLE_I[name]
+    assert (row.policy, row.scoring_mode, row.preferred_regions) == (policy, mode, preferred)
+    assert row.shortest_transition == (policy == "shortest")
     swerve = [c for c in planner.critics if isinstance(c, SwerveConstraintCritic)]
     smooth = [c for c in planner.critics if isinstance(c, SmoothnessCritic)]
     if mode is None:
