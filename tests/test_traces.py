@@ -69,7 +69,7 @@ def test_a_trace_of_a_users_scenario_draws_its_map(run, tmp_path) -> None:
     path.write_text(text.replace('name = "rectangle"', 'name = "my-room"'), encoding="utf-8")
     mine = run_closed_loop(path, "follow", seed=0, time_limit_s=1.0)
     back = load_traces(save_traces(tmp_path / "t.npz", [mine.trace()]))[0]
-    assert back.scenario == "my-room" and back.source == str(path)
+    assert back.scenario == "my-room" and back.source == str(path.resolve())
     assert back.world.name == "my-room"
     back.plot()
     plt.close("all")

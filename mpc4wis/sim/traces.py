@@ -142,7 +142,8 @@ def trace_of(result: RunResult, rate_hz: float = 10.0) -> RunTrace:
         event_poses=np.asarray(result.event_poses, dtype=np.float32),
         log=TraceLog(**arrays),
         steer_limits_rad=result.steer_limits_rad,
-        source="" if world is None or world.shipped else world.source,
+        # absolute, so that the trace finds its map from another working directory
+        source="" if world is None or world.shipped else str(Path(world.source).resolve()),
     )
 
 
