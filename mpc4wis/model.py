@@ -11,6 +11,7 @@ except :meth:`Robot.from_toml` / :meth:`Robot.to_toml`, which parse and emit tex
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -23,6 +24,7 @@ import tomli_w
 from numpy.typing import ArrayLike, NDArray
 
 from mpc4wis.errors import ConfigurationError, check_fields
+from mpc4wis.footprint import Footprint
 from mpc4wis.geometry import FloatArray
 
 __all__ = [
@@ -110,6 +112,9 @@ class Robot:
         One name per wheel, used in logs, plots and CAN configuration.
     name
         A label for the robot.
+    footprint_margin_m
+        The collision footprint is the convex hull of the steering axes grown by this much
+        in every direction in [m] (it covers the wheels, their swing and the chassis).
     """
 
     wheel_positions_m: FloatArray
@@ -127,6 +132,7 @@ class Robot:
     allow_narrow_range: bool = False
     wheel_names: tuple[str, ...] = ()
     name: str = "robot"
+    footprint_margin_m: float = 0.1
 
     def __post_init__(self) -> None:
         positions = _frozen(self.wheel_positions_m, "wheel_positions_m", (None, 2))
@@ -166,7 +172,9 @@ class Robot:
                 "velocities are unreachable; widen the range or pass allow_narrow_range=True"
             )
         check_fields(
-            self, positive=("wheel_radius_m", "max_wheel_speed_rad_s", "max_steer_rate_rad_s")
+            self,
+            positive=("wheel_radius_m", "max_wheel_speed_rad_s", "max_steer_rate_rad_s"),
+            non_negative=("footprint_margin_m",),
         )
         for key in ("max_body_velocity", "max_body_accel"):
             if np.any(getattr(self, key) <= 0):
@@ -218,6 +226,11 @@ class Robot:
         return float(np.sqrt(np.mean(np.sum(self.wheel_positions_m**2, axis=1)))) or 1.0
 
     @property
+    def footprint(self) -> Footprint:
+        """The collision footprint: the hull of the wheels grown by ``footprint_margin_m``."""
+        return _footprint(self.wheel_positions_m.tobytes(), self.footprint_margin_m)
+
+    @property
     def contact_matrix(self) -> FloatArray:
         """(N, 2, 3) maps a body velocity to each wheel's contact velocity: ``u_i = M_i v``."""
         px, py = self.wheel_positions_m[:, 0], self.wheel_positions_m[:, 1]
@@ -249,6 +262,7 @@ class Robot:
             self.allow_narrow_range,
             self.wheel_names,
             self.name,
+            self.footprint_margin_m,
         )
 
     # -- constructors --------------------------------------------------------------------
@@ -346,6 +360,7 @@ class Robot:
                 "max_body_velocity": self.max_body_velocity.tolist(),
                 "max_body_accel": self.max_body_accel.tolist(),
                 "allow_narrow_range": self.allow_narrow_range,
+                "footprint_margin_m": self.footprint_margin_m,
             },
             "wheels": [
                 {
@@ -359,12 +374,22 @@ class Robot:
             ],
         }
 
+    @property
+    def digest(self) -> str:
+        """16 hex digits of the SHA-256 of :meth:`to_toml`: names the geometry and limits."""
+        return hashlib.sha256(self.to_toml().encode()).hexdigest()[:16]
+
     def to_toml(self, path: str | Path | None = None) -> str:
         """Return the robot as TOML text, and write it to ``path`` when one is given."""
         text = tomli_w.dumps(self.to_mapping())
         if path is not None:
             Path(path).write_text(text, encoding="utf-8")
         return text
+
+
+@lru_cache(maxsize=64)
+def _footprint(positions: bytes, margin_m: float) -> Footprint:
+    return Footprint.around(np.frombuffer(positions, dtype=np.float64).reshape(-1, 2), margin_m)
 
 
 class WheelCommand(NamedTuple):

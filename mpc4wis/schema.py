@@ -99,6 +99,7 @@ class RobotTable(FileModel):
     max_body_velocity: tuple[Number, Number, Number] | None = None
     max_body_accel: tuple[Number, Number, Number] | None = None
     allow_narrow_range: StrictBool | None = None
+    footprint_margin_m: Number | None = None
 
 
 class WheelTable(FileModel):
