@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -38,11 +38,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from mpc4wis.errors import ConfigurationError, InfeasibleProblemError, SolverError, check_fields
 from mpc4wis.flip_manager import FlipManager
+from mpc4wis.footprint import Footprint
 from mpc4wis.geometry import FloatArray, wrap_angle
 from mpc4wis.model import Robot, WheelCommand
 from mpc4wis.planning.costmap import Costmap
 from mpc4wis.planning.global_planner import GlobalPlanner
 from mpc4wis.planning.interfaces import CostmapLike, Goal, LocalPlanner, PlannerContext
+from mpc4wis.planning.progress import ProgressMonitor, ProgressSettings
 
 __all__ = [
     "NavigationStack",
@@ -94,18 +96,22 @@ class StackSettings:
     velocity_rate_hz
         Rate at which a velocity source is asked in [Hz]; None = every step.
     footprint_radius_m
-        Radius of a circle that contains the robot in [m] (passed to the planners).
+        None: the robot's own footprint (:attr:`mpc4wis.model.Robot.footprint`) is passed
+        to the planners; a radius in [m]: a circle of that radius instead.
     rest_speed_m_s, rest_yaw_rate_rad_s
         Odometry below both counts as at rest (for goals that need a stop).
+    progress
+        The progress monitor's settings (stall detection, recoveries, the guard).
     """
 
     control_rate_hz: float = 100.0
     plan_rate_hz: float = 5.0
     global_rate_hz: float = 1.0
     velocity_rate_hz: float | None = None
-    footprint_radius_m: float = 0.3
+    footprint_radius_m: float | None = None
     rest_speed_m_s: float = 0.03
     rest_yaw_rate_rad_s: float = 0.05
+    progress: ProgressSettings = field(default_factory=ProgressSettings)
 
     def __post_init__(self) -> None:
         check_fields(
@@ -114,12 +120,11 @@ class StackSettings:
                 "control_rate_hz",
                 "plan_rate_hz",
                 "global_rate_hz",
-                "footprint_radius_m",
                 "rest_speed_m_s",
                 "rest_yaw_rate_rad_s",
             ),
         )
-        check_fields(self, positive=("velocity_rate_hz",), optional=True)
+        check_fields(self, positive=("velocity_rate_hz", "footprint_radius_m"), optional=True)
         for key in ("plan_rate_hz", "global_rate_hz", "velocity_rate_hz"):
             rate = getattr(self, key)
             if rate is not None and rate > self.control_rate_hz * (1.0 + 1e-12):
@@ -153,7 +158,10 @@ class StackStats:
     global_plan_failures
         Global plans that found no path.
     finished_at_s
-        Time at which the mission ended (every goal reached, the source finished).
+        Time at which the mission ended (every goal reached, the source finished, or a
+        goal failed).
+    goal_failure
+        Why the mission stopped at a goal it could not reach, or None.
     """
 
     goal_times_s: list[float] = field(default_factory=list)
@@ -163,6 +171,7 @@ class StackStats:
     planner_failures: int = 0
     global_plan_failures: int = 0
     finished_at_s: float | None = None
+    goal_failure: str | None = None
 
 
 class _Schedule:
@@ -237,6 +246,8 @@ class NavigationStack:
         :class:`StackStats` of the mission so far.
     goal_index
         Index of the active goal (the number of goals once all are reached).
+    footprint
+        The collision footprint the planners check with.
     pose_estimate, odometry
         The pose estimate and odometry velocity the planners last saw.
     velocity_planned
@@ -292,8 +303,11 @@ class NavigationStack:
             global_planner = GlobalPlanner(costmap)  # replanned on the stack's schedule
         self.global_planner = global_planner
         s = self.settings
+        radius = s.footprint_radius_m
+        self.footprint = robot.footprint if radius is None else Footprint.circle(radius)
         self._plan = _Schedule(s.velocity_rate_hz if velocity_source else s.plan_rate_hz)
         self._global = _Schedule(self.settings.global_rate_hz)
+        self.progress = ProgressMonitor(s.progress)
         self.reset()
 
     # -- state ----------------------------------------------------------------------------
@@ -304,6 +318,7 @@ class NavigationStack:
             self.local_planner.reset(self.robot)
         self._plan.reset()
         self._global.reset()
+        self.progress.reset()
         self.stats = StackStats()
         self.goal_index = 0
         self.finished = False
@@ -400,13 +415,29 @@ class NavigationStack:
             costmap=self.costmap,
             robot=self.robot,
             branches=self.flip_manager.branches,
-            footprint_radius_m=s.footprint_radius_m,
+            footprint=self.footprint,
         )
+        action = self.progress.step(context, self.goal_index)
+        if action == "fail":
+            stats.goal_failure = self.progress.failure
+            self.velocity_planned = np.zeros(3)
+            return False
+        if action == "replan":
+            self.local_planner.reset(self.robot)
+            self._global_plan(t_s, goal, force=True)
+            context = replace(context, path=self.path)
         t0 = time.perf_counter()
-        try:
-            out = self.local_planner.plan(context)
-        except (SolverError, InfeasibleProblemError):
-            out = None
+        if action in (None, "replan"):
+            try:
+                out = self.local_planner.plan(context)
+            except (SolverError, InfeasibleProblemError):
+                out = None
+            if out is not None:
+                guarded = self.progress.guard(context, np.asarray(out.velocity, dtype=float))
+                if guarded is not out.velocity:
+                    out = replace(out, velocity=guarded, branches=None)
+        else:
+            out = self.progress.command(context)
         stats.planner_times_s.append(time.perf_counter() - t0)
         if out is None:
             stats.planner_failures += 1
@@ -426,10 +457,10 @@ class NavigationStack:
         self.last_command = v if np.isfinite(v).all() else np.zeros(3)
         return True
 
-    def _global_plan(self, t_s: float, goal: Goal) -> None:
-        """Plan a path to ``goal``: at once for a new goal, else at the global rate."""
+    def _global_plan(self, t_s: float, goal: Goal, force: bool = False) -> None:
+        """Plan a path to ``goal``: at once for a new goal or ``force``, else at the rate."""
         new_goal = self._path_goal != self.goal_index
-        if not (self._global.due(t_s) or new_goal):
+        if not (self._global.due(t_s) or new_goal or force):
             return
         assert self.global_planner is not None
         try:

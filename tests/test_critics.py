@@ -28,6 +28,7 @@ from mpc4wis.dwa_reference import (
     smoothness_cost,
 )
 from mpc4wis.errors import ConfigurationError
+from mpc4wis.footprint import Footprint
 from mpc4wis.model import Robot
 from mpc4wis.planning.interfaces import Goal, PlannerContext
 
@@ -399,15 +400,25 @@ def test_obstacle_critic_takes_the_worst_cost_and_rejects_collisions():
     assert cost[3] == 0.0  # away from the obstacle, beyond the inflation
 
 
-def test_obstacle_critic_uses_the_footprint_radius():
+@pytest.mark.parametrize(
+    ("footprint", "lethal"),
+    [
+        (Footprint.circle(0.45), True),  # the disc's edge is 0.4 m away: under 0.45 m
+        (Footprint.circle(0.35), False),
+        # a long thin footprint reaches 0.3 m + 0.15 m sideways, towards the disc: lethal
+        (Footprint.around([[0.0, -0.3], [0.0, 0.3]], 0.15), True),
+        (Footprint.around([[-0.3, 0.0], [0.3, 0.0]], 0.15), False),  # along x: 0.15 m
+    ],
+)
+def test_obstacle_critic_uses_the_footprint(footprint, lethal):
     costmap = DiscMap([(0.0, 0.6, 0.2)], robot_radius_m=0.1, inflation_radius_m=0.2)
     ctx = planner_context(costmap=costmap)
-    wide = PlannerContext(**{**ctx.__dict__, "footprint_radius_m": 0.45})
+    shaped = PlannerContext(**{**ctx.__dict__, "footprint": footprint})
     critic = ObstacleCritic()
     window = (np.full(3, -1.0), np.full(3, 1.0))
-    critic.prepare(DwaContext.build(wide, DwaSettings(), window))
-    # Clearance at the start is 0.4 m, under the 0.45 m footprint.
-    assert critic.score(trajectories([(0.0, 0.0, 0.0)]))[0] == np.inf
+    critic.prepare(DwaContext.build(shaped, DwaSettings(), window))
+    score = critic.score(trajectories([(0.0, 0.0, 0.0)]))[0]
+    assert (score == np.inf) == lethal
 
 
 def test_goal_heading_blends_in_near_a_goal_with_a_yaw():

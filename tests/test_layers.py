@@ -19,12 +19,12 @@ PACKAGE = Path(__file__).resolve().parents[1] / "mpc4wis"
 
 #: The layers, bottom first, and the modules (or packages) each holds.
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("core", ("errors", "geometry", "schema", "paper", "model", "constraints")),
+    ("core", ("errors", "geometry", "footprint", "schema", "paper", "model", "constraints")),
     ("control", ("flip_manager",)),
     ("tracker", ("tracker", "mpc")),
     ("planning", ("planning", "dwa_reference")),
     ("stack", ("stack",)),
-    ("edges", ("io", "sim", "can", "experiments", "bench", "cli")),
+    ("edges", ("io", "sim", "can", "experiments", "robustness", "bench", "cli")),
 )
 #: The design card's public faces, importable under these names.
 PUBLIC_FACES = ("model", "constraints", "dwa_reference", "mpc", "flip_manager", "can")

@@ -17,9 +17,10 @@ from mpc4wis.flip_manager import FlipManager, FlipSettings, FlipState
 from mpc4wis.model import Robot
 from mpc4wis.planning.follower import PathFollower
 from mpc4wis.planning.interfaces import PlannerContext, PlannerOutput
+from mpc4wis.planning.progress import ProgressSettings
 from mpc4wis.sim.metrics import count_entries, timing_stats
 from mpc4wis.sim.result import SUMMARY_FIELDS
-from mpc4wis.sim.runner import run_closed_loop
+from mpc4wis.sim.runner import RunSettings, run_closed_loop
 
 SHORT_S = 12.0
 
@@ -166,12 +167,23 @@ def test_collisions_count_entries_not_samples() -> None:
     assert count_entries([False, True, True, False, True]) == 2
     assert count_entries([True, True]) == 1
     assert count_entries([]) == 0
-    # Driving straight into a wall: one collision however long the contact lasts.
+    # Driving straight into a wall (with the guard off, which would stop it): one
+    # collision however long the contact lasts.
+    unguarded = RunSettings(progress=ProgressSettings(enabled=False, guard=False))
     result = run_closed_loop(
-        "rectangle", Constant([0.0, -0.3, 0.0]), "sticky", seed=0, time_limit_s=8.0
+        "rectangle",
+        Constant([0.0, -0.3, 0.0]),
+        "sticky",
+        seed=0,
+        time_limit_s=8.0,
+        settings=unguarded,
     )
     assert result.collisions == 1
     assert result.min_clearance_m < 0.0
+    guarded = run_closed_loop(
+        "rectangle", Constant([0.0, -0.3, 0.0]), "sticky", seed=0, time_limit_s=8.0
+    )
+    assert guarded.collisions == 0 and guarded.guard_stops > 0
 
 
 def test_timing_stats() -> None:

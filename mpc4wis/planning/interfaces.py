@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any, Literal, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from mpc4wis.footprint import Footprint
 from mpc4wis.geometry import FloatArray
 
 if TYPE_CHECKING:
@@ -71,6 +72,10 @@ class CostmapLike(Protocol):
         ...
 
 
+#: A circle of 0.3 m: the footprint of a context built without one.
+_DEFAULT_FOOTPRINT = Footprint.circle(0.3)
+
+
 @dataclass(frozen=True)
 class PlannerContext:
     """Everything a local planner may read in one planning cycle.
@@ -95,8 +100,8 @@ class PlannerContext:
         The drive.
     branches
         (N,) present branch per wheel, +1 forward / -1 reversed.
-    footprint_radius_m
-        Radius of a circle that contains the robot in [m].
+    footprint
+        The robot's collision footprint (the planners check their predictions with it).
     """
 
     t_s: float
@@ -108,7 +113,12 @@ class PlannerContext:
     costmap: CostmapLike
     robot: Robot
     branches: NDArray[np.int8]
-    footprint_radius_m: float = 0.3
+    footprint: Footprint = _DEFAULT_FOOTPRINT
+
+    @property
+    def footprint_radius_m(self) -> float:
+        """Radius [m] of the smallest circle around the body origin that holds the robot."""
+        return self.footprint.circumscribed_radius_m
 
 
 @dataclass(frozen=True)

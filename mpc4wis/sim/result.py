@@ -170,6 +170,14 @@ class RunResult:
         The jittered :class:`~mpc4wis.sim.scenarios.Scenario` (map and goals), for plots.
     robot
         The drive that ran.
+    recoveries
+        The progress monitor's recoveries, in order (``"replan"``, ``"flip"``, ...).
+    guard_stops
+        Planning cycles whose command the collision guard replaced by a stop.
+    goal_failure
+        Why the run stopped at a goal it could not reach, or None.
+    yaw_per_m
+        Total heading change driven per metre travelled in [rad/m] (true pose).
     """
 
     scenario: str
@@ -202,6 +210,10 @@ class RunResult:
     log: RunLog | None = None
     world: Scenario | None = field(default=None, repr=False)
     robot: Robot | None = field(default=None, repr=False)
+    recoveries: tuple[str, ...] = ()
+    guard_stops: int = 0
+    goal_failure: str | None = None
+    yaw_per_m: float = 0.0
 
     @property
     def real_time_factor(self) -> float:
@@ -230,11 +242,17 @@ class RunResult:
             "thrash_holds": int(self.thrash_holds),
             "planner_failures": int(self.planner_failures),
             "global_plan_failures": int(self.global_plan_failures),
+            "recoveries": len(self.recoveries),
+            "guard_stops": int(self.guard_stops),
+            "goal_failure": self.goal_failure,
+            "yaw_per_m": float(self.yaw_per_m),
             "sim_time_s": float(self.sim_time_s),
             "seed": int(self.seed),
             "scenario": self.scenario,
             "planner": self.planner,
             "policy": self.policy,
+            "robot": None if self.robot is None else self.robot.name,
+            "robot_sha256": None if self.robot is None else self.robot.digest,
         }
         if timings:
             stats = timing_stats(self.planner_times_s)

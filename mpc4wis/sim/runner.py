@@ -36,6 +36,7 @@ from mpc4wis.model import Robot, WheelCommand, forward_kinematics
 from mpc4wis.planning.costmap import Costmap
 from mpc4wis.planning.global_planner import GlobalPlanner
 from mpc4wis.planning.interfaces import LocalPlanner
+from mpc4wis.planning.progress import ProgressSettings
 from mpc4wis.planning.registry import (
     PlannerParams,
     make_flip_manager,
@@ -67,20 +68,26 @@ class RunSettings:
         (3,) standard deviation of the white noise added to the odometry velocity
         ``(vx, vy, wz)`` in [m/s, m/s, rad/s].
     footprint_radius_m
-        Radius of the circular footprint for collisions and clearance in [m].
+        None: collisions and clearance are measured with the robot's footprint (its
+        wheels' hull grown by its margin) and the planners check with it; a radius in
+        [m]: a circle of that radius for both.
     rest_speed_m_s, rest_yaw_rate_rad_s
         Odometry below both counts as at rest (for goals that require a stop).
     log
         Keep the full time-stamped log in the result.
+    progress
+        The progress monitor's settings (stall detection, recoveries and the collision
+        guard around the planner).
     """
 
     localisation: LocalisationNoise = field(default_factory=LocalisationNoise)
     odometry_noise_std: tuple[float, float, float] = (0.005, 0.005, 0.01)
     # the stack's defaults: the runner hands these to it (and measures clearance with the first)
-    footprint_radius_m: float = StackSettings.footprint_radius_m
+    footprint_radius_m: float | None = StackSettings.footprint_radius_m
     rest_speed_m_s: float = StackSettings.rest_speed_m_s
     rest_yaw_rate_rad_s: float = StackSettings.rest_yaw_rate_rad_s
     log: bool = True
+    progress: ProgressSettings = field(default_factory=ProgressSettings)
 
     def __post_init__(self) -> None:
         std = tuple(float(x) for x in self.odometry_noise_std)
@@ -89,9 +96,8 @@ class RunSettings:
                 f"odometry_noise_std: expected 3 finite values >= 0, got {self.odometry_noise_std}"
             )
         object.__setattr__(self, "odometry_noise_std", std)
-        check_fields(
-            self, positive=("footprint_radius_m", "rest_speed_m_s", "rest_yaw_rate_rad_s")
-        )
+        check_fields(self, positive=("rest_speed_m_s", "rest_yaw_rate_rad_s"))
+        check_fields(self, positive=("footprint_radius_m",), optional=True)
         if not isinstance(self.localisation, LocalisationNoise):
             raise ConfigurationError(
                 f"localisation: expected a LocalisationNoise, got {type(self.localisation)!r}"
@@ -322,6 +328,7 @@ def run_closed_loop(
             footprint_radius_m=settings.footprint_radius_m,
             rest_speed_m_s=settings.rest_speed_m_s,
             rest_yaw_rate_rad_s=settings.rest_yaw_rate_rad_s,
+            progress=settings.progress,
         ),
     )
     stack.reset(steer_rad=state.steer_rad)
@@ -422,7 +429,7 @@ def _result(
     poses = log.pose[:k_done]
     costmap = world.costmap
     clearance = costmap.clearance_at(poses[:, :2], "bilinear") if k_done else np.zeros(0)
-    gap = clearance - settings.footprint_radius_m
+    gap = stack.footprint.clearance(costmap, poses) if k_done else np.zeros(0)
     times = log.t[:k_done]
     fm, stats = stack.flip_manager, stack.stats
     events = fm.events
@@ -432,8 +439,8 @@ def _result(
     else:
         event_poses = np.zeros((len(events), 3))
     sim_time = float(times[-1]) if k_done else 0.0
-    reached_at = stats.finished_at_s
-    end_s = float(reached_at) if reached_at is not None else sim_time
+    reached_at = stats.finished_at_s if stats.goal_failure is None else None
+    end_s = float(stats.finished_at_s) if stats.finished_at_s is not None else sim_time
     return RunResult(
         scenario=world.name,
         planner=str(getattr(local, "name", type(local).__name__)),
@@ -457,6 +464,10 @@ def _result(
         invalid_commands=fm.invalid_commands,
         thrash_holds=fm.thrash_holds,
         planner_failures=stats.planner_failures,
+        recoveries=tuple(r.kind for r in stack.progress.recoveries),
+        guard_stops=stack.progress.guard_stops,
+        goal_failure=stats.goal_failure,
+        yaw_per_m=_yaw_per_m(poses),
         global_plan_failures=stats.global_plan_failures,
         sim_time_s=end_s,
         wall_time_s=time.perf_counter() - t_wall0,
@@ -466,6 +477,16 @@ def _result(
         world=world,
         robot=robot,
     )
+
+
+def _yaw_per_m(poses: FloatArray) -> float:
+    """Return the total |Δyaw| [rad] over the distance travelled [m] (0 when at rest)."""
+    if len(poses) < 2:
+        return 0.0
+    steps = np.diff(poses, axis=0)
+    distance = float(np.sum(np.hypot(steps[:, 0], steps[:, 1])))
+    turned = float(np.sum(np.abs(np.diff(np.unwrap(poses[:, 2])))))
+    return turned / distance if distance > 1e-6 else 0.0
 
 
 def _progress_bar(total_s: float, enabled: bool) -> Any:

@@ -218,10 +218,11 @@ class GoalAlignCritic(BaseCritic):
 class ObstacleCritic(BaseCritic):
     """Largest costmap cost along the trajectory; lethal cells make it inadmissible.
 
-    The footprint is a circle: a pose is lethal where the costmap cost is 1 or the
-    clearance is below the footprint radius (ROS's ``ObstacleCostFunction`` with
-    ``sum_scores`` off). The clearance look-up is skipped when the costmap exposes a
-    ``robot_radius_m`` (its lethal radius) at least as large as the footprint. Its
+    A pose is lethal where the costmap cost is 1 or the robot's footprint
+    (:attr:`PlannerContext.footprint`) overlaps an obstacle (ROS's
+    ``ObstacleCostFunction`` with ``sum_scores`` off). The footprint look-up is skipped
+    when the costmap exposes a ``robot_radius_m`` (its lethal radius) at least as large
+    as the footprint's circumscribed radius. Its
     weight per unit of cost in [0, 1] is ROS's ``occdist_scale`` 0.01 per cost unit on
     its 0..254 scale, i.e. 0.01 · 254 = 2.54.
     """
@@ -237,13 +238,13 @@ class ObstacleCritic(BaseCritic):
         cost = np.asarray(costmap.cost_at(xy), dtype=np.float64)
         worst = np.max(cost, axis=1)
         lethal = worst >= 1.0
-        radius = float(ctx.planner.footprint_radius_m)
+        footprint = ctx.planner.footprint
+        radius = footprint.circumscribed_radius_m
         # A costmap whose lethal radius covers the footprint already marks those poses.
         lethal_radius = getattr(costmap, "robot_radius_m", None)
         covered = isinstance(lethal_radius, int | float) and radius <= lethal_radius
         if radius > 0 and not covered:
-            clearance = np.asarray(costmap.clearance_at(xy), dtype=np.float64)
-            lethal |= np.min(clearance, axis=1) < radius
+            lethal |= np.any(footprint.collides(costmap, traj.poses), axis=1)
         return np.where(lethal, np.inf, worst)
 
 
