@@ -1,11 +1,12 @@
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from mpc4wis.constraints import in_smooth_set
 from mpc4wis.errors import ConfigurationError
-from mpc4wis.geometry import Polyline, rollout_steps
+from mpc4wis.geometry import Polyline, rollout_steps, wrap_angle
 from mpc4wis.model import Robot
 from mpc4wis.planning.costmap import Costmap, OccupancyGrid
 from mpc4wis.planning.interfaces import Goal, LocalPlanner, PlannerContext
@@ -106,7 +107,8 @@ def test_planner_output_is_finite_and_in_the_smooth_set(backend):
 
 
 def test_heading_policy_faces_the_direction_of_travel():
-    planner = MpcPlanner(PAPER)
+    straight = replace(MpcPlannerSettings(), cruise_diagonal=False)
+    planner = MpcPlanner(PAPER, settings=straight)
     # goal to the left, heading free: the reference turns the body towards it
     out = planner.plan(context(goal=Goal(0.0, 3.0, stop=True)))
     assert out.info["yaw_ref_rad"] == pytest.approx(math.pi / 2, abs=0.05)
@@ -114,6 +116,14 @@ def test_heading_policy_faces_the_direction_of_travel():
     planner.reset(PAPER)
     out = planner.plan(context(goal=Goal(0.0, 3.0, stop=True), branches=REVERSED))
     assert abs(out.info["yaw_ref_rad"] - (-math.pi / 2)) < 0.05
+
+
+def test_a_free_heading_cruises_along_a_body_diagonal_where_the_box_allows_more_speed():
+    planner = MpcPlanner(PAPER)
+    out = planner.plan(context(goal=Goal(0.0, 3.0, stop=True)))
+    # the travel (north) lies 45 deg off the body's x axis: up to sqrt(2) x 0.5 m/s
+    body = wrap_angle(math.pi / 2 - out.info["yaw_ref_rad"])
+    assert abs(body) == pytest.approx(math.pi / 4, abs=0.05)
 
 
 def test_sideways_heading_is_held_when_the_set_allows_it():
@@ -163,8 +173,10 @@ def test_an_obstacle_ahead_stops_the_robot():
         v = out.velocity
         pose = rollout_steps(pose, np.tile(v, (4, 1)), 0.05)[-1]  # 0.2 s at the command
         assert wall.clearance_at(pose[None, :2])[0] >= 0.3  # never in contact
-    assert np.linalg.norm(v[:2]) < 0.05
-    assert planner.collision_stops + planner.collision_slowdowns > 0
+    # it does not drive on into the wall: it waits or steps away from it
+    assert v[0] < 0.05
+    handled = planner.collision_stops + planner.collision_slowdowns + planner.collision_escapes
+    assert handled > 0
 
 
 @pytest.mark.parametrize("start_x", [0.78, 0.80, 0.83])

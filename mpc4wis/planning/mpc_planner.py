@@ -48,7 +48,7 @@ import numpy as np
 from mpc4wis.constraints import in_smooth_set
 from mpc4wis.errors import ConfigurationError, check_fields
 from mpc4wis.geometry import FloatArray, Polyline, rollout_steps, wrap_angle, wrap_angles
-from mpc4wis.model import Robot
+from mpc4wis.model import Robot, contact_velocities
 from mpc4wis.mpc import (
     BackendOptions,
     FlipAdvisor,
@@ -61,6 +61,7 @@ from mpc4wis.mpc import (
     make_tracker,
 )
 from mpc4wis.planning.interfaces import LocalPlanner, PlannerContext, PlannerOutput
+from mpc4wis.planning.progress import best_branches, free_direction
 
 __all__ = [
     "DwaMpcPlanner",
@@ -157,6 +158,24 @@ class MpcPlannerSettings:
     flip_request_timeout_s
         A flip request is repeated for at most this long [s] while the controller stops
         and turns the wheels.
+    escape_speed_m_s
+        When neither the plan nor a slower one keeps the footprint clear, the robot steps
+        away from the nearest obstacle at this speed [m/s] (if its present branches allow
+        it) instead of stopping beside it.
+    cruise_diagonal
+        Along a leg with a free heading, travel along a body diagonal when the per-axis
+        velocity limits allow more speed there and the wheels stay deep in the smooth set
+        (see :meth:`MpcPlanner._cruise_direction`).
+    leg_flips
+        Decide once per goal with a heading how to reach it (:meth:`MpcPlanner._leg_branches`):
+        when the present branches cannot travel towards it at its heading and another
+        branch vector travels there deep inside its set, compare the time of turning the
+        body away and back with the time of a stop and a flip at rest, and stop and flip
+        when that is faster by ``leg_flip_margin_s`` [s] (at rest a flip costs only the
+        wheels' reposition).
+    rest_speed_m_s
+        A leg's flip waits until the command and the odometry are both slower than this
+        [m/s], so the flip manager repositions at rest (no stop while moving).
     """
 
     tracker: TrackerSettings = field(default_factory=TrackerSettings)
@@ -167,8 +186,8 @@ class MpcPlannerSettings:
     max_speed_m_s: float | None = None
     max_yaw_rate_rad_s: float | None = None
     lateral_accel_m_s2: float = 0.5
-    slow_clearance_m: float = 0.35
-    min_speed_scale: float = 0.35
+    slow_clearance_m: float = 0.2
+    min_speed_scale: float = 0.6
     brake_accel_m_s2: float | None = None
     passing_speed_m_s: float = 0.35
     position_gain_1_s: float = 1.2
@@ -190,6 +209,11 @@ class MpcPlannerSettings:
     turn_clearance_rad: float = 0.1
     flips: bool = True
     flip_request_timeout_s: float = 4.0
+    cruise_diagonal: bool = True
+    escape_speed_m_s: float = 0.1
+    leg_flips: bool = True
+    leg_flip_margin_s: float = 0.5
+    rest_speed_m_s: float = 0.02
 
     def __post_init__(self) -> None:
         check_fields(
@@ -217,9 +241,12 @@ class MpcPlannerSettings:
                 "goal_yaw_rate_fraction",
                 "turn_slow_rad",
                 "turn_clearance_rad",
+                "rest_speed_m_s",
+                "escape_speed_m_s",
             ),
             optional=True,
         )
+        check_fields(self, non_negative=("leg_flip_margin_s",))
         if self.goal_yaw_window > 1.0:
             raise ConfigurationError(
                 f"goal_yaw_window: must lie in (0, 1], got {self.goal_yaw_window!r}"
@@ -252,6 +279,19 @@ def _clearance(robot: Robot, branches: tuple[int, ...], angles: FloatArray) -> F
         rel = wrap_angles(theta - centre)
         out = np.minimum(out, 0.5 * (hi - lo) - np.abs(rel))
     return out
+
+
+def _wheel_angles(robot: Robot, branches: tuple[int, ...], body_rad: float) -> FloatArray:
+    """Return each wheel's angle [rad] for a pure translation along ``body_rad``.
+
+    On a reversed branch the wheel points the opposite way; an angle outside the range is
+    clipped to the nearer limit (where the wheel would stand when it cannot follow).
+    """
+    theta = body_rad - np.where(np.array(branches) > 0, 0.0, math.pi)
+    lo, hi = robot.steer_min_rad, robot.steer_max_rad
+    centre = 0.5 * (lo + hi)
+    angle = centre + wrap_angles(theta - centre)
+    return np.clip(angle, lo, hi)
 
 
 def _box_speed(robot: Robot, body_rad: float) -> float:
@@ -357,8 +397,12 @@ class MpcPlanner:
         self._last_t_s: float | None = None
         self._request: tuple[tuple[int, ...], float] | None = None
         self._turn: tuple[float, float, float] | None = None
+        self._cruise_offset = 0.0
+        self._leg: tuple[tuple[float, float, float | None], tuple[int, ...] | None] | None = None
+        self.leg_flips = 0
         self.collision_slowdowns = 0
         self.collision_stops = 0
+        self.collision_escapes = 0
 
     # -- the reference -------------------------------------------------------------------
     def reference(
@@ -391,11 +435,9 @@ class MpcPlanner:
         kappa = path_curvature(geo, s_here, s_here + lookahead)
         if kappa > 1e-9:
             speed = min(speed, math.sqrt(s.lateral_accel_m_s2 / kappa))
-        probe = geo.point_at(s_here + np.linspace(0.0, lookahead, 6))
-        clearance = (
-            float(np.min(context.costmap.clearance_at(np.vstack([xy[None], probe]))))
-            - context.footprint_radius_m
-        )
+        probe = np.vstack([xy[None], geo.point_at(s_here + np.linspace(0.0, lookahead, 6))])
+        probe_poses = np.column_stack([probe, np.full(len(probe), yaw)])
+        clearance = float(np.min(context.footprint.clearance(context.costmap, probe_poses)))
         scale = float(np.clip(clearance / s.slow_clearance_m, s.min_speed_scale, 1.0))
         speed *= scale
         settled = False
@@ -469,7 +511,8 @@ class MpcPlanner:
             yaw_ref = float(goal.yaw_rad)
             policy = "goal"
         elif moving:
-            yaw_ref = wrap_angle(travel - preferred_direction(robot, branches))
+            body = self._cruise_direction(context, branches, travels, probe)
+            yaw_ref = wrap_angle(travel - body)
             policy = "smooth-set"
         else:
             yaw_ref = yaw
@@ -540,7 +583,13 @@ class MpcPlanner:
             creep = s.align_creep_m_per_rad * np.abs(ref[:, 2])
             ref[:, 0] += creep * math.cos(pref)
             ref[:, 1] += creep * math.sin(pref)
+        leg = self._leg_branches(context, geo, branches, travel, speed_now)
+        if leg is not None:
+            # stop here, flip at rest, and go on along the travel on the new branches
+            ref[:] = 0.0
         info = {
+            "leg_flip": leg,
+            "travel_body_rad": wrap_angle(travel - yaw),
             "near_stop_goal": near_stop,
             "speed_ref_m_s": speed,
             "curvature_1_m": kappa,
@@ -550,6 +599,122 @@ class MpcPlanner:
             "carrot": carrot,
         }
         return ref, info
+
+    def _leg_branches(
+        self,
+        context: PlannerContext,
+        geo: Polyline,
+        branches: tuple[int, ...],
+        travel: float,
+        speed_now: float,
+    ) -> tuple[int, ...] | None:
+        """Return the branch vector to stop and flip to for this goal, or None.
+
+        Decided once per goal with a heading: the body direction of travel it needs, now
+        and when it arrives along the path's last 0.6 m at the goal's heading, is priced
+        on the present branches and on the branch vector deepest for the arrival
+        (:func:`~mpc4wis.planning.progress.best_branches`). When the present branches
+        cannot hold the heading (deeper than half ``heading_clearance_rad``) and the
+        other can (deeper than ``heading_clearance_rad``), the time of a stop and a flip
+        at rest (braking, the wheels' largest swing at the steering rate, accelerating)
+        is compared with turning the body away from the heading and back at
+        ``goal_yaw_rate_fraction`` of the yaw-rate limit.
+        """
+        s, goal, robot = self.settings, context.goal, context.robot
+        if not (s.flips and s.leg_flips) or goal.yaw_rad is None:
+            return None
+        key = (goal.x_m, goal.y_m, goal.yaw_rad)
+        if self._leg is None or self._leg[0] != key:
+            self._leg = (key, self._decide_leg(robot, geo, goal, branches, travel, speed_now))
+        wanted = self._leg[1]
+        if wanted is None or wanted == branches:
+            return None
+        return wanted
+
+    def _decide_leg(
+        self,
+        robot: Robot,
+        geo: Polyline,
+        goal: Any,
+        branches: tuple[int, ...],
+        travel: float,
+        speed_now: float,
+    ) -> tuple[int, ...] | None:
+        s = self.settings
+        end = geo.length_m
+        arrive = geo.point_at(end) - geo.point_at(max(end - 0.6, 0.0))
+        if float(np.hypot(*arrive)) < 1e-3:
+            return None
+        yaw_goal = float(goal.yaw_rad)
+        angles = np.array([travel, math.atan2(arrive[1], arrive[0])]) - yaw_goal
+        # the present branches at the best heading of the goal's window (as the heading
+        # policy aims): can they pass the goal moving?
+        window = s.goal_yaw_window * float(goal.yaw_tolerance_rad)
+        offsets = np.linspace(-window, window, 9)
+        depth = _clearance(robot, branches, angles[None, :] - offsets[:, None])
+        here = float(np.max(np.min(depth, axis=1)))
+        wanted = best_branches(robot, float(angles[1]))
+        there = float(np.min(_clearance(robot, wanted, angles)))
+        if wanted == branches or here >= 0.5 * s.heading_clearance_rad:
+            return None
+        if there < s.heading_clearance_rad:
+            return None
+        swing = float(
+            np.max(
+                np.abs(
+                    _wheel_angles(robot, wanted, angles[0])
+                    - _wheel_angles(robot, branches, angles[0])
+                )
+            )
+        )
+        accel = float(robot.max_body_accel[0])
+        flip_s = speed_now / self._brake + swing / robot.max_steer_rate_rad_s + self._v_max / accel
+        away = abs(wrap_angle(float(angles[1]) - preferred_direction(robot, branches)))
+        turn_s = 2.0 * away / (s.goal_yaw_rate_fraction * self._w_max)
+        if turn_s <= flip_s + s.leg_flip_margin_s:
+            return None
+        self.leg_flips += 1
+        return wanted
+
+    def _cruise_direction(
+        self,
+        context: PlannerContext,
+        branches: tuple[int, ...],
+        travels: list[float],
+        probe: FloatArray,
+    ) -> float:
+        """Return the body direction of travel [rad] along a leg with a free heading.
+
+        The deepest direction of the smooth set, or (``cruise_diagonal``) the one a
+        quarter turn to either side of it when that keeps every wheel at least
+        ``heading_clearance_rad`` inside the set along the lookahead and the per-axis
+        limits allow more speed there (up to √2 × along a square box's diagonal) and the
+        footprint, turned so, does not come closer to obstacles along the lookahead
+        (``probe``, the points of the clearance regulation) than the speed regulation
+        allows at full speed. The choice sticks while it stays the fastest, so the body
+        does not swing between the diagonals.
+        """
+        s, robot = self.settings, context.robot
+        pref = preferred_direction(robot, branches)
+        if not s.cruise_diagonal:
+            return pref
+        best, best_speed = pref, _box_speed(robot, pref)
+        for offset in (self._cruise_offset, math.pi / 4, -math.pi / 4):
+            if offset == 0.0:
+                continue
+            body = pref + offset
+            depth = _clearance(robot, branches, np.array(travels) - (travels[0] - body))
+            if float(np.min(depth)) < s.heading_clearance_rad:
+                continue
+            poses = np.column_stack([probe, np.full(len(probe), travels[0] - body)])
+            gap = float(np.min(context.footprint.clearance(context.costmap, poses)))
+            if gap < s.slow_clearance_m:
+                continue
+            speed = _box_speed(robot, body)
+            if speed > best_speed * 1.02:
+                best, best_speed = body, speed
+        self._cruise_offset = wrap_angle(best - pref)
+        return best
 
     # -- planning ------------------------------------------------------------------------
     def plan(self, context: PlannerContext) -> PlannerOutput:
@@ -588,6 +753,16 @@ class MpcPlanner:
             return False
         return context.t_s - self._turn[0] >= s.stall_time_s - 1e-9
 
+    def _resting(self, context: PlannerContext) -> bool:
+        """Return True when the last command and the odometry are both (nearly) at rest."""
+        limit = self.settings.rest_speed_m_s
+        robot = context.robot
+        for v in (context.last_command, context.velocity):
+            u = contact_velocities(robot, np.asarray(v, dtype=np.float64))
+            if float(np.max(np.hypot(u[..., 0], u[..., 1]))) >= limit:
+                return False
+        return True
+
     def _start_velocity(self, context: PlannerContext, branches: tuple[int, ...]) -> FloatArray:
         """Return the tracker's start: the last command if it is still in the smooth set."""
         robot = context.robot
@@ -620,6 +795,14 @@ class MpcPlanner:
             else:
                 return self._flip_output(context, wanted, ref, info, start)
         v0 = self._start_velocity(context, branches)
+        leg = info.get("leg_flip")
+        if leg is not None and self._resting(context):
+            # at rest: the flip is a reposition of the wheels; a creep along the travel
+            # that only the new branches realise makes the controller take them
+            body = float(info["travel_body_rad"])
+            creep = np.tile([0.05 * math.cos(body), 0.05 * math.sin(body), 0.0], (len(ref), 1))
+            self._request = (leg, context.t_s)
+            return self._flip_output(context, leg, creep, info, start)
         sol = tracker.solve(v0, ref, branches, shift_steps=step)
         sol, collision = self._checked(context, v0, ref, branches, sol)
         info = {**info, "collision": collision}
@@ -690,30 +873,45 @@ class MpcPlanner:
         s = self.settings
         dt = s.tracker.problem.dt_s
         pose = np.asarray(context.pose, dtype=np.float64)
-        need = context.footprint_radius_m + s.collision_margin_m
+        need = s.collision_margin_m
+        footprint, costmap = context.footprint, context.costmap
 
-        # Bilinear: the nearest cell's clearance moves in steps of half a cell, and a slow
-        # approach can stay on one step until contact (seen in the maze).
-        here = float(context.costmap.clearance_at(pose[None, :2], "bilinear")[0])
+        # Bilinear (inside the footprint's look-up): the nearest cell's clearance moves in
+        # steps of half a cell, and a slow approach can stay on one step until contact.
+        here = float(footprint.clearance(costmap, pose[None])[0])
 
         def clear(horizon: FloatArray, limit: float) -> bool:
             poses = rollout_steps(pose, horizon, dt)
-            gap = context.costmap.clearance_at(poses[:, :2], "bilinear")
-            # moving away from an obstacle we are already too close to is allowed
-            return bool(np.all((gap >= limit) | (gap >= here + 1e-6)))
+            gap = footprint.clearance(costmap, poses)
+            if np.all(gap >= limit):
+                return True
+            # Already too close: only a horizon that moves the footprint away is allowed
+            # (never closer, and clearly clearer at its end). Allowing "not closer" alone
+            # let the robot creep along a wall on the pose estimate's drift into contact.
+            return bool(np.all(gap >= here - 1e-3) and gap[-1] >= min(limit, here + 0.01))
 
         if clear(sol.horizon, need):
             return sol, "clear"
-        # slower; the slowest try keeps half the margin (the pose is an estimate)
-        slowest = context.footprint_radius_m + 0.5 * s.collision_margin_m
-        for factor, gap in ((0.5, need), (0.2, slowest)):
+        # slower; the slowest try keeps half the margin (the pose is an estimate) and turns
+        # slower too (a turning footprint's corners sweep towards obstacles)
+        slowest = 0.5 * s.collision_margin_m
+        for scale, gap in (((0.5, 0.5, 1.0), need), ((0.2, 0.2, 0.2), slowest)):
             # a re-solve at the same instant: the warm starts need no shift
-            slower = self.tracker.solve(
-                v0, ref * np.array([factor, factor, 1.0]), branches, shift_steps=0
-            )
+            slower = self.tracker.solve(v0, ref * np.array(scale), branches, shift_steps=0)
             if clear(slower.horizon, gap):
                 self.collision_slowdowns += 1
                 return slower, "slowed"
+        away = free_direction(context)
+        if away is not None:
+            # step away from the nearest obstacle rather than wait beside it
+            c, sn = math.cos(pose[2]), math.sin(pose[2])
+            body = s.escape_speed_m_s * np.array(
+                [c * away[0] + sn * away[1], -sn * away[0] + c * away[1], 0.0]
+            )
+            escape = self.tracker.solve(v0, np.tile(body, (len(ref), 1)), branches, shift_steps=0)
+            if clear(escape.horizon, slowest):
+                self.collision_escapes += 1
+                return escape, "escape"
         self.collision_stops += 1
         horizon = fallback_horizon(context.robot, v0, s.tracker.problem.horizon, dt)
         stop = TrackerSolution(
