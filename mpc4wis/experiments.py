@@ -6,13 +6,16 @@ and writes into ``out_dir``:
 
 - ``results.json``: ``{"meta": {...}, "runs": [record, ...]}``; ``meta`` says what ran
   where (scenarios, configurations, seeds, time limit, executor, jobs, wall time, the
-  machine, the robot and the parameters of configured runs); one record per run with
-  ``scenario, config, seed, policy, status, error, reached, goals_reached, n_goals,
-  discontinuities, wheel_flips, travel_time_s, collisions, min_clearance_m, scrub_m``, the
+  machine, the robots and the parameters of configured runs); one record per run with
+  ``scenario, config, seed, robot, robot_sha256, scenario_file, policy, status, error,
+  reached, goals_reached, n_goals, discontinuities, wheel_flips, travel_time_s,
+  collisions, min_clearance_m, scrub_m, recoveries, guard_stops, goal_failure``, the
   planner timings (``planner_calls, planner_time_mean_s / median_s / p99_s / max_s``),
   ``wall_time_s``, ``real_time_factor`` and the discontinuity ``events``. ``status`` is
-  ``"ok"`` (every goal reached), ``"timeout"`` (the scenario's time limit ran out) or
-  ``"failed"`` (the run raised; ``error`` says what). No run is ever dropped.
+  ``"ok"`` (every goal reached), ``"timeout"`` (the scenario's time limit ran out),
+  ``"goal-failed"`` (the progress monitor gave a goal up; ``goal_failure`` says why) or
+  ``"failed"`` (the run raised; ``error`` says what). No run is ever dropped; a run is
+  filed under its scenario's name even when it fails before it starts.
 - ``table.md``: Table II, the mean, median and standard deviation (sample, ddof = 1) of
   the discontinuity count and the travel time per scenario and configuration. The
   discontinuity statistics cover every run that finished (ok or timeout), the travel
@@ -32,7 +35,6 @@ Configurations are names of the planner registry (:mod:`mpc4wis.planning.registr
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import time
@@ -79,6 +81,9 @@ RECORD_FIELDS: tuple[str, ...] = (
     "scenario",
     "config",
     "seed",
+    "robot",
+    "robot_sha256",
+    "scenario_file",
     "policy",
     "status",
     "error",
@@ -91,6 +96,10 @@ RECORD_FIELDS: tuple[str, ...] = (
     "collisions",
     "min_clearance_m",
     "scrub_m",
+    "recoveries",
+    "guard_stops",
+    "goal_failure",
+    "yaw_per_m",
     "planner_calls",
     "planner_time_mean_s",
     "planner_time_median_s",
@@ -199,9 +208,35 @@ class RunSpec:
     params: PlannerParams | None = None
 
 
+def scenario_label(scenario: str) -> str:
+    """Return the name a scenario's runs are filed under (a file's ``name``, else its stem).
+
+    A run that fails before it starts is filed under the same name as the finished runs
+    of that scenario, so that one scenario never splits in two in the tables.
+    """
+    if not scenario.endswith(".toml"):
+        return scenario
+    from mpc4wis.sim.scenarios import load_scenario
+
+    try:
+        return load_scenario(scenario).name
+    except Exception:  # an unreadable file: its runs fail, and are filed under its stem
+        return Path(scenario).stem
+
+
 def _empty_record(spec: RunSpec) -> dict[str, Any]:
+    from mpc4wis.model import Robot
+
+    robot = spec.robot or Robot.paper()
     record: dict[str, Any] = dict.fromkeys(RECORD_FIELDS)
-    record.update(scenario=spec.scenario, config=spec.config, seed=spec.seed)
+    record.update(
+        scenario=scenario_label(spec.scenario),
+        config=spec.config,
+        seed=spec.seed,
+        robot=robot.name,
+        robot_sha256=robot.digest,
+        scenario_file=spec.scenario if spec.scenario.endswith(".toml") else None,
+    )
     record["events"] = []
     return record
 
@@ -237,10 +272,12 @@ def run_one(spec: RunSpec) -> tuple[dict[str, Any], RunResult | None]:
         return record, None
     summary = result.summary(timings=True)
     for key in RECORD_FIELDS:
-        if key in summary:
+        if key in summary and key not in ("robot", "robot_sha256"):
             record[key] = summary[key]
     record["policy"] = result.policy
-    record["status"] = "ok" if result.reached else "timeout"
+    record["status"] = (
+        "ok" if result.reached else "goal-failed" if result.goal_failure else "timeout"
+    )
     record["events"] = result.events_as_dicts()
     return record, (result if spec.keep_result else None)
 
@@ -337,18 +374,23 @@ def _stats(values: Sequence[float]) -> dict[str, float | None]:
 def summarise(records: Iterable[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
     """Return ``{scenario: {config: statistics}}`` of a sweep's records.
 
+    When the records come from more than one robot, a scenario's key is
+    ``"<scenario> @ <robot>"`` (:func:`case_label`), one entry per scenario and robot.
     Each entry has ``runs``, ``ok``, ``timeout``, ``failed``, ``discontinuities`` and
     ``travel_time_s`` (each ``{n, mean, median, std}``), ``collisions`` (sum) and
     ``min_clearance_m`` (minimum).
     """
+    records = list(records)
+    robots = {rec.get("robot_sha256") for rec in records}
     groups: dict[str, dict[str, list[dict[str, Any]]]] = {}
     for rec in records:
-        groups.setdefault(rec["scenario"], {}).setdefault(rec["config"], []).append(rec)
+        key = case_label(rec) if len(robots) > 1 else rec["scenario"]
+        groups.setdefault(key, {}).setdefault(rec["config"], []).append(rec)
     out: dict[str, dict[str, dict[str, Any]]] = {}
     for scenario, configs in groups.items():
         out[scenario] = {}
         for config, recs in configs.items():
-            finished = [r for r in recs if r["status"] in ("ok", "timeout")]
+            finished = [r for r in recs if r["status"] in ("ok", "timeout", "goal-failed")]
             ok = [r for r in recs if r["status"] == "ok"]
             clearances = [
                 r["min_clearance_m"] for r in finished if r["min_clearance_m"] is not None
@@ -357,6 +399,8 @@ def summarise(records: Iterable[dict[str, Any]]) -> dict[str, dict[str, dict[str
                 "runs": len(recs),
                 "ok": len(ok),
                 "timeout": sum(r["status"] == "timeout" for r in recs),
+                "goal_failed": sum(r["status"] == "goal-failed" for r in recs),
+                "recoveries": int(sum(r.get("recoveries") or 0 for r in finished)),
                 "failed": sum(r["status"] == "failed" for r in recs),
                 "discontinuities": _stats([r["discontinuities"] for r in finished]),
                 "travel_time_s": _stats([r["travel_time_s"] for r in ok]),
@@ -364,6 +408,11 @@ def summarise(records: Iterable[dict[str, Any]]) -> dict[str, dict[str, dict[str
                 "min_clearance_m": min(clearances) if clearances else None,
             }
     return out
+
+
+def case_label(record: dict[str, Any]) -> str:
+    """Return ``"<scenario> @ <robot>"``: the case of a record in a sweep over robots."""
+    return f"{record['scenario']} @ {record.get('robot')}"
 
 
 def winner(stats_by_config: dict[str, dict[str, Any]], metric: str) -> str | None:
@@ -579,7 +628,7 @@ def run_sweep(
     time_limit_s: float | None = None,
     figures: bool = True,
     progress: bool = False,
-    robot: Robot | None = None,
+    robot: Robot | Sequence[Robot] | None = None,
     params: Sequence[PlannerParams] = (),
 ) -> SweepResult:
     """Run every scenario × configuration × seed and write the results.
@@ -610,7 +659,8 @@ def run_sweep(
     progress
         Show a tqdm progress bar over the runs.
     robot
-        The drive (None = the paper robot).
+        The drive, or several (every scenario runs with each; records and tables then
+        name the robot); None = the paper robot.
     params
         Parameters of configurations (e.g. from parameter files): each runs under its
         label (else its registry name) with these parameters, and is added to
@@ -631,17 +681,19 @@ def run_sweep(
         raise ConfigurationError("scheduler: only used with executor='dask'; drop it or add that")
     out = None if out_dir is None else Path(out_dir)
     keep = figures and out is not None
+    robots = _robots(robot)
     specs = [
         RunSpec(
             s,
             c,
             seed + k,
             time_limit_s,
-            keep_result=keep and k == 0,
-            robot=robot,
+            keep_result=keep and k == 0 and j == 0,
+            robot=r,
             params=by_label.get(c),
         )
         for s in scenario_names
+        for j, r in enumerate(robots)
         for c in config_names
         for k in range(runs)
     ]
@@ -677,6 +729,21 @@ def run_sweep(
     if out is not None:
         _write(out, sweep, specs, jobs, executor, time.perf_counter() - t0, figures)
     return sweep
+
+
+def _robots(robot: Robot | Sequence[Robot] | None) -> list[Robot]:
+    """Return the robots of a sweep (checked: robots, distinct names)."""
+    from mpc4wis.model import Robot
+
+    robots = (
+        [Robot.paper()] if robot is None else [robot] if isinstance(robot, Robot) else list(robot)
+    )
+    if not robots or not all(isinstance(r, Robot) for r in robots):
+        raise ConfigurationError(f"robot: expected a Robot or a sequence of them, got {robot!r}")
+    names = [r.name for r in robots]
+    if len(set(names)) != len(names):
+        raise ConfigurationError(f"robot: two robots share a name ({names}); name each one")
+    return robots
 
 
 def _dispatch(
@@ -720,7 +787,7 @@ def _write(
         "jobs": jobs,
         "wall_time_s": wall_s,
         "machine": machine_info(),
-        "robot": _robot_meta(specs[0].robot if specs else None),
+        "robots": [_robot_meta(r) for r in dict.fromkeys(s.robot for s in specs)],
         "params": {s.config: params_to_mapping(s.params) for s in specs if s.params is not None},
     }
     payload = {"meta": meta, "runs": [_jsonable(r) for r in sweep.records]}
@@ -735,12 +802,7 @@ def _robot_meta(robot: Robot | None) -> dict[str, Any]:
     from mpc4wis.model import Robot
 
     robot = robot or Robot.paper()
-    text = robot.to_toml()
-    return {
-        "name": robot.name,
-        "sha256": hashlib.sha256(text.encode()).hexdigest()[:16],
-        "toml": text,
-    }
+    return {"name": robot.name, "sha256": robot.digest, "toml": robot.to_toml()}
 
 
 def _jsonable(record: dict[str, Any]) -> dict[str, Any]:

@@ -188,6 +188,44 @@ def test_failed_runs_are_recorded_not_dropped():
     assert set(RECORD_FIELDS) <= set(rec)
 
 
+def test_a_run_that_fails_on_a_scenario_file_is_filed_under_its_name(tmp_path):
+    from mpc4wis.sim.scenarios import scenario_path
+
+    path = tmp_path / "my-copy.toml"
+    path.write_text(scenario_path("rectangle").read_text().replace('"rectangle"', '"lap"'))
+    failed, _ = run_one(RunSpec(str(path), "no-such-config", 0))
+    finished, _ = run_one(RunSpec(str(path), "follow", 0, time_limit_s=1.0))
+    assert failed["status"] == "failed" and finished["status"] == "timeout"
+    assert failed["scenario"] == finished["scenario"] == "lap"
+    assert failed["scenario_file"] == finished["scenario_file"] == str(path)
+    broken = tmp_path / "broken.toml"
+    broken.write_text("name = [")
+    assert run_one(RunSpec(str(broken), "follow", 0))[0]["scenario"] == "broken"
+
+
+def test_every_record_names_its_robot_and_a_sweep_over_robots_keeps_them_apart(tmp_path):
+    from mpc4wis.model import Robot
+
+    wide = Robot.rectangular(0.25, 0.25, 0.18, 0.18, name="wide")
+    sweep = run_sweep(
+        "rectangle",
+        "follow",
+        runs=1,
+        time_limit_s=1.0,
+        robot=[Robot.paper(), wide],
+        out_dir=tmp_path,
+        figures=False,
+    )
+    robots = [(r["robot"], r["robot_sha256"]) for r in sweep.records]
+    assert robots == [("paper", Robot.paper().digest), ("wide", wide.digest)]
+    assert set(sweep.summary) == {"rectangle @ paper", "rectangle @ wide"}
+    meta = json.loads((tmp_path / "results.json").read_text())["meta"]
+    assert [r["name"] for r in meta["robots"]] == ["paper", "wide"]
+    assert Robot.from_mapping(__import__("tomllib").loads(meta["robots"][1]["toml"])) == wide
+    with pytest.raises(ConfigurationError, match="share a name"):
+        run_sweep("rectangle", "follow", robot=[wide, wide])
+
+
 def test_timeout_is_recorded():
     rec, result = run_one(
         RunSpec("rectangle", "baseline-1", 0, time_limit_s=3.0, keep_result=True)
@@ -202,7 +240,8 @@ def check_records(records, scenarios, configs, runs):
     assert keys == [(s, c, k) for s in scenarios for c in configs for k in range(runs)]
     for rec in records:
         assert set(RECORD_FIELDS) <= set(rec)
-        assert rec["status"] in ("ok", "timeout", "failed")
+        assert rec["status"] in ("ok", "timeout", "goal-failed", "failed")
+        assert rec["robot"] == "paper" and len(rec["robot_sha256"]) == 16
         if rec["status"] != "failed":
             assert isinstance(rec["discontinuities"], int)
             assert isinstance(rec["wheel_flips"], int)
@@ -290,7 +329,7 @@ def test_cli_runs_a_sweep(tmp_path, capsys):
     )
     assert args.func(args) == 0
     out = capsys.readouterr().out
-    assert "| rectangle | baseline-1 |" in out and "2 runs (0 failed, 2 timed out)" in out
+    assert "| rectangle | baseline-1 |" in out and "2 runs (0 failed, 2 timed out" in out
     data = json.loads((tmp_path / "results.json").read_text())
     assert [r["seed"] for r in data["runs"]] == [0, 1]
 

@@ -18,13 +18,26 @@ __all__ = [
     "check_output",
     "params_from_args",
     "robot_from_args",
+    "robots_from_args",
 ]
 
 
-def add_robot_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--robot FILE`` / ``--steer-limit-deg DEG`` (mutually exclusive) to a parser."""
+def add_robot_arguments(parser: argparse.ArgumentParser, multiple: bool = False) -> None:
+    """Add ``--robot FILE`` / ``--steer-limit-deg DEG`` (mutually exclusive) to a parser.
+
+    With ``multiple``, ``--robot`` may be given several times (:func:`robots_from_args`).
+    """
     group = parser.add_mutually_exclusive_group()
-    group.add_argument("--robot", type=Path, help="robot TOML file (default: the paper robot)")
+    if multiple:
+        group.add_argument(
+            "--robot",
+            type=Path,
+            action="append",
+            help="robot TOML file (repeatable: every scenario runs with each; default: the "
+            "paper robot)",
+        )
+    else:
+        group.add_argument("--robot", type=Path, help="robot TOML file (default: the paper robot)")
     group.add_argument(
         "--steer-limit-deg",
         type=float,
@@ -32,11 +45,21 @@ def add_robot_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def robots_from_args(args: argparse.Namespace) -> list[Robot]:
+    """Return the robots selected by :func:`add_robot_arguments` (``multiple=True``)."""
+    from mpc4wis.model import Robot
+
+    files = getattr(args, "robot", None)
+    if files:
+        return [Robot.from_toml(path) for path in files]
+    return [robot_from_args(args)]
+
+
 def robot_from_args(args: argparse.Namespace) -> Robot:
     """Return the robot selected by :func:`add_robot_arguments`."""
     from mpc4wis.model import Robot
 
-    if getattr(args, "robot", None) is not None:
+    if getattr(args, "robot", None) is not None and not isinstance(args.robot, list):
         return Robot.from_toml(args.robot)
     limit = getattr(args, "steer_limit_deg", None)
     if limit is not None:

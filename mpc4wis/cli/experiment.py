@@ -5,6 +5,7 @@ Example::
     mpc4wis experiment --scenarios all --configs paper --runs 10 --jobs 2 -o results/
     mpc4wis experiment --scenarios maze --configs baseline-2,aug-DWA-2 --runs 1 -o out/
     mpc4wis experiment ... --executor dask --scheduler tcp://10.0.0.5:8786
+    mpc4wis experiment --generate 40 --generate-seed 0 --configs aug-DWA-1,mpc-daqp -o rob/
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from mpc4wis.cli.common import add_robot_arguments, robot_from_args
+from mpc4wis.cli.common import add_robot_arguments, robots_from_args
 
 __all__ = ["register"]
 
@@ -66,7 +67,31 @@ def register(subparsers: Any) -> None:
     parser.add_argument(
         "-o", "--output", type=Path, default=Path("results"), help="output directory"
     )
-    add_robot_arguments(parser)
+    gen = parser.add_argument_group(
+        "generated courses and robots",
+        "run a robustness sweep over seeded courses and robots instead of --scenarios: the "
+        "files go to OUTPUT/generated/ (replay any run with `mpc4wis simulate`), the "
+        "report to OUTPUT/robustness.md",
+    )
+    gen.add_argument("--generate", type=int, default=None, metavar="N", help="N courses")
+    gen.add_argument(
+        "--generate-seed", type=int, default=0, metavar="S", help="seed of the courses and robots"
+    )
+    gen.add_argument(
+        "--family",
+        action="append",
+        default=None,
+        help="course families (repeatable or comma-separated: posts, corridor, bays, open; "
+        "default all)",
+    )
+    gen.add_argument(
+        "--generate-robots",
+        type=int,
+        default=4,
+        metavar="K",
+        help="K generated robots when no --robot is given (default 4)",
+    )
+    add_robot_arguments(parser, multiple=True)
     parser.set_defaults(func=_cmd_experiment)
 
 
@@ -78,6 +103,8 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     from mpc4wis.planning.params import load_params
 
     params = [load_params(path) for path in args.config]
+    if args.generate is not None:
+        return _generated(args, params)
     sweep = run_sweep(
         args.scenarios,
         args.configs,
@@ -90,17 +117,62 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
         time_limit_s=args.time_limit_s,
         figures=not args.no_figures,
         progress=not args.quiet,
-        robot=robot_from_args(args),
+        robot=robots_from_args(args),
         params=params,
     )
     if not args.quiet:
         print(sweep.table)
-        failed = sum(r["status"] == "failed" for r in sweep.records)
-        timeouts = sum(r["status"] == "timeout" for r in sweep.records)
         print(
-            f"{len(sweep.records)} runs ({failed} failed, {timeouts} timed out); wrote "
+            f"{_counts(sweep.records)}; wrote "
             f"{args.output / 'results.json'}, {args.output / 'table.md'}"
             + "".join(f", {p}" for p in sweep.figures)
             + (f", {args.output / 'traces.npz'}" if sweep.figures else "")
         )
-    return 0
+    return _exit_code(sweep.records)
+
+
+def _counts(records: list[dict[str, Any]]) -> str:
+    statuses = [r["status"] for r in records]
+    return (
+        f"{len(records)} runs ({statuses.count('failed')} failed, "
+        f"{statuses.count('timeout')} timed out, {statuses.count('goal-failed')} gave a goal up)"
+    )
+
+
+def _exit_code(records: list[dict[str, Any]]) -> int:
+    """Return 1 when no run finished (each raised), else 0: the tables say the rest."""
+    return 1 if records and all(r["status"] == "failed" for r in records) else 0
+
+
+def _generated(args: argparse.Namespace, params: list[Any]) -> int:
+    from mpc4wis.robustness import run_generated_sweep
+
+    families = None
+    if args.family:
+        families = [f.strip() for item in args.family for f in item.split(",") if f.strip()]
+    robots = robots_from_args(args) if args.robot or args.steer_limit_deg is not None else []
+    sweep, report = run_generated_sweep(
+        args.output,
+        args.generate,
+        args.configs,
+        seed=args.generate_seed,
+        families=families,
+        n_robots=args.generate_robots,
+        robots=robots,
+        runs=args.runs,
+        jobs=args.jobs,
+        executor=args.executor,
+        scheduler=args.scheduler,
+        time_limit_s=args.time_limit_s,
+        progress=not args.quiet,
+        worst_figures=0 if args.no_figures else 4,
+        first_seed=args.seed,
+        params=params,
+    )
+    if not args.quiet:
+        print(report.to_markdown())
+        print(
+            f"{_counts(sweep.records)}; wrote {args.output / 'results.json'}, "
+            f"{args.output / 'robustness.md'}, {args.output / 'generated'}/"
+        )
+    return _exit_code(sweep.records)

@@ -340,9 +340,11 @@ def _cmd_robot(args: argparse.Namespace) -> int:
         if recorder is not None:
             recorder.close()
             extra["recording"] = str(args.record)
+    extra["robot"] = {"name": robot.name, "sha256": robot.digest}
     if args.json:
         print(json.dumps({**report.to_dict(), **extra}, indent=2))
     else:
+        print(f"robot {robot.name} ({robot.digest})")
         print(report.format_text())
         if "true_pose" in extra:
             x, y, yaw = extra["true_pose"]
