@@ -48,6 +48,7 @@ __all__ = [
     "CaseCheck",
     "RobustnessReport",
     "generate_cases",
+    "merge_sweeps",
     "robustness_report",
     "run_generated_sweep",
 ]
@@ -502,6 +503,89 @@ def run_generated_sweep(
         by_label = {p.run_label: p for p in params}
         _figures(out, report, sweep.records, chosen, worst_figures, first_seed, by_label)
     return sweep, report
+
+
+def merge_sweeps(
+    dirs: Sequence[str | Path], out_dir: str | Path, worst_figures: int = 4
+) -> tuple[list[dict[str, Any]], RobustnessReport]:
+    """Merge generated sweeps run in parts (e.g. by configuration, or on two machines).
+
+    Every run is seeded on its own, so the records of the parts equal those of one sweep
+    (but for the wall times). The parts must share their generated files; those are
+    copied to ``<out_dir>/generated`` and the merged ``results.json``, ``table.md``, the
+    report and the figures are written as :func:`run_generated_sweep` writes them.
+
+    Raises
+    ------
+    ConfigurationError
+        A part without ``results.json``, parts with different generated files, or a run
+        (course, robot, configuration, seed) in two parts.
+    """
+    import shutil
+
+    from mpc4wis.experiments import format_table, summarise
+    from mpc4wis.model import Robot
+
+    if not dirs:
+        raise ConfigurationError("merge: give the directories of the parts")
+    parts = [Path(d) for d in dirs]
+    payloads = []
+    for part in parts:
+        path = part / "results.json"
+        if not path.is_file():
+            raise ConfigurationError(f"merge: no results.json in {str(part)!r}")
+        payloads.append(json.loads(path.read_text()))
+    files = [_generated_files(part) for part in parts]
+    if any(f != files[0] for f in files[1:]):
+        raise ConfigurationError(
+            "merge: the parts were run on different generated courses or robots; merge "
+            "only parts of one --generate N --generate-seed S"
+        )
+    records = [r for p in payloads for r in p["runs"]]
+    keys = [(r["scenario"], r["robot"], r["config"], r["seed"]) for r in records]
+    if len(set(keys)) != len(keys):
+        raise ConfigurationError("merge: a run appears in two parts; merge disjoint parts")
+    records.sort(key=lambda r: (r["scenario"], r["robot"], r["config"], r["seed"]))
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if (out / "generated").resolve() != (parts[0] / "generated").resolve():
+        shutil.copytree(parts[0] / "generated", out / "generated", dirs_exist_ok=True)
+    for rec in records:  # the merged files live beside the merged results
+        if rec.get("scenario_file"):
+            rec["scenario_file"] = str(
+                out / "generated" / "courses" / Path(rec["scenario_file"]).name
+            )
+    meta = {
+        **payloads[0]["meta"],
+        "configs": list(dict.fromkeys(c for p in payloads for c in p["meta"]["configs"])),
+        "wall_time_s": sum(p["meta"]["wall_time_s"] for p in payloads),
+        "merged_from": [
+            {"dir": str(d), "created": p["meta"]["created"]}
+            for d, p in zip(parts, payloads, strict=True)
+        ],
+    }
+    (out / "results.json").write_text(
+        json.dumps({"meta": meta, "runs": records}, indent=1, allow_nan=False) + "\n"
+    )
+    (out / "table.md").write_text(
+        format_table(summarise(records), "Discontinuity count and travel time")
+    )
+    report = robustness_report(records)
+    (out / "robustness.md").write_text(report.to_markdown())
+    (out / "robustness.json").write_text(
+        json.dumps(_finite(report.to_dict()), indent=1, allow_nan=False) + "\n"
+    )
+    robots = [Robot.from_toml(p) for p in sorted((out / "generated" / "robots").glob("*.toml"))]
+    seed = min((r["seed"] for r in records), default=0)
+    if report.checks:
+        _figures(out, report, records, robots, worst_figures, seed, {})
+    return records, report
+
+
+def _generated_files(part: Path) -> dict[str, str]:
+    """Return ``{relative path: text}`` of a part's generated files."""
+    root = part / "generated"
+    return {str(p.relative_to(root)): p.read_text() for p in sorted(root.rglob("*.toml"))}
 
 
 def _finite(value: Any) -> Any:

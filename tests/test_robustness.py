@@ -125,3 +125,44 @@ def test_the_cli_runs_a_generated_sweep_with_a_given_robot(tmp_path, capsys):
     data = json.loads((tmp_path / "out" / "results.json").read_text())
     assert [r["robot"] for r in data["runs"]] == ["wide"]
     assert data["runs"][0]["scenario"].startswith("open-")
+
+
+def test_parts_of_a_generated_sweep_merge_into_one(tmp_path):
+    common = dict(families=["open"], n_robots=1, runs=1, time_limit_s=2.0, worst_figures=0)
+    a, _ = run_generated_sweep(tmp_path / "a", 1, "aug-DWA-1", **common)
+    b, _ = run_generated_sweep(tmp_path / "b", 1, "mpc-daqp", **common)
+    code = main(
+        [
+            "experiment",
+            "--merge",
+            str(tmp_path / "a"),
+            str(tmp_path / "b"),
+            "--quiet",
+            "--no-figures",
+            "-o",
+            str(tmp_path / "m"),
+        ]
+    )
+    assert code == 0
+    merged = json.loads((tmp_path / "m" / "results.json").read_text())["runs"]
+    assert sorted(r["config"] for r in merged) == ["aug-DWA-1", "mpc-daqp"]
+    ours = {r["config"]: r for r in a.records + b.records}
+    for rec in merged:
+        assert rec["travel_time_s"] == ours[rec["config"]]["travel_time_s"]
+        assert load_scenario(rec["scenario_file"]).name == rec["scenario"]
+    assert (tmp_path / "m" / "robustness.md").exists()
+    # a part on other courses does not merge
+    run_generated_sweep(tmp_path / "c", 1, "follow", **{**common, "families": ["posts"]})
+    assert (
+        main(
+            [
+                "experiment",
+                "--merge",
+                str(tmp_path / "a"),
+                str(tmp_path / "c"),
+                "-o",
+                str(tmp_path / "x"),
+            ]
+        )
+        == 2
+    )

@@ -6,6 +6,7 @@ Example::
     mpc4wis experiment --scenarios maze --configs baseline-2,aug-DWA-2 --runs 1 -o out/
     mpc4wis experiment ... --executor dask --scheduler tcp://10.0.0.5:8786
     mpc4wis experiment --generate 40 --generate-seed 0 --configs aug-DWA-1,mpc-daqp -o rob/
+    mpc4wis experiment --merge rob-dwa/ rob-mpc/ -o rob/
 """
 
 from __future__ import annotations
@@ -91,6 +92,15 @@ def register(subparsers: Any) -> None:
         metavar="K",
         help="K generated robots when no --robot is given (default 4)",
     )
+    gen.add_argument(
+        "--merge",
+        nargs="+",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="merge the OUTPUT directories of parts of one generated sweep (run with "
+        "different --configs, or on other machines) into OUTPUT, with the report",
+    )
     add_robot_arguments(parser, multiple=True)
     parser.set_defaults(func=_cmd_experiment)
 
@@ -103,6 +113,16 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     from mpc4wis.planning.params import load_params
 
     params = [load_params(path) for path in args.config]
+    if args.merge is not None:
+        from mpc4wis.robustness import merge_sweeps
+
+        records, report = merge_sweeps(
+            args.merge, args.output, worst_figures=0 if args.no_figures else 4
+        )
+        if not args.quiet:
+            print(report.to_markdown())
+            print(f"{_counts(records)}; wrote {args.output / 'results.json'}")
+        return _exit_code(records)
     if args.generate is not None:
         return _generated(args, params)
     sweep = run_sweep(

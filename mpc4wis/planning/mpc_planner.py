@@ -172,7 +172,9 @@ class MpcPlannerSettings:
         branch vector travels there deep inside its set, compare the time of turning the
         body away and back with the time of a stop and a flip at rest, and stop and flip
         when that is faster by ``leg_flip_margin_s`` [s] (at rest a flip costs only the
-        wheels' reposition).
+        wheels' reposition). The estimate of the turn overstates its cost (the body turns
+        while it translates), so the margin is large: 4 s was the fastest of 0.5-6 s on
+        16 generated held-heading cases, with 36 % fewer flips than 0.5 s.
     rest_speed_m_s
         A leg's flip waits until the command and the odometry are both slower than this
         [m/s], so the flip manager repositions at rest (no stop while moving).
@@ -212,7 +214,7 @@ class MpcPlannerSettings:
     cruise_diagonal: bool = True
     escape_speed_m_s: float = 0.1
     leg_flips: bool = True
-    leg_flip_margin_s: float = 0.5
+    leg_flip_margin_s: float = 4.0
     rest_speed_m_s: float = 0.02
 
     def __post_init__(self) -> None:
@@ -653,6 +655,8 @@ class MpcPlanner:
         offsets = np.linspace(-window, window, 9)
         depth = _clearance(robot, branches, angles[None, :] - offsets[:, None])
         here = float(np.max(np.min(depth, axis=1)))
+        # the whole vector deepest at the goal (flipping only the wheels that must was
+        # measured slower, with fewer flips: 425 against 404 s over 16 held-heading cases)
         wanted = best_branches(robot, float(angles[1]))
         there = float(np.min(_clearance(robot, wanted, angles)))
         if wanted == branches or here >= 0.5 * s.heading_clearance_rad:
