@@ -167,14 +167,18 @@ class MpcPlannerSettings:
         velocity limits allow more speed there and the wheels stay deep in the smooth set
         (see :meth:`MpcPlanner._cruise_direction`).
     leg_flips
-        Decide once per goal with a heading how to reach it (:meth:`MpcPlanner._leg_branches`):
+        Decide once per goal how to drive its leg (:meth:`MpcPlanner._leg_branches`):
         when the present branches cannot travel towards it at its heading and another
         branch vector travels there deep inside its set, compare the time of turning the
         body away and back with the time of a stop and a flip at rest, and stop and flip
         when that is faster by ``leg_flip_margin_s`` [s] (at rest a flip costs only the
         wheels' reposition). The estimate of the turn overstates its cost (the body turns
         while it translates), so the margin is large: 4 s was the fastest of 0.5-6 s on
-        16 generated held-heading cases, with 36 % fewer flips than 0.5 s.
+        16 generated held-heading cases, with 36 % fewer flips than 0.5 s. Legs with a
+        free heading are decided the same way at the present heading.
+    leg_reversal_margin_s
+        The saving [s] a switch needs when no wheel turns by more than an eighth of a
+        turn (every wheel keeps its angle and its drive reverses: no flip).
     rest_speed_m_s
         A leg's flip waits until the command and the odometry are both slower than this
         [m/s], so the flip manager repositions at rest (no stop while moving).
@@ -215,6 +219,7 @@ class MpcPlannerSettings:
     escape_speed_m_s: float = 0.1
     leg_flips: bool = True
     leg_flip_margin_s: float = 4.0
+    leg_reversal_margin_s: float = 0.5
     rest_speed_m_s: float = 0.02
 
     def __post_init__(self) -> None:
@@ -248,7 +253,7 @@ class MpcPlannerSettings:
             ),
             optional=True,
         )
-        check_fields(self, non_negative=("leg_flip_margin_s",))
+        check_fields(self, non_negative=("leg_flip_margin_s", "leg_reversal_margin_s"))
         if self.goal_yaw_window > 1.0:
             raise ConfigurationError(
                 f"goal_yaw_window: must lie in (0, 1], got {self.goal_yaw_window!r}"
@@ -402,6 +407,7 @@ class MpcPlanner:
         self._cruise_offset = 0.0
         self._leg: tuple[tuple[float, float, float | None], tuple[int, ...] | None] | None = None
         self.leg_flips = 0
+        self.leg_reversals = 0
         self.collision_slowdowns = 0
         self.collision_stops = 0
         self.collision_escapes = 0
@@ -610,24 +616,38 @@ class MpcPlanner:
         travel: float,
         speed_now: float,
     ) -> tuple[int, ...] | None:
-        """Return the branch vector to stop and flip to for this goal, or None.
+        """Return the branch vector to stop and switch to for this goal's leg, or None.
 
-        Decided once per goal with a heading: the body direction of travel it needs, now
-        and when it arrives along the path's last 0.6 m at the goal's heading, is priced
-        on the present branches and on the branch vector deepest for the arrival
-        (:func:`~mpc4wis.planning.progress.best_branches`). When the present branches
-        cannot hold the heading (deeper than half ``heading_clearance_rad``) and the
-        other can (deeper than ``heading_clearance_rad``), the time of a stop and a flip
-        at rest (braking, the wheels' largest swing at the steering rate, accelerating)
-        is compared with turning the body away from the heading and back at
-        ``goal_yaw_rate_fraction`` of the yaw-rate limit.
+        Decided once per goal (hysteresis by construction), by predicted time:
+
+        - the body direction of travel the leg needs, now and on arrival (along the path's
+          last 0.6 m), at the goal's heading (best in its window) or, for a free heading,
+          at the present one;
+        - when the present branches cannot hold it (deeper than half
+          ``heading_clearance_rad``) and the branch vector deepest on arrival
+          (:func:`~mpc4wis.planning.progress.best_branches`) can (deeper than
+          ``heading_clearance_rad``), a stop and a switch at rest (braking, the wheels'
+          largest swing at the steering rate, accelerating) is weighed against turning
+          the body: away from the goal's heading and back, or once for a free heading,
+          at ``goal_yaw_rate_fraction`` of the yaw-rate limit;
+        - the switch must save ``leg_flip_margin_s`` when a wheel may turn by a quarter
+          turn or more (a flip; an estimate over an eighth of a turn counts, as the
+          wheels move while the robot brakes) and ``leg_reversal_margin_s`` when every
+          wheel keeps its angle and only the drive reverses.
         """
         s, goal, robot = self.settings, context.goal, context.robot
-        if not (s.flips and s.leg_flips) or goal.yaw_rad is None:
+        if not (s.flips and s.leg_flips):
             return None
         key = (goal.x_m, goal.y_m, goal.yaw_rad)
         if self._leg is None or self._leg[0] != key:
-            self._leg = (key, self._decide_leg(robot, geo, goal, branches, travel, speed_now))
+            yaw = float(np.asarray(context.pose, dtype=np.float64)[2])
+            last = np.asarray(context.last_command, dtype=np.float64)
+            if float(np.hypot(last[0], last[1])) > s.align_speed_m_s:
+                present = math.atan2(last[1], last[0])  # where the wheels point now
+            else:
+                present = None
+            wanted = self._decide_leg(robot, geo, goal, branches, travel, yaw, present, speed_now)
+            self._leg = (key, wanted)
         wanted = self._leg[1]
         if wanted is None or wanted == branches:
             return None
@@ -640,6 +660,8 @@ class MpcPlanner:
         goal: Any,
         branches: tuple[int, ...],
         travel: float,
+        yaw: float,
+        present: float | None,
         speed_now: float,
     ) -> tuple[int, ...] | None:
         s = self.settings
@@ -647,11 +669,12 @@ class MpcPlanner:
         arrive = geo.point_at(end) - geo.point_at(max(end - 0.6, 0.0))
         if float(np.hypot(*arrive)) < 1e-3:
             return None
-        yaw_goal = float(goal.yaw_rad)
-        angles = np.array([travel, math.atan2(arrive[1], arrive[0])]) - yaw_goal
+        held = goal.yaw_rad is not None
+        heading = float(goal.yaw_rad) if held else yaw
+        angles = np.array([travel, math.atan2(arrive[1], arrive[0])]) - heading
         # the present branches at the best heading of the goal's window (as the heading
-        # policy aims): can they pass the goal moving?
-        window = s.goal_yaw_window * float(goal.yaw_tolerance_rad)
+        # policy aims): can they drive the leg?
+        window = s.goal_yaw_window * float(goal.yaw_tolerance_rad) if held else 0.0
         offsets = np.linspace(-window, window, 9)
         depth = _clearance(robot, branches, angles[None, :] - offsets[:, None])
         here = float(np.max(np.min(depth, axis=1)))
@@ -663,21 +686,22 @@ class MpcPlanner:
             return None
         if there < s.heading_clearance_rad:
             return None
-        swing = float(
-            np.max(
-                np.abs(
-                    _wheel_angles(robot, wanted, angles[0])
-                    - _wheel_angles(robot, branches, angles[0])
-                )
-            )
-        )
+        now = _wheel_angles(robot, branches, angles[0] if present is None else present)
+        swing = float(np.max(np.abs(_wheel_angles(robot, wanted, angles[0]) - now)))
         accel = float(robot.max_body_accel[0])
-        flip_s = speed_now / self._brake + swing / robot.max_steer_rate_rad_s + self._v_max / accel
+        switch_s = (
+            speed_now / self._brake + swing / robot.max_steer_rate_rad_s + self._v_max / accel
+        )
         away = abs(wrap_angle(float(angles[1]) - preferred_direction(robot, branches)))
-        turn_s = 2.0 * away / (s.goal_yaw_rate_fraction * self._w_max)
-        if turn_s <= flip_s + s.leg_flip_margin_s:
+        turn_s = (2.0 if held else 1.0) * away / (s.goal_yaw_rate_fraction * self._w_max)
+        # a swing near a quarter turn may end as a flip (the wheels move while the robot
+        # brakes): only a clear reversal gets the small margin
+        flip = swing > 0.25 * math.pi
+        margin = s.leg_flip_margin_s if flip else s.leg_reversal_margin_s
+        if turn_s <= switch_s + margin:
             return None
-        self.leg_flips += 1
+        self.leg_flips += int(flip)
+        self.leg_reversals += int(not flip)
         return wanted
 
     def _cruise_direction(
