@@ -195,3 +195,25 @@ def test_a_planner_that_rams_a_post_is_stopped_by_the_guard():
     assert result.collisions == 0 and result.min_clearance_m > -0.01
     assert result.guard_stops > 0
     assert not result.reached
+
+
+def test_parameter_files_carry_the_monitor_and_runs_use_it():
+    from dataclasses import replace
+
+    from mpc4wis.planning.params import params_from_text, params_to_mapping
+    from mpc4wis.planning.registry import PLANNERS, planner_params, register_planner
+
+    params = params_from_text('name = "follow"\n[progress]\nwindow_s = 2.5\nguard = false\n')
+    assert params.progress.window_s == 2.5 and params.progress.guard is False
+    assert params_to_mapping(planner_params("aug-DWA-2"))["progress"]["window_s"] == 8.0
+    with pytest.raises(ConfigurationError, match="window_s"):
+        params_from_text('name = "follow"\n[progress]\nwindow_s = -1.0\n')
+    register_planner("test-ram", lambda robot: Ram())
+    try:
+        base = planner_params("test-ram")
+        guarded = run_closed_loop(parse_scenario(ROOM), base, seed=0, time_limit_s=12.0)
+        off = replace(base, progress=ProgressSettings(enabled=False, guard=False))
+        rammed = run_closed_loop(parse_scenario(ROOM), off, seed=0, time_limit_s=12.0)
+    finally:
+        PLANNERS.pop("test-ram", None)
+    assert guarded.collisions == 0 and rammed.collisions == 1

@@ -20,6 +20,7 @@ per component, ::
     [tracker.daqp]            #   the backend's solver options
     [flip_advisor]            # mpc-*: when a flip pays
     [flip_manager]            # the flip manager's thresholds
+    [progress]                # the progress monitor: stall window, recoveries, guard
 
 A key left out keeps the entry's value; ``"none"`` leaves an optional setting unset (its
 default rule, e.g. the robot's limits), and a swerve critic's ``scale = "paper"`` is the
@@ -255,13 +256,22 @@ _TOP = (
     "tracker",
     "flip_advisor",
     "flip_manager",
+    "progress",
 )
 _TABLES_OF_KIND: dict[str, tuple[str, ...]] = {
-    "follow": ("planner", "flip_manager"),
-    "dwa": ("planner", "critics", "flip_manager"),
-    "mpc": ("planner", "tracker", "flip_advisor", "flip_manager"),
-    "dwa-mpc": ("planner", "critics", "reference", "tracker", "flip_advisor", "flip_manager"),
-    "custom": ("flip_manager",),
+    "follow": ("planner", "flip_manager", "progress"),
+    "dwa": ("planner", "critics", "flip_manager", "progress"),
+    "mpc": ("planner", "tracker", "flip_advisor", "flip_manager", "progress"),
+    "dwa-mpc": (
+        "planner",
+        "critics",
+        "reference",
+        "tracker",
+        "flip_advisor",
+        "flip_manager",
+        "progress",
+    ),
+    "custom": ("flip_manager", "progress"),
 }
 
 
@@ -309,6 +319,7 @@ def params_from_document(doc: Document, name: str | None = None) -> PlannerParam
                 raise doc.error((key,), f"expected {choices}, got {value!r}")
             changes[key] = value
     changes["flip_manager"] = _merge(doc, ("flip_manager",), base.flip_manager)
+    changes["progress"] = _merge(doc, ("progress",), base.progress)
     if base.kind in ("follow", "dwa"):
         changes["planner"] = _merge_planner(doc, base.planner, chain=base.kind == "dwa")
     if base.kind in ("dwa", "dwa-mpc"):
@@ -378,6 +389,7 @@ def params_to_mapping(params: PlannerParams) -> dict[str, Any]:
     if kind in ("dwa", "dwa-mpc"):
         out["critics"] = {c.name: _critic_table(c) for c in params.critics}
     out["flip_manager"] = _table(params.flip_manager)
+    out["progress"] = _table(params.progress)
     return out
 
 

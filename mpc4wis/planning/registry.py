@@ -45,6 +45,7 @@ from mpc4wis.planning.dwa.registry import CriticParams
 from mpc4wis.planning.follower import FollowerSettings, PathFollower
 from mpc4wis.planning.interfaces import LocalPlanner
 from mpc4wis.planning.mpc_planner import DwaMpcPlanner, MpcPlanner, MpcPlannerSettings
+from mpc4wis.planning.progress import ProgressSettings
 
 __all__ = [
     "KINDS",
@@ -98,6 +99,9 @@ class PlannerParams:
         ``mpc``, ``dwa-mpc``: the tracker backend (a key of :data:`mpc4wis.mpc.BACKENDS`).
     label
         The name runs and results carry (None: ``name``).
+    progress
+        The progress monitor's settings around the planner (stall detection, recoveries,
+        the collision guard; :mod:`mpc4wis.planning.progress`).
     """
 
     name: str
@@ -109,6 +113,7 @@ class PlannerParams:
     reference: DwaSettings | None = None
     backend: str | None = None
     label: str | None = None
+    progress: ProgressSettings = field(default_factory=ProgressSettings)
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -116,6 +121,10 @@ class PlannerParams:
         if self.policy not in POLICIES:
             raise ConfigurationError(
                 f"policy: unknown policy {self.policy!r}; choose one of {POLICIES}"
+            )
+        if not isinstance(self.progress, ProgressSettings):
+            raise ConfigurationError(
+                f"progress: expected ProgressSettings, got {type(self.progress)!r}"
             )
         if not isinstance(self.flip_manager, FlipSettings):
             raise ConfigurationError(

@@ -77,7 +77,8 @@ class RunSettings:
         Keep the full time-stamped log in the result.
     progress
         The progress monitor's settings (stall detection, recoveries and the collision
-        guard around the planner).
+        guard around the planner); None = the configuration's (its parameter file's
+        ``[progress]``), for a planner object the defaults.
     """
 
     localisation: LocalisationNoise = field(default_factory=LocalisationNoise)
@@ -87,7 +88,7 @@ class RunSettings:
     rest_speed_m_s: float = StackSettings.rest_speed_m_s
     rest_yaw_rate_rad_s: float = StackSettings.rest_yaw_rate_rad_s
     log: bool = True
-    progress: ProgressSettings = field(default_factory=ProgressSettings)
+    progress: ProgressSettings | None = None
 
     def __post_init__(self) -> None:
         std = tuple(float(x) for x in self.odometry_noise_std)
@@ -98,6 +99,10 @@ class RunSettings:
         object.__setattr__(self, "odometry_noise_std", std)
         check_fields(self, positive=("rest_speed_m_s", "rest_yaw_rate_rad_s"))
         check_fields(self, positive=("footprint_radius_m",), optional=True)
+        if self.progress is not None and not isinstance(self.progress, ProgressSettings):
+            raise ConfigurationError(
+                f"progress: expected ProgressSettings or None, got {type(self.progress)!r}"
+            )
         if not isinstance(self.localisation, LocalisationNoise):
             raise ConfigurationError(
                 f"localisation: expected a LocalisationNoise, got {type(self.localisation)!r}"
@@ -203,8 +208,8 @@ def _stack_parts(
     flip_manager: FlipManager | str | None,
     robot: Robot | None,
     flip_settings: FlipSettings | None,
-) -> tuple[Robot, LocalPlanner, FlipManager]:
-    """Return the robot, the local planner and the flip manager of a run."""
+) -> tuple[Robot, LocalPlanner, FlipManager, ProgressSettings]:
+    """Return the robot, the local planner, the flip manager and the monitor's settings."""
     params = planner_params(planner) if isinstance(planner, str) else planner
     if isinstance(flip_manager, FlipManager):
         fm = flip_manager
@@ -224,7 +229,8 @@ def _stack_parts(
         raise ConfigurationError(
             f"planner: {local!r} is not a LocalPlanner (needs name, reset(robot), plan(context))"
         )
-    return robot, local, fm
+    progress = params.progress if isinstance(params, PlannerParams) else ProgressSettings()
+    return robot, local, fm, progress
 
 
 def run_closed_loop(
@@ -288,7 +294,7 @@ def run_closed_loop(
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ConfigurationError(f"seed: expected an integer >= 0, got {seed!r}")
     base = _scenario(scenario)
-    robot, local, fm = _stack_parts(planner, flip_manager, robot, flip_settings)
+    robot, local, fm, monitor = _stack_parts(planner, flip_manager, robot, flip_settings)
     if not (math.isfinite(control_rate_hz) and control_rate_hz > 0):
         raise ConfigurationError(f"control_rate_hz: must be positive, got {control_rate_hz!r}")
     _check_divides(control_rate_hz, plan_rate_hz, "plan_rate_hz")
@@ -328,7 +334,7 @@ def run_closed_loop(
             footprint_radius_m=settings.footprint_radius_m,
             rest_speed_m_s=settings.rest_speed_m_s,
             rest_yaw_rate_rad_s=settings.rest_yaw_rate_rad_s,
-            progress=settings.progress,
+            progress=monitor if settings.progress is None else settings.progress,
         ),
     )
     stack.reset(steer_rad=state.steer_rad)
