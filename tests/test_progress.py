@@ -217,3 +217,25 @@ def test_parameter_files_carry_the_monitor_and_runs_use_it():
     finally:
         PLANNERS.pop("test-ram", None)
     assert guarded.collisions == 0 and rammed.collisions == 1
+
+
+def test_best_branches_over_several_directions_is_the_best_of_all_vectors():
+    import itertools
+
+    robot = Robot.rectangular(
+        steer_min_deg=[-100, -140, -140, -100], steer_max_deg=[140, 100, 100, 140]
+    )
+    angles = np.radians([-154.0, -90.0])
+
+    def depth(b):
+        lo, hi = robot.steer_min_rad, robot.steer_max_rad
+        out = np.inf
+        for i, bi in enumerate(b):
+            theta = angles - (0.0 if bi > 0 else math.pi)
+            c = 0.5 * (lo[i] + hi[i])
+            rel = (theta - c + math.pi) % (2 * math.pi) - math.pi
+            out = min(out, float(np.min(0.5 * (hi[i] - lo[i]) - np.abs(rel))))
+        return out
+
+    best = max(itertools.product((1, -1), repeat=4), key=depth)
+    assert depth(best_branches(robot, angles)) == pytest.approx(depth(best))

@@ -625,7 +625,7 @@ class MpcPlanner:
           at the present one;
         - when the present branches cannot hold it (deeper than half
           ``heading_clearance_rad``) and the branch vector deepest on arrival
-          (:func:`~mpc4wis.planning.progress.best_branches`) can (deeper than
+          (:func:`~mpc4wis.planning.progress.best_branches`, now and on arrival) can (deeper than
           ``heading_clearance_rad``), a stop and a switch at rest (braking, the wheels'
           largest swing at the steering rate, accelerating) is weighed against turning
           the body: away from the goal's heading and back, or once for a free heading,
@@ -678,9 +678,10 @@ class MpcPlanner:
         offsets = np.linspace(-window, window, 9)
         depth = _clearance(robot, branches, angles[None, :] - offsets[:, None])
         here = float(np.max(np.min(depth, axis=1)))
-        # the whole vector deepest at the goal (flipping only the wheels that must was
-        # measured slower, with fewer flips: 425 against 404 s over 16 held-heading cases)
-        wanted = best_branches(robot, float(angles[1]))
+        # the vector deepest for the whole leg, now and on arrival (flipping only the
+        # wheels that must was measured slower, with fewer flips: 425 against 404 s over
+        # 16 held-heading cases)
+        wanted = best_branches(robot, angles, branches)
         there = float(np.min(_clearance(robot, wanted, angles)))
         if wanted == branches or here >= 0.5 * s.heading_clearance_rad:
             return None

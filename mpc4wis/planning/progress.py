@@ -28,6 +28,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from mpc4wis.errors import ConfigurationError, check_fields
 from mpc4wis.geometry import FloatArray, Polyline, rollout, wrap_angle, wrap_angles
@@ -148,17 +149,26 @@ def distance_to_go(context: PlannerContext, yaw_weight_m_per_rad: float) -> floa
     return remaining
 
 
-def best_branches(robot: Robot, body_angle_rad: float) -> tuple[int, ...]:
-    """Return the branch vector that translates along a body direction most deeply.
+def best_branches(
+    robot: Robot, body_angles_rad: ArrayLike, present: ArrayLike | None = None
+) -> tuple[int, ...]:
+    """Return the branch vector that translates along body directions most deeply.
 
-    Per wheel, the branch (+1 forward, -1 reversed) whose wheel angle for a pure
-    translation at ``body_angle_rad`` lies farther inside the steering range.
+    Per wheel, the branch (+1 forward, -1 reversed) whose wheel angles for pure
+    translations at ``body_angles_rad`` (one angle or several) stay farthest inside the
+    steering range (the largest smallest clearance over the angles). The clearance of a
+    vector is the minimum over its wheels, so this is the best of all 2^N vectors. A
+    wheel without limits keeps its ``present`` branch (forward when none is given).
     """
-    lo, hi = robot.steer_min_rad, robot.steer_max_rad
+    lo, hi = robot.steer_min_rad[:, None], robot.steer_max_rad[:, None]
     centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
-    forward = half - np.abs(wrap_angles(body_angle_rad - centre))
-    reverse = half - np.abs(wrap_angles(body_angle_rad - math.pi - centre))
-    return tuple(int(b) for b in np.where(forward >= reverse, 1, -1))
+    a = np.asarray(body_angles_rad, dtype=np.float64).reshape(1, -1)
+    forward = np.min(half - np.abs(wrap_angles(a - centre)), axis=1)
+    reverse = np.min(half - np.abs(wrap_angles(a - math.pi - centre)), axis=1)
+    best = np.where(forward >= reverse, 1, -1)
+    keep = np.ones(robot.n_wheels) if present is None else np.asarray(present).reshape(-1)
+    best = np.where(robot.unlimited, keep, best)
+    return tuple(int(b) for b in best)
 
 
 class ProgressMonitor:
