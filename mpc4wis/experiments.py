@@ -306,11 +306,28 @@ def _inline(specs: Sequence[RunSpec]) -> Iterator[Outcome]:
         yield _run_indexed(item)
 
 
+def _die_with_parent() -> None:
+    """Exit a worker when the sweep's process is gone (killed: no orphan keeps running)."""
+    import os
+    import threading
+
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
 def _processes(specs: Sequence[RunSpec], jobs: int) -> Iterator[Outcome]:
     import multiprocessing
 
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+    with ProcessPoolExecutor(
+        max_workers=jobs, mp_context=context, initializer=_die_with_parent
+    ) as pool:
         futures: dict[Future[Outcome], int] = {
             pool.submit(_run_indexed, item): item[0] for item in enumerate(specs)
         }

@@ -1,5 +1,6 @@
 import argparse
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -353,3 +354,61 @@ def test_the_full_sweep_shows_the_papers_trends(tmp_path):
     # Every scenario exercises the discontinuities (the paper: 3-8 for baseline-2).
     for scenario in SCENARIO_NAMES:
         assert sweep.summary[scenario]["baseline-2"]["discontinuities"]["median"] >= 2
+
+
+def _children(pid):
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+@pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="reads /proc")
+def test_a_killed_sweep_leaves_no_worker_running():
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    code = (
+        "from mpc4wis.experiments import run_sweep\n"
+        "run_sweep('rectangle', 'follow', runs=6, jobs=2, time_limit_s=60.0, figures=False)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code])
+    try:
+        deadline = time.monotonic() + 60.0
+        workers: list[int] = []
+        while time.monotonic() < deadline and len(workers) < 2:
+            workers = [p for p in _children(proc.pid) if "spawn_main" in _cmdline(p)]
+            time.sleep(0.2)
+        assert len(workers) == 2
+        time.sleep(1.0)  # the workers are running their first runs
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and any(_alive(p) for p in workers):
+            time.sleep(0.2)
+        assert not any(_alive(p) for p in workers)
+    finally:
+        proc.kill()
+
+
+def _cmdline(pid):
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace")
+    except OSError:
+        return ""
+
+
+def _alive(pid):
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
