@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: demo test lint bench experiments figures notebooks clean
+.PHONY: demo test lint bench experiments figures robustness notebooks clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || python3 -m venv $(VENV)
@@ -50,6 +50,12 @@ figures: $(STAMP)
 		--configs paper,mpc-osqp,mpc-casadi,mpc-daqp,dwa-mpc --runs 10 --jobs 2 -o docs/sweep
 	$(BIN)/mpc4wis bench --ticks 300 --rounds 5 --plot docs/timing.png | tee docs/timing.txt
 	$(BIN)/python benchmarks/bench_budget.py --ticks 300 | tee docs/budget.txt
+
+# The robustness sweep of README: 40 generated courses x 4 generated robots x 3 seeds x
+# aug-DWA-1..4 and the trackers (2,880 runs; about 90 minutes on two cores).
+robustness: $(STAMP)
+	$(BIN)/mpc4wis experiment --generate 40 --generate-seed 1 --runs 3 --jobs 2 \
+		--configs aug-DWA-1,aug-DWA-2,aug-DWA-3,aug-DWA-4,mpc-osqp,mpc-daqp -o docs/robustness
 
 clean:
 	rm -rf $(OUT) .pytest_cache .mypy_cache .ruff_cache .hypothesis

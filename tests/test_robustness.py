@@ -166,3 +166,35 @@ def test_parts_of_a_generated_sweep_merge_into_one(tmp_path):
         )
         == 2
     )
+
+
+def _drive(courses, robots, config):
+    from mpc4wis.sim.runner import run_closed_loop
+
+    for course in courses:
+        for robot in robots:
+            result = run_closed_loop(course.scenario(), config, seed=0, robot=robot)
+            yield course.name, robot.name, result
+
+
+def test_the_tracker_drives_generated_courses_with_generated_robots():
+    # one course of each family and an asymmetric robot: not the sweep's courses (seed 1)
+    from mpc4wis.sim.generator import generate_courses, generate_robots
+
+    courses = generate_courses(4, seed=7, headings=("held",))
+    robot = generate_robots(2, seed=7)[1]
+    for name, _, result in _drive(courses, [robot], "mpc-daqp"):
+        assert result.reached, (name, result.goal_failure)
+        assert result.collisions == 0, name
+
+
+@pytest.mark.slow
+def test_the_trackers_reach_every_goal_without_contact_on_unseen_courses_and_robots():
+    from mpc4wis.sim.generator import generate_courses, generate_robots
+
+    courses = generate_courses(8, seed=11)
+    robots = generate_robots(4, seed=11)
+    for config in ("mpc-daqp", "mpc-osqp"):
+        for name, robot, result in _drive(courses, robots, config):
+            assert result.reached, (config, name, robot, result.goal_failure)
+            assert result.collisions == 0, (config, name, robot)
