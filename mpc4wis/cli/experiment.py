@@ -128,17 +128,11 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     sweep = run_sweep(
         args.scenarios,
         args.configs,
-        runs=args.runs,
-        jobs=args.jobs,
-        executor=args.executor,
-        scheduler=args.scheduler,
         out_dir=args.output,
         seed=args.seed,
-        time_limit_s=args.time_limit_s,
         figures=not args.no_figures,
-        progress=not args.quiet,
         robot=robots_from_args(args),
-        params=params,
+        **_sweep_options(args, params),
     )
     if not args.quiet:
         print(sweep.table)
@@ -149,6 +143,19 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
             + (f", {args.output / 'traces.npz'}" if sweep.figures else "")
         )
     return _exit_code(sweep.records)
+
+
+def _sweep_options(args: argparse.Namespace, params: list[Any]) -> dict[str, Any]:
+    """Return the options that both kinds of sweep take from the command line."""
+    return {
+        "runs": args.runs,
+        "jobs": args.jobs,
+        "executor": args.executor,
+        "scheduler": args.scheduler,
+        "time_limit_s": args.time_limit_s,
+        "progress": not args.quiet,
+        "params": params,
+    }
 
 
 def _counts(records: list[dict[str, Any]]) -> str:
@@ -179,15 +186,9 @@ def _generated(args: argparse.Namespace, params: list[Any]) -> int:
         families=families,
         n_robots=args.generate_robots,
         robots=robots,
-        runs=args.runs,
-        jobs=args.jobs,
-        executor=args.executor,
-        scheduler=args.scheduler,
-        time_limit_s=args.time_limit_s,
-        progress=not args.quiet,
         worst_figures=0 if args.no_figures else 4,
         first_seed=args.seed,
-        params=params,
+        **_sweep_options(args, params),
     )
     if not args.quiet:
         print(report.to_markdown())
