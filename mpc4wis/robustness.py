@@ -555,12 +555,15 @@ def merge_sweeps(
             rec["scenario_file"] = str(
                 out / "generated" / "courses" / Path(rec["scenario_file"]).name
             )
+    courses = out / "generated" / "courses"
     meta = {
         **payloads[0]["meta"],
+        # the merged files, not the parts' (the parts may live elsewhere or be gone)
+        "scenarios": [str(courses / Path(s).name) for s in payloads[0]["meta"]["scenarios"]],
         "configs": list(dict.fromkeys(c for p in payloads for c in p["meta"]["configs"])),
         "wall_time_s": sum(p["meta"]["wall_time_s"] for p in payloads),
         "merged_from": [
-            {"dir": str(d), "created": p["meta"]["created"]}
+            {"part": d.name, "configs": p["meta"]["configs"], "created": p["meta"]["created"]}
             for d, p in zip(parts, payloads, strict=True)
         ],
     }
