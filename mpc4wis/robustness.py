@@ -494,11 +494,7 @@ def run_generated_sweep(
         robot=chosen,
         params=params,
     )
-    report = robustness_report(sweep.records)
-    (out / "robustness.md").write_text(report.to_markdown())
-    (out / "robustness.json").write_text(
-        json.dumps(_finite(report.to_dict()), indent=1, allow_nan=False) + "\n"
-    )
+    report = _write_report(out, sweep.records)
     if report.checks:
         by_label = {p.run_label: p for p in params}
         _figures(out, report, sweep.records, chosen, worst_figures, first_seed, by_label)
@@ -573,11 +569,7 @@ def merge_sweeps(
     (out / "table.md").write_text(
         format_table(summarise(records), "Discontinuity count and travel time")
     )
-    report = robustness_report(records)
-    (out / "robustness.md").write_text(report.to_markdown())
-    (out / "robustness.json").write_text(
-        json.dumps(_finite(report.to_dict()), indent=1, allow_nan=False) + "\n"
-    )
+    report = _write_report(out, records)
     robots = [Robot.from_toml(p) for p in sorted((out / "generated" / "robots").glob("*.toml"))]
     seed = min((r["seed"] for r in records), default=0)
     if report.checks:
@@ -591,14 +583,16 @@ def _generated_files(part: Path) -> dict[str, str]:
     return {str(p.relative_to(root)): p.read_text() for p in sorted(root.rglob("*.toml"))}
 
 
-def _finite(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
-    return value
+def _write_report(out: Path, records: Sequence[dict[str, Any]]) -> RobustnessReport:
+    """Check the records and write ``robustness.md`` and ``robustness.json`` into ``out``."""
+    from mpc4wis.experiments import _jsonable
+
+    report = robustness_report(records)
+    (out / "robustness.md").write_text(report.to_markdown())
+    (out / "robustness.json").write_text(
+        json.dumps(_jsonable(report.to_dict()), indent=1, allow_nan=False) + "\n"
+    )
+    return report
 
 
 def _figures(
