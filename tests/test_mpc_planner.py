@@ -215,6 +215,30 @@ def test_a_flip_is_requested_at_rest_when_the_goal_heading_needs_it():
     assert done.branches is None and in_smooth_set(PAPER, done.velocity, REVERSED)
 
 
+def test_a_leg_request_the_controller_does_not_take_is_dropped():
+    planner = MpcPlanner(PAPER, settings=MpcPlannerSettings(flip_request_timeout_s=1.0))
+    goal = Goal(3.0, 0.0, yaw_rad=math.pi)
+    out = planner.plan(context(pose=(0.0, 0.0, math.pi), goal=goal))
+    assert out.branches is not None
+    # the controller never switches: past the timeout the leg is driven on these branches
+    late = planner.plan(context(pose=(0.0, 0.0, math.pi), goal=goal, t_s=1.2))
+    assert planner.leg_requests_dropped == 1
+    assert late.info.get("leg_flip") is None
+    again = planner.plan(context(pose=(0.0, 0.0, math.pi), goal=goal, t_s=1.4))
+    assert again.info.get("leg_flip") is None and planner.leg_requests_dropped == 1
+
+
+@pytest.mark.parametrize("travel_deg", [0, 45, 90, 135, 180, -45, -90, -135])
+@pytest.mark.parametrize("wanted", [(1, 1, 1, 1), (-1, -1, -1, -1), (1, -1, 1, -1)])
+def test_a_leg_creep_lies_in_the_wanted_set_on_every_wheel(travel_deg, wanted):
+    # the flip manager takes requested branches only when they realise the command on
+    # every wheel: the creep must, whatever the leg's direction of travel
+    lopsided = Robot.rectangular(steer_min_deg=-100, steer_max_deg=140)
+    creep = MpcPlanner._leg_creep(lopsided, wanted, {"travel_body_rad": math.radians(travel_deg)})
+    assert np.hypot(creep[0], creep[1]) == pytest.approx(0.05)
+    assert in_smooth_set(lopsided, creep, wanted)
+
+
 def test_no_flips_when_disabled():
     planner = MpcPlanner(PAPER, settings=MpcPlannerSettings(flips=False))
     goal = Goal(3.0, 0.0, yaw_rad=math.pi)

@@ -406,8 +406,10 @@ class MpcPlanner:
         self._turn: tuple[float, float, float] | None = None
         self._cruise_offset = 0.0
         self._leg: tuple[tuple[float, float, float | None], tuple[int, ...] | None] | None = None
+        self._leg_request = False
         self.leg_flips = 0
         self.leg_reversals = 0
+        self.leg_requests_dropped = 0
         self.collision_slowdowns = 0
         self.collision_stops = 0
         self.collision_escapes = 0
@@ -757,8 +759,27 @@ class MpcPlanner:
         period = 0.2 if self._last_t_s is None else context.t_s - self._last_t_s
         self._last_t_s = context.t_s
         step = int(np.clip(round(period / s.tracker.problem.dt_s), 1, s.tracker.problem.horizon))
+        self._expire_request(context.t_s, branches)
         ref, info = self.reference(context, branches)
         return self._track(context, branches, ref, info, step, start)
+
+    def _expire_request(self, t_s: float, branches: tuple[int, ...]) -> None:
+        """Forget a flip request once the controller has switched or it timed out."""
+        if self._request is None:
+            return
+        wanted, since = self._request
+        if wanted != branches and t_s - since <= self.settings.flip_request_timeout_s:
+            return
+        if wanted != branches and self._leg_request and self._leg is not None:
+            # the controller did not take the leg's branches: drive the leg on the
+            # present ones rather than stop and ask again (before this cycle's reference,
+            # which would otherwise stop for the same request)
+            self._leg = (self._leg[0], None)
+            self.leg_requests_dropped += 1
+        self._request = None
+        self._leg_request = False
+        assert self.tracker is not None
+        self.tracker.reset()
 
     def _turn_stalled(self, context: PlannerContext, aligning: bool, info: dict[str, Any]) -> bool:
         """Return True when the final manoeuvre at a goal has stalled for ``stall_time_s``.
@@ -781,6 +802,21 @@ class MpcPlanner:
             self._turn = (context.t_s, err, dist)
             return False
         return context.t_s - self._turn[0] >= s.stall_time_s - 1e-9
+
+    @staticmethod
+    def _leg_creep(robot: Robot, wanted: tuple[int, ...], info: dict[str, Any]) -> FloatArray:
+        """Return the creep [m/s] that makes the controller take a leg's branches at rest.
+
+        The flip manager switches to requested branches only when they realise the command
+        on every wheel: the creep runs along the leg's direction of travel when the new set
+        holds it, else along that set's deepest direction.
+        """
+        body = float(info["travel_body_rad"])
+        for direction in (body, preferred_direction(robot, wanted)):
+            creep = np.array([0.05 * math.cos(direction), 0.05 * math.sin(direction), 0.0])
+            if bool(in_smooth_set(robot, creep, wanted, margin=1e-3)):
+                return creep
+        return creep
 
     def _resting(self, context: PlannerContext) -> bool:
         """Return True when the last command and the odometry are both (nearly) at rest."""
@@ -817,20 +853,15 @@ class MpcPlanner:
         tracker = self.tracker
         # a pending flip request: repeat it until the controller has switched
         if self._request is not None:
-            wanted, since = self._request
-            if wanted == branches or context.t_s - since > s.flip_request_timeout_s:
-                self._request = None
-                tracker.reset()
-            else:
-                return self._flip_output(context, wanted, ref, info, start)
+            return self._flip_output(context, self._request[0], ref, info, start)
         v0 = self._start_velocity(context, branches)
         leg = info.get("leg_flip")
         if leg is not None and self._resting(context):
             # at rest: the flip is a reposition of the wheels; a creep along the travel
             # that only the new branches realise makes the controller take them
-            body = float(info["travel_body_rad"])
-            creep = np.tile([0.05 * math.cos(body), 0.05 * math.sin(body), 0.0], (len(ref), 1))
+            creep = np.tile(self._leg_creep(context.robot, leg, info), (len(ref), 1))
             self._request = (leg, context.t_s)
+            self._leg_request = True
             return self._flip_output(context, leg, creep, info, start)
         sol = tracker.solve(v0, ref, branches, shift_steps=step)
         sol, collision = self._checked(context, v0, ref, branches, sol)
@@ -848,6 +879,7 @@ class MpcPlanner:
             if advice.request is not None:
                 wanted = tuple(int(b) for b in advice.request)
                 self._request = (wanted, context.t_s)
+                self._leg_request = False
                 return self._flip_output(context, wanted, ref, info, start)
         command = sol.command if sol.fallback else sol.horizon[step - 1]
         return PlannerOutput(
