@@ -117,7 +117,11 @@ class MpcPlannerSettings:
     yaw_deadband_rad
         Heading errors below this [rad] command no rotation.
     collision_margin_m
-        Extra clearance [m] beyond the footprint radius that the predicted horizon keeps.
+        Extra clearance [m] beyond the footprint that the predicted horizon keeps. It covers
+        the pose estimate's error near obstacles: the simulator's localisation (2 cm bias
+        and 1 cm jitter per axis, 1σ) put the footprint 5 cm closer than estimated, and on
+        the 16 generated runs that touched with 0.05 m, 0.07 m still touched in 3 and
+        0.09 m in none (some of them 10-20 % slower).
     goal_yaw_distance_m
         Within this distance [m] of a goal with a heading that is passed without a stop,
         the robot turns to that heading (a goal with a stop: at rest).
@@ -200,7 +204,7 @@ class MpcPlannerSettings:
     yaw_gain_1_s: float = 1.5
     stop_radius_m: float = 0.08
     yaw_deadband_rad: float = 0.03
-    collision_margin_m: float = 0.05
+    collision_margin_m: float = 0.09
     goal_yaw_distance_m: float = 0.6
     align_speed_m_s: float = 0.05
     align_creep_m_per_rad: float = 0.06
