@@ -131,7 +131,8 @@ def trace_of(result: RunResult, rate_hz: float = 10.0) -> RunTrace:
     if log is None or len(log) == 0:
         raise ConfigurationError("result: the run has no log; run it with its log kept")
     pick = np.union1d(log.every(rate_hz), [len(log) - 1])  # the last sample too
-    arrays = {
+    # float32 halves the file; TraceLog's fields are typed for the float64 it reads back
+    arrays: dict[str, Any] = {
         name: np.asarray(getattr(log, name))[pick].astype(np.float32) for name in _LOG_ARRAYS
     }
     world = result.world
