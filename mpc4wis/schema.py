@@ -137,6 +137,10 @@ class CanTable(FileModel):
     max_error_frames: StrictInt | None = None
     error_window_s: Number | None = None
     max_send_failures: StrictInt | None = None
+    max_feedback_latency_s: Number | None = None
+    latency_probe_period_s: Number | None = None
+    disarm_confirm_s: Number | None = None
+    endpoints_file: str | None = None
     #: The keys that take one value per wheel.
     per_wheel_keys: ClassVar[tuple[str, ...]] = (
         "steer_node_ids",

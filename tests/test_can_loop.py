@@ -42,7 +42,7 @@ from mpc4wis.can.sources import ScriptedSource, Segment, UdpJsonSource
 from mpc4wis.cli import main as cli_main
 from mpc4wis.cli import robot as robot_cli
 from mpc4wis.constraints import in_smooth_set
-from mpc4wis.errors import ConfigurationError
+from mpc4wis.errors import BusFaultError, ConfigurationError
 from mpc4wis.flip_manager import FlipManager
 from mpc4wis.model import Robot, WheelCommand
 from mpc4wis.planning.costmap import Costmap, OccupancyGrid
@@ -56,7 +56,9 @@ ROBOT = Robot.paper()
 #: on a shared 2-core machine where another process can stall ours for a few tens of ms,
 #: and a spurious stale-feedback stop would hide the fault under test. Every bound below is
 #: computed from these settings, so the reactions are checked exactly as for the default.
-SETTINGS = CanSettings.default(ROBOT, feedback_timeout_s=0.08)
+#: The latency bound of the rigs: the simulated drives answer from this process's threads,
+#: and on a loaded 2-core host their round trips reached 17 ms (real drives: ~1 ms).
+SETTINGS = CanSettings.default(ROBOT, feedback_timeout_s=0.08, max_feedback_latency_s=0.04)
 PERIOD_S = SETTINGS.period_s
 CODEC = Codec()
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -124,6 +126,7 @@ class Rig:
             settings,
             plant_settings=PlantSettings.noiseless(),
             own_bus=True,
+            watchdog_s=settings.drive_watchdog_s,
         )
         self.sniffer = Sniffer(
             can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
@@ -141,13 +144,19 @@ class Rig:
         duration_s: float | None = None,
         signals: bool = False,
         controller: Any = None,
+        allow_no_watchdog: bool = False,
     ) -> LoopReport:
         self.loop = CanLoop(
             ROBOT,
             self.drives,
             velocity_stack(ROBOT, source, self.settings, controller or self.controller),
-            LoopSettings(install_signal_handlers=signals, record_trace=True),
+            LoopSettings(
+                install_signal_handlers=signals,
+                record_trace=True,
+                allow_no_watchdog=allow_no_watchdog,
+            ),
             cycle_hook=hook,
+            endpoints=self.sim.endpoints,
         )
         report = self.loop.run(duration_s)
         time.sleep(0.1)  # anything sent late would reach the sniffer by now
@@ -195,9 +204,18 @@ def event_of(report: LoopReport, kind: FaultKind) -> SafetyEvent:
 
 
 def assert_nothing_after_disarm(rig: Rig, report: LoopReport) -> None:
-    """The last host frames are the IDLE requests, and nothing follows them."""
+    """The last host frames are the IDLE requests, and nothing follows them.
+
+    Nothing but the escalation: an ``Estop`` to the axes that did not confirm IDLE.
+    """
     frames = [f for _, f in rig.sniffer.host_frames()]
     assert report.final_phase is LoopPhase.DISARMED
+    estops = [e for e in report.events if e.kind is FaultKind.ESTOP]
+    if estops:
+        nodes = estops[0].nodes
+        assert [f.cmd for f in frames[-len(nodes) :]] == [Cmd.ESTOP] * len(nodes)
+        assert {f.node_id for f in frames[-len(nodes) :]} == set(nodes)
+        frames = frames[: -len(nodes)]
     n_axes = len(rig.settings.node_ids)
     tail = frames[-n_axes:]
     assert [f.cmd for f in tail] == [Cmd.SET_AXIS_STATE] * n_axes
@@ -555,10 +573,53 @@ def test_malformed_and_unknown_frames_are_counted_and_ignored(rig: Rig) -> None:
     assert_nothing_after_disarm(rig, report)
 
 
+def arm_requests(rig: Rig) -> list[Any]:
+    return [
+        f
+        for _, f in rig.sniffer.host_frames()
+        if f.cmd is Cmd.SET_AXIS_STATE
+        and f.signals["Axis_Requested_State"] == AxisState.CLOSED_LOOP_CONTROL
+    ]
+
+
+def test_silent_drives_cannot_confirm_their_watchdogs_and_are_never_armed(rig: Rig) -> None:
+    for node in SETTINGS.node_ids:
+        rig.sim.set_silent(node)
+    with pytest.raises(BusFaultError, match="no answer to the watchdog read"):
+        rig.run(ScriptedSource(FORWARD))
+    time.sleep(0.05)
+    assert arm_requests(rig) == []
+
+
+@pytest.mark.parametrize(
+    ("watchdog_s", "problem"),
+    [(None, "watchdog off"), (0.5, "longer than")],
+)
+def test_drives_without_a_short_watchdog_are_never_armed(
+    watchdog_s: float | None, problem: str
+) -> None:
+    rig = Rig()
+    try:
+        for axis in rig.sim._axes:  # as the drives came configured
+            axis.watchdog_on = watchdog_s is not None
+            axis.watchdog_s = watchdog_s or 0.0
+        with pytest.raises(BusFaultError, match=problem):
+            rig.run(ScriptedSource(FORWARD))
+        time.sleep(0.05)
+        assert arm_requests(rig) == []
+        # --allow-no-watchdog arms all the same, and the report says so
+        report = rig.run(ScriptedSource([Segment(0.3, 0.1, 0.0, 0.0)]), allow_no_watchdog=True)
+        assert problem in event_of(report, FaultKind.WATCHDOG_UNVERIFIED).detail
+        assert report.faults == ()
+    finally:
+        rig.close()
+
+
 def test_arm_timeout_when_drives_never_answer(rig: Rig) -> None:
     for node in SETTINGS.node_ids:
         rig.sim.set_silent(node)
-    report = rig.run(ScriptedSource(FORWARD))
+    report = rig.run(ScriptedSource(FORWARD), allow_no_watchdog=True)
+    assert event_of(report, FaultKind.WATCHDOG_UNVERIFIED).reaction == "none"
     event = event_of(report, FaultKind.ARM_TIMEOUT)
     assert set(event.nodes) == set(SETTINGS.node_ids)
     assert event.t_s <= SETTINGS.arm_timeout_s + report.stats.period_max_s

@@ -45,6 +45,8 @@ SAMPLES: dict[Cmd, dict[str, float]] = {
         "Trajectory_Done_Flag": 1,
     },
     Cmd.ESTOP: {},
+    Cmd.RX_SDO: {"Opcode": 1, "Endpoint_ID": 153, "Reserved": 0, "Value": 0x3DCCCCCD},
+    Cmd.TX_SDO: {"Reserved0": 0, "Endpoint_ID": 154, "Reserved1": 0, "Value": 1},
     Cmd.SET_AXIS_STATE: {"Axis_Requested_State": int(AxisState.IDLE)},
     Cmd.GET_ENCODER_ESTIMATES: {"Pos_Estimate": -12.375, "Vel_Estimate": 3.5},
     Cmd.SET_CONTROLLER_MODE: {
@@ -63,6 +65,8 @@ def test_shipped_dbc_has_every_command_at_its_odrive_id() -> None:
     assert ids == {
         "Heartbeat": 0x01,
         "Estop": 0x02,
+        "RxSdo": 0x04,
+        "TxSdo": 0x05,
         "Set_Axis_State": 0x07,
         "Get_Encoder_Estimates": 0x09,
         "Set_Controller_Mode": 0x0B,

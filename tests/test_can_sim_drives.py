@@ -65,7 +65,9 @@ def rig() -> Iterator[tuple[SimulatedDrives, Host]]:
     channel = f"test-sim-{next(_channels)}"
     host_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
     sim_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-    sim = SimulatedDrives(sim_bus, ROBOT, plant_settings=PlantSettings.noiseless(), own_bus=True)
+    sim = SimulatedDrives(
+        sim_bus, ROBOT, plant_settings=PlantSettings.noiseless(), own_bus=True, watchdog_s=0.1
+    )
     host = Host(host_bus)
     sim.start()
     yield sim, host
@@ -323,3 +325,93 @@ def test_injected_physics_gets_wheel_units_through_direction_and_gear() -> None:
         assert wait_until(lambda: np.allclose(physics.commands[-1].speed_rad_s, 2.0, rtol=1e-5))
         np.testing.assert_allclose(physics.commands[-1].steer_rad, -0.4, rtol=1e-5)
     host_bus.shutdown()
+
+
+# -- ODrive semantics: watchdog off unless configured, fed by any frame, IDLE coasts ---------
+def odrive_rig(**kwargs: Any) -> tuple[SimulatedDrives, Host, can.BusABC]:
+    channel = f"test-sim-{next(_channels)}"
+    host_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    sim_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    sim = SimulatedDrives(
+        sim_bus, ROBOT, plant_settings=PlantSettings.noiseless(), own_bus=True, **kwargs
+    )
+    sim.start()
+    return sim, Host(host_bus), host_bus
+
+
+def close_rig(sim: SimulatedDrives, host: Host, bus: can.BusABC) -> None:
+    sim.close()
+    host.stop()
+    bus.shutdown()
+
+
+def test_the_watchdog_is_off_unless_configured() -> None:
+    sim, host, bus = odrive_rig()
+    try:
+        arm(host, [4])
+        time.sleep(0.4)  # four times the default watchdog, and no set-point at all
+        assert sim.axis_states()[4] is AxisState.CLOSED_LOOP_CONTROL
+        assert sim.axis_errors()[4] == 0
+    finally:
+        close_rig(sim, host, bus)
+
+
+def test_any_frame_feeds_the_watchdog_and_endpoints_configure_it() -> None:
+    sim, host, bus = odrive_rig()
+    table = sim.endpoints
+    enable, timeout = table["axis0.config.enable_watchdog"], table["axis0.config.watchdog_timeout"]
+    try:
+        host.send(CODEC.write_endpoint(4, timeout.id, timeout.to_raw(0.05)))
+        host.send(CODEC.write_endpoint(4, enable.id, enable.to_raw(True)))
+        host.send(CODEC.read_endpoint(4, timeout.id))
+        assert wait_until(lambda: len(host.of(4, Cmd.TX_SDO)) >= 3, timeout_s=0.5)
+        answer = host.of(4, Cmd.TX_SDO)[-1].signals
+        assert answer["Endpoint_ID"] == timeout.id
+        assert timeout.from_raw(int(answer["Value"])) == pytest.approx(0.05)
+        arm(host, [4])
+        for _ in range(20):  # 0.2 s of reads only, every 10 ms: no set-point
+            host.send(CODEC.read_endpoint(4, timeout.id))
+            time.sleep(0.01)
+        assert sim.axis_states()[4] is AxisState.CLOSED_LOOP_CONTROL
+        assert wait_until(lambda: sim.axis_errors()[4] == AxisError.WATCHDOG_TIMER_EXPIRED, 0.5)
+    finally:
+        close_rig(sim, host, bus)
+
+
+@pytest.mark.parametrize(("idle", "coasting"), [("coast", True), ("hold", False)])
+def test_an_idle_drive_axis_coasts_as_on_an_odrive(idle: str, coasting: bool) -> None:
+    sim, host, bus = odrive_rig(idle=idle, watchdog_s=0.1)
+    try:
+        arm(host, [4])
+        for _ in range(60):
+            host.send(CODEC.set_input_vel(4, 1.5))
+            time.sleep(0.01)
+        before = float(sim.physics.state.speed_rad_s[0])
+        assert before > 8.0  # 1.5 rev/s
+        host.send(CODEC.set_axis_state(4, AxisState.IDLE))
+        time.sleep(0.3)
+        after = float(sim.physics.state.speed_rad_s[0])
+        coast = 0.3 / ROBOT.wheel_radius_m  # the default rolling-friction deceleration
+        if coasting:
+            assert after == pytest.approx(before - coast * 0.3, abs=1.0)
+        else:
+            assert after < 0.5 * before  # braked by its servo, far below a coast
+    finally:
+        close_rig(sim, host, bus)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"idle": "brake"}, "idle"),
+        ({"watchdog_s": 0.0}, "watchdog_s"),
+        ({"watchdog_s": math.nan}, "watchdog_s"),
+    ],
+)
+def test_bad_drive_options(kwargs: dict[str, Any], match: str) -> None:
+    bus = can.Bus(interface="virtual", channel=f"test-sim-{next(_channels)}")
+    try:
+        with pytest.raises(ConfigurationError, match=match):
+            SimulatedDrives(bus, ROBOT, **kwargs)
+    finally:
+        bus.shutdown()

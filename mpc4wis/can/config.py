@@ -47,6 +47,20 @@ __all__ = ["AxisConfig", "CanSettings", "load_can_settings", "load_robot_file"]
 _TWO_PI = 2.0 * math.pi
 #: Largest node id of the CAN Simple id scheme (6 bits above the 5-bit command id).
 MAX_NODE_ID = 0x3F
+#: The loop's rate range [Hz]: below it the stop ramp and the drives' watchdog feed are too
+#: coarse; above it a Python loop cannot keep its deadlines (every cycle would be late).
+CONTROL_RATE_RANGE_HZ = (10.0, 1000.0)
+#: Longest stale-feedback timeout [s]: a longer one drives blind for that long.
+MAX_FEEDBACK_TIMEOUT_S = 0.25
+#: Longest missing-heartbeat timeout [s].
+MAX_HEARTBEAT_TIMEOUT_S = 2.0
+#: The drives' watchdog must span this many control periods (jitter must not trip it).
+MIN_WATCHDOG_PERIODS = 3
+#: Longest drive watchdog [s]: a hung host lets the robot drive on for that long.
+MAX_DRIVE_WATCHDOG_S = 1.0
+#: Longest controlled stop [s] and arm wait [s].
+MAX_STOP_TIMEOUT_S = 10.0
+MAX_ARM_TIMEOUT_S = 30.0
 
 
 @dataclass(frozen=True)
@@ -128,6 +142,26 @@ class CanSettings:
         Window in [s] for counting error frames.
     max_send_failures
         This many consecutive failed sends count as a bus fault.
+    max_feedback_latency_s
+        Longest round trip [s] of the latency probe (an endpoint read answered by each
+        drive, see :meth:`~mpc4wis.can.driver.DriveBus.probe_latency`); a longer one means
+        the feedback arrives late however regularly it arrives.
+    latency_probe_period_s
+        Period [s] of the latency probe (every axis once per period).
+    disarm_confirm_s
+        After the disarm, every axis must report IDLE within this time [s]; the axes that
+        do not are sent ``Estop``.
+    endpoints_file
+        ODrive's ``flat_endpoints.json`` of the drives' firmware (path relative to the
+        robot file): the endpoint ids through which the loop reads each axis's watchdog
+        before arming and probes the feedback latency. None = unknown (the simulated
+        drives bring their own table).
+
+    Rates and timeouts are checked against each other (the loop's rate within
+    :data:`CONTROL_RATE_RANGE_HZ`, the feedback timeout at least one control period and at
+    most :data:`MAX_FEEDBACK_TIMEOUT_S`, the drives' watchdog at least
+    :data:`MIN_WATCHDOG_PERIODS` control periods and at most :data:`MAX_DRIVE_WATCHDOG_S`,
+    ...); a violation raises :class:`~mpc4wis.errors.ConfigurationError` naming the keys.
     """
 
     steer_axes: tuple[AxisConfig, ...]
@@ -144,6 +178,10 @@ class CanSettings:
     max_error_frames: int = 5
     error_window_s: float = 1.0
     max_send_failures: int = 3
+    max_feedback_latency_s: float = 0.015
+    latency_probe_period_s: float = 0.1
+    disarm_confirm_s: float = 0.3
+    endpoints_file: str | None = None
     _node_index: dict[int, int] = field(init=False, repr=False, compare=False)
     _steer_scale: FloatArray = field(init=False, repr=False, compare=False)
     _steer_offset: FloatArray = field(init=False, repr=False, compare=False)
@@ -177,6 +215,9 @@ class CanSettings:
                 "arm_timeout_s",
                 "stop_timeout_s",
                 "error_window_s",
+                "max_feedback_latency_s",
+                "latency_probe_period_s",
+                "disarm_confirm_s",
             ),
             prefix="[can].",
         )
@@ -198,6 +239,7 @@ class CanSettings:
                 f"[can].heartbeat_timeout_s ({self.heartbeat_timeout_s}) is shorter than one "
                 f"heartbeat period ({self.heartbeat_period_s}); make it at least 2-3 periods"
             )
+        self._cross_check()
         object.__setattr__(self, "_node_index", {node: i for i, node in enumerate(ids)})
         for name, values in (
             ("_steer_scale", [a.rev_per_rad for a in steer]),
@@ -207,6 +249,80 @@ class CanSettings:
             array = np.array(values, dtype=np.float64)
             array.setflags(write=False)
             object.__setattr__(self, name, array)
+
+    def _cross_check(self) -> None:
+        """Check the rates and timeouts against each other and against their limits."""
+        lo, hi = CONTROL_RATE_RANGE_HZ
+        rate, period = self.control_rate_hz, 1.0 / self.control_rate_hz
+        checks = (
+            (
+                lo <= rate <= hi,
+                f"[can].control_rate_hz ({rate:g}) must lie in {lo:g}..{hi:g} Hz: slower "
+                "feeds the drives' watchdog and ramps a stop too coarsely, faster cannot keep "
+                "its deadlines in Python",
+            ),
+            (
+                period <= self.feedback_timeout_s <= MAX_FEEDBACK_TIMEOUT_S,
+                f"[can].feedback_timeout_s ({self.feedback_timeout_s:g} s) must lie between one "
+                f"control period ({period:g} s = 1 / [can].control_rate_hz) and "
+                f"{MAX_FEEDBACK_TIMEOUT_S:g} s (longer drives blind for that long)",
+            ),
+            (
+                self.heartbeat_timeout_s <= MAX_HEARTBEAT_TIMEOUT_S,
+                f"[can].heartbeat_timeout_s ({self.heartbeat_timeout_s:g} s) must be at most "
+                f"{MAX_HEARTBEAT_TIMEOUT_S:g} s",
+            ),
+            (
+                MIN_WATCHDOG_PERIODS * period <= self.drive_watchdog_s <= MAX_DRIVE_WATCHDOG_S,
+                f"[can].drive_watchdog_s ({self.drive_watchdog_s:g} s) must lie between "
+                f"{MIN_WATCHDOG_PERIODS} control periods ({MIN_WATCHDOG_PERIODS * period:g} s at "
+                f"[can].control_rate_hz = {rate:g}; shorter trips on jitter) and "
+                f"{MAX_DRIVE_WATCHDOG_S:g} s (a hung host lets the robot drive on that long)",
+            ),
+            (
+                2.0 * period <= self.stop_timeout_s <= MAX_STOP_TIMEOUT_S,
+                f"[can].stop_timeout_s ({self.stop_timeout_s:g} s) must lie between two control "
+                f"periods ({2.0 * period:g} s) and {MAX_STOP_TIMEOUT_S:g} s",
+            ),
+            (
+                self.heartbeat_period_s <= self.arm_timeout_s <= MAX_ARM_TIMEOUT_S,
+                f"[can].arm_timeout_s ({self.arm_timeout_s:g} s) must lie between one heartbeat "
+                f"period ([can].heartbeat_period_s = {self.heartbeat_period_s:g} s) and "
+                f"{MAX_ARM_TIMEOUT_S:g} s",
+            ),
+            (
+                self.disarm_confirm_s >= self.heartbeat_period_s,
+                f"[can].disarm_confirm_s ({self.disarm_confirm_s:g} s) must be at least one "
+                f"heartbeat period ([can].heartbeat_period_s = {self.heartbeat_period_s:g} s): "
+                "the IDLE state is confirmed by a heartbeat",
+            ),
+            (
+                self.latency_probe_period_s >= period,
+                f"[can].latency_probe_period_s ({self.latency_probe_period_s:g} s) must be at "
+                f"least one control period ({period:g} s)",
+            ),
+        )
+        for ok, message in checks:
+            if not ok:
+                raise ConfigurationError(message)
+
+    def check_robot(self, robot: Robot) -> None:
+        """Check the stop against the robot: the ramp from full speed fits the timeout.
+
+        Raises
+        ------
+        ConfigurationError
+            When a controlled stop from the robot's largest wheel speed would always end by
+            ``stop_timeout_s`` instead of at rest.
+        """
+        ramp_s = robot.max_wheel_speed_rad_s / self.stop_decel_rad_s2(robot)
+        if ramp_s > self.stop_timeout_s:
+            raise ConfigurationError(
+                f"[can].stop_timeout_s ({self.stop_timeout_s:g} s) is shorter than a controlled "
+                f"stop from full speed ({ramp_s:.3g} s at [can].stop_decel_m_s2 = "
+                f"{self.stop_decel_rad_s2(robot) * robot.wheel_radius_m:g} m/s²): raise it or "
+                "the deceleration"
+            )
 
     # -- derived -----------------------------------------------------------------------------
     @property
@@ -346,6 +462,17 @@ class CanSettings:
             for k, v in spec.model_dump(exclude_none=True).items()
             if k not in CanTable.per_wheel_keys
         }
+        if spec.endpoints_file is not None:
+            # relative to the robot file, so that the pair can move together
+            base = Path(document.source).parent if document.source else Path(".")
+            endpoints = base / spec.endpoints_file
+            if not endpoints.is_file():
+                raise document.error(
+                    ("can", "endpoints_file"),
+                    f"no file {str(endpoints)!r}; give the flat_endpoints.json of the drives' "
+                    "firmware (ODrive publishes one per firmware release)",
+                )
+            kwargs["endpoints_file"] = str(endpoints)
         try:
             steer = tuple(
                 AxisConfig(
@@ -360,7 +487,9 @@ class CanSettings:
                 AxisConfig(int(drive_ids[i]), int(drive_dir[i]), float(drive_gear[i]))
                 for i in range(n)
             )
-            return cls(steer_axes=steer, drive_axes=drive, **kwargs)
+            settings = cls(steer_axes=steer, drive_axes=drive, **kwargs)
+            settings.check_robot(robot)
+            return settings
         except ConfigurationError as exc:
             raise document.error(("can",), str(exc)) from exc
 

@@ -9,6 +9,13 @@ every feedback. Unknown and malformed frames are counted and ignored. The transm
 (:meth:`DriveBus.arm`, :meth:`DriveBus.send_command`, ...) are meant for one thread, the
 loop's.
 
+Feedback ages count from the frame's receive time: when the bus stamps frames
+(``msg.timestamp``, wall-clock as python-can and socketcan give it), the time the frame
+waited before the receive thread handled it is subtracted. The latency probe
+(:meth:`DriveBus.probe_latency`) reads an endpoint of every axis and measures the round
+trip from the request to the answer's receive stamp: feedback that arrives regularly but
+late shows there.
+
 Safety latch: :meth:`DriveBus.disarm` sends ``Set_Axis_State(IDLE)`` to every axis and
 then closes the transmit path; every later send is refused and counted in
 ``BusCounters.blocked_after_disarm`` until :meth:`DriveBus.arm` is called again.
@@ -17,6 +24,7 @@ then closes the transmit path; every later send is refused and counted in
 from __future__ import annotations
 
 import collections
+import math
 import queue
 import threading
 import time
@@ -103,6 +111,13 @@ class FeedbackSnapshot:
         (2N,) age of each axis' newest encoder estimate in [s] (inf before any).
     heartbeat_age_s
         (2N,) age of each axis' newest heartbeat in [s] (inf before any).
+    latency_s
+        (2N,) round trip of each axis' newest answered latency probe in [s] (NaN before
+        any).
+    probe_misses
+        (2N,) consecutive latency probes of each axis left unanswered.
+    late_probes
+        (2N,) consecutive answers of each axis slower than the probe's bound.
     axis_error
         (2N,) ``Axis_Error`` of the newest heartbeat (0 before any).
     axis_state
@@ -116,6 +131,9 @@ class FeedbackSnapshot:
     heartbeat_age_s: FloatArray
     axis_error: NDArray[np.int64]
     axis_state: NDArray[np.int64]
+    latency_s: FloatArray | None = None
+    probe_misses: NDArray[np.int64] | None = None
+    late_probes: NDArray[np.int64] | None = None
 
 
 class FrameLog:
@@ -230,6 +248,14 @@ class DriveBus:
         self._hb_time = np.full(m, -np.inf)
         self._axis_error = np.zeros(m, dtype=np.int64)
         self._axis_state = np.zeros(m, dtype=np.int64)
+        self._latency = np.full(m, np.nan)
+        self._probe_sent = np.full(m, np.nan)  # wall time of an unanswered probe
+        self._probe_misses = np.zeros(m, dtype=np.int64)
+        self._late_probes = np.zeros(m, dtype=np.int64)
+        self._late_s = math.inf
+        self._probe_endpoint: int | None = None
+        self._answers: dict[tuple[int, int], tuple[int, float]] = {}
+        self._answered = threading.Condition(self._lock)
         tx_keys = ("tx", "tx_failures", "blocked_after_disarm")
         self._counts: dict[str, int] = {
             k: 0 for k in BusCounters.__dataclass_fields__ if k not in tx_keys
@@ -279,6 +305,12 @@ class DriveBus:
     def _on_message(self, msg: can.Message) -> None:
         """Notifier callback: decode one frame and update the axis tables; never raises."""
         now = self._clock()
+        stamp = float(msg.timestamp or 0.0)
+        if stamp > 0.0:
+            # the frame arrived before this thread handled it: age it from its stamp
+            waited = time.time() - stamp
+            if 0.0 < waited < 1.0:
+                now -= waited
         try:
             self._handle(msg, now)
         except Exception as exc:
@@ -324,6 +356,18 @@ class DriveBus:
                 self._axis_error[index] = int(s["Axis_Error"])
                 self._axis_state[index] = int(s["Axis_State"])
                 self._hb_time[index] = now
+            elif frame.cmd is Cmd.TX_SDO:
+                ident = int(s["Endpoint_ID"])
+                self._answers[(frame.node_id, ident)] = (int(s["Value"]), now)
+                if ident == self._probe_endpoint and np.isfinite(self._probe_sent[index]):
+                    stamp = frame.timestamp if frame.timestamp > 0 else time.time()
+                    rtt = max(stamp - self._probe_sent[index], 0.0)
+                    self._latency[index] = rtt
+                    self._probe_sent[index] = np.nan
+                    self._probe_misses[index] = 0
+                    late = rtt > self._late_s
+                    self._late_probes[index] = self._late_probes[index] + 1 if late else 0
+                self._answered.notify_all()
             self._counts["rx"] += 1
 
     # -- queries ----------------------------------------------------------------------------------
@@ -367,6 +411,9 @@ class DriveBus:
             hb = now - self._hb_time
             err = self._axis_error.copy()
             state = self._axis_state.copy()
+            latency = self._latency.copy()
+            misses = self._probe_misses.copy()
+            late = self._late_probes.copy()
         steer = self.settings.motor_rev_to_steer(pos[:n])
         steer = np.where(np.isfinite(fb[:n]), steer, 0.0)
         speed = self.settings.motor_rev_s_to_speed(vel[n:])
@@ -379,13 +426,19 @@ class DriveBus:
             heartbeat_age_s=hb,
             axis_error=err,
             axis_state=state,
+            latency_s=latency,
+            probe_misses=misses,
+            late_probes=late,
         )
 
     # -- transmit ---------------------------------------------------------------------------------
-    def _send(self, msg: can.Message) -> bool:
-        """Send one frame unless disarmed; count failures; return True on success."""
+    def _send(self, msg: can.Message, *, while_closed: bool = False) -> bool:
+        """Send one frame unless disarmed; count failures; return True on success.
+
+        ``while_closed`` lets a read through the disarm latch (it moves nothing).
+        """
         counts = self._tx_counts  # written by the sending thread only: no lock needed
-        if self._tx_closed:
+        if self._tx_closed and not while_closed:
             counts["blocked_after_disarm"] += 1
             return False
         try:
@@ -469,13 +522,71 @@ class DriveBus:
                 return False
             time.sleep(poll_s)
 
-    def estop(self) -> int:
-        """Send ``Estop`` to every axis (the drives latch an error) and close the transmit path."""
-        if self._tx_closed:
+    def estop(self, node_ids: list[int] | None = None, *, after_disarm: bool = False) -> int:
+        """Send ``Estop`` (the drives latch an error) and close the transmit path.
+
+        Parameters
+        ----------
+        node_ids
+            The axes to stop (None: every axis).
+        after_disarm
+            Send even though :meth:`disarm` closed the transmit path: the escalation when
+            an axis did not confirm IDLE.
+        """
+        if self._tx_closed and not after_disarm:
             return 0
-        sent = sum(self._send(self.codec.estop(a.node_id)) for a in self.settings.axes)
+        nodes = [a.node_id for a in self.settings.axes] if node_ids is None else node_ids
+        self._tx_closed = False
+        sent = sum(self._send(self.codec.estop(node)) for node in nodes)
         self._tx_closed = True
         self._armed = False
+        return sent
+
+    def read_endpoint(self, node_id: int, endpoint_id: int, timeout_s: float = 0.1) -> int | None:
+        """Read one endpoint of one axis; return its raw 32-bit value (None: no answer).
+
+        Works while disarmed (a read moves nothing). Blocks until the ``TxSdo`` answer arrives or ``timeout_s`` passes; meant for the
+        checks before arming, not for the loop.
+        """
+        key = (int(node_id), int(endpoint_id))
+        with self._lock:
+            self._answers.pop(key, None)
+        if not self._send(self.codec.read_endpoint(node_id, endpoint_id), while_closed=True):
+            return None
+        deadline = time.monotonic() + timeout_s
+        with self._answered:
+            while key not in self._answers:
+                left = deadline - time.monotonic()
+                if left <= 0.0:
+                    return None
+                self._answered.wait(left)
+            return self._answers[key][0]
+
+    def write_endpoint(self, node_id: int, endpoint_id: int, raw: int) -> bool:
+        """Write the raw 32-bit value of one endpoint of one axis; return True when sent."""
+        return self._send(self.codec.write_endpoint(node_id, endpoint_id, raw))
+
+    def probe_latency(self, endpoint_id: int, late_s: float = math.inf) -> int:
+        """Send one latency probe (a read of ``endpoint_id``) to every axis.
+
+        The answer's receive stamp minus the request's send time is the axis' round trip
+        (:attr:`FeedbackSnapshot.latency_s`); a probe still unanswered when the next one is
+        sent counts as missed (:attr:`FeedbackSnapshot.probe_misses`); answers slower than
+        ``late_s`` [s] in a row are counted (:attr:`FeedbackSnapshot.late_probes`). Feeds
+        the drives' watchdogs like any other frame. Returns the number of frames sent.
+        """
+        sent = 0
+        with self._lock:
+            self._probe_endpoint = int(endpoint_id)
+            self._late_s = float(late_s)
+            missed = np.isfinite(self._probe_sent)
+            self._probe_misses[missed] += 1
+        for i, axis in enumerate(self.settings.axes):
+            now = time.time()
+            if self._send(self.codec.read_endpoint(axis.node_id, endpoint_id)):
+                with self._lock:
+                    self._probe_sent[i] = now
+                sent += 1
         return sent
 
     def send_command(

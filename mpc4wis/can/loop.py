@@ -34,13 +34,33 @@ bound):
 * **arm timeout** (not every axis in closed loop with fresh feedback ``arm_timeout_s``
   after arming) -> disarm.
 
-A controlled stop holds the steering angles of the last command and scales every drive
-set-point down by one common factor (the instantaneous centre of rotation stays put, so
-the wheels do not scrub) at ``CanSettings.stop_decel_rad_s2`` for the fastest wheel; the
-loop disarms in the cycle after the set-points reach zero, and at the latest after
-``stop_timeout_s``: :meth:`CanSettings.stop_cycles_bound` cycles in all. After
-:meth:`DriveBus.disarm` nothing is sent. Unknown and malformed frames are counted by the
-driver and ignored.
+* **late feedback** (a latency probe's round trip above ``max_feedback_latency_s``, or
+  three probes in a row unanswered) -> controlled stop, then disarm: feedback that arrives
+  regularly but late. Detected within one probe period plus the round trip.
+* **implausible feedback** (a wheel speed above twice the robot's limit, a steering angle
+  far outside its range, or a jump between two cycles that the robot's rate and
+  acceleration limits cannot explain) -> controlled stop, then disarm.
+
+Every bound is a time on the loop's monotonic clock, whatever the rate: a controlled stop
+holds the steering angles of the last command and scales every drive set-point down by one
+common factor (the instantaneous centre of rotation stays put, so the wheels do not scrub)
+at ``CanSettings.stop_decel_rad_s2`` for the fastest wheel, as a function of the time since
+the stop began; the loop disarms in the cycle after the set-points reach zero, and at the
+latest ``stop_timeout_s`` after the stop began (:meth:`CanSettings.stop_time_bound_s`).
+
+**Escalation.** A new fault during a controlled stop turns it into a stop-all (zero
+set-points, disarm in the next cycle); after the disarm every axis must report IDLE within
+``disarm_confirm_s``, and the axes that do not are sent ``Estop``.
+
+**Drives' watchdogs.** Before arming, the loop reads every axis's
+``axis0.config.enable_watchdog`` and ``watchdog_timeout`` through ``RxSdo`` (the endpoint
+ids of the drives' firmware: ``[can] endpoints_file``) and refuses to arm when one is off,
+longer than ``drive_watchdog_s`` or does not answer, unless
+``LoopSettings.allow_no_watchdog`` (then the report says so). Every axis receives a frame
+in every cycle (set-points, or a probe while arming), which feeds its watchdog.
+
+After :meth:`DriveBus.disarm` nothing is sent but the escalation's ``Estop``. Unknown and
+malformed frames are counted by the driver and ignored.
 
 Run ``python -m mpc4wis.can.loop --bench 60`` to run the loop for 60 s against the
 simulated drives and print its cycle statistics.
@@ -69,9 +89,15 @@ from numpy.typing import NDArray
 
 from mpc4wis.can.config import CanSettings, load_robot_file
 from mpc4wis.can.driver import BusCounters, DriveBus, FeedbackSnapshot
+from mpc4wis.can.endpoints import (
+    WATCHDOG_ENABLE,
+    WATCHDOG_TIMEOUT,
+    EndpointTable,
+    watchdog_problem,
+)
 from mpc4wis.can.protocol import AxisState
 from mpc4wis.can.sources import ScriptedSource, Segment
-from mpc4wis.errors import ConfigurationError
+from mpc4wis.errors import BusFaultError, ConfigurationError
 from mpc4wis.flip_manager import FlipManager
 from mpc4wis.geometry import FloatArray, step_pose
 from mpc4wis.model import Robot, WheelCommand, forward_kinematics
@@ -94,6 +120,15 @@ __all__ = [
 ]
 
 Clock = Callable[[], float]
+
+#: Consecutive late answers (round trip above ``max_feedback_latency_s``) that make a late-
+#: feedback fault: one late answer can be a scheduling hiccup, two in a row are a delay.
+LATE_PROBES_TO_FAULT = 2
+#: Consecutive unanswered latency probes that make a late-feedback fault.
+MISSED_PROBES_TO_FAULT = 3
+#: How far [rad] a steering angle may lie outside its range (or jump beyond what the rate
+#: limit allows) before the feedback counts as implausible.
+PLAUSIBLE_STEER_SLACK_RAD = 0.35
 
 
 class LoopPhase(enum.Enum):
@@ -118,6 +153,11 @@ class FaultKind(enum.Enum):
     ARM_TIMEOUT = "arm_timeout"
     CONTROLLER_FAULT = "controller_fault"
     STOP_TIMEOUT = "stop_timeout"
+    LATE_FEEDBACK = "late_feedback"
+    IMPLAUSIBLE_FEEDBACK = "implausible_feedback"
+    ESCALATED = "escalated"
+    ESTOP = "estop"
+    WATCHDOG_UNVERIFIED = "watchdog_unverified"
     MISSION_FINISHED = "mission_finished"
     DURATION_ELAPSED = "duration_elapsed"
     DISARMED = "disarmed"
@@ -134,6 +174,11 @@ REACTIONS: dict[FaultKind, str] = {
     FaultKind.ARM_TIMEOUT: "disarm",
     FaultKind.CONTROLLER_FAULT: "stop_all",
     FaultKind.STOP_TIMEOUT: "disarm",
+    FaultKind.LATE_FEEDBACK: "controlled_stop",
+    FaultKind.IMPLAUSIBLE_FEEDBACK: "controlled_stop",
+    FaultKind.ESCALATED: "stop_all",
+    FaultKind.ESTOP: "estop",
+    FaultKind.WATCHDOG_UNVERIFIED: "none",
     FaultKind.MISSION_FINISHED: "controlled_stop",
     FaultKind.DURATION_ELAPSED: "controlled_stop",
     FaultKind.DISARMED: "none",
@@ -148,6 +193,9 @@ _FAULTS = frozenset(
         FaultKind.ARM_TIMEOUT,
         FaultKind.CONTROLLER_FAULT,
         FaultKind.STOP_TIMEOUT,
+        FaultKind.LATE_FEEDBACK,
+        FaultKind.IMPLAUSIBLE_FEEDBACK,
+        FaultKind.ESTOP,
     }
 )
 
@@ -219,6 +267,10 @@ class LoopSettings:
         arming (unfrozen afterwards): a full collection then scans only the loop's own new
         objects instead of the whole interpreter (otherwise tens of ms with numpy, scipy and
         cantools loaded, long enough to make feedback look stale).
+    allow_no_watchdog
+        Arm even when the drives' watchdogs cannot be verified (off, too long, no answer,
+        or no endpoint ids): a hung host then lets the robot drive on. The report carries
+        a ``watchdog_unverified`` event.
     """
 
     spin_s: float = 0.0003
@@ -227,6 +279,7 @@ class LoopSettings:
     record_trace: bool = False
     clear_errors_on_arm: bool = False
     freeze_gc: bool = True
+    allow_no_watchdog: bool = False
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.spin_s <= 0.001:
@@ -514,6 +567,9 @@ class CanLoop:
         it to inject faults at a known cycle).
     clock, sleep
         Monotonic clock and sleep function (``time.perf_counter`` / ``time.sleep``).
+    endpoints
+        The endpoint ids of the drives' firmware (default: ``[can] endpoints_file``, else
+        none: the watchdogs cannot be verified and there is no latency probe).
     """
 
     def __init__(
@@ -526,6 +582,7 @@ class CanLoop:
         cycle_hook: Callable[[CycleInfo], None] | None = None,
         clock: Clock = time.perf_counter,
         sleep: Callable[[float], None] = time.sleep,
+        endpoints: EndpointTable | None = None,
     ) -> None:
         if drives.settings.n_wheels != robot.n_wheels:
             raise ConfigurationError(
@@ -539,6 +596,10 @@ class CanLoop:
                 f"stack: its control rate {stack.settings.control_rate_hz} Hz differs from "
                 f"[can].control_rate_hz {drives.settings.control_rate_hz} Hz"
             )
+        drives.settings.check_robot(robot)
+        if endpoints is None and drives.settings.endpoints_file is not None:
+            endpoints = EndpointTable.from_json(drives.settings.endpoints_file)
+        self.endpoints = endpoints
         self.robot = robot
         self.drives = drives
         self.can = drives.settings
@@ -626,7 +687,31 @@ class CanLoop:
         )
 
         sensing = LoopSensing()
+        problems = self._verify_watchdogs()
+        if problems and not self.settings.allow_no_watchdog:
+            raise BusFaultError(
+                "refusing to arm: the drives' watchdogs are not verified ("
+                + "; ".join(problems)
+                + "). Enable axis0.config.enable_watchdog with axis0.config.watchdog_timeout "
+                f"<= [can].drive_watchdog_s = {self.can.drive_watchdog_s:g} s on every axis "
+                "(and give [can].endpoints_file), or accept the risk with --allow-no-watchdog"
+            )
+        probe_id = (
+            self.endpoints[WATCHDOG_TIMEOUT].id
+            if self.endpoints is not None and WATCHDOG_TIMEOUT in self.endpoints
+            else None
+        )
         t0 = clock()
+        if problems:
+            events.append(
+                SafetyEvent(
+                    0.0,
+                    0,
+                    FaultKind.WATCHDOG_UNVERIFIED,
+                    REACTIONS[FaultKind.WATCHDOG_UNVERIFIED],
+                    detail="armed without verified drive watchdogs: " + "; ".join(problems),
+                )
+            )
         self.drives.arm(clear_errors=self.settings.clear_errors_on_arm)
         self.phase = LoopPhase.ARMING
         arm_cycles = 0
@@ -635,16 +720,18 @@ class CanLoop:
         v_meas = np.zeros(3)
         last_cmd = WheelCommand(np.zeros(n), np.zeros(n))
         stop_cycle: int | None = None
-        stop_k = 0
-        stop_steps = 1
+        stop_t0 = 0.0
+        stop_ramp_s = 0.0
+        stop_zero_sent = False
         stop_speed = np.zeros(n)
         stop_steer = np.zeros(n)
         stop_all_sent = False
         stop_speed_max: float | None = None
         disarm_cycle: int | None = None
         disarm_t: float | None = None
-        stop_timeout_cycles = math.ceil(self.can.stop_timeout_s / period - 1e-9)
         decel = self.can.stop_decel_rad_s2(self.robot)
+        next_probe = t0
+        previous_fb: tuple[float, FloatArray, FloatArray] | None = None
         prev_now: float | None = None
         cycle = 0
         next_deadline = t0
@@ -671,15 +758,17 @@ class CanLoop:
             )
 
         def begin_stop(now: float) -> None:
-            nonlocal stop_cycle, stop_k, stop_steps, stop_speed, stop_steer, stop_speed_max
+            nonlocal stop_cycle, stop_t0, stop_ramp_s, stop_zero_sent
+            nonlocal stop_speed, stop_steer, stop_speed_max
             self.phase = LoopPhase.STOPPING
             stop_cycle = cycle if stop_cycle is None else stop_cycle
-            stop_k = 0
+            stop_t0 = now
+            stop_zero_sent = False
             stop_speed = np.array(last_cmd.speed_rad_s, dtype=np.float64)
             stop_steer = np.array(last_cmd.steer_rad, dtype=np.float64)
             fastest = float(np.max(np.abs(stop_speed))) if n else 0.0
             stop_speed_max = fastest
-            stop_steps = max(1, math.ceil(fastest / (decel * period) - 1e-9))
+            stop_ramp_s = fastest / decel
 
         def begin_stop_all() -> None:
             nonlocal stop_cycle, stop_all_sent, stop_steer, stop_speed_max
@@ -726,11 +815,26 @@ class CanLoop:
 
             # -- safety checks ------------------------------------------------------------
             if self.phase in (LoopPhase.RUNNING, LoopPhase.STOPPING):
-                fast, slow = self._check(snap, now, event, reported)
+                known = len(events)
+                fast, slow = self._check(snap, now, event, reported, previous_fb)
                 if fast:
                     begin_stop_all()
                 elif slow and self.phase is LoopPhase.RUNNING:
                     begin_stop(now)
+                elif len(events) > known and self.phase is LoopPhase.STOPPING:
+                    # a new fault while stopping: stop all now rather than ramp on
+                    event(FaultKind.ESCALATED, now, detail="a new fault during a controlled stop")
+                    begin_stop_all()
+            fresh_all = bool(np.all(snap.feedback_age_s <= self.can.feedback_timeout_s))
+            if fresh_all:
+                previous_fb = (now, snap.steer_rad, snap.speed_rad_s)
+            if (
+                probe_id is not None
+                and self.phase in (LoopPhase.RUNNING, LoopPhase.STOPPING)
+                and now >= next_probe
+            ):
+                self.drives.probe_latency(probe_id, self.can.max_feedback_latency_s)
+                next_probe = now + self.can.latency_probe_period_s
 
             # -- phases ----------------------------------------------------------------------
             if self.phase is LoopPhase.ARMING:
@@ -750,10 +854,11 @@ class CanLoop:
                         f"not in closed loop with fresh feedback after {self.can.arm_timeout_s} s",
                     )
                     disarm(now)
-                else:
-                    fresh = snap.feedback_age_s[:n] <= self.can.feedback_timeout_s
-                    if np.all(fresh):
-                        self.drives.send_command(WheelCommand(snap.steer_rad, np.zeros(n)))
+                elif fresh_all:
+                    self.drives.send_command(WheelCommand(snap.steer_rad, np.zeros(n)))
+                elif probe_id is not None:
+                    # no set-point to hold yet: a read feeds every axis's watchdog
+                    self.drives.probe_latency(probe_id, self.can.max_feedback_latency_s)
 
             if self.phase in (LoopPhase.RUNNING, LoopPhase.STOPPING, LoopPhase.STOP_ALL):
                 v_meas, _ = forward_kinematics(self.robot, snap.steer_rad, snap.speed_rad_s)
@@ -793,16 +898,19 @@ class CanLoop:
                             self.drives.send_command(last_cmd)
 
             if self.phase is LoopPhase.STOPPING:
-                if stop_k >= stop_steps:
+                # the ramp is a function of time since the stop began, whatever the rate
+                # (the set-point holds for the coming period: hence + period)
+                elapsed = now - stop_t0 + period
+                if stop_zero_sent:
                     disarm(now)
-                elif cycle - (stop_cycle or cycle) >= stop_timeout_cycles:
+                elif now - stop_t0 >= self.can.stop_timeout_s - 1e-9:
                     event(FaultKind.STOP_TIMEOUT, now, detail=f"{self.can.stop_timeout_s} s")
                     disarm(now)
                 else:
-                    stop_k += 1
-                    scale = max(0.0, 1.0 - stop_k / stop_steps)
+                    scale = max(0.0, 1.0 - elapsed / stop_ramp_s) if stop_ramp_s > 0 else 0.0
                     last_cmd = WheelCommand(stop_steer, stop_speed * scale)
                     self.drives.send_command(last_cmd)
+                    stop_zero_sent = scale == 0.0
             elif self.phase is LoopPhase.STOP_ALL:
                 if stop_all_sent:
                     disarm(now)
@@ -831,6 +939,7 @@ class CanLoop:
                     next_deadline += period
                     skipped += 1
 
+        self._confirm_disarm(clock, t0, cycle, events)
         stats = CycleStats.from_samples(periods, works, lateness, misses, skipped, period, cpu)
         return LoopReport(
             stats=stats,
@@ -851,6 +960,51 @@ class CanLoop:
         )
 
     # -- helpers ---------------------------------------------------------------------------
+    def _verify_watchdogs(self) -> list[str]:
+        """Read every axis's watchdog; return the problems ("node 4: watchdog off", ...)."""
+        if self.endpoints is None:
+            return ["no endpoint ids of the drives' firmware ([can].endpoints_file)"]
+        enable, timeout = self.endpoints[WATCHDOG_ENABLE], self.endpoints[WATCHDOG_TIMEOUT]
+        problems = []
+        for axis in self.can.axes:
+            raw_on = self.drives.read_endpoint(axis.node_id, enable.id)
+            raw_t = self.drives.read_endpoint(axis.node_id, timeout.id)
+            problem = watchdog_problem(
+                None if raw_on is None else enable.from_raw(raw_on),
+                None if raw_t is None else timeout.from_raw(raw_t),
+                self.can.drive_watchdog_s,
+            )
+            if problem:
+                problems.append(f"node {axis.node_id}: {problem}")
+        return problems
+
+    def _confirm_disarm(
+        self, clock: Clock, t0: float, cycle: int, events: list[SafetyEvent]
+    ) -> None:
+        """Wait for every axis to report IDLE; send ``Estop`` to those that do not."""
+        deadline = clock() + self.can.disarm_confirm_s
+        while True:
+            states = self.drives.snapshot().axis_state
+            idle = states == AxisState.IDLE
+            if bool(np.all(idle)) or clock() >= deadline:
+                break
+            self._sleep(0.002)
+        if bool(np.all(idle)):
+            return
+        ids = self.can.node_ids
+        nodes = [ids[i] for i in np.flatnonzero(~idle)]
+        self.drives.estop(nodes, after_disarm=True)
+        events.append(
+            SafetyEvent(
+                clock() - t0,
+                cycle,
+                FaultKind.ESTOP,
+                REACTIONS[FaultKind.ESTOP],
+                tuple(nodes),
+                f"not IDLE {self.can.disarm_confirm_s:g} s after the disarm: Estop sent",
+            )
+        )
+
     def _sleep_until(self, deadline: float) -> None:
         remaining = deadline - self._clock()
         if remaining > self.settings.spin_s:
@@ -880,6 +1034,7 @@ class CanLoop:
         now: float,
         event: Callable[..., None],
         reported: set[FaultKind],
+        previous: tuple[float, FloatArray, FloatArray] | None = None,
     ) -> tuple[bool, bool]:
         """Return (stop all, controlled stop) after recording new faults."""
         ids = self.can.node_ids
@@ -938,7 +1093,73 @@ class CanLoop:
                     f"heartbeat {age * 1e3:.1f} ms old",
                     age,
                 )
+        late = self._late_nodes(snap)
+        if late:
+            slow = True
+            if FaultKind.LATE_FEEDBACK not in reported:
+                detail = ", ".join(late.values())
+                event(FaultKind.LATE_FEEDBACK, now, list(late), detail)
+        odd = self._implausible(snap, now, previous)
+        if odd:
+            slow = True
+            if FaultKind.IMPLAUSIBLE_FEEDBACK not in reported:
+                event(FaultKind.IMPLAUSIBLE_FEEDBACK, now, detail=odd)
         return fast, slow
+
+    def _late_nodes(self, snap: FeedbackSnapshot) -> dict[int, str]:
+        """Return the nodes whose latency probes show late feedback, with the reason."""
+        if snap.latency_s is None or snap.probe_misses is None or snap.late_probes is None:
+            return {}
+        ids, out = self.can.node_ids, {}
+        for i in np.flatnonzero(snap.late_probes >= LATE_PROBES_TO_FAULT):
+            out[ids[i]] = f"node {ids[i]} round trip {snap.latency_s[i] * 1e3:.1f} ms"
+        # an axis whose encoder frames stopped is stale already: its unanswered probes
+        # are the same fault, not a new one
+        fresh = snap.feedback_age_s <= self.can.feedback_timeout_s
+        for i in np.flatnonzero((snap.probe_misses >= MISSED_PROBES_TO_FAULT) & fresh):
+            out.setdefault(ids[i], f"node {ids[i]} {int(snap.probe_misses[i])} probes unanswered")
+        return out
+
+    def _implausible(
+        self,
+        snap: FeedbackSnapshot,
+        now: float,
+        previous: tuple[float, FloatArray, FloatArray] | None,
+    ) -> str:
+        """Return what is implausible in the newest feedback ("" when nothing is)."""
+        robot, n = self.robot, self.robot.n_wheels
+        fresh = snap.feedback_age_s <= self.can.feedback_timeout_s
+        steer, speed = snap.steer_rad, snap.speed_rad_s
+        w_max = robot.max_wheel_speed_rad_s
+        too_fast = fresh[n:] & (np.abs(speed) > 2.0 * w_max + 1.0)
+        if np.any(too_fast):
+            i = int(np.flatnonzero(too_fast)[0])
+            return (
+                f"wheel {i} speed {speed[i]:.4g} rad/s, twice the limit {w_max:.3g} is the bound"
+            )
+        limited = ~robot.unlimited & fresh[:n]
+        outside = limited & (
+            (steer < robot.steer_min_rad - PLAUSIBLE_STEER_SLACK_RAD)
+            | (steer > robot.steer_max_rad + PLAUSIBLE_STEER_SLACK_RAD)
+        )
+        if np.any(outside):
+            i = int(np.flatnonzero(outside)[0])
+            return f"wheel {i} steering {math.degrees(steer[i]):.1f} deg, far outside its range"
+        if previous is None:
+            return ""
+        t_prev, steer_prev, speed_prev = previous
+        dt = max(now - t_prev, self.period_s)
+        jump = np.abs(steer - steer_prev) > 3.0 * robot.max_steer_rate_rad_s * dt + (
+            PLAUSIBLE_STEER_SLACK_RAD
+        )
+        if np.any(jump & fresh[:n]):
+            i = int(np.flatnonzero(jump & fresh[:n])[0])
+            return f"wheel {i} steering jumped {math.degrees(steer[i] - steer_prev[i]):.1f} deg"
+        leap = np.abs(speed - speed_prev) > w_max
+        if np.any(leap & fresh[n:]):
+            i = int(np.flatnonzero(leap & fresh[n:])[0])
+            return f"wheel {i} speed jumped {speed[i] - speed_prev[i]:.4g} rad/s in one cycle"
+        return ""
 
 
 def _controller_info(fm: FlipManager) -> dict[str, Any]:
@@ -998,11 +1219,15 @@ def run_virtual(
     channel: str | None = None,
     physics: Any = None,
     cycle_hook: Callable[[CycleInfo], None] | None = None,
+    drive_watchdog: bool = True,
 ) -> VirtualRun:
     """Run the loop against simulated drives on a python-can virtual bus in this process.
 
     ``mission`` is the navigation stack to run, or a velocity source (then the stack
-    follows it with ``flip_manager``, by default a sticky :class:`FlipManager`).
+    follows it with ``flip_manager``, by default a sticky :class:`FlipManager`). The drives
+    are set up as on a prepared robot, their watchdogs at ``[can].drive_watchdog_s``
+    (``drive_watchdog=False``: off, as ODrive ships them; the loop then refuses to arm
+    unless ``loop_settings.allow_no_watchdog``).
     """
     import can
 
@@ -1018,13 +1243,27 @@ def run_virtual(
     host_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
     sim_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
     sim = SimulatedDrives(
-        sim_bus, robot, settings, physics, seed=seed, plant_settings=plant_settings, own_bus=True
+        sim_bus,
+        robot,
+        settings,
+        physics,
+        seed=seed,
+        plant_settings=plant_settings,
+        own_bus=True,
+        watchdog_s=settings.drive_watchdog_s if drive_watchdog else None,
     )
     drives = DriveBus(host_bus, settings, frame_log=frame_log, own_bus=True)
     try:
         sim.start()
         drives.start()
-        loop = CanLoop(robot, drives, stack, loop_settings, cycle_hook=cycle_hook)
+        loop = CanLoop(
+            robot,
+            drives,
+            stack,
+            loop_settings,
+            cycle_hook=cycle_hook,
+            endpoints=sim.endpoints,
+        )
         report = loop.run(duration_s)
         time.sleep(2 * settings.encoder_period_s)
         return VirtualRun(report, sim.pose, sim.counters, sim.axis_states())

@@ -15,6 +15,10 @@ Messages (direction, cmd id, signals)::
     Heartbeat               drive->host 0x01  Axis_Error u32, Axis_State u8,
                                               Procedure_Result u8, Trajectory_Done_Flag bit
     Estop                   host->drive 0x02  (no payload)
+    RxSdo                   host->drive 0x04  Opcode u8 (0 read, 1 write), Endpoint_ID u16,
+                                              Reserved u8, Value u32 (the raw bytes)
+    TxSdo                   drive->host 0x05  Reserved0 u8, Endpoint_ID u16, Reserved1 u8,
+                                              Value u32 (the raw bytes)
     Set_Axis_State          host->drive 0x07  Axis_Requested_State u32
     Get_Encoder_Estimates   drive->host 0x09  Pos_Estimate f32 [rev], Vel_Estimate f32 [rev/s]
     Set_Controller_Mode     host->drive 0x0B  Control_Mode u32, Input_Mode u32
@@ -74,6 +78,8 @@ class Cmd(enum.IntEnum):
 
     HEARTBEAT = 0x01
     ESTOP = 0x02
+    RX_SDO = 0x04
+    TX_SDO = 0x05
     SET_AXIS_STATE = 0x07
     GET_ENCODER_ESTIMATES = 0x09
     SET_CONTROLLER_MODE = 0x0B
@@ -86,6 +92,7 @@ class Cmd(enum.IntEnum):
 HOST_TO_DRIVE = frozenset(
     {
         Cmd.ESTOP,
+        Cmd.RX_SDO,
         Cmd.SET_AXIS_STATE,
         Cmd.SET_CONTROLLER_MODE,
         Cmd.SET_INPUT_POS,
@@ -97,6 +104,8 @@ HOST_TO_DRIVE = frozenset(
 _MESSAGE_NAMES = {
     Cmd.HEARTBEAT: "Heartbeat",
     Cmd.ESTOP: "Estop",
+    Cmd.RX_SDO: "RxSdo",
+    Cmd.TX_SDO: "TxSdo",
     Cmd.SET_AXIS_STATE: "Set_Axis_State",
     Cmd.GET_ENCODER_ESTIMATES: "Get_Encoder_Estimates",
     Cmd.SET_CONTROLLER_MODE: "Set_Controller_Mode",
@@ -383,6 +392,33 @@ class Codec:
             {"Input_Vel": float(velocity_rev_s), "Input_Torque_FF": float(torque_ff_nm)},
         )
 
+    def read_endpoint(self, node_id: int, endpoint_id: int) -> can.Message:
+        """Return an ``RxSdo`` read request (4 bytes, as ODrive's own tools send it)."""
+        frame = self.encode(
+            node_id,
+            Cmd.RX_SDO,
+            {"Opcode": 0, "Endpoint_ID": int(endpoint_id), "Reserved": 0, "Value": 0},
+        )
+        frame.data = frame.data[:4]
+        frame.dlc = 4
+        return frame
+
+    def write_endpoint(self, node_id: int, endpoint_id: int, raw: int) -> can.Message:
+        """Return an ``RxSdo`` write of the raw 32-bit value ``raw``."""
+        return self.encode(
+            node_id,
+            Cmd.RX_SDO,
+            {"Opcode": 1, "Endpoint_ID": int(endpoint_id), "Reserved": 0, "Value": int(raw)},
+        )
+
+    def endpoint_value(self, node_id: int, endpoint_id: int, raw: int) -> can.Message:
+        """Return a ``TxSdo`` answer carrying the raw 32-bit value ``raw``."""
+        return self.encode(
+            node_id,
+            Cmd.TX_SDO,
+            {"Reserved0": 0, "Endpoint_ID": int(endpoint_id), "Reserved1": 0, "Value": int(raw)},
+        )
+
     def clear_errors(self, node_id: int, identify: bool = False) -> can.Message:
         """Return a ``Clear_Errors`` frame."""
         return self.encode(node_id, Cmd.CLEAR_ERRORS, {"Identify": int(identify)})
@@ -409,6 +445,8 @@ class Codec:
         if msg is None:
             raise UnknownFrameError(f"frame {frame.arbitration_id:#x}: unknown command {cmd:#x}")
         data = bytes(frame.data)
+        if cmd == Cmd.RX_SDO and len(data) == 4:
+            data += bytes(4)  # a read request may stop after the endpoint id
         if len(data) != msg.length:
             raise MalformedFrameError(
                 f"{msg.name} from node {node_id}: {len(data)} data bytes, expected {msg.length}"

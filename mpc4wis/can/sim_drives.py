@@ -8,8 +8,12 @@ robot) on any python-can bus. Each axis behaves like an ODrive axis in CAN Simpl
   ``ESTOP_REQUESTED`` and disarms; ``Clear_Errors`` clears the latch (the axis stays IDLE).
   On entering closed loop a steering axis holds its present position and a drive axis
   speed 0;
-* **command watchdog**: an armed axis that receives no set-point for
-  ``CanSettings.drive_watchdog_s`` latches ``WATCHDOG_TIMER_EXPIRED`` and disarms;
+* **command watchdog** as on an ODrive: off unless configured (``watchdog_s``, or a write
+  of ``axis0.config.enable_watchdog`` / ``watchdog_timeout`` through ``RxSdo``); fed by any
+  frame addressed to the axis; an armed axis that receives nothing for the timeout latches
+  ``WATCHDOG_TIMER_EXPIRED`` and disarms;
+* **endpoint access**: ``RxSdo`` reads and writes of the endpoints of
+  :meth:`~mpc4wis.can.endpoints.EndpointTable.simulated`, answered with ``TxSdo``;
 * **heartbeat** every ``CanSettings.heartbeat_period_s`` and at once when the state or the
   error changes (the real drives only send it periodically: on the robot add one heartbeat
   period to the reaction bounds of an axis error);
@@ -18,7 +22,9 @@ robot) on any python-can bus. Each axis behaves like an ODrive axis in CAN Simpl
   axis' direction and gear ratio;
 * **physics**: every encoder period the set-points of the armed axes are handed to the
   physics source (by default :class:`mpc4wis.sim.plant.Plant`) for one period; an IDLE
-  steering axis holds its angle, an IDLE drive axis is commanded to speed 0.
+  steering axis holds its angle; an IDLE drive axis **coasts** as a de-energised ODrive
+  motor does (its wheel slows by rolling friction only, ``coast_decel_m_s2``), or with
+  ``idle="hold"`` is commanded to speed 0.
 
 Injectable faults (thread-safe, at any time): dropped frames (a probability per node),
 delayed frames (a fixed latency per node), an axis error, a silent node (it stops
@@ -31,6 +37,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import math
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -43,6 +50,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from mpc4wis.can.config import CanSettings
+from mpc4wis.can.endpoints import WATCHDOG_ENABLE, WATCHDOG_TIMEOUT, EndpointTable
 from mpc4wis.can.protocol import (
     HOST_TO_DRIVE,
     AxisError,
@@ -158,6 +166,8 @@ class _Axis:
     drop_cmds: frozenset[int] | None = None
     delay_s: float = 0.0
     silent: bool = False
+    watchdog_on: bool = False
+    watchdog_s: float = 0.0
     events: list[tuple[float, str]] = field(default_factory=list)
 
 
@@ -186,6 +196,14 @@ class SimulatedDrives:
         Monotonic clock in [s] (the same as the host's for comparable fault times).
     own_bus
         Shut ``bus`` down in :meth:`close`.
+    watchdog_s
+        The drives' configured command watchdog in [s]; None = off, as ODrive ships
+        (``watchdog_timeout = 0``). The host can read and change it through ``RxSdo``.
+    idle
+        ``"coast"`` (an IDLE drive axis is de-energised: the wheel rolls on, as on an
+        ODrive) or ``"hold"`` (an IDLE drive axis is commanded to speed 0).
+    coast_decel_m_s2
+        Rim deceleration of a coasting wheel in [m/s²] (rolling friction).
     """
 
     def __init__(
@@ -200,7 +218,23 @@ class SimulatedDrives:
         initial_pose: ArrayLike = (0.0, 0.0, 0.0),
         clock: Clock = time.perf_counter,
         own_bus: bool = False,
+        watchdog_s: float | None = None,
+        idle: str = "coast",
+        coast_decel_m_s2: float = 0.3,
     ) -> None:
+        if idle not in ("coast", "hold"):
+            raise ConfigurationError(f"idle: expected 'coast' or 'hold', got {idle!r}")
+        if watchdog_s is not None and not (math.isfinite(watchdog_s) and watchdog_s > 0):
+            raise ConfigurationError(
+                f"watchdog_s: expected a positive timeout or None (off), got {watchdog_s!r}"
+            )
+        if not (math.isfinite(coast_decel_m_s2) and coast_decel_m_s2 >= 0):
+            raise ConfigurationError(
+                f"coast_decel_m_s2: must be a finite number >= 0, got {coast_decel_m_s2!r}"
+            )
+        self.idle = idle
+        self._coast_rad_s2 = coast_decel_m_s2 / robot.wheel_radius_m
+        self.endpoints = EndpointTable.simulated()
         self.bus = bus
         self.robot = robot
         self.settings = CanSettings.default(robot) if settings is None else settings
@@ -222,6 +256,9 @@ class SimulatedDrives:
             for i, a in enumerate(self.settings.axes)
         ]
         self._by_node = {a.node_id: a for a in self._axes}
+        for axis in self._axes:
+            axis.watchdog_on = watchdog_s is not None
+            axis.watchdog_s = 0.0 if watchdog_s is None else float(watchdog_s)
         state = self.physics.state
         steer_rev = self.settings.steer_to_motor_rev(state.steer_rad)
         for i in range(n):
@@ -425,8 +462,11 @@ class SimulatedDrives:
         s = frame.signals
         with self._lock:
             self._counts["rx"] += 1
+            axis.last_input_s = now  # ODrive: any frame to the axis feeds its watchdog
             before = (axis.state, axis.error)
-            if frame.cmd is Cmd.SET_AXIS_STATE:
+            if frame.cmd is Cmd.RX_SDO:
+                reply = self._endpoint_access(axis, s)
+            elif frame.cmd is Cmd.SET_AXIS_STATE:
                 self._request_state(axis, int(s["Axis_Requested_State"]), now)
             elif frame.cmd is Cmd.ESTOP:
                 self._latch(axis, AxisError.ESTOP_REQUESTED, now)
@@ -438,16 +478,32 @@ class SimulatedDrives:
                 axis.input_mode = int(s["Input_Mode"])
             elif frame.cmd is Cmd.SET_INPUT_POS and axis.steer:
                 axis.setpoint = float(s["Input_Pos"])
-                axis.last_input_s = now
             elif frame.cmd is Cmd.SET_INPUT_VEL and not axis.steer:
                 axis.setpoint = float(s["Input_Vel"])
-                axis.last_input_s = now
             else:
                 self._counts["rejected"] += 1
             if (axis.state, axis.error) != before:
                 reply = self._heartbeat(axis)
         if reply is not None:
             self._emit(axis, reply, now)
+
+    def _endpoint_access(self, axis: _Axis, signals: Any) -> can.Message | None:
+        """Apply an ``RxSdo`` read or write; return the ``TxSdo`` answer (None: unknown id)."""
+        ident = int(signals["Endpoint_ID"])
+        for name in (WATCHDOG_ENABLE, WATCHDOG_TIMEOUT):
+            endpoint = self.endpoints[name]
+            if endpoint.id != ident:
+                continue
+            if int(signals["Opcode"]) == 1:
+                value = endpoint.from_raw(int(signals["Value"]))
+                if name == WATCHDOG_ENABLE:
+                    axis.watchdog_on = bool(value)
+                elif math.isfinite(value) and value >= 0.0:
+                    axis.watchdog_s = float(value)
+            current = axis.watchdog_on if name == WATCHDOG_ENABLE else axis.watchdog_s
+            return self.codec.endpoint_value(axis.node_id, ident, endpoint.to_raw(current))
+        self._counts["rejected"] += 1
+        return None
 
     def _request_state(self, axis: _Axis, requested: int, now: float) -> None:
         if requested == AxisState.IDLE:
@@ -552,11 +608,12 @@ class SimulatedDrives:
         n = self._n
         replies: list[tuple[_Axis, can.Message]] = []
         with self._lock:
-            watchdog = self.settings.drive_watchdog_s
             for axis in self._axes:
                 if (
                     axis.state == AxisState.CLOSED_LOOP_CONTROL
-                    and now - axis.last_input_s > watchdog
+                    and axis.watchdog_on
+                    and axis.watchdog_s > 0.0
+                    and now - axis.last_input_s > axis.watchdog_s
                 ):
                     self._latch(axis, AxisError.WATCHDOG_TIMER_EXPIRED, now)
                     replies.append((axis, self._heartbeat(axis)))
@@ -566,7 +623,16 @@ class SimulatedDrives:
             steer_cmd = np.where(
                 armed[:n], self.settings.motor_rev_to_steer(setpoints[:n]), state.steer_rad
             )
-            speed_cmd = np.where(armed[n:], self.settings.motor_rev_s_to_speed(setpoints[n:]), 0.0)
+            if self.idle == "coast":
+                # a de-energised motor: the wheel rolls on and slows by friction only
+                now_speed = np.asarray(state.speed_rad_s, dtype=np.float64)
+                slower = np.maximum(np.abs(now_speed) - self._coast_rad_s2 * dt_s, 0.0)
+                idle_speed = np.sign(now_speed) * slower
+            else:
+                idle_speed = np.zeros(n)
+            speed_cmd = np.where(
+                armed[n:], self.settings.motor_rev_s_to_speed(setpoints[n:]), idle_speed
+            )
             new = self.physics.step(WheelCommand(steer_cmd, speed_cmd), dt_s)
             steer_rev = self.settings.steer_to_motor_rev(new.steer_rad)
             drive_rev_s = self.settings.speed_to_motor_rev_s(new.speed_rad_s)
