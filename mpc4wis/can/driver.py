@@ -545,8 +545,8 @@ class DriveBus:
     def read_endpoint(self, node_id: int, endpoint_id: int, timeout_s: float = 0.1) -> int | None:
         """Read one endpoint of one axis; return its raw 32-bit value (None: no answer).
 
-        Works while disarmed (a read moves nothing). Blocks until the ``TxSdo`` answer arrives or ``timeout_s`` passes; meant for the
-        checks before arming, not for the loop.
+        Works while disarmed (a read moves nothing). Blocks until the ``TxSdo`` answer
+        arrives or ``timeout_s`` passes; meant for the checks before arming, not the loop.
         """
         key = (int(node_id), int(endpoint_id))
         with self._lock:
