@@ -4,11 +4,17 @@
     runs the loop against simulated drives in this process;
 ``mpc4wis robot --interface udp_multicast --simulate --commands ...``
     starts ``mpc4wis drives-sim`` in a second process and talks to it over UDP multicast
-    on this machine (interface-local IPv6 group, hop limit 0: nothing leaves the host);
+    on the loopback interface (TTL 0: nothing leaves or enters the host);
 ``mpc4wis drives-sim --interface udp_multicast``
     runs only the simulated drives (start it first, then ``robot`` without ``--simulate``);
 ``mpc4wis robot --interface socketcan --channel can0 --commands ...``
     drives the real robot.
+
+``robot`` handles SIGINT and SIGTERM from its start to its exit (:class:`_Lifetime`):
+during the loop's run a signal is a controlled stop; before it, the start-up unwinds;
+either way a drive simulator it started is stopped. That child also dies with its
+parent when the parent is killed outright (``PR_SET_PDEATHSIG`` on Linux, and a poll of
+its parent pid everywhere).
 
 :func:`register` adds both subcommands to an :mod:`argparse` subparsers object.
 """
@@ -16,19 +22,25 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
+import enum
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from types import FrameType, TracebackType
+from typing import Any, Protocol
 
 from mpc4wis.can.bus import (
     DEFAULT_MULTICAST_GROUP,
+    DEFAULT_MULTICAST_INTERFACE,
     DEFAULT_MULTICAST_PORT,
     INTERFACES,
     open_bus,
@@ -40,6 +52,14 @@ from mpc4wis.model import POLICIES
 __all__ = ["register"]
 
 _READY = "drives-sim: ready"
+#: The line ``robot`` writes to stderr when it has started the drive simulator.
+_CHILD_PID = "robot: drives-sim pid"
+#: How often a drive simulator checks that the process that started it still runs [s].
+_PARENT_POLL_S = 0.1
+#: How long a drive simulator gets to exit on a signal before it is killed [s].
+_CHILD_GRACE_S = 1.0
+#: ``prctl`` option: the signal the kernel sends a process when its parent exits.
+_PR_SET_PDEATHSIG = 1
 
 
 def _add_bus_arguments(parser: argparse.ArgumentParser, interfaces: Sequence[str]) -> None:
@@ -60,6 +80,14 @@ def _add_bus_arguments(parser: argparse.ArgumentParser, interfaces: Sequence[str
         type=int,
         default=DEFAULT_MULTICAST_PORT,
         help=f"UDP port of the multicast bus (default {DEFAULT_MULTICAST_PORT})",
+    )
+    parser.add_argument(
+        "--multicast-interface",
+        default=DEFAULT_MULTICAST_INTERFACE,
+        metavar="IFACE",
+        help="network interface of the multicast bus (default "
+        f"{DEFAULT_MULTICAST_INTERFACE}: this machine only; another one, e.g. eth0, "
+        "puts the bus on that link with TTL 1)",
     )
     parser.add_argument(
         "--robot",
@@ -90,7 +118,14 @@ def register(subparsers: Any) -> None:
         "--udp-commands",
         type=int,
         metavar="PORT",
-        help="take JSON velocity commands from UDP 127.0.0.1:PORT",
+        help="take JSON velocity commands from UDP port PORT (on --udp-host)",
+    )
+    robot.add_argument(
+        "--udp-host",
+        default=None,
+        metavar="ADDR",
+        help="address the --udp-commands socket binds (default 127.0.0.1; naming another, "
+        "e.g. 0.0.0.0, lets other machines command the robot)",
     )
     robot.add_argument(
         "--repeat",
@@ -154,30 +189,90 @@ def register(subparsers: Any) -> None:
         default=None,
         help="exit after this long (default: until SIGINT/SIGTERM)",
     )
+    sim.add_argument(
+        "--parent-pid",
+        type=int,
+        default=None,
+        metavar="PID",
+        help="exit when the parent process PID has gone (robot --simulate passes its own)",
+    )
     sim.add_argument("--json", action="store_true", help="print the final state as JSON")
     sim.set_defaults(func=_cmd_drives_sim)
+
+
+# -- the drive simulator's process ----------------------------------------------------------
+def _prctl() -> Callable[..., int] | None:
+    """Return libc's ``prctl`` (looked up once, before any fork), or None off Linux."""
+    if not sys.platform.startswith("linux"):
+        return None
+    prctl: Callable[..., int] = ctypes.CDLL(None, use_errno=True).prctl
+    return prctl
+
+
+def _set_death_signal(prctl: Callable[..., int], parent_pid: int) -> None:
+    """Have the kernel send SIGTERM to this process when its parent exits.
+
+    The kernel does so when the parent *thread* that forked this process ends: ``robot``
+    starts the simulator from its main thread, whose end is the process's. A parent that
+    died before the call is not reported any more; hence the check afterwards.
+    """
+    prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+
+def _watch_parent(parent_pid: int, done: threading.Event) -> None:
+    """Set ``done`` when the parent has gone (its orphans are adopted: a new ppid)."""
+    while not done.wait(_PARENT_POLL_S):
+        if os.getppid() != parent_pid:
+            done.set()
+
+
+def _follow_parent(parent_pid: int, done: threading.Event) -> None:
+    """End this drive simulator with its parent, however the parent ends."""
+    if os.getppid() != parent_pid:
+        raise ConfigurationError(
+            f"--parent-pid {parent_pid}: not the parent of this process (or it has gone)"
+        )
+    prctl = _prctl()
+    if prctl is not None:  # robot has already set it before exec; others may not have
+        _set_death_signal(prctl, parent_pid)
+    # The portable fallback, and a second line where the signal is lost or ignored.
+    threading.Thread(
+        target=_watch_parent, args=(parent_pid, done), name="parent-watch", daemon=True
+    ).start()
 
 
 def _cmd_drives_sim(args: argparse.Namespace) -> int:
     from mpc4wis.can.sim_drives import SimulatedDrives
 
-    robot, settings = load_robot_file(args.robot)
-    bus = open_bus(args.interface, args.channel, args.port)
     done = threading.Event()
 
-    def stop(signum: int, frame: Any) -> None:
+    def stop(signum: int, frame: FrameType | None) -> None:
         done.set()
 
+    # First of all, so that a signal while the bus opens still ends the process cleanly.
     previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    sim = SimulatedDrives(bus, robot, settings, seed=args.seed, own_bus=True)
     try:
-        sim.start()
-        print(_READY, flush=True)
-        done.wait(timeout=args.duration_s)
+        if args.parent_pid is not None:
+            _follow_parent(args.parent_pid, done)
+        robot, settings = load_robot_file(args.robot)
+        bus = open_bus(args.interface, args.channel, args.port, args.multicast_interface)
+        sim = SimulatedDrives(bus, robot, settings, seed=args.seed, own_bus=True)
+        try:
+            sim.start()
+            print(_READY, flush=True)
+            done.wait(timeout=args.duration_s)
+        finally:
+            sim.close()
     finally:
-        sim.close()
         for s, handler in previous.items():
             signal.signal(s, handler)
+    _print_sim_state(sim, args.json)
+    return 0
+
+
+def _print_sim_state(sim: Any, as_json: bool) -> None:
     pose = [float(v) for v in sim.pose]
     state: dict[str, Any] = {
         "pose": pose,
@@ -185,7 +280,7 @@ def _cmd_drives_sim(args: argparse.Namespace) -> int:
         "axis_errors": {str(k): v for k, v in sim.axis_errors().items()},
         "counters": sim.counters.__dict__,
     }
-    if args.json:
+    if as_json:
         print(json.dumps(state), flush=True)
     else:
         x, y, yaw = pose
@@ -194,10 +289,146 @@ def _cmd_drives_sim(args: argparse.Namespace) -> int:
             f" counters {state['counters']}",
             flush=True,
         )
-    return 0
 
 
-def _spawn_drives(args: argparse.Namespace, channel: str | None) -> subprocess.Popen[str]:
+# -- the robot process's lifetime -------------------------------------------------------------
+class _Terminated(BaseException):
+    """A signal outside the loop's run: unwinds the command.
+
+    A BaseException, like KeyboardInterrupt, so that no ``except Exception`` on the way
+    swallows it.
+    """
+
+    def __init__(self, signum: int) -> None:
+        self.signum = signum
+        super().__init__(signal.Signals(signum).name)
+
+
+class _Stoppable(Protocol):
+    def request_stop(self, reason: str = ...) -> None: ...
+
+
+class _Phase(enum.Enum):
+    STARTING = "starting"  # a signal unwinds the start-up
+    RUNNING = "running"  # a signal asks the loop for a controlled stop
+    STOPPING = "stopping"  # a signal hurries the children; the shutdown goes on
+
+
+class _Lifetime:
+    """SIGINT / SIGTERM handling for the whole ``robot`` command, and its children.
+
+    :meth:`CanLoop.run` installs its own handlers while it runs; these cover every moment
+    before and after, and make sure that every child started through :meth:`spawn` has
+    ended when the command leaves the ``with`` block.
+    """
+
+    def __init__(self) -> None:
+        self.phase = _Phase.STARTING
+        self.children: list[subprocess.Popen[str]] = []
+        self.signals: list[str] = []
+        self._loop: _Stoppable | None = None
+        self._held = 0
+        self._pending: int | None = None
+        self._previous: dict[signal.Signals, Any] = {}
+
+    def __enter__(self) -> _Lifetime:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._on_signal)
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.phase = _Phase.STOPPING
+        try:
+            for proc in self.children:
+                _end_child(proc)
+        finally:
+            for sig, handler in self._previous.items():
+                signal.signal(sig, handler)
+
+    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        self.signals.append(signal.Signals(signum).name)
+        if self.phase is _Phase.RUNNING and self._loop is not None:
+            self._loop.request_stop(signal.Signals(signum).name)
+        elif self.phase is _Phase.STOPPING:
+            for proc in self.children:
+                _signal_group(proc, signal.SIGTERM)
+        elif self._held:
+            self._pending = signum
+        else:
+            raise _Terminated(signum)
+
+    @contextlib.contextmanager
+    def _hold(self) -> Iterator[None]:
+        """Keep a signal until the block has ended (a child is started *and* recorded)."""
+        self._held += 1
+        try:
+            yield
+        finally:
+            self._held -= 1
+        if not self._held and self._pending is not None:
+            signum, self._pending = self._pending, None
+            raise _Terminated(signum)
+
+    @contextlib.contextmanager
+    def running(self, loop: _Stoppable | None) -> Iterator[None]:
+        """Pass signals to ``loop`` (None: the loop is run_virtual's own) in the block."""
+        self._loop = loop
+        if loop is not None:
+            self.phase = _Phase.RUNNING
+        try:
+            yield
+        finally:
+            self._loop = None
+            self.phase = _Phase.STOPPING
+
+    def spawn(self, cmd: Sequence[str]) -> subprocess.Popen[str]:
+        """Start ``cmd`` in a session of its own that ends with this process."""
+        prctl = _prctl()
+        parent_pid = os.getpid()
+        preexec = None if prctl is None else lambda: _set_death_signal(prctl, parent_pid)
+        with self._hold():
+            proc = subprocess.Popen(
+                cmd,
+                stdout=subprocess.PIPE,
+                text=True,
+                # Its own session: a terminal's Ctrl-C reaches only this process, which
+                # then stops the child itself, after the loop has disarmed.
+                start_new_session=True,
+                # Before exec, so that the child dies with this process even while its
+                # interpreter is still importing.
+                preexec_fn=preexec,
+            )
+            self.children.append(proc)
+        return proc
+
+
+def _signal_group(proc: subprocess.Popen[str], sig: signal.Signals) -> None:
+    """Send ``sig`` to the child's process group (the child and anything it started)."""
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, sig)
+
+
+def _end_child(proc: subprocess.Popen[str]) -> None:
+    """Make sure ``proc`` has ended: SIGTERM, then SIGKILL after :data:`_CHILD_GRACE_S`."""
+    if proc.poll() is None:
+        _signal_group(proc, signal.SIGTERM)
+        try:
+            proc.wait(_CHILD_GRACE_S)
+        except subprocess.TimeoutExpired:
+            _signal_group(proc, signal.SIGKILL)
+            proc.wait()
+    if proc.stdout is not None:
+        proc.stdout.close()
+
+
+def _spawn_drives(args: argparse.Namespace, lifetime: _Lifetime) -> subprocess.Popen[str]:
     cmd = [
         sys.executable,
         "-m",
@@ -207,15 +438,20 @@ def _spawn_drives(args: argparse.Namespace, channel: str | None) -> subprocess.P
         args.interface,
         "--port",
         str(args.port),
+        "--multicast-interface",
+        args.multicast_interface,
         "--seed",
         str(args.seed),
+        "--parent-pid",
+        str(os.getpid()),
         "--json",
     ]
-    if channel is not None:
-        cmd += ["--channel", channel]
+    if args.channel is not None:
+        cmd += ["--channel", args.channel]
     if args.robot is not None:
         cmd += ["--robot", str(args.robot)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, start_new_session=True)
+    proc = lifetime.spawn(cmd)
+    print(f"{_CHILD_PID} {proc.pid}", file=sys.stderr, flush=True)
     assert proc.stdout is not None
     deadline = time.monotonic() + 30.0
     while time.monotonic() < deadline:
@@ -224,8 +460,7 @@ def _spawn_drives(args: argparse.Namespace, channel: str | None) -> subprocess.P
             break
         if line.strip() == _READY:
             return proc
-    proc.kill()
-    proc.wait()
+    _end_child(proc)
     raise BusFaultError(
         f"drives-sim: the simulated drives did not start on {args.interface} "
         f"(exit code {proc.returncode}); run `mpc4wis drives-sim --interface {args.interface}`"
@@ -238,12 +473,11 @@ _DISARM_WAIT_S = 1.0
 
 
 def _stop_drives(proc: subprocess.Popen[str]) -> dict[str, Any] | None:
-    proc.send_signal(signal.SIGINT)
+    _signal_group(proc, signal.SIGINT)
     try:
         out, _ = proc.communicate(timeout=10.0)
     except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.communicate()
+        _end_child(proc)
         return None
     for line in reversed(out.splitlines()):
         if line.startswith("{"):
@@ -252,101 +486,154 @@ def _stop_drives(proc: subprocess.Popen[str]) -> dict[str, Any] | None:
     return None
 
 
+# -- the robot command -------------------------------------------------------------------------
 def _cmd_robot(args: argparse.Namespace) -> int:
-    from mpc4wis.can.driver import DriveBus
-    from mpc4wis.can.loop import CanLoop, LoopSettings, run_virtual, velocity_stack
+    try:
+        with _Lifetime() as lifetime:
+            return _run_robot(args, lifetime)
+    except _Terminated as exc:
+        print(
+            f"robot: {exc}: stopped outside the loop's run; the drives are not armed and "
+            "no drive simulator is left running",
+            file=sys.stderr,
+        )
+        return 128 + exc.signum
+
+
+def _command_source(args: argparse.Namespace) -> tuple[Any, Any]:
+    """Return ``(source, udp)``: the velocity source and its UDP socket (or None)."""
     from mpc4wis.can.sources import ScriptedSource, UdpJsonSource
+
+    if args.commands is not None:
+        if args.udp_host is not None:
+            raise ConfigurationError("--udp-host: only with --udp-commands")
+        return ScriptedSource.from_toml(args.commands, repeat=args.repeat), None
+    # Naming --udp-host is the explicit consent to listen beyond this machine.
+    host = args.udp_host or "127.0.0.1"
+    udp = UdpJsonSource(host, args.udp_commands, allow_remote=args.udp_host is not None)
+    host, port = udp.address
+    print(f"robot: listening for JSON commands on udp://{host}:{port}", file=sys.stderr)
+    return udp, udp
+
+
+def _run_robot(args: argparse.Namespace, lifetime: _Lifetime) -> int:
+    from mpc4wis.can.loop import run_virtual, velocity_stack
     from mpc4wis.flip_manager import FlipManager
     from mpc4wis.planning.params import load_params
     from mpc4wis.planning.registry import make_flip_manager
-    from mpc4wis.stack import VelocitySource
 
     robot, settings = load_robot_file(args.robot)
-    loop_settings = LoopSettings(
-        realtime_priority=args.rt_priority, clear_errors_on_arm=args.clear_errors
-    )
-    udp: UdpJsonSource | None = None
-    source: VelocitySource
-    if args.commands is not None:
-        source = ScriptedSource.from_toml(args.commands, repeat=args.repeat)
-    else:
-        udp = UdpJsonSource("127.0.0.1", args.udp_commands)
-        source = udp
-        print(
-            f"robot: listening for JSON commands on udp://127.0.0.1:{udp.address[1]}",
-            file=sys.stderr,
-        )
     if args.interface == "virtual" and not args.simulate:
         raise ConfigurationError(
             "--interface virtual: nothing else is on an in-process virtual bus; add --simulate"
         )
+    loop_settings = _loop_settings(args)
+    source, udp = _command_source(args)
     extra: dict[str, Any] = {}
-    params = load_params(args.config) if args.config is not None else None
-    if params is None:
-        fm = FlipManager(robot, args.policy or "sticky")
-    else:
-        fm = make_flip_manager(params, robot, args.policy)
-    stack = velocity_stack(robot, source, settings, fm)
     recorder = None
-    if args.record is not None:
-        from mpc4wis.can.recording import LoopRecorder
-
-        recorder = LoopRecorder(args.record, robot, stack.flip_manager)
     try:
+        params = load_params(args.config) if args.config is not None else None
+        if params is None:
+            fm = FlipManager(robot, args.policy or "sticky")
+        else:
+            fm = make_flip_manager(params, robot, args.policy)
+        stack = velocity_stack(robot, source, settings, fm)
+        if args.record is not None:
+            from mpc4wis.can.recording import LoopRecorder
+
+            recorder = LoopRecorder(args.record, robot, stack.flip_manager)
         if args.interface == "virtual":
-            result = run_virtual(
-                robot,
-                stack,
-                can_settings=settings,
-                cycle_hook=recorder,
-                duration_s=args.duration_s,
-                loop_settings=loop_settings,
-                frame_log=args.log,
-                seed=args.seed,
-                channel=args.channel,
-            )
+            with lifetime.running(None):
+                result = run_virtual(
+                    robot,
+                    stack,
+                    can_settings=settings,
+                    cycle_hook=recorder,
+                    duration_s=args.duration_s,
+                    loop_settings=loop_settings,
+                    frame_log=args.log,
+                    seed=args.seed,
+                    channel=args.channel,
+                )
             report = result.report
             extra["true_pose"] = [float(v) for v in result.true_pose]
         else:
-            proc = _spawn_drives(args, args.channel) if args.simulate else None
-            try:
-                bus = open_bus(args.interface, args.channel, args.port)
-                # Not started here: CanLoop.run starts the receive thread after asking for
-                # SCHED_FIFO, so that the thread inherits the loop's priority.
-                drives = DriveBus(bus, settings, frame_log=args.log, own_bus=True)
-                try:
-                    loop = CanLoop(robot, drives, stack, loop_settings, cycle_hook=recorder)
-                    report = loop.run(args.duration_s)
-                    # The IDLE requests are sent; before the bus (and the simulated
-                    # drives) close, wait for every heartbeat to confirm them.
-                    extra["disarm_confirmed"] = drives.wait_disarmed(_DISARM_WAIT_S)
-                    if not extra["disarm_confirmed"]:
-                        print(
-                            "robot: not every axis reported IDLE within "
-                            f"{_DISARM_WAIT_S:g} s of the disarm; check the drives",
-                            file=sys.stderr,
-                        )
-                finally:
-                    drives.close()
-            finally:
-                if proc is not None:
-                    sim_state = _stop_drives(proc)
-                    if sim_state is not None:
-                        extra["true_pose"] = sim_state["pose"]
-                        extra["sim"] = sim_state
+            report = _run_on_bus(args, lifetime, robot, settings, stack, recorder, extra)
     finally:
         if udp is not None:
             udp.close()
+            extra["udp_commands"] = udp.stats()
         if recorder is not None:
             recorder.close()
             extra["recording"] = str(args.record)
     extra["robot"] = {"name": robot.name, "sha256": robot.digest}
+    _print_report(args, robot, report, extra)
+    return 1 if report.faults else 0
+
+
+def _loop_settings(args: argparse.Namespace) -> Any:
+    from mpc4wis.can.loop import LoopSettings
+
+    return LoopSettings(realtime_priority=args.rt_priority, clear_errors_on_arm=args.clear_errors)
+
+
+def _run_on_bus(
+    args: argparse.Namespace,
+    lifetime: _Lifetime,
+    robot: Any,
+    settings: Any,
+    stack: Any,
+    recorder: Any,
+    extra: dict[str, Any],
+) -> Any:
+    """Run the loop on a real bus, with the drive simulator in a child when asked."""
+    from mpc4wis.can.driver import DriveBus
+    from mpc4wis.can.loop import CanLoop
+
+    proc = _spawn_drives(args, lifetime) if args.simulate else None
+    try:
+        bus = open_bus(args.interface, args.channel, args.port, args.multicast_interface)
+        # Not started here: CanLoop.run starts the receive thread after asking for
+        # SCHED_FIFO, so that the thread inherits the loop's priority.
+        drives = DriveBus(bus, settings, frame_log=args.log, own_bus=True)
+        try:
+            loop = CanLoop(robot, drives, stack, _loop_settings(args), cycle_hook=recorder)
+            with lifetime.running(loop):
+                report = loop.run(args.duration_s)
+            # The IDLE requests are sent; before the bus (and the simulated
+            # drives) close, wait for every heartbeat to confirm them.
+            extra["disarm_confirmed"] = drives.wait_disarmed(_DISARM_WAIT_S)
+            if not extra["disarm_confirmed"]:
+                print(
+                    "robot: not every axis reported IDLE within "
+                    f"{_DISARM_WAIT_S:g} s of the disarm; check the drives",
+                    file=sys.stderr,
+                )
+        finally:
+            # A signal before the run leaves the axes as they were: ask for IDLE anyway.
+            if not drives.tx_closed:
+                drives.disarm()
+            drives.close()
+    finally:
+        lifetime.phase = _Phase.STOPPING
+        if proc is not None:
+            sim_state = _stop_drives(proc)
+            if sim_state is not None:
+                extra["true_pose"] = sim_state["pose"]
+                extra["sim"] = sim_state
+    return report
+
+
+def _print_report(
+    args: argparse.Namespace, robot: Any, report: Any, extra: dict[str, Any]
+) -> None:
     if args.json:
         print(json.dumps({**report.to_dict(), **extra}, indent=2))
-    else:
-        print(f"robot {robot.name} ({robot.digest})")
-        print(report.format_text())
-        if "true_pose" in extra:
-            x, y, yaw = extra["true_pose"]
-            print(f"simulated true pose x {x:.3f} m, y {y:.3f} m, yaw {math.degrees(yaw):.1f} deg")
-    return 1 if report.faults else 0
+        return
+    print(f"robot {robot.name} ({robot.digest})")
+    print(report.format_text())
+    if "true_pose" in extra:
+        x, y, yaw = extra["true_pose"]
+        print(f"simulated true pose x {x:.3f} m, y {y:.3f} m, yaw {math.degrees(yaw):.1f} deg")
+    if "udp_commands" in extra:
+        print(f"udp commands {extra['udp_commands']}")
