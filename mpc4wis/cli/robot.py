@@ -36,7 +36,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import FrameType, TracebackType
-from typing import Any, Protocol
+from typing import Any, NoReturn, Protocol
 
 from mpc4wis.can.bus import (
     DEFAULT_MULTICAST_GROUP,
@@ -194,7 +194,8 @@ def register(subparsers: Any) -> None:
         type=int,
         default=None,
         metavar="PID",
-        help="exit when the parent process PID has gone (robot --simulate passes its own)",
+        help="run as the child of process PID (robot --simulate passes its own): exit "
+        "when it has gone, and skip the interpreter's teardown on exit",
     )
     sim.add_argument("--json", action="store_true", help="print the final state as JSON")
     sim.set_defaults(func=_cmd_drives_sim)
@@ -268,8 +269,25 @@ def _cmd_drives_sim(args: argparse.Namespace) -> int:
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+    if args.parent_pid is not None:
+        _exit_child(sim, args.json, args.parent_pid)
     _print_sim_state(sim, args.json)
     return 0
+
+
+def _exit_child(sim: Any, as_json: bool, parent_pid: int) -> NoReturn:
+    """End a drive simulator that ``robot`` started, its bus already closed.
+
+    The final state goes to the parent if it still runs. Then the process ends without
+    the interpreter's teardown of the ~1300 modules the simulation loaded (half a
+    second): that would only delay the parent's exit, or an orphan's end.
+    """
+    if os.getppid() == parent_pid:
+        with contextlib.suppress(BrokenPipeError):
+            _print_sim_state(sim, as_json)
+    with contextlib.suppress(OSError):
+        sys.stderr.flush()
+    os._exit(0)
 
 
 def _print_sim_state(sim: Any, as_json: bool) -> None:
