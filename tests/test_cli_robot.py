@@ -269,3 +269,13 @@ def test_spawn_sets_the_death_signal_and_a_session_before_exec() -> None:
         proc.wait(timeout=30.0)
     assert answer == [str(int(signal.SIGTERM)), "True"]
     assert proc.stdout.closed  # the lifetime closed what it started
+
+
+def test_udp_host_only_with_udp_commands(tmp_path: Path, capsys) -> None:
+    from mpc4wis.cli import main
+
+    commands = tmp_path / "c.toml"
+    commands.write_text("[[segments]]\nduration_s = 0.1\n", encoding="utf-8")
+    args = ["robot", "--interface", "virtual", "--simulate", "--commands", str(commands)]
+    assert main([*args, "--udp-host", "0.0.0.0"]) == 2
+    assert "--udp-host: only with --udp-commands" in capsys.readouterr().err
