@@ -419,7 +419,8 @@ class _Lifetime:
                 # then stops the child itself, after the loop has disarmed.
                 start_new_session=True,
                 # Before exec, so that the child dies with this process even while its
-                # interpreter is still importing.
+                # interpreter is still importing. Safe beside this process's threads: it
+                # only calls prctl and getppid (libc looked up before the fork).
                 preexec_fn=preexec,
             )
             self.children.append(proc)
