@@ -687,7 +687,7 @@ def test_the_loop_steps_the_simulator_s_stack_to_a_goal() -> None:
 @pytest.fixture
 def robot_file(tmp_path: Path) -> Path:
     path = tmp_path / "robot.toml"
-    text = ROBOT.to_toml() + "\n[can]\nfeedback_timeout_s = 0.08\n"
+    text = ROBOT.to_toml() + "\n[can]\nfeedback_timeout_s = 0.08\nmax_feedback_latency_s = 0.04\n"
     path.write_text(text, encoding="utf-8")
     return path
 
@@ -819,7 +819,9 @@ def test_two_processes_over_udp_multicast(
             str(robot_file),
         ]
     )
-    out = json.loads(capsys.readouterr().out)
+    captured = capsys.readouterr()
+    assert captured.out, (rc, captured.err)
+    out = json.loads(captured.out)
     assert rc == 0, out["events"]
     assert [e["kind"] for e in out["events"]] == ["mission_finished", "disarmed"], out
     assert out["disarm_confirmed"] is True  # the loop waited for the heartbeats

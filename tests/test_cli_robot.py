@@ -109,7 +109,9 @@ def robot_run(tmp_path: Path, port: int) -> Iterator[RobotRun]:
     robot_file = tmp_path / "robot.toml"
     # A generous feedback timeout: the machine may be loaded, the run must not stop early.
     robot_file.write_text(
-        Robot.paper().to_toml() + "\n[can]\nfeedback_timeout_s = 0.3\n", encoding="utf-8"
+        Robot.paper().to_toml()
+        + "\n[can]\nfeedback_timeout_s = 0.25\nmax_feedback_latency_s = 0.05\n",
+        encoding="utf-8",
     )
     commands = tmp_path / "commands.toml"
     commands.write_text("[[segments]]\nduration_s = 1.0\nvx = 0.2\n", encoding="utf-8")

@@ -1219,15 +1219,15 @@ def run_virtual(
     channel: str | None = None,
     physics: Any = None,
     cycle_hook: Callable[[CycleInfo], None] | None = None,
-    drive_watchdog: bool = True,
+    drive_watchdog_s: float | str | None = "configured",
 ) -> VirtualRun:
     """Run the loop against simulated drives on a python-can virtual bus in this process.
 
     ``mission`` is the navigation stack to run, or a velocity source (then the stack
     follows it with ``flip_manager``, by default a sticky :class:`FlipManager`). The drives
     are set up as on a prepared robot, their watchdogs at ``[can].drive_watchdog_s``
-    (``drive_watchdog=False``: off, as ODrive ships them; the loop then refuses to arm
-    unless ``loop_settings.allow_no_watchdog``).
+    (``drive_watchdog_s``: another timeout [s], or None = off as ODrive ships them; the loop
+    then refuses to arm unless ``loop_settings.allow_no_watchdog``).
     """
     import can
 
@@ -1250,7 +1250,11 @@ def run_virtual(
         seed=seed,
         plant_settings=plant_settings,
         own_bus=True,
-        watchdog_s=settings.drive_watchdog_s if drive_watchdog else None,
+        watchdog_s=(
+            settings.drive_watchdog_s
+            if drive_watchdog_s == "configured"
+            else (None if drive_watchdog_s is None else float(drive_watchdog_s))
+        ),
     )
     drives = DriveBus(host_bus, settings, frame_log=frame_log, own_bus=True)
     try:

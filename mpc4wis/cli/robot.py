@@ -174,6 +174,14 @@ def register(subparsers: Any) -> None:
     robot.add_argument(
         "--clear-errors", action="store_true", help="send Clear_Errors before arming"
     )
+    robot.add_argument(
+        "--allow-no-watchdog",
+        action="store_true",
+        help="arm even when the drives' watchdogs cannot be verified (off, longer than "
+        "[can].drive_watchdog_s, silent, or no [can].endpoints_file): a hung host then lets "
+        "the robot drive on; the report says so",
+    )
+    _add_watchdog_argument(robot, "the simulated drives' (with --simulate)")
     robot.add_argument("--json", action="store_true", help="print the report as JSON")
     robot.set_defaults(func=_cmd_robot)
 
@@ -198,7 +206,31 @@ def register(subparsers: Any) -> None:
         "when it has gone, and skip the interpreter's teardown on exit",
     )
     sim.add_argument("--json", action="store_true", help="print the final state as JSON")
+    _add_watchdog_argument(sim, "the drives'")
     sim.set_defaults(func=_cmd_drives_sim)
+
+
+def _add_watchdog_argument(parser: Any, whose: str) -> None:
+    parser.add_argument(
+        "--sim-watchdog-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help=f"{whose} command watchdog in seconds (default [can].drive_watchdog_s, as on a "
+        "set-up robot; 0 = off, as ODrive ships them)",
+    )
+
+
+def _sim_watchdog_s(args: argparse.Namespace, settings: Any) -> float | None:
+    """Return the simulated drives' watchdog [s] from the options (None = off)."""
+    value = args.sim_watchdog_s
+    if value is None:
+        return float(settings.drive_watchdog_s)
+    if not math.isfinite(value) or value < 0:
+        raise ConfigurationError(
+            f"--sim-watchdog-s: expected a timeout in seconds >= 0 (0 = off), got {value!r}"
+        )
+    return float(value) if value > 0 else None
 
 
 # -- the drive simulator's process ----------------------------------------------------------
@@ -259,7 +291,14 @@ def _cmd_drives_sim(args: argparse.Namespace) -> int:
             _follow_parent(args.parent_pid, done)
         robot, settings = load_robot_file(args.robot)
         bus = open_bus(args.interface, args.channel, args.port, args.multicast_interface)
-        sim = SimulatedDrives(bus, robot, settings, seed=args.seed, own_bus=True)
+        sim = SimulatedDrives(
+            bus,
+            robot,
+            settings,
+            seed=args.seed,
+            own_bus=True,
+            watchdog_s=_sim_watchdog_s(args, settings),
+        )
         try:
             sim.start()
             print(_READY, flush=True)
@@ -469,6 +508,8 @@ def _spawn_drives(args: argparse.Namespace, lifetime: _Lifetime) -> subprocess.P
         cmd += ["--channel", args.channel]
     if args.robot is not None:
         cmd += ["--robot", str(args.robot)]
+    if args.sim_watchdog_s is not None:
+        cmd += ["--sim-watchdog-s", repr(args.sim_watchdog_s)]
     proc = lifetime.spawn(cmd)
     print(f"{_CHILD_PID} {proc.pid}", file=sys.stderr, flush=True)
     assert proc.stdout is not None
@@ -573,6 +614,7 @@ def _run_robot(args: argparse.Namespace, lifetime: _Lifetime) -> int:
                     frame_log=args.log,
                     seed=args.seed,
                     channel=args.channel,
+                    drive_watchdog_s=_sim_watchdog_s(args, settings),
                 )
             report = result.report
             extra["true_pose"] = [float(v) for v in result.true_pose]
@@ -593,7 +635,17 @@ def _run_robot(args: argparse.Namespace, lifetime: _Lifetime) -> int:
 def _loop_settings(args: argparse.Namespace) -> Any:
     from mpc4wis.can.loop import LoopSettings
 
-    return LoopSettings(realtime_priority=args.rt_priority, clear_errors_on_arm=args.clear_errors)
+    if args.allow_no_watchdog:
+        print(
+            "robot: WARNING --allow-no-watchdog: the drives' watchdogs may be off; if this "
+            "process hangs, the robot drives on",
+            file=sys.stderr,
+        )
+    return LoopSettings(
+        realtime_priority=args.rt_priority,
+        clear_errors_on_arm=args.clear_errors,
+        allow_no_watchdog=args.allow_no_watchdog,
+    )
 
 
 def _run_on_bus(
@@ -607,6 +659,7 @@ def _run_on_bus(
 ) -> Any:
     """Run the loop on a real bus, with the drive simulator in a child when asked."""
     from mpc4wis.can.driver import DriveBus
+    from mpc4wis.can.endpoints import EndpointTable
     from mpc4wis.can.loop import CanLoop
 
     proc = _spawn_drives(args, lifetime) if args.simulate else None
@@ -616,7 +669,16 @@ def _run_on_bus(
         # SCHED_FIFO, so that the thread inherits the loop's priority.
         drives = DriveBus(bus, settings, frame_log=args.log, own_bus=True)
         try:
-            loop = CanLoop(robot, drives, stack, _loop_settings(args), cycle_hook=recorder)
+            # the simulated drives answer with their own endpoint ids
+            endpoints = EndpointTable.simulated() if args.simulate else None
+            loop = CanLoop(
+                robot,
+                drives,
+                stack,
+                _loop_settings(args),
+                cycle_hook=recorder,
+                endpoints=endpoints,
+            )
             with lifetime.running(loop):
                 report = loop.run(args.duration_s)
             # The IDLE requests are sent; before the bus (and the simulated
