@@ -45,6 +45,7 @@ from mpc4wis.tracker.pieces import PieceSet, max_piece_rows
 from mpc4wis.tracker.problem import QpLayout, QpProblem, build_qp, qp_layout
 from mpc4wis.tracker.search import QpResult, Tracker, TrackerSolution, fallback_horizon
 from mpc4wis.tracker.settings import ProblemSettings, SearchSettings, TrackerSettings
+from mpc4wis.tracker.steering import SteerStep
 
 __all__ = [
     "BACKENDS",
@@ -66,6 +67,7 @@ __all__ = [
     "QpProblem",
     "QpResult",
     "SearchSettings",
+    "SteerStep",
     "Tracker",
     "TrackerSettings",
     "TrackerSolution",
