@@ -29,6 +29,7 @@ from mpc4wis.model import BRANCH_FORWARD, BRANCH_REVERSED, Robot
 from mpc4wis.tracker.pieces import PieceSet, max_piece_rows
 from mpc4wis.tracker.problem import QpLayout, check_horizon, check_velocity, qp_layout
 from mpc4wis.tracker.settings import SearchSettings, TrackerSettings
+from mpc4wis.tracker.steering import SteerStep
 
 __all__ = ["QpResult", "Tracker", "TrackerSolution", "fallback_horizon"]
 
@@ -65,6 +66,10 @@ class TrackerSolution:
     truncated
         True when ``time_budget_s`` cut the tick short: pieces or steering passes were
         left unsolved, or a solve stopped at the time limit with a feasible iterate.
+    steer_scale
+        The fraction of the solver's first step that ``command`` takes: 1.0, or less
+        when the exact steering check shortened it (``steer_rate_check``); the horizon
+        is then moved toward ``v_0`` by the same fraction.
     """
 
     command: FloatArray
@@ -77,6 +82,7 @@ class TrackerSolution:
     fallback: bool
     branches: tuple[int, ...]
     truncated: bool = False
+    steer_scale: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -188,6 +194,8 @@ class Tracker(ABC):
         Number of ticks that ended in the safe deceleration.
     truncations
         Number of ticks cut short by ``time_budget_s``.
+    steer_corrections
+        Number of ticks whose first step the exact steering check shortened.
     ticks
         Number of :meth:`solve` calls that updated the state.
     pieces_solved
@@ -237,8 +245,10 @@ class Tracker(ABC):
         self._a_matrix = self.layout.matrix(np.zeros(self.layout.nnz))
         #: Rows of A whose violation is checked (a backend with exact rows narrows it).
         self._checked_rows = self.layout.n_rows
+        self._steer = SteerStep(robot, self.problem)
         self.fallbacks = 0
         self.truncations = 0
+        self.steer_corrections = 0
         self.ticks = 0
         self.pieces_solved = 0
         self.last: TrackerSolution | None = None
@@ -251,6 +261,7 @@ class Tracker(ABC):
         self._last_raw = None
         self.fallbacks = 0
         self.truncations = 0
+        self.steer_corrections = 0
         self.ticks = 0
         self.pieces_solved = 0
         self.last = None
@@ -502,6 +513,7 @@ class Tracker(ABC):
             self.pieces_solved += tick.solved
             self.fallbacks += int(solution.fallback)
             self.truncations += int(tick.truncated)
+            self.steer_corrections += int(solution.steer_scale < 1.0)
             self.last = solution
         return solution
 
@@ -619,6 +631,7 @@ class Tracker(ABC):
     def _solution(self, tick: _Tick, best: _Best | None) -> TrackerSolution:
         """Return the tick's solution: the best horizon, or the safe deceleration."""
         p, s, pieces = self.problem, self.search, tick.pieces
+        scale = 1.0
         if best is None:
             reasons = tick.reasons
             reason = (
@@ -641,6 +654,9 @@ class Tracker(ABC):
             )
             horizon, piece_index = best.horizon.copy(), int(pieces.indices[best.piece])
             status, cost = best.status, best.cost
+            if s.steer_rate_check and not self._steer.within(tick.v0, command, tick.key):
+                command, horizon, scale = self._shortened(tick.v0, command, horizon, tick.key)
+                cost = self.layout.cost(tick.v0, tick.ref, horizon)
         return TrackerSolution(
             command=command,
             horizon=horizon,
@@ -652,7 +668,25 @@ class Tracker(ABC):
             fallback=best is None,
             branches=tick.key,
             truncated=tick.truncated,
+            steer_scale=scale,
         )
+
+    def _shortened(
+        self, v0: FloatArray, command: FloatArray, horizon: FloatArray, key: tuple[int, ...]
+    ) -> tuple[FloatArray, FloatArray, float]:
+        """Return the command and horizon moved toward ``v0`` within the steering rate.
+
+        The longest step along ``v0 -> command`` that keeps every wheel within one
+        steering step (:meth:`SteerStep.longest_step`), and the whole horizon moved by
+        the same fraction: a convex combination of ``v0`` and a solution, so inside the
+        same piece of the smooth set and within the accel, velocity and wheel-speed
+        limits. Should the exact check still fail (a contact velocity through zero, where
+        the closed form has no crossing), the tick holds ``v0``, which turns no wheel.
+        """
+        t = self._steer.longest_step(v0, command)
+        if not self._steer.within(v0, v0 + t * (command - v0), key):
+            t = 0.0
+        return v0 + t * (command - v0), v0 + t * (horizon - v0), t
 
     def _relinearise(self, tick: _Tick, best: _Best, q: FloatArray) -> _Best:
         """Re-solve the chosen piece with the steering rows linearised about its solution.

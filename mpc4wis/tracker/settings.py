@@ -112,6 +112,11 @@ class SearchSettings:
         QP solves per tick for the steering rows: 1 linearises about the previous
         solution only (a real-time iteration); each further pass re-linearises about the
         last pass's horizon and re-solves the chosen piece (sequential QP).
+    steer_rate_check
+        Check the first step's steering change exactly after the solve and, where a
+        wheel turns by more than ``max_steer_rate·dt`` (the linearised rows break down at
+        slow wheels), shorten the step toward ``v_0`` until it does not
+        (:mod:`mpc4wis.tracker.steering`).
     piece_tolerance_m_s
         A piece counts as containing ``v_0`` when ``A v_0 >= -piece_tolerance_m_s``.
     early_exit
@@ -165,6 +170,7 @@ class SearchSettings:
 
     lazy_wheel_rows: bool = True
     steer_passes: int = 2
+    steer_rate_check: bool = True
     piece_tolerance_m_s: float = 1e-4
     early_exit: bool = True
     max_pieces: int = 0
@@ -195,7 +201,14 @@ class SearchSettings:
         check_integer(self.steer_passes, "steer_passes")
         check_flags(
             self,
-            ("lazy_wheel_rows", "early_exit", "prune_contained", "prune_bound", "prune_dominated"),
+            (
+                "lazy_wheel_rows",
+                "steer_rate_check",
+                "early_exit",
+                "prune_contained",
+                "prune_bound",
+                "prune_dominated",
+            ),
         )
 
 
