@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from mpc4wis.constraints import in_smooth_set, smooth_set
 from mpc4wis.errors import ConfigurationError
-from mpc4wis.model import Robot, contact_velocities
+from mpc4wis.model import Robot, contact_velocities, steer_for_branches
 from mpc4wis.mpc import (
     BACKENDS,
     CasadiOptions,
@@ -21,6 +21,7 @@ from mpc4wis.mpc import (
     OsqpTracker,
     PieceSet,
     QpResult,
+    SteerStep,
     Tracker,
     TrackerSettings,
     best_branches,
@@ -789,3 +790,95 @@ def test_default_linearisation_follows_the_plan_only_while_it_holds():
     # another branch vector never reuses the plan
     other = tracker.default_linearisation(sol.horizon[0], (1, 1, 1, -1), 1)
     assert np.array_equal(other, np.tile(sol.horizon[0], (PROBLEM.horizon, 1)))
+
+
+# -- the exact steering check of the first step -------------------------------------------
+STEER = SteerStep(PAPER, PROBLEM)
+LIMIT = PAPER.max_steer_rate_rad_s * PROBLEM.dt_s
+
+
+def _moving_start(v0):
+    return (
+        np.linalg.norm(contact_velocities(PAPER, v0), axis=-1) >= PROBLEM.steer_singular_speed_m_s
+    )
+
+
+def test_steer_change_is_the_model_command_on_the_branches():
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        br = tuple(int(b) for b in rng.choice((1, -1), 4))
+        v0 = rng.uniform(-1, 1, 3) * VMAX * rng.uniform(0.05, 1.0)
+        v1 = v0 + rng.uniform(-1, 1, 3) * STEP
+        start, _ = steer_for_branches(PAPER, v0, br)
+        end, _ = steer_for_branches(PAPER, v1, br, start.steer_rad)
+        expected = np.where(_moving_start(v0), end.steer_rad - start.steer_rad, 0.0)
+        assert np.allclose(STEER.change(v0, v1, br), expected, atol=1e-12)
+        assert STEER.ratio(v0, v1, br) == pytest.approx(np.max(np.abs(expected)) / LIMIT)
+
+
+def test_steer_check_skips_slow_starts_and_holds_wheels_that_stop():
+    slow = np.array([0.01, 0.0, 0.0])  # every wheel below steer_singular_speed_m_s
+    assert STEER.ratio(slow, np.array([0.0, 0.05, 0.0]), FORWARD) == 0.0
+    v0 = np.array([0.1, 0.0, 0.0])
+    # a wheel that stops keeps its angle (as the model commands it): no turn at all
+    assert STEER.ratio(v0, np.zeros(3), FORWARD) == 0.0
+    assert STEER.within(v0, np.zeros(3), FORWARD)
+    # a quarter turn of a moving wheel is counted, on either branch (each realises it)
+    side = np.array([0.0, 0.1, 0.0])
+    for br, v1 in ((FORWARD, [0.1, 0.0, 0.0]), (BACKWARD, [-0.1, 0.0, 0.0])):
+        assert STEER.ratio(side, np.array(v1), br) == pytest.approx(0.5 * math.pi / LIMIT)
+        assert not STEER.within(side, np.array(v1), br)
+
+
+def test_steer_check_counts_the_long_way_round_the_shaft():
+    # ±178°: the gap outside the range is narrower than a steering step, so a short
+    # turn of 6° across it is a shaft turn of 354°
+    robot = Robot.rectangular(steer_min_deg=-178.0, steer_max_deg=178.0)
+    check = SteerStep(robot, PROBLEM)
+    heading = np.radians([177.0, -177.0])
+    v0, v1 = (0.2 * np.array([math.cos(a), math.sin(a), 0.0]) for a in heading)
+    assert np.allclose(np.abs(check.change(v0, v1, FORWARD)), np.radians(354.0))
+    assert not check.within(v0, v1, FORWARD)
+    # on the reversed branch the same velocities point at ∓3°: a short turn
+    assert np.allclose(np.abs(check.change(v0, v1, BACKWARD)), np.radians(6.0))
+    assert check.within(v0, v1, BACKWARD)
+
+
+def _deviation_along(v0, v1, t, samples=200):
+    """Largest unwrapped angle change of moving wheels along v0 -> v0 + t (v1 - v0)."""
+    s = np.linspace(0.0, t, samples)[:, None]
+    u = contact_velocities(PAPER, v0 + s * (v1 - v0))
+    theta = np.unwrap(np.arctan2(u[..., 1], u[..., 0]), axis=0)
+    return float(np.max(np.abs(theta - theta[0])[:, _moving_start(v0)], initial=0.0))
+
+
+def test_longest_step_is_the_first_crossing_of_the_limit():
+    rng = np.random.default_rng(4)
+    shortened = 0
+    for _ in range(300):
+        v0 = rng.uniform(-1, 1, 3) * VMAX * rng.uniform(0.05, 0.4)
+        v1 = v0 + rng.uniform(-1, 1, 3) * STEP
+        if not in_smooth_set(PAPER, np.array([v0, v1]), FORWARD).all():
+            continue  # the steering angles on the branch: both ends realisable
+        t = STEER.longest_step(v0, v1)
+        assert 0.0 < t <= 1.0
+        assert _deviation_along(v0, v1, t) <= LIMIT * (1.0 + 1e-6)
+        if t < 1.0:
+            shortened += 1
+            assert _deviation_along(v0, v1, t * 1.01) > LIMIT  # and no longer step holds
+            assert STEER.ratio(v0, v0 + t * (v1 - v0), FORWARD) <= 1.0 + 1e-9
+    assert shortened > 20  # slow wheels: the draw exercises the correction
+
+
+def test_steer_within_fast_test_agrees_with_the_exact_ratio():
+    rng = np.random.default_rng(5)
+    seen = 0
+    for _ in range(2000):
+        br = tuple(int(b) for b in rng.choice((1, -1), 4))
+        v0 = rng.uniform(-1, 1, 3) * VMAX * rng.uniform(0.05, 1.0)
+        v1 = v0 + rng.uniform(-1, 1, 3) * STEP * rng.uniform(0.0, 1.0)
+        if not (in_smooth_set(PAPER, v0, br) and in_smooth_set(PAPER, v1, br)):
+            continue
+        seen += 1
+        assert STEER.within(v0, v1, br) == (STEER.ratio(v0, v1, br) <= 1.01)
+    assert seen > 200

@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 
 from mpc4wis.constraints import in_smooth_set, smooth_set
 from mpc4wis.errors import ConfigurationError
-from mpc4wis.model import Robot, contact_velocities
+from mpc4wis.model import Robot, contact_velocities, steer_for_branches
 from mpc4wis.mpc import (
     CASADI_CONIC_SOLVERS,
     CasadiOptions,
@@ -423,3 +423,82 @@ def test_lazy_wheel_rows_resolve_when_a_row_is_broken():
     assert not sol.fallback
     assert sol.n_pieces_solved >= 2  # the relaxed solve, then the one with the rows
     assert np.all(np.abs(sol.horizon @ layout.wheel_rows.T) <= layout.wheel_bound_m_s + 1e-3)
+
+
+# -- the first step keeps the steering rate (the exact check after the solve) -------------
+def _first_step_ratio(v0, v1, branches, dt_s=0.05):
+    """The largest steering change v0 -> v1 on the branches over max_steer_rate·dt."""
+    start, _ = steer_for_branches(PAPER, v0, branches)
+    end, _ = steer_for_branches(PAPER, v1, branches, start.steer_rad)
+    moving = np.linalg.norm(contact_velocities(PAPER, v0), axis=-1) >= 0.02
+    change = np.abs(end.steer_rad - start.steer_rad)[moving]
+    return float(np.max(change, initial=0.0)) / (PAPER.max_steer_rate_rad_s * dt_s)
+
+
+def _fuzz_states(n, seed):
+    """Starts inside the smooth set (two thirds with slow wheels) and references."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < n:
+        br = (1, 1, 1, 1) if rng.random() < 0.5 else tuple(int(b) for b in rng.choice((1, -1), 4))
+        v0 = rng.uniform(-1, 1, 3) * VMAX
+        speeds = np.linalg.norm(contact_velocities(PAPER, v0), axis=-1)
+        kind = rng.integers(3)
+        if kind:  # one wheel, or the fastest wheel, at 0.05-0.13 m/s
+            v0 *= rng.uniform(0.05, 0.13) / (
+                speeds[rng.integers(4)] if kind == 1 else speeds.max()
+            )
+        if np.all(np.abs(v0) <= VMAX) and in_smooth_set(PAPER, v0, br, margin=1e-4):
+            out.append((v0, br, rng.uniform(-1, 1, 3) * VMAX))
+    return out
+
+
+def _fuzz_ticks(tracker, states):
+    """(ratio, v0, reference, solution) of a cold tick and two on its plan (4 steps on)."""
+    out = []
+    for v0, br, ref in states:
+        tracker.reset()
+        for j in range(3):
+            sol = tracker.solve(v0, ref, br, shift_steps=4 if j else 1)
+            out.append((_first_step_ratio(v0, sol.command, br), v0, ref, sol))
+            v0 = sol.horizon[3]
+    return out
+
+
+@pytest.mark.parametrize("backend", ["osqp", "daqp", "casadi"])
+def test_the_first_step_never_exceeds_the_steering_rate(backend):
+    states = _fuzz_states(25, seed=11)
+    tracker = make_tracker(backend, PAPER)
+    ticks = _fuzz_ticks(tracker, states)
+    worst = max(t[0] for t in ticks)
+    assert worst <= 1.05, worst
+    step = PAPER.max_body_accel * tracker.problem.dt_s
+    corrected = 0
+    for _, v0, ref, sol in ticks:
+        assert in_smooth_set(PAPER, sol.command, sol.branches, margin=-1e-3)
+        assert np.all(in_smooth_set(PAPER, sol.horizon, sol.branches, margin=-1e-3))
+        steps = np.diff(np.vstack([v0, sol.horizon]), axis=0)
+        assert np.all(np.abs(steps) <= step * (1 + 1e-6) + 1e-3)
+        assert sol.cost == pytest.approx(
+            tracker.layout.cost(v0, np.tile(ref, (10, 1)), sol.horizon)
+        )
+        corrected += sol.steer_scale < 1.0
+    assert corrected > 0  # the draw reaches the slow wheels where the rows break down
+    # the same ticks without the check: the linearised rows alone let steps through
+    unchecked = make_tracker(backend, PAPER, TrackerSettings.of(steer_rate_check=False))
+    before = _fuzz_ticks(unchecked, states)
+    assert sum(t[0] > 1.05 for t in before) >= 3
+    assert unchecked.steer_corrections == 0
+
+
+def test_steer_corrections_are_counted_and_reset():
+    tracker = make_tracker("daqp", PAPER)
+    v0, br, ref = np.array([0.0, 0.1, 0.0]), (1, 1, 1, 1), np.array([0.4, -0.1, 0.0])
+    sol = tracker.solve(v0, ref, br)
+    assert 0.0 < sol.steer_scale < 1.0
+    assert tracker.steer_corrections == 1
+    assert _first_step_ratio(v0, sol.command, br) <= 1.0 + 1e-6
+    tracker.solve(v0, ref, br, update_state=False)  # an evaluation counts nothing
+    assert tracker.steer_corrections == 1
+    tracker.reset()
+    assert tracker.steer_corrections == 0
