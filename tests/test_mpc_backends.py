@@ -482,7 +482,7 @@ def test_the_first_step_never_exceeds_the_steering_rate(backend):
         assert sol.cost == pytest.approx(
             tracker.layout.cost(v0, np.tile(ref, (10, 1)), sol.horizon)
         )
-        corrected += sol.steer_scale < 1.0
+        corrected += sol.steer_corrected
     assert corrected > 0  # the draw reaches the slow wheels where the rows break down
     # the same ticks without the check: the linearised rows alone let steps through
     unchecked = make_tracker(backend, PAPER, TrackerSettings.of(steer_rate_check=False))
@@ -494,11 +494,33 @@ def test_the_first_step_never_exceeds_the_steering_rate(backend):
 def test_steer_corrections_are_counted_and_reset():
     tracker = make_tracker("daqp", PAPER)
     v0, br, ref = np.array([0.0, 0.1, 0.0]), (1, 1, 1, 1), np.array([0.4, -0.1, 0.0])
+    assert (
+        _first_step_ratio(v0, tracker.solve(v0, ref, br, update_state=False).command, br) <= 1.05
+    )
+    assert tracker.steer_corrections == 0  # an evaluation counts nothing
+    unchecked = make_tracker("daqp", PAPER, TrackerSettings.of(steer_rate_check=False))
+    assert _first_step_ratio(v0, unchecked.solve(v0, ref, br).command, br) > 1.5
     sol = tracker.solve(v0, ref, br)
-    assert 0.0 < sol.steer_scale < 1.0
-    assert tracker.steer_corrections == 1
-    assert _first_step_ratio(v0, sol.command, br) <= 1.0 + 1e-6
-    tracker.solve(v0, ref, br, update_state=False)  # an evaluation counts nothing
-    assert tracker.steer_corrections == 1
+    assert sol.steer_corrected and tracker.steer_corrections == 1
+    assert _first_step_ratio(v0, sol.command, br) <= 1.05
     tracker.reset()
     assert tracker.steer_corrections == 0
+
+
+def test_a_shortened_step_stays_in_the_piece_and_the_limits():
+    # without steering rows no pass can help: the step is shortened, horizon and all
+    tracker = make_tracker("daqp", PAPER, TrackerSettings.of(steer_rate_linearisation=False))
+    v0, br, ref = np.array([0.0, 0.1, 0.0]), (1, 1, 1, 1), np.array([0.4, -0.1, 0.0])
+    raw = make_tracker(
+        "daqp", PAPER, TrackerSettings.of(steer_rate_linearisation=False, steer_rate_check=False)
+    ).solve(v0, ref, br)
+    sol = tracker.solve(v0, ref, br)
+    assert sol.steer_corrected and 0.0 < sol.steer_scale < 1.0
+    assert np.allclose(sol.horizon, v0 + sol.steer_scale * (raw.horizon - v0))
+    assert _first_step_ratio(v0, sol.command, br) <= 1.0 + 1e-9
+    piece = smooth_set(PAPER, br)[sol.piece_index]
+    assert piece.contains(sol.horizon, margin=-1e-6).all()
+    step = PAPER.max_body_accel * tracker.problem.dt_s
+    assert np.all(np.abs(np.diff(np.vstack([v0, sol.horizon]), axis=0)) <= step + 1e-6)
+    assert sol.cost == pytest.approx(tracker.layout.cost(v0, np.tile(ref, (10, 1)), sol.horizon))
+    assert sol.cost > raw.cost  # the price of the slower step

@@ -66,10 +66,14 @@ class TrackerSolution:
     truncated
         True when ``time_budget_s`` cut the tick short: pieces or steering passes were
         left unsolved, or a solve stopped at the time limit with a feasible iterate.
+    steer_corrected
+        True when the exact steering check of the first step failed and corrected the
+        tick (``steer_rate_check``): by a steering pass about the shortened step, or by
+        the shortened step itself.
     steer_scale
-        The fraction of the solver's first step that ``command`` takes: 1.0, or less
-        when the exact steering check shortened it (``steer_rate_check``); the horizon
-        is then moved toward ``v_0`` by the same fraction.
+        The fraction of the solved first step that ``command`` takes: 1.0, or less when
+        the step was shortened to keep the steering rate; the horizon is then moved
+        toward ``v_0`` by the same fraction.
     """
 
     command: FloatArray
@@ -82,6 +86,7 @@ class TrackerSolution:
     fallback: bool
     branches: tuple[int, ...]
     truncated: bool = False
+    steer_corrected: bool = False
     steer_scale: float = 1.0
 
 
@@ -503,7 +508,13 @@ class Tracker(ABC):
             if update_state:
                 wkey = (key, int(tick.pieces.indices[best.piece]))
                 self._warm[wkey] = (best.horizon.reshape(-1).copy(), best.dual, self.ticks)
-        solution = self._solution(tick, best)
+        scale, corrected = 1.0, False
+        if best is not None and s.steer_rate_check:
+            best, scale, corrected = self._steer_checked(tick, best, q)
+            if corrected and update_state:
+                wkey = (key, int(tick.pieces.indices[best.piece]))
+                self._warm[wkey] = (best.horizon.reshape(-1).copy(), best.dual, self.ticks)
+        solution = self._solution(tick, best, scale, corrected)
         if update_state:
             self._last_raw = (
                 None if best is None else (best.horizon.reshape(-1).copy(), best.dual, key)
@@ -513,7 +524,7 @@ class Tracker(ABC):
             self.pieces_solved += tick.solved
             self.fallbacks += int(solution.fallback)
             self.truncations += int(tick.truncated)
-            self.steer_corrections += int(solution.steer_scale < 1.0)
+            self.steer_corrections += int(solution.steer_corrected)
             self.last = solution
         return solution
 
@@ -628,10 +639,15 @@ class Tracker(ABC):
         out: NDArray[np.bool_] = (slack <= self.search.active_tolerance_m_s) & tick.pieces.real[p]
         return out
 
-    def _solution(self, tick: _Tick, best: _Best | None) -> TrackerSolution:
-        """Return the tick's solution: the best horizon, or the safe deceleration."""
+    def _solution(
+        self, tick: _Tick, best: _Best | None, scale: float = 1.0, corrected: bool = False
+    ) -> TrackerSolution:
+        """Return the tick's solution: the best horizon, or the safe deceleration.
+
+        ``scale`` < 1 moves the best horizon toward ``v_0`` by that fraction (the step
+        shortened by the steering check, :meth:`_steer_checked`).
+        """
         p, s, pieces = self.problem, self.search, tick.pieces
-        scale = 1.0
         if best is None:
             reasons = tick.reasons
             reason = (
@@ -647,15 +663,12 @@ class Tracker(ABC):
             command, status = horizon[0].copy(), f"fallback: {reason}"
             cost = self.layout.cost(tick.v0, tick.ref, horizon)
         else:
-            step = self.robot.max_body_accel * p.dt_s
-            vmax = self.robot.max_body_velocity
-            command = np.clip(
-                np.clip(best.horizon[0], tick.v0 - step, tick.v0 + step), -vmax, vmax
-            )
+            command = self._clipped(tick.v0, best.horizon[0])
             horizon, piece_index = best.horizon.copy(), int(pieces.indices[best.piece])
             status, cost = best.status, best.cost
-            if s.steer_rate_check and not self._steer.within(tick.v0, command, tick.key):
-                command, horizon, scale = self._shortened(tick.v0, command, horizon, tick.key)
+            if scale < 1.0:
+                command = tick.v0 + scale * (command - tick.v0)
+                horizon = tick.v0 + scale * (horizon - tick.v0)
                 cost = self.layout.cost(tick.v0, tick.ref, horizon)
         return TrackerSolution(
             command=command,
@@ -668,25 +681,74 @@ class Tracker(ABC):
             fallback=best is None,
             branches=tick.key,
             truncated=tick.truncated,
+            steer_corrected=corrected,
             steer_scale=scale,
         )
 
-    def _shortened(
-        self, v0: FloatArray, command: FloatArray, horizon: FloatArray, key: tuple[int, ...]
-    ) -> tuple[FloatArray, FloatArray, float]:
-        """Return the command and horizon moved toward ``v0`` within the steering rate.
+    def _clipped(self, v0: FloatArray, v1: FloatArray) -> FloatArray:
+        """Return ``v1`` clipped to one accel step from ``v0`` and to the velocity box."""
+        step = self.robot.max_body_accel * self.problem.dt_s
+        vmax = self.robot.max_body_velocity
+        out: FloatArray = np.clip(np.clip(v1, v0 - step, v0 + step), -vmax, vmax)
+        return out
 
-        The longest step along ``v0 -> command`` that keeps every wheel within one
-        steering step (:meth:`SteerStep.longest_step`), and the whole horizon moved by
-        the same fraction: a convex combination of ``v0`` and a solution, so inside the
-        same piece of the smooth set and within the accel, velocity and wheel-speed
-        limits. Should the exact check still fail (a contact velocity through zero, where
-        the closed form has no crossing), the tick holds ``v0``, which turns no wheel.
+    def _steer_checked(self, tick: _Tick, best: _Best, q: FloatArray) -> tuple[_Best, float, bool]:
+        """Check the first step's steering change exactly; correct it where it fails.
+
+        Returns the best solution, the fraction of its first step to take, and whether
+        the check failed. The check (:meth:`SteerStep.within`) costs a few numpy calls and
+        passes in most ticks. Where it fails, the linearised rows broke down over the
+        step: the step is shortened to the longest that keeps the rate
+        (:meth:`SteerStep.longest_step`), and one more steering pass linearises the rows
+        about that shortened horizon and re-solves the chosen piece, so that the steps
+        after the first are planned about a point where the linearisation holds, not just
+        moved toward ``v_0``. Should that pass fail, or its first step still turn too
+        fast, the step is shortened once more, now exactly: a convex combination of
+        ``v_0`` and a solution, so inside the same piece of the smooth set and within the
+        accel, velocity and wheel-speed limits. Should even that fail (a contact velocity
+        through zero, where the closed form finds no crossing) the tick holds ``v_0``,
+        which turns no wheel.
         """
-        t = self._steer.longest_step(v0, command)
-        if not self._steer.within(v0, v0 + t * (command - v0), key):
+        v0, key, steer = tick.v0, tick.key, self._steer
+        command = self._clipped(v0, best.horizon[0])
+        if steer.within(v0, command, key):
+            return best, 1.0, False
+        t = steer.longest_step(v0, command)
+        if self.problem.steer_rate_linearisation:
+            again = self._steer_pass(tick, best, q, v0 + t * (best.horizon - v0))
+            if again is not None:
+                best = again
+                command = self._clipped(v0, best.horizon[0])
+                if steer.within(v0, command, key):
+                    return best, 1.0, True
+                t = steer.longest_step(v0, command)
+        if not steer.within(v0, v0 + t * (command - v0), key):
             t = 0.0
-        return v0 + t * (command - v0), v0 + t * (horizon - v0), t
+        return best, t, True
+
+    def _steer_pass(
+        self, tick: _Tick, best: _Best, q: FloatArray, linearisation: FloatArray
+    ) -> _Best | None:
+        """Re-solve the chosen piece with the steering rows linearised about a horizon.
+
+        Warm-started from ``best``; None when the time budget is spent or the solve gives
+        nothing usable (the caller keeps ``best``).
+        """
+        left = self._time_left(tick)
+        if left is not None and left <= 0.0:
+            tick.truncated = True
+            return None
+        base_data, base_lo, hi = self._base_problem(tick.v0, linearisation)
+        data, lo = self._piece_problem(tick, best.piece, base_data, base_lo)
+        raw = self._solve_qp(q, lo, hi, data, (best.horizon.reshape(-1), best.dual), _limit(left))
+        accepted = self._accept(tick, raw, data, lo, hi)
+        if accepted is None:
+            tick.reasons.pop()  # best stands
+            return None
+        x, ax = accepted
+        horizon = x.reshape(self.problem.horizon, 3)
+        cost = self.layout.cost(tick.v0, tick.ref, horizon)
+        return _Best(cost, best.piece, horizon, raw.status, raw.dual, self._steer_free(ax, lo, hi))
 
     def _relinearise(self, tick: _Tick, best: _Best, q: FloatArray) -> _Best:
         """Re-solve the chosen piece with the steering rows linearised about its solution.
