@@ -138,8 +138,9 @@ class SteerStep:
         if self._short_way:
             z0 = self._mc @ v0
             w = (self._mc @ v1) * z0.conj()
-            fails = np.abs(w.imag) > self._tan_pass * w.real
-            if not np.any(fails & (np.abs(z0) >= self._start)):
+            # (methods and operators, not np.any / np.abs: their wrappers cost more than
+            # the arithmetic on four wheels)
+            if not ((abs(w.imag) > self._tan_pass * w.real) & (abs(z0) >= self._start)).any():
                 return True
         return self.ratio(v0, v1, branches) <= 1.0 + STEER_CHECK_TOLERANCE
 
