@@ -13,7 +13,13 @@ measures the first step's largest steering change over ``max_steer_rate·dt`` (t
     makes them (each from the velocity the last one planned four steps on);
 ``closed-loop``
     the tracking calls of closed-loop runs of ``mpc-<backend>`` (figure-8, rectangle,
-    figure-x, maze, seed 0), with the run's metrics.
+    figure-x, maze; seed 0 unless ``--seeds``), with the run's metrics;
+``timing``
+    the tick time with the check off and on: the tracker calls of one figure-8 run
+    replayed through both trackers, the two taking turns over five rounds (a shared
+    machine is noisy: the medians over the rounds of each round's median and p99), and
+    the cost of the check itself (:meth:`~mpc4wis.tracker.steering.SteerStep.within`)
+    on a passing step.
 
 The ratio is computed independently of the tracker, from the steering angles the model
 commands on the branch vector (:func:`mpc4wis.model.steer_for_branches`); wheels slower
@@ -21,21 +27,23 @@ than ``steer_singular_speed_m_s`` at the start are not counted (their direction 
 undefined there, module notes of :mod:`mpc4wis.tracker.steering`). Run::
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_steer_rate.py [--states 400]
-        [--backends osqp daqp] [--closed-loop] [--json results/steer_rate.json]
+        [--backends osqp daqp] [--closed-loop] [--timing] [--json results/steer_rate.json]
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import time
+import timeit
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mpc4wis.bench import machine_info
+from mpc4wis.bench import machine_info, record_tracker_calls
 from mpc4wis.constraints import in_smooth_set
 from mpc4wis.model import Robot, contact_velocities, steer_for_branches
 from mpc4wis.mpc import TrackerSettings, make_tracker
@@ -130,7 +138,7 @@ def summary(ratios: list[float], times: list[float]) -> dict[str, Any]:
     }
 
 
-def closed_loop(backend: str, scenario: str, check: bool) -> dict[str, Any]:
+def closed_loop(backend: str, scenario: str, check: bool, seed: int = 0) -> dict[str, Any]:
     """Return the ratios of the tracking calls of one closed-loop run, and its metrics."""
     params = planner_params(f"mpc-{backend}")
     planner_settings = params.planner
@@ -164,7 +172,7 @@ def closed_loop(backend: str, scenario: str, check: bool) -> dict[str, Any]:
             tracker._watched = True  # type: ignore[attr-defined]
 
     planner = _Watched(None, backend, settings, params.run_label)
-    result = run_closed_loop(scenario, planner, seed=0)
+    result = run_closed_loop(scenario, planner, seed=seed)
     return {
         **summary(ratios, times),
         # counted per call: the planner resets the tracker (and its counters) after a flip
@@ -177,6 +185,49 @@ def closed_loop(backend: str, scenario: str, check: bool) -> dict[str, Any]:
         "collisions": int(result.collisions),
         "scrub_m": float(result.scrub_m),
     }
+
+
+def timing(backend: str, rounds: int = 5) -> dict[str, Any]:
+    """Return the tick times in [ms] of a replayed figure-8 run with the check off and on."""
+    robot = Robot.paper()
+    calls = record_tracker_calls(backend, 10).calls
+    trackers = {
+        check: make_tracker(backend, robot, TrackerSettings.of(steer_rate_check=check))
+        for check in (False, True)
+    }
+    for tracker in trackers.values():
+        tracker.prepare()
+    per_round: dict[bool, list[tuple[float, float]]] = {False: [], True: []}
+    for _ in range(rounds):
+        for check, tracker in trackers.items():
+            tracker.reset()
+            times = []
+            for call in calls:
+                if call is None:
+                    tracker.reset()
+                    continue
+                start = time.perf_counter()
+                tracker.solve(**call)
+                times.append(time.perf_counter() - start)
+            t = np.asarray(times) * 1e3
+            per_round[check].append((float(np.median(t)), float(np.quantile(t, 0.99))))
+    out: dict[str, Any] = {"ticks": sum(c is not None for c in calls), "rounds": rounds}
+    for check, values in per_round.items():
+        arr = np.asarray(values)
+        name = "on" if check else "off"
+        out[f"median_ms_{name}"] = float(np.median(arr[:, 0]))
+        out[f"p99_ms_{name}"] = float(np.median(arr[:, 1]))
+    check_step = trackers[True]._steer
+    v0, v1 = np.array([0.3, 0.05, 0.2]), np.array([0.31, 0.05, 0.21])
+    tiny = np.ones(4)
+
+    def per_call_us(call: Any) -> float:
+        return min(timeit.repeat(call, number=2000, repeat=20)) / 2000 * 1e6
+
+    out["check_us"] = per_call_us(lambda: check_step.within(v0, v1, (1, 1, 1, 1)))
+    # the machine's speed at the time: one numpy call on four numbers
+    out["tiny_numpy_call_us"] = per_call_us(lambda: tiny + tiny)
+    return out
 
 
 def _row(name: str, rec: dict[str, Any]) -> str:
@@ -193,6 +244,9 @@ def main() -> None:
     parser.add_argument("--states", type=int, default=400)
     parser.add_argument("--backends", nargs="+", default=["osqp", "daqp"])
     parser.add_argument("--closed-loop", action="store_true")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
+    parser.add_argument("--timing", action="store_true")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     header = f"{'case':34s} {'ticks':>6s} {'>5% %':>7s} {'p99':>7s} {'max':>7s}"
@@ -208,10 +262,10 @@ def main() -> None:
             print(_row(name, rec), flush=True)
     if args.closed_loop:
         for backend in args.backends:
-            for scenario in SCENARIOS:
+            for scenario, seed in itertools.product(args.scenarios, args.seeds):
                 for check in (False, True):
-                    rec = closed_loop(backend, scenario, check)
-                    name = f"{scenario} mpc-{backend} check={'on' if check else 'off'}"
+                    rec = closed_loop(backend, scenario, check, seed)
+                    name = f"{scenario}/{seed} mpc-{backend} check={'on' if check else 'off'}"
                     rec |= {"case": name}
                     records.append(rec)
                     print(
@@ -219,6 +273,18 @@ def main() -> None:
                         f"{rec['discontinuities']}, flips {rec['wheel_flips']}",
                         flush=True,
                     )
+    if args.timing:
+        for backend in args.backends:
+            rec = timing(backend)
+            records.append({"case": f"timing figure-8 replay {backend}", **rec})
+            print(
+                f"timing {backend} figure-8 replay ({rec['ticks']} ticks, {rec['rounds']} "
+                f"rounds): median {rec['median_ms_off']:.3f} -> {rec['median_ms_on']:.3f} ms, "
+                f"p99 {rec['p99_ms_off']:.3f} -> {rec['p99_ms_on']:.3f} ms, check "
+                f"{rec['check_us']:.1f} us (a numpy add of 4 numbers "
+                f"{rec['tiny_numpy_call_us']:.2f} us)",
+                flush=True,
+            )
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         out = {"machine": machine_info(), "states": args.states, "records": records}
