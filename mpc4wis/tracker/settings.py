@@ -115,8 +115,8 @@ class SearchSettings:
     steer_rate_check
         Check the first step's steering change exactly after the solve and, where a
         wheel turns by more than ``max_steer_rate·dt`` (the linearised rows break down at
-        slow wheels), shorten the step toward ``v_0`` until it does not
-        (:mod:`mpc4wis.tracker.steering`).
+        slow wheels), re-solve once about the step shortened to the longest that keeps
+        the rate, or take that shortened step (:mod:`mpc4wis.tracker.steering`).
     piece_tolerance_m_s
         A piece counts as containing ``v_0`` when ``A v_0 >= -piece_tolerance_m_s``.
     early_exit

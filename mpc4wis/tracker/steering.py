@@ -30,7 +30,10 @@ The correction
     that keeps every wheel within ``L`` all along the segment. The whole horizon is then
     moved the same way, ``w_k = v_0 + t·(v_k - v_0)``: every row of the tracker but the
     steering rows is convex (accel, velocity box, wheel polygon, the piece of the smooth
-    set), and ``v_0`` and ``v_k`` satisfy them, so ``w_k`` does too.
+    set), and ``v_0`` and ``v_k`` satisfy them, so ``w_k`` does too. The tracker first
+    re-solves once with the steering rows linearised about that shortened horizon, where
+    they are accurate, and takes the shortened step only when that pass still turns a
+    wheel too fast (:meth:`mpc4wis.tracker.search.Tracker.solve`).
 """
 
 from __future__ import annotations
