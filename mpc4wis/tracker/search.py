@@ -200,7 +200,8 @@ class Tracker(ABC):
     truncations
         Number of ticks cut short by ``time_budget_s``.
     steer_corrections
-        Number of ticks whose first step the exact steering check shortened.
+        Number of ticks whose first step the exact steering check corrected (re-solved
+        or shortened, :attr:`TrackerSolution.steer_corrected`).
     ticks
         Number of :meth:`solve` calls that updated the state.
     pieces_solved
