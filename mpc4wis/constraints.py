@@ -60,6 +60,21 @@ METRICS: tuple[str, ...] = ("exact", "paper")
 
 #: Relative tolerance below which a velocity counts as lying on a plane.
 _ON_PLANE_TOL = 1e-10
+#: The most rows of B a signature holds (one bit each in an int64, sign bit spared).
+_MAX_ROWS = 62
+
+
+def _velocities(v: ArrayLike) -> FloatArray:
+    """Return ``v`` as a finite float array of shape (..., 3), or raise naming it.
+
+    A NaN would fail every comparison and so pass for a velocity on no plane's side.
+    """
+    array = np.asarray(v, dtype=np.float64)
+    if array.shape[-1:] != (3,):
+        raise ConfigurationError(f"v: expected shape (..., 3), got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ConfigurationError("v: velocities must be finite, got NaN or infinite values")
+    return array
 
 
 # ---------------------------------------------------------------------------------------
@@ -119,21 +134,29 @@ def signature(b: ArrayLike, v: ArrayLike) -> NDArray[np.int64]:
     Parameters
     ----------
     b
-        (M, 3) constraint matrix with M <= 62.
+        (M, 3) finite constraint matrix with M <= 62.
     v
-        (..., 3) body velocities.
+        (..., 3) finite body velocities.
 
     Returns
     -------
     numpy.ndarray
         (...,) integers ``Σ_j [B[j]·v > 0]·2^j``.
+
+    Raises
+    ------
+    ConfigurationError
+        For a wrong shape or a NaN or infinite entry.
     """
     b = np.asarray(b, dtype=np.float64)
-    v = np.asarray(v, dtype=np.float64)
-    if b.ndim != 2 or b.shape[1] != 3 or b.shape[0] > 62:
-        raise ConfigurationError(f"B: expected shape (M, 3) with M <= 62, got {b.shape}")
-    if v.shape[-1:] != (3,):
-        raise ConfigurationError(f"v: expected shape (..., 3), got {v.shape}")
+    if b.ndim != 2 or b.shape[1] != 3 or b.shape[0] > _MAX_ROWS:
+        raise ConfigurationError(
+            f"B: expected shape (M, 3) with M <= {_MAX_ROWS} (one bit per row in a 64-bit "
+            f"signature), got {b.shape}"
+        )
+    if not np.all(np.isfinite(b)):
+        raise ConfigurationError("B: every entry must be finite")
+    v = _velocities(v)
     bits = (v @ b.T) > 0.0
     weights = np.left_shift(np.int64(1), np.arange(b.shape[0], dtype=np.int64))
     out: NDArray[np.int64] = np.sum(bits * weights, axis=-1, dtype=np.int64)
@@ -298,9 +321,16 @@ def in_smooth_set(
 
     This evaluates the wedges directly (no pieces): every wheel's contact direction must
     lie within its branch's wedge, with ``margin`` on the plane rows.
+
+    Raises
+    ------
+    ConfigurationError
+        For a wrong branch vector, or a NaN or infinite velocity or margin.
     """
     br = np.asarray(check_branches(robot, branches), dtype=np.float64)
-    v = np.asarray(v, dtype=np.float64)
+    v = _velocities(v)
+    if not math.isfinite(margin):
+        raise ConfigurationError(f"margin: must be a finite number, got {margin!r}")
     b = constraint_matrix(robot)
     n = robot.n_wheels
     proj = v @ b.T
@@ -319,7 +349,7 @@ def is_feasible(robot: Robot, v: ArrayLike, tol: float = 1e-12) -> NDArray[np.bo
     ``allow_narrow_range=True``) a wheel can only realise contact directions within its
     forward or reversed wedge.
     """
-    v = np.asarray(v, dtype=np.float64)
+    v = _velocities(v)
     b = constraint_matrix(robot)
     n = robot.n_wheels
     proj = v @ b.T
@@ -466,9 +496,10 @@ class RegionMap:
         """Return the region id of each velocity (vectorised over leading axes).
 
         A velocity exactly on a plane belongs to the lowest-numbered region whose closure
-        holds it (so v = 0 is region 0).
+        holds it (so v = 0 is region 0). A NaN or infinite velocity raises
+        :class:`ConfigurationError`.
         """
-        return self._arrangement.region_of(np.asarray(v, dtype=np.float64))
+        return self._arrangement.region_of(_velocities(v))
 
     def signatures_of_region(self, region: int) -> NDArray[np.int64]:
         """Return the signatures that make up one region."""
@@ -561,8 +592,6 @@ class _Arrangement:
         )
 
     def region_of(self, v: FloatArray) -> NDArray[np.int64]:
-        if v.shape[-1:] != (3,):
-            raise ConfigurationError(f"v: expected shape (..., 3), got {v.shape}")
         flat = v.reshape(-1, 3)
         sig = signature(self.b, flat)
         idx = np.clip(

@@ -3,7 +3,7 @@
 Conventions (REP-103): body x forward, y left, yaw counter-clockwise. A body velocity is
 ``v = [vx, vy, wz]`` in [m/s, m/s, rad/s]; every function broadcasts over leading axes.
 Wheel order follows the paper: front-left, rear-left, rear-right, front-right, but any
-number N >= 2 of wheels at arbitrary positions is accepted.
+number of wheels from 2 to :data:`MAX_WHEELS` at arbitrary positions is accepted.
 
 This module is pure mathematics: it imports no solver, plotting, hardware or I/O module
 except :meth:`Robot.from_toml` / :meth:`Robot.to_toml`, which parse and emit text.
@@ -30,6 +30,7 @@ from mpc4wis.geometry import FloatArray
 __all__ = [
     "BRANCH_FORWARD",
     "BRANCH_REVERSED",
+    "MAX_WHEELS",
     "POLICIES",
     "Robot",
     "WheelCommand",
@@ -66,6 +67,21 @@ _TWO_PI = 2.0 * math.pi
 _ANGLE_TOL = 1e-12
 _PAPER_WHEEL_NAMES = ("front_left", "rear_left", "rear_right", "front_right")
 
+#: The most wheels a robot may have. The smooth set of a branch vector is a union of up to
+#: 2^N convex cones, each pruned by a linear program: building one takes about 0.9 s at 8
+#: wheels, 2.7 s at 9, 5.4 s at 10 and 9.9 s at 11 (Xeon @ 2.60 GHz), and the tracker
+#: needs several per goal. 8 keeps every smooth set and region map within about a second.
+MAX_WHEELS = 8
+
+
+def _too_many_wheels(n: int) -> str:
+    """Return the message for a robot of ``n`` wheels (more than :data:`MAX_WHEELS`)."""
+    return (
+        f"{n} wheels; mpc4wis handles at most {MAX_WHEELS} (a smooth set has up to 2^N "
+        f"pieces: {2**MAX_WHEELS} at {MAX_WHEELS} wheels, about 1 s to build, and it "
+        "doubles with every further wheel); remove wheels"
+    )
+
 
 def _frozen(values: ArrayLike, name: str, shape: tuple[int | None, ...]) -> FloatArray:
     """Return a read-only float copy of ``values`` after checking shape and finiteness."""
@@ -91,7 +107,8 @@ class Robot:
     Parameters
     ----------
     wheel_positions_m
-        (N, 2) steering-axis positions ``(x, y)`` in the body frame in [m].
+        (N, 2) steering-axis positions ``(x, y)`` in the body frame in [m], 2 <= N <=
+        :data:`MAX_WHEELS`.
     steer_min_rad, steer_max_rad
         (N,) lower and upper steering limits per wheel in [rad]. A range of at least
         2π means the wheel has no discontinuity.
@@ -141,6 +158,9 @@ class Robot:
             raise ConfigurationError(
                 f"wheel_positions_m: a drive needs at least 2 wheels, got {n}; add wheels"
             )
+        if n > MAX_WHEELS:
+            # before the pairwise gaps below: their matrix grows as N^2
+            raise ConfigurationError(f"wheel_positions_m: {_too_many_wheels(n)}")
         lo = _frozen(self.steer_min_rad, "steer_min_rad", (n,))
         hi = _frozen(self.steer_max_rad, "steer_max_rad", (n,))
         set_ = object.__setattr__
@@ -338,6 +358,9 @@ class Robot:
         spec = validate(RobotFile, document)
         kwargs = spec.robot.model_dump(exclude_none=True)
         wheels = spec.wheels
+        if len(wheels) > MAX_WHEELS:
+            # the line of the first wheel too many
+            raise document.error(("wheels", MAX_WHEELS), _too_many_wheels(len(wheels)))
         try:
             return cls(
                 wheel_positions_m=np.array([[w.x_m, w.y_m] for w in wheels]),

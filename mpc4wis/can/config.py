@@ -41,12 +41,22 @@ from mpc4wis.errors import ConfigurationError, check_fields, check_integer
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
 
-__all__ = ["AxisConfig", "CanSettings", "load_can_settings", "load_robot_file"]
+__all__ = [
+    "MAX_CONTROL_RATE_HZ",
+    "AxisConfig",
+    "CanSettings",
+    "load_can_settings",
+    "load_robot_file",
+]
 
 
 _TWO_PI = 2.0 * math.pi
 #: Largest node id of the CAN Simple id scheme (6 bits above the 5-bit command id).
 MAX_NODE_ID = 0x3F
+#: The fastest control loop [Hz]. One cycle's own work (feedback, odometry, a stack step,
+#: eight set-points) takes about 0.9-1.8 ms of CPU at p99; at 200 Hz that is a third of
+#: the period, at 500 Hz 70 % and at 1 kHz more than the period (deadlines missed).
+MAX_CONTROL_RATE_HZ = 200.0
 
 
 @dataclass(frozen=True)
@@ -180,6 +190,7 @@ class CanSettings:
             ),
             prefix="[can].",
         )
+        self._check_rate()
         if self.stop_decel_m_s2 is not None and not (
             math.isfinite(self.stop_decel_m_s2) and self.stop_decel_m_s2 > 0
         ):
@@ -207,6 +218,23 @@ class CanSettings:
             array = np.array(values, dtype=np.float64)
             array.setflags(write=False)
             object.__setattr__(self, name, array)
+
+    def _check_rate(self) -> None:
+        """Refuse a control rate the loop cannot keep or the drives' watchdog would trip on."""
+        rate = self.control_rate_hz
+        if rate > MAX_CONTROL_RATE_HZ:
+            raise ConfigurationError(
+                f"[can].control_rate_hz: {rate:g} Hz is above the limit of "
+                f"{MAX_CONTROL_RATE_HZ:g} Hz (one cycle's work takes up to about 1.8 ms, so a "
+                "faster loop misses its deadlines); use 100 Hz"
+            )
+        if 1.0 / rate >= self.drive_watchdog_s:
+            raise ConfigurationError(
+                f"[can].control_rate_hz: {rate:g} Hz sends a set-point every {1.0 / rate:g} s, "
+                f"not within drive_watchdog_s = {self.drive_watchdog_s:g} s, so the drives "
+                f"would disarm between set-points; use more than {1.0 / self.drive_watchdog_s:g}"
+                " Hz (100 Hz is the default)"
+            )
 
     # -- derived -----------------------------------------------------------------------------
     @property
@@ -362,7 +390,11 @@ class CanSettings:
             )
             return cls(steer_axes=steer, drive_axes=drive, **kwargs)
         except ConfigurationError as exc:
-            raise document.error(("can",), str(exc)) from exc
+            # a message "[can].key: ..." names its key: point at that key's line
+            message = str(exc).removeprefix("[can].")
+            key = message.split(":", 1)[0]
+            loc = ("can", key) if key in CanTable.model_fields else ("can",)
+            raise document.error(loc, message) from exc
 
     @classmethod
     def from_toml(cls, path: str | Path, robot: Robot) -> CanSettings:

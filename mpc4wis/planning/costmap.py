@@ -23,10 +23,25 @@ from scipy import ndimage
 from mpc4wis.errors import ConfigurationError, check_non_negative, check_positive
 from mpc4wis.geometry import FloatArray
 
-__all__ = ["Costmap", "OccupancyGrid"]
+__all__ = ["MAX_GRID_CELLS", "Costmap", "OccupancyGrid"]
 
 BoolArray = NDArray[np.bool_]
 Interpolation = Literal["nearest", "bilinear"]
+
+#: The most cells a grid may have: 100 m x 100 m at 5 cm. Loading a scenario (the costmap's
+#: distance transform and a plan to every goal) takes about 3 s at 4 million cells and 17 s
+#: at 16 million (Xeon @ 2.60 GHz); far larger grids do not fit in memory.
+MAX_GRID_CELLS = 4_000_000
+
+
+def _check_cells(rows: int, cols: int, resolution_m: object, fix: str) -> None:
+    """Refuse a grid of more than :data:`MAX_GRID_CELLS` cells before it is allocated."""
+    if rows * cols > MAX_GRID_CELLS:
+        raise ConfigurationError(
+            f"a grid of {rows:,} x {cols:,} cells at resolution_m = {resolution_m} m has "
+            f"{rows * cols:,.0f} cells, over the limit of {MAX_GRID_CELLS:,} (e.g. 100 m x "
+            f"100 m at 0.05 m); {fix}"
+        )
 
 
 def _points(xy_m: ArrayLike, name: str = "xy_m") -> FloatArray:
@@ -61,6 +76,7 @@ class OccupancyGrid:
             raise ConfigurationError(
                 f"occupied: expected a 2-D grid of at least 2 x 2 cells, got shape {occ.shape}"
             )
+        _check_cells(occ.shape[0], occ.shape[1], self.resolution_m, "use a smaller grid")
         occ.setflags(write=False)
         origin = np.array(self.origin_m, dtype=np.float64)
         if origin.shape != (2,) or not np.all(np.isfinite(origin)):
@@ -138,6 +154,7 @@ class OccupancyGrid:
         res = check_positive(resolution_m, "resolution_m")
         w = max(2, math.ceil((x1 - x0) / res - 1e-9))
         h = max(2, math.ceil((y1 - y0) / res - 1e-9))
+        _check_cells(h, w, res, "shrink bounds_m or raise resolution_m")
         grid = cls(np.zeros((h, w), dtype=bool), res, np.array([x0, y0]))
         border = check_non_negative(border_m, "border_m")
         if border > 0:
@@ -172,6 +189,7 @@ class OccupancyGrid:
                     f"rows[{i}]: every row must have {width} characters like row 0, "
                     f"got {len(line)}; pad the rows to the same length"
                 )
+        _check_cells(len(rows), width, resolution_m, "draw fewer or shorter rows")
         occ = np.array([[ch in occupied_chars for ch in line] for line in rows], dtype=bool)
         return cls(occ[::-1].copy(), resolution_m, np.asarray(origin_m, dtype=np.float64))
 
