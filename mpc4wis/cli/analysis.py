@@ -7,7 +7,8 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from mpc4wis.cli.common import add_robot_arguments, robot_from_args
+from mpc4wis.cli.common import FIGURE_SUFFIXES, add_robot_arguments, check_output, robot_from_args
+from mpc4wis.errors import ConfigurationError
 
 if TYPE_CHECKING:
     from mpc4wis.model import Robot
@@ -21,6 +22,9 @@ def _cmd_planes(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     from mpc4wis.io.plotting import plot_planes_figure
 
+    check_output(args.output, FIGURE_SUFFIXES, "-o", creates_folder=True)
+    if args.dpi < 1:
+        raise ConfigurationError(f"--dpi {args.dpi}: must be at least 1; e.g. --dpi 110")
     robot = robot_from_args(args)
     fig = plot_planes_figure(robot)
     args.output.parent.mkdir(parents=True, exist_ok=True)
@@ -90,8 +94,14 @@ def register(subparsers: Any) -> None:
         "planes", help="draw the discontinuity half-planes and the regions"
     )
     add_robot_arguments(planes)
-    planes.add_argument("-o", "--output", type=Path, default=Path("planes.png"))
-    planes.add_argument("--dpi", type=int, default=110)
+    planes.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        default=Path("planes.png"),
+        help="the figure (.png, .svg or .pdf; its folder is created; default planes.png)",
+    )
+    planes.add_argument("--dpi", type=int, default=110, help="dots per inch (default 110)")
     planes.set_defaults(func=_cmd_planes)
     regions = subparsers.add_parser("regions", help="print the regions of the velocity space")
     add_robot_arguments(regions)

@@ -8,6 +8,7 @@ import math
 import os
 from pathlib import Path
 
+from mpc4wis.cli.common import FIGURE_SUFFIXES, check_output
 from mpc4wis.errors import ConfigurationError
 
 __all__ = ["register"]
@@ -32,6 +33,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         raise ConfigurationError(f"--rounds: must be at least 1, got {args.rounds}")
     if args.budget_ms is not None and not (math.isfinite(args.budget_ms) and args.budget_ms > 0):
         raise ConfigurationError(f"--budget-ms: must be a positive number, got {args.budget_ms}")
+    check_output(args.plot, FIGURE_SUFFIXES, "--plot", creates_folder=True)
     results = run_cases(
         args.cases, args.ticks, args.rounds, args.budget_ms, progress=not args.json
     )
@@ -100,6 +102,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     )
     parser.add_argument("--list", action="store_true", help="list the cases and exit")
     parser.add_argument(
-        "--plot", type=Path, default=None, metavar="PNG", help="also draw p50/p99 per case"
+        "--plot",
+        type=Path,
+        default=None,
+        metavar="PNG",
+        help="also draw p50/p99 per case (.png, .svg or .pdf; its folder is created)",
     )
     parser.set_defaults(func=_cmd_bench)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -12,10 +13,16 @@ if TYPE_CHECKING:
     from mpc4wis.model import Robot
     from mpc4wis.planning.registry import PlannerParams
 
+#: The figure formats the commands write (matplotlib knows more; these are the ones kept).
+FIGURE_SUFFIXES = (".png", ".svg", ".pdf")
+
 __all__ = [
+    "FIGURE_SUFFIXES",
     "add_planner_arguments",
     "add_robot_arguments",
     "check_output",
+    "check_output_dir",
+    "check_port",
     "params_from_args",
     "robot_from_args",
     "robots_from_args",
@@ -101,14 +108,61 @@ def params_from_args(args: argparse.Namespace) -> PlannerParams:
     return planner_params(args.planner or args.default_planner)
 
 
-def check_output(path: Path | None, suffixes: tuple[str, ...], option: str) -> None:
-    """Refuse an output path before a run: a missing folder or an unknown suffix."""
+def _one_of(words: tuple[str, ...]) -> str:
+    """Return ``".a"`` or ``"one of .a, .b"``."""
+    return words[0] if len(words) == 1 else f"one of {', '.join(words)}"
+
+
+def check_output(
+    path: Path | None, suffixes: tuple[str, ...], option: str, *, creates_folder: bool = False
+) -> None:
+    """Refuse an output file before a run: an unknown suffix, a missing folder, a directory.
+
+    A command creates no folder for a file unless it says so (``creates_folder``; then the
+    folder must be one it can create): a mistyped folder is an error here, not a surprise
+    directory (nor a traceback after a long run).
+    """
     if path is None:
         return
     if path.suffix.lower() not in suffixes:
         raise ConfigurationError(
-            f"{option} {path}: write to a file ending in {' or '.join(suffixes)}"
+            f"{option} {path}: cannot write {path.suffix or 'a file without a suffix'}; "
+            f"give a file ending in {_one_of(suffixes)}"
         )
+    if path.is_dir():
+        raise ConfigurationError(f"{option} {path}: is a directory; give a file name")
     folder = path.parent
-    if not folder.is_dir():
-        raise ConfigurationError(f"{option} {path}: the folder {folder} does not exist; create it")
+    if creates_folder:
+        check_output_dir(folder, option, path)
+    elif not folder.is_dir():
+        raise ConfigurationError(
+            f"{option} {path}: the folder {folder} does not exist; create it or write elsewhere"
+        )
+
+
+def check_output_dir(path: Path, option: str, file: Path | None = None) -> None:
+    """Refuse an output directory before a run: a file, or a place nothing can be created.
+
+    The directory and its parents need not exist (the command creates them when it
+    writes); the nearest existing one must be a directory this process may write in.
+    ``file``, when given, is the output file that ``path`` is the folder of.
+    """
+    existing = path if path.exists() else next(p for p in path.parents if p.exists())
+    head = f"{option} {path}: " if file is None else f"{option} {file}: the folder {path} "
+    if not existing.is_dir():
+        what = "is a file" if existing == path else f"lies under the file {existing}"
+        raise ConfigurationError(f"{head}{what}, not a directory; give a directory")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ConfigurationError(
+            f"{head}cannot be created in {existing} (permission denied); write elsewhere"
+        )
+
+
+def check_port(port: int, option: str, minimum: int = 1) -> int:
+    """Return a UDP port number, or raise naming ``option`` (ports are 16-bit)."""
+    if not minimum <= port <= 65535:
+        free = " (0 picks a free one)" if minimum == 0 else ""
+        raise ConfigurationError(
+            f"{option} {port}: a port is between {minimum} and 65535{free}; pick one there"
+        )
+    return port

@@ -12,10 +12,12 @@ Example::
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
-from mpc4wis.cli.common import add_robot_arguments, robots_from_args
+from mpc4wis.cli.common import add_robot_arguments, check_output_dir, robots_from_args
+from mpc4wis.errors import check_integer
 
 __all__ = ["register"]
 
@@ -66,7 +68,11 @@ def register(subparsers: Any) -> None:
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no table")
     parser.add_argument(
-        "-o", "--output", type=Path, default=Path("results"), help="output directory"
+        "-o",
+        "--output",
+        type=Path,
+        default=Path("results"),
+        help="output directory (created with its parents; default results)",
     )
     gen = parser.add_argument_group(
         "generated courses and robots",
@@ -112,6 +118,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     from mpc4wis.experiments import run_sweep
     from mpc4wis.planning.params import load_params
 
+    check_output_dir(args.output, "-o")
     params = [load_params(path) for path in args.config]
     if args.merge is not None:
         from mpc4wis.robustness import merge_sweeps
@@ -167,13 +174,29 @@ def _counts(records: list[dict[str, Any]]) -> str:
 
 
 def _exit_code(records: list[dict[str, Any]]) -> int:
-    """Return 1 when no run finished (each raised), else 0: the tables say the rest."""
-    return 1 if records and all(r["status"] == "failed" for r in records) else 0
+    """Return 1 when any run failed (raised), else 0; say how many on stderr.
+
+    A timeout or a goal given up is a result that the tables report; a run that raised
+    is not, so even one makes the sweep's exit status say so (also with ``--quiet``).
+    """
+    failed = [r for r in records if r["status"] == "failed"]
+    if not failed:
+        return 0
+    first = failed[0]
+    print(
+        f"mpc4wis experiment: {len(failed)} of {len(records)} runs failed (the first: "
+        f"{first['scenario']} / {first['config']} / seed {first['seed']}: "
+        f"{first.get('error') or 'no error recorded'}); results.json has every error",
+        file=sys.stderr,
+    )
+    return 1
 
 
 def _generated(args: argparse.Namespace, params: list[Any]) -> int:
     from mpc4wis.robustness import run_generated_sweep
 
+    check_integer(args.generate, "--generate")
+    check_integer(args.generate_robots, "--generate-robots")
     families = None
     if args.family:
         families = [f.strip() for item in args.family for f in item.split(",") if f.strip()]

@@ -34,7 +34,8 @@ from mpc4wis.can.bus import (
     open_bus,
 )
 from mpc4wis.can.config import load_robot_file
-from mpc4wis.errors import BusFaultError, ConfigurationError
+from mpc4wis.cli.common import check_output, check_port
+from mpc4wis.errors import BusFaultError, ConfigurationError, check_positive
 from mpc4wis.model import POLICIES
 
 __all__ = ["register"]
@@ -107,7 +108,7 @@ def register(subparsers: Any) -> None:
         "--log",
         type=Path,
         default=None,
-        help="log every frame (python-can Logger: .blf, .log, .asc)",
+        help="log every frame (python-can Logger: .asc, .blf, .csv, .log or .trc)",
     )
     robot.add_argument(
         "--record",
@@ -161,6 +162,7 @@ def register(subparsers: Any) -> None:
 def _cmd_drives_sim(args: argparse.Namespace) -> int:
     from mpc4wis.can.sim_drives import SimulatedDrives
 
+    check_port(args.port, "--port")
     robot, settings = load_robot_file(args.robot)
     bus = open_bus(args.interface, args.channel, args.port)
     done = threading.Event()
@@ -252,6 +254,25 @@ def _stop_drives(proc: subprocess.Popen[str]) -> dict[str, Any] | None:
     return None
 
 
+#: The frame-log formats python-can writes without extra packages.
+_LOG_SUFFIXES = (".asc", ".blf", ".csv", ".log", ".trc")
+
+
+def _check_robot_arguments(args: argparse.Namespace) -> None:
+    """Refuse bad ports and output paths before a bus opens or a drive arms."""
+    check_port(args.port, "--port")
+    if args.udp_commands is not None:
+        check_port(args.udp_commands, "--udp-commands", minimum=0)
+    if args.duration_s is not None:
+        check_positive(args.duration_s, "--duration-s")
+    check_output(args.log, _LOG_SUFFIXES, "--log")
+    check_output(args.record, (".mcap",), "--record")
+    if args.interface == "virtual" and not args.simulate:
+        raise ConfigurationError(
+            "--interface virtual: nothing else is on an in-process virtual bus; add --simulate"
+        )
+
+
 def _cmd_robot(args: argparse.Namespace) -> int:
     from mpc4wis.can.driver import DriveBus
     from mpc4wis.can.loop import CanLoop, LoopSettings, run_virtual, velocity_stack
@@ -261,6 +282,7 @@ def _cmd_robot(args: argparse.Namespace) -> int:
     from mpc4wis.planning.registry import make_flip_manager
     from mpc4wis.stack import VelocitySource
 
+    _check_robot_arguments(args)
     robot, settings = load_robot_file(args.robot)
     loop_settings = LoopSettings(
         realtime_priority=args.rt_priority, clear_errors_on_arm=args.clear_errors
@@ -275,10 +297,6 @@ def _cmd_robot(args: argparse.Namespace) -> int:
         print(
             f"robot: listening for JSON commands on udp://127.0.0.1:{udp.address[1]}",
             file=sys.stderr,
-        )
-    if args.interface == "virtual" and not args.simulate:
-        raise ConfigurationError(
-            "--interface virtual: nothing else is on an in-process virtual bus; add --simulate"
         )
     extra: dict[str, Any] = {}
     params = load_params(args.config) if args.config is not None else None

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from mpc4wis.cli.common import (
+    FIGURE_SUFFIXES,
     add_planner_arguments,
     add_robot_arguments,
     check_output,
@@ -75,7 +76,7 @@ def simulate_command(args: argparse.Namespace) -> int:
     """Run the ``simulate`` sub-command; return the exit code."""
     from mpc4wis.sim.runner import run_closed_loop
 
-    check_output(args.output, (".png", ".svg", ".pdf"), "-o")
+    check_output(args.output, FIGURE_SUFFIXES, "-o")
     check_output(args.record, (".mcap",), "--record")
     robot = robot_from_args(args)
     params = params_from_args(args)
