@@ -15,6 +15,7 @@ __all__ = [
     "Mpc4wisError",
     "SolverError",
     "check_fields",
+    "check_finite",
     "check_flags",
     "check_integer",
     "check_non_negative",
@@ -51,6 +52,17 @@ def _number(value: object) -> float | None:
         return None
     out = float(value)
     return out if math.isfinite(out) else None
+
+
+def check_finite(value: object, name: str) -> float:
+    """Return ``value`` as a float, or raise :class:`ConfigurationError` naming ``name``.
+
+    ``value`` must be a finite real number (not a boolean: ``True`` is no coordinate).
+    """
+    out = _number(value)
+    if out is None:
+        raise ConfigurationError(f"{name}: must be a finite number, got {value!r}")
+    return out
 
 
 def check_positive(value: object, name: str) -> float:

@@ -30,6 +30,7 @@ from mpc4wis.geometry import FloatArray
 __all__ = [
     "BRANCH_FORWARD",
     "BRANCH_REVERSED",
+    "MAX_MAGNITUDE",
     "MAX_WHEELS",
     "POLICIES",
     "Robot",
@@ -72,6 +73,22 @@ _PAPER_WHEEL_NAMES = ("front_left", "rear_left", "rear_right", "front_right")
 #: wheels, 2.7 s at 9, 5.4 s at 10 and 9.9 s at 11 (Xeon @ 2.60 GHz), and the tracker
 #: needs several per goal. 8 keeps every smooth set and region map within about a second.
 MAX_WHEELS = 8
+
+
+#: The largest magnitude of any number of a robot (SI units, radians). Wheel positions of
+#: 1e6 m still give its regions and smooth sets; at 1e30 m the geometry overflows.
+MAX_MAGNITUDE = 1e6
+_MAGNITUDE_FIELDS = (
+    "wheel_positions_m",
+    "steer_min_rad",
+    "steer_max_rad",
+    "wheel_radius_m",
+    "max_wheel_speed_rad_s",
+    "max_steer_rate_rad_s",
+    "max_body_velocity",
+    "max_body_accel",
+    "footprint_margin_m",
+)
 
 
 def _too_many_wheels(n: int) -> str:
@@ -176,6 +193,19 @@ class Robot:
         self._validate(n)
 
     def _validate(self, n: int) -> None:
+        check_fields(
+            self,
+            positive=("wheel_radius_m", "max_wheel_speed_rad_s", "max_steer_rate_rad_s"),
+            non_negative=("footprint_margin_m",),
+        )
+        for key in _MAGNITUDE_FIELDS:  # first: the checks below compare these numbers
+            largest = float(np.max(np.abs(getattr(self, key))))
+            if largest > MAX_MAGNITUDE:
+                raise ConfigurationError(
+                    f"{key}: {largest:g} is over the limit of {MAX_MAGNITUDE:g} in magnitude "
+                    "(the geometry overflows with such numbers); give it in SI units "
+                    "(metres, radians; degrees in files)"
+                )
         for i in range(n):
             if not self.steer_min_rad[i] < self.steer_max_rad[i]:
                 raise ConfigurationError(
@@ -191,14 +221,10 @@ class Robot:
                 f"{math.degrees(self.steer_range_rad[i]):.1f} deg is under 180 deg, so some "
                 "velocities are unreachable; widen the range or pass allow_narrow_range=True"
             )
-        check_fields(
-            self,
-            positive=("wheel_radius_m", "max_wheel_speed_rad_s", "max_steer_rate_rad_s"),
-            non_negative=("footprint_margin_m",),
-        )
         for key in ("max_body_velocity", "max_body_accel"):
             if np.any(getattr(self, key) <= 0):
                 raise ConfigurationError(f"{key}: every limit must be positive")
+
         if len(self.wheel_names) != n:
             raise ConfigurationError(
                 f"wheel_names: expected {n} names, one per wheel, got {len(self.wheel_names)}"

@@ -40,6 +40,7 @@ from pydantic import (
 from mpc4wis.errors import ConfigurationError
 
 __all__ = [
+    "MAX_TIME_LIMIT_S",
     "CanTable",
     "CommandsFile",
     "Document",
@@ -55,6 +56,8 @@ __all__ = [
 
 #: A number in a file: an int or a float, never a boolean or a string, and finite.
 Number = StrictFloat
+#: The longest simulated run [s]: an hour (a planner that never arrives runs this long).
+MAX_TIME_LIMIT_S = 3600.0
 #: Loc of a value in a file: table names, array indices and the key.
 Loc = tuple[str | int, ...]
 
@@ -213,7 +216,7 @@ class ScenarioFile(FileModel):
 
     name: StrictStr | None = Field(None, min_length=1)
     description: StrictStr = ""
-    time_limit_s: Number = Field(gt=0.0)
+    time_limit_s: Number = Field(gt=0.0, le=MAX_TIME_LIMIT_S)
     nominal_travel_time_s: Number | None = Field(None, gt=0.0)
     jitter_m: Number = Field(0.08, ge=0.0)
     map: MapTable
@@ -505,6 +508,22 @@ def _inner_model(annotation: Any) -> type[BaseModel] | None:
     return None
 
 
+#: What to write instead of a value of the wrong type, per pydantic error type.
+_EXAMPLES = {"float_type": "1.0", "int_type": "3", "bool_type": "true", "string_type": '"text"'}
+
+
+def _shown(value: Any) -> str:
+    """Return a value as the file wrote it, with what it is when that is the mistake."""
+    if isinstance(value, bool):
+        return f"{str(value).lower()} (a boolean)"
+    if isinstance(value, str):
+        return f"{value!r} (a string)"
+    if isinstance(value, Mapping):
+        return "a table"
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def _message(model: type[BaseModel], error: Any, loc: Sequence[str | int]) -> str:
     """Return a message for one pydantic error that says what to write instead."""
     kind, value = error["type"], error.get("input")
@@ -536,11 +555,18 @@ def _message(model: type[BaseModel], error: Any, loc: Sequence[str | int]) -> st
         "model_attributes_type": "a table",
     }.get(kind)
     if expected is not None:
-        if hint:
+        if hint and not hint.startswith("add "):
+            # a hint that describes the value says what is expected (one that says what to
+            # add is for a missing key)
             expected = hint
-        return f"expected {expected}, got {value!r}"
+        example = _EXAMPLES.get(kind) if loc and isinstance(loc[-1], str) else None
+        fix = f"; write e.g. {key} = {example}" if example else ""
+        if expected == "a table" and key:
+            header = f"[{key}]" if loc and isinstance(loc[-1], str) else f"[[{key}]]"
+            fix = f"; write a {header} table with its keys"
+        return f"expected {expected}, got {_shown(value)}{fix}"
     if kind == "finite_number":
-        return f"must be finite, got {value!r}"
+        return f"must be finite, got {value!r}; write a finite number"
     if kind in ("greater_than", "greater_than_equal", "less_than_equal", "less_than"):
         bound = {
             "greater_than": "> {gt}",

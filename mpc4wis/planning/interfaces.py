@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any, Literal, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from mpc4wis.errors import check_finite, check_flags, check_positive
 from mpc4wis.footprint import Footprint
 from mpc4wis.geometry import FloatArray
 
@@ -46,6 +47,20 @@ class Goal:
     xy_tolerance_m: float = 0.25
     yaw_tolerance_rad: float = 0.35
     stop: bool = False
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        set_(self, "x_m", check_finite(self.x_m, "goal x_m"))
+        set_(self, "y_m", check_finite(self.y_m, "goal y_m"))
+        if self.yaw_rad is not None:
+            set_(self, "yaw_rad", check_finite(self.yaw_rad, "goal yaw_rad"))
+        set_(self, "xy_tolerance_m", check_positive(self.xy_tolerance_m, "goal xy_tolerance_m"))
+        set_(
+            self,
+            "yaw_tolerance_rad",
+            check_positive(self.yaw_tolerance_rad, "goal yaw_tolerance_rad"),
+        )
+        check_flags(self, ("stop",), prefix="goal ")
 
     @property
     def xy(self) -> FloatArray:

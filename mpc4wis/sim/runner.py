@@ -43,6 +43,7 @@ from mpc4wis.planning.registry import (
     make_planner,
     planner_params,
 )
+from mpc4wis.schema import MAX_TIME_LIMIT_S
 from mpc4wis.sim.metrics import count_entries
 from mpc4wis.sim.plant import Plant, PlantSettings, PlantState
 from mpc4wis.sim.result import RunLog, RunResult
@@ -300,8 +301,11 @@ def run_closed_loop(
     _check_divides(control_rate_hz, plan_rate_hz, "plan_rate_hz")
     _check_divides(control_rate_hz, global_rate_hz, "global_rate_hz")
     limit_s = base.time_limit_s if time_limit_s is None else float(time_limit_s)
-    if not (math.isfinite(limit_s) and limit_s > 0):
-        raise ConfigurationError(f"time_limit_s: must be a positive duration, got {limit_s!r}")
+    if not (math.isfinite(limit_s) and 0 < limit_s <= MAX_TIME_LIMIT_S):
+        raise ConfigurationError(
+            f"time_limit_s: must be a positive duration of at most {MAX_TIME_LIMIT_S:g} s "
+            f"(an hour of simulated time), got {limit_s!r}"
+        )
 
     # -- seeding: one SeedSequence for every random source ----------------------------------
     seq_jitter, seq_plant, seq_loc, seq_odom = np.random.SeedSequence(int(seed)).spawn(4)
