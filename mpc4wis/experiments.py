@@ -49,7 +49,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from mpc4wis.errors import ConfigurationError
+from mpc4wis.errors import ConfigurationError, check_integer
 from mpc4wis.paper import SIM_TABLE_II
 
 if TYPE_CHECKING:
@@ -696,6 +696,8 @@ def run_sweep(
         raise ConfigurationError(f"executor: expected one of {EXECUTORS}, got {executor!r}")
     if scheduler is not None and executor != "dask":
         raise ConfigurationError("scheduler: only used with executor='dask'; drop it or add that")
+    check_integer(seed, "seed", minimum=0)
+    _check_scenario_files(scenario_names)
     out = None if out_dir is None else Path(out_dir)
     keep = figures and out is not None
     robots = _robots(robot)
@@ -746,6 +748,15 @@ def run_sweep(
     if out is not None:
         _write(out, sweep, specs, jobs, executor, time.perf_counter() - t0, figures)
     return sweep
+
+
+def _check_scenario_files(names: Sequence[str]) -> None:
+    """Read every scenario file before the runs: a mistake is one error, not N failed runs."""
+    from mpc4wis.sim.scenarios import SCENARIO_NAMES, load_scenario
+
+    for name in names:
+        if name not in SCENARIO_NAMES:
+            load_scenario(name)  # cached by text: the runs in this process reuse it
 
 
 def _robots(robot: Robot | Sequence[Robot] | None) -> list[Robot]:

@@ -530,7 +530,7 @@ def merge_sweeps(
         path = part / "results.json"
         if not path.is_file():
             raise ConfigurationError(f"merge: no results.json in {str(part)!r}")
-        payloads.append(json.loads(path.read_text()))
+        payloads.append(_read_part(path))
     files = [_generated_files(part) for part in parts]
     if any(f != files[0] for f in files[1:]):
         raise ConfigurationError(
@@ -577,10 +577,53 @@ def merge_sweeps(
     return records, report
 
 
-def _generated_files(part: Path) -> dict[str, str]:
-    """Return ``{relative path: text}`` of a part's generated files."""
+#: The keys of a part's results.json that a merge reads, and of each of its runs.
+_PART_META = ("scenarios", "configs", "wall_time_s", "created")
+_PART_RUN = ("scenario", "robot", "config", "seed")
+
+
+def _read_part(path: Path) -> dict[str, Any]:
+    """Return a part's ``results.json``, checked for what a merge reads.
+
+    Raises
+    ------
+    ConfigurationError
+        When the file is not UTF-8 JSON written by ``mpc4wis experiment``.
+    """
+    try:
+        payload = json.loads(path.read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigurationError(
+            f"merge: {path}: not a results.json of mpc4wis experiment ({exc}); give the "
+            "output directory of a generated sweep"
+        ) from exc
+    meta = payload.get("meta") if isinstance(payload, dict) else None
+    runs = payload.get("runs") if isinstance(payload, dict) else None
+    problem = None
+    if not isinstance(meta, dict) or any(key not in meta for key in _PART_META):
+        problem = f"'meta' with {', '.join(_PART_META)}"
+    elif not (
+        isinstance(meta["scenarios"], list)
+        and isinstance(meta["configs"], list)
+        and isinstance(meta["wall_time_s"], int | float)
+    ):
+        problem = "lists meta.scenarios and meta.configs and a number meta.wall_time_s"
+    elif not isinstance(runs, list) or not all(
+        isinstance(r, dict) and all(key in r for key in _PART_RUN) for r in runs
+    ):
+        problem = f"'runs', each with {', '.join(_PART_RUN)}"
+    if problem is not None:
+        raise ConfigurationError(
+            f"merge: {path}: expected {problem}; give the output directory of a generated "
+            "sweep (written by mpc4wis experiment --generate)"
+        )
+    return payload
+
+
+def _generated_files(part: Path) -> dict[str, bytes]:
+    """Return ``{relative path: content}`` of a part's generated files (bytes: any file)."""
     root = part / "generated"
-    return {str(p.relative_to(root)): p.read_text() for p in sorted(root.rglob("*.toml"))}
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*.toml"))}
 
 
 def _write_report(out: Path, records: Sequence[dict[str, Any]]) -> RobustnessReport:

@@ -221,15 +221,20 @@ def _check_int(value: object, name: str, minimum: int) -> int:
     return int(value)
 
 
-def _choices(values: Sequence[str] | str, valid: Sequence[str], what: str) -> tuple[str, ...]:
-    """Check a non-empty list of names (a single string counts as one name)."""
+def _choices(
+    values: Sequence[str] | str, valid: Sequence[str], what: str, one: str
+) -> tuple[str, ...]:
+    """Check a non-empty list of names (a single string counts as one name).
+
+    ``what`` names the list in messages (``"families"``), ``one`` an item (``"family"``).
+    """
     items = (values,) if isinstance(values, str) else tuple(values)
     if not items:
         raise ConfigurationError(
-            f"{what}: give at least one {what[:-1]}; choose from {', '.join(valid)}"
+            f"{what}: give at least one {one}; choose from {', '.join(valid)}"
         )
     for item in items:
-        _check_choice(item, valid, what[:-1])
+        _check_choice(item, valid, one)
     return items
 
 
@@ -925,8 +930,8 @@ def generate_courses(
     """
     n = _check_int(n, "n", 1)
     seed = _check_int(seed, "seed", 0)
-    fams = _choices(families, FAMILIES, "families")
-    heads = _choices(headings, HEADINGS, "headings")
+    fams = _choices(families, FAMILIES, "families", "family")
+    heads = _choices(headings, HEADINGS, "headings", "heading")
     return [
         generate_course(i, seed, fams[i % len(fams)], heads[(i // len(fams)) % len(heads)])
         for i in range(n)
@@ -1076,7 +1081,7 @@ def generate_robots(n: int, seed: int = 0, kinds: Sequence[str] = ROBOT_KINDS) -
     """
     n = _check_int(n, "n", 1)
     seed = _check_int(seed, "seed", 0)
-    chosen = _choices(kinds, ROBOT_KINDS, "kinds")
+    chosen = _choices(kinds, ROBOT_KINDS, "kinds", "kind")
     return [generate_robot(i, seed, chosen[i % len(chosen)]) for i in range(n)]
 
 

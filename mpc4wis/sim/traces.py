@@ -11,6 +11,7 @@ of every scenario and configuration as ``traces.npz`` beside ``results.json``.
 from __future__ import annotations
 
 import json
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -131,7 +132,8 @@ def trace_of(result: RunResult, rate_hz: float = 10.0) -> RunTrace:
     if log is None or len(log) == 0:
         raise ConfigurationError("result: the run has no log; run it with its log kept")
     pick = np.union1d(log.every(rate_hz), [len(log) - 1])  # the last sample too
-    arrays = {
+    # float32 halves the file (a trace is drawn, not computed with); typed loosely for that
+    arrays: dict[str, Any] = {
         name: np.asarray(getattr(log, name))[pick].astype(np.float32) for name in _LOG_ARRAYS
     }
     world = result.world
@@ -177,24 +179,49 @@ def save_traces(path: str | Path, traces: Sequence[RunTrace]) -> Path:
 
 def load_traces(path: str | Path) -> list[RunTrace]:
     """Read the traces of :func:`save_traces`."""
+    # np.load gets an open file that this function closes: a file that is no archive
+    # leaves nothing open behind
     try:
-        data = np.load(Path(path), allow_pickle=False)
-    except (OSError, ValueError) as exc:
+        with Path(path).open("rb") as handle:
+            return _read_npz(handle, path)
+    except OSError as exc:
         raise ConfigurationError(f"traces {path}: cannot be read ({exc})") from exc
+
+
+def _read_npz(handle: Any, path: str | Path) -> list[RunTrace]:
+    """Return the traces in the open file ``handle`` of ``path``."""
+    try:
+        data = np.load(handle, allow_pickle=False)
+    except (ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise ConfigurationError(f"traces {path}: cannot be read ({exc})") from exc
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise ConfigurationError(f"traces {path}: cannot be read (one array, not an .npz)")
     with data:
-        meta = json.loads(str(data["meta"]))
-        out = []
-        for i, m in enumerate(meta):
-            goals = tuple(Goal(*g) for g in m.pop("goals"))
-            n_paths = m.pop("n_paths")
-            out.append(
-                RunTrace(
-                    **m,
-                    goals=goals,
-                    paths=tuple(data[f"{i}/path{k}"] for k in range(n_paths)),
-                    event_poses=data[f"{i}/event_poses"],
-                    log=TraceLog(**{name: data[f"{i}/{name}"] for name in _LOG_ARRAYS}),
-                    steer_limits_rad=data[f"{i}/steer_limits_rad"],
-                )
+        try:
+            return _traces(data)
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            # a foreign or damaged .npz: a missing array, bad JSON or a wrong layout
+            raise ConfigurationError(
+                f"traces {path}: not a traces file of mpc4wis ({type(exc).__name__}: {exc}); "
+                "write it with save_traces (mpc4wis experiment writes traces.npz)"
+            ) from exc
+
+
+def _traces(data: Any) -> list[RunTrace]:
+    """Return the traces in an opened ``.npz`` of :func:`save_traces`."""
+    meta = json.loads(str(data["meta"]))
+    out = []
+    for i, m in enumerate(meta):
+        goals = tuple(Goal(*g) for g in m.pop("goals"))
+        n_paths = m.pop("n_paths")
+        out.append(
+            RunTrace(
+                **m,
+                goals=goals,
+                paths=tuple(data[f"{i}/path{k}"] for k in range(n_paths)),
+                event_poses=data[f"{i}/event_poses"],
+                log=TraceLog(**{name: data[f"{i}/{name}"] for name in _LOG_ARRAYS}),
+                steer_limits_rad=data[f"{i}/steer_limits_rad"],
             )
+        )
     return out
