@@ -41,15 +41,23 @@ from mpc4wis.errors import ConfigurationError, check_fields, check_integer
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
 
-__all__ = ["AxisConfig", "CanSettings", "load_can_settings", "load_robot_file"]
+__all__ = [
+    "CONTROL_RATE_RANGE_HZ",
+    "AxisConfig",
+    "CanSettings",
+    "load_can_settings",
+    "load_robot_file",
+]
 
 
 _TWO_PI = 2.0 * math.pi
 #: Largest node id of the CAN Simple id scheme (6 bits above the 5-bit command id).
 MAX_NODE_ID = 0x3F
-#: The loop's rate range [Hz]: below it the stop ramp and the drives' watchdog feed are too
-#: coarse; above it a Python loop cannot keep its deadlines (every cycle would be late).
-CONTROL_RATE_RANGE_HZ = (10.0, 1000.0)
+#: The loop's rate range [Hz]. Below it the stop ramp and the drives' watchdog feed are too
+#: coarse. Above it the loop misses its deadlines: one cycle's own work (feedback, odometry,
+#: a stack step, eight set-points) takes about 0.9-1.8 ms of CPU at p99; at 200 Hz that is
+#: a third of the period, at 500 Hz 70 % and at 1 kHz more than the period.
+CONTROL_RATE_RANGE_HZ = (10.0, 200.0)
 #: Longest stale-feedback timeout [s]: a longer one drives blind for that long.
 MAX_FEEDBACK_TIMEOUT_S = 0.25
 #: Longest missing-heartbeat timeout [s].
@@ -491,7 +499,11 @@ class CanSettings:
             settings.check_robot(robot)
             return settings
         except ConfigurationError as exc:
-            raise document.error(("can",), str(exc)) from exc
+            # a message "[can].key: ..." names its key: point at that key's line
+            message = str(exc).removeprefix("[can].")
+            key = message.split(":", 1)[0]
+            loc = ("can", key) if key in CanTable.model_fields else ("can",)
+            raise document.error(loc, message) from exc
 
     @classmethod
     def from_toml(cls, path: str | Path, robot: Robot) -> CanSettings:

@@ -46,7 +46,8 @@ from mpc4wis.can.bus import (
     open_bus,
 )
 from mpc4wis.can.config import load_robot_file
-from mpc4wis.errors import BusFaultError, ConfigurationError
+from mpc4wis.cli.common import check_output, check_port
+from mpc4wis.errors import BusFaultError, ConfigurationError, check_positive
 from mpc4wis.model import POLICIES
 
 __all__ = ["register"]
@@ -142,7 +143,7 @@ def register(subparsers: Any) -> None:
         "--log",
         type=Path,
         default=None,
-        help="log every frame (python-can Logger: .blf, .log, .asc)",
+        help="log every frame (python-can Logger: .asc, .blf, .csv, .log or .trc)",
     )
     robot.add_argument(
         "--record",
@@ -279,6 +280,7 @@ def _follow_parent(parent_pid: int, done: threading.Event) -> None:
 def _cmd_drives_sim(args: argparse.Namespace) -> int:
     from mpc4wis.can.sim_drives import SimulatedDrives
 
+    check_port(args.port, "--port")
     done = threading.Event()
 
     def stop(signum: int, frame: FrameType | None) -> None:
@@ -546,6 +548,25 @@ def _stop_drives(proc: subprocess.Popen[str]) -> dict[str, Any] | None:
     return None
 
 
+#: The frame-log formats python-can writes without extra packages.
+_LOG_SUFFIXES = (".asc", ".blf", ".csv", ".log", ".trc")
+
+
+def _check_robot_arguments(args: argparse.Namespace) -> None:
+    """Refuse bad ports and output paths before a bus opens or a drive arms."""
+    check_port(args.port, "--port")
+    if args.udp_commands is not None:
+        check_port(args.udp_commands, "--udp-commands", minimum=0)
+    if args.duration_s is not None:
+        check_positive(args.duration_s, "--duration-s")
+    check_output(args.log, _LOG_SUFFIXES, "--log")
+    check_output(args.record, (".mcap",), "--record")
+    if args.interface == "virtual" and not args.simulate:
+        raise ConfigurationError(
+            "--interface virtual: nothing else is on an in-process virtual bus; add --simulate"
+        )
+
+
 # -- the robot command -------------------------------------------------------------------------
 def _cmd_robot(args: argparse.Namespace) -> int:
     try:
@@ -582,11 +603,8 @@ def _run_robot(args: argparse.Namespace, lifetime: _Lifetime) -> int:
     from mpc4wis.planning.params import load_params
     from mpc4wis.planning.registry import make_flip_manager
 
+    _check_robot_arguments(args)
     robot, settings = load_robot_file(args.robot)
-    if args.interface == "virtual" and not args.simulate:
-        raise ConfigurationError(
-            "--interface virtual: nothing else is on an in-process virtual bus; add --simulate"
-        )
     loop_settings = _loop_settings(args)
     source, udp = _command_source(args)
     extra: dict[str, Any] = {}
