@@ -375,10 +375,33 @@ def _can_cases() -> dict[str, Case]:
         "can-robot-empty": robot_run("", "wheels: missing"),
         "can-not-a-table": robot_run("can = 3\n" + WHEELS, "can: expected a table"),
         "can-unknown-key": robot_run(can + "rate = 100\n", "can.rate: unknown key"),
-        "can-rate-1e6": robot_run(can + "control_rate_hz = 1e6\n", "above the limit of 200 Hz"),
-        "can-rate-201": robot_run(can + "control_rate_hz = 201\n", "above the limit of 200 Hz"),
-        "can-rate-under-watchdog": robot_run(
-            can + "control_rate_hz = 5\n", "would disarm between set-points"
+        "can-rate-1e6": robot_run(can + "control_rate_hz = 1e6\n", "must lie in 10..200 Hz"),
+        "can-rate-201": robot_run(can + "control_rate_hz = 201\n", "must lie in 10..200 Hz"),
+        "can-rate-5": robot_run(can + "control_rate_hz = 5\n", "must lie in 10..200 Hz"),
+        "can-rate-0.01": robot_run(can + "control_rate_hz = 0.01\n", "must lie in 10..200 Hz"),
+        "can-feedback-timeout-1e9": robot_run(
+            can + "feedback_timeout_s = 1e9\n", "longer drives blind"
+        ),
+        "can-feedback-timeout-under-a-period": robot_run(
+            can + "control_rate_hz = 20\nfeedback_timeout_s = 0.03\n", "one control period"
+        ),
+        "can-watchdog-1ms": robot_run(
+            can + "drive_watchdog_s = 0.001\n", "shorter trips on jitter"
+        ),
+        "can-watchdog-10s": robot_run(can + "drive_watchdog_s = 10\n", "drive on that long"),
+        "can-heartbeat-timeout-1e3": robot_run(
+            can + "heartbeat_timeout_s = 1000\n", "must be at most"
+        ),
+        "can-stop-timeout-short": robot_run(
+            can + "stop_timeout_s = 0.05\n", "shorter than a controlled stop"
+        ),
+        "can-stop-timeout-1e4": robot_run(can + "stop_timeout_s = 1e4\n", "stop_timeout_s"),
+        "can-arm-timeout-1e4": robot_run(can + "arm_timeout_s = 1e4\n", "arm_timeout_s"),
+        "can-disarm-confirm-tiny": robot_run(
+            can + "disarm_confirm_s = 0.001\n", "confirmed by a heartbeat"
+        ),
+        "can-endpoints-missing": robot_run(
+            can + 'endpoints_file = "no-such.json"\n', "flat_endpoints.json"
         ),
         "can-node-id-bool": robot_run(can + "steer_node_ids = [0, true, 2, 3]\n", "ids[1]"),
         "can-node-id-float": robot_run(can + "drive_node_ids = 4.5\n", "expected an integer"),
