@@ -38,6 +38,8 @@ bench: $(STAMP)
 	$(BIN)/pytest benchmarks --benchmark-only --benchmark-json=$(OUT)/bench.json -p no:randomly
 	$(BIN)/mpc4wis bench --json > $(OUT)/timing.json
 	$(BIN)/python benchmarks/bench_budget.py --json $(OUT)/budget.json
+	$(BIN)/python benchmarks/fault_reactions.py --json $(OUT)/fault_reactions.json
+	$(BIN)/python benchmarks/bench_steer_rate.py --json $(OUT)/steer_rate.json
 
 experiments: $(STAMP)
 	$(BIN)/pytest -m slow

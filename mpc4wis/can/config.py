@@ -382,6 +382,20 @@ class CanSettings:
         timeout = math.ceil(self.stop_timeout_s / self.period_s - 1e-9)
         return min(ramp, timeout) + 2
 
+    def stop_time_bound_s(
+        self, robot: Robot, speed_rad_s: float | None = None, gap_s: float | None = None
+    ) -> float:
+        """Return the longest controlled stop [s] from ``speed_rad_s`` to the disarm.
+
+        The ramp (at :meth:`stop_decel_rad_s2`, never longer than :attr:`stop_timeout_s`)
+        plus two cycle gaps: the cycle that sends the zero set-points and the one that
+        disarms. ``gap_s`` is the largest gap between two cycles (default: one period; an
+        overloaded loop's is longer).
+        """
+        speed = robot.max_wheel_speed_rad_s if speed_rad_s is None else abs(speed_rad_s)
+        ramp = min(speed / self.stop_decel_rad_s2(robot), self.stop_timeout_s)
+        return ramp + 2.0 * (self.period_s if gap_s is None else max(gap_s, self.period_s))
+
     # -- conversions -------------------------------------------------------------------------
     def steer_to_motor_rev(self, steer_rad: ArrayLike) -> FloatArray:
         """(N,) steering angles [rad] -> motor positions [rev]."""

@@ -166,6 +166,7 @@ class _Axis:
     drop_cmds: frozenset[int] | None = None
     delay_s: float = 0.0
     silent: bool = False
+    velocity_override: float | None = None
     watchdog_on: bool = False
     watchdog_s: float = 0.0
     events: list[tuple[float, str]] = field(default_factory=list)
@@ -395,6 +396,20 @@ class SimulatedDrives:
         with self._lock:
             self._nodes([node_id])[0].silent = silent
             return self._note(f"silent={silent} node={node_id}")
+
+    def set_encoder_velocity(self, node_id: int, velocity_rev_s: float | None) -> float:
+        """Report ``velocity_rev_s`` as one node's encoder velocity (a broken encoder).
+
+        None restores the true value. Returns the time of the injection.
+        """
+        if velocity_rev_s is not None and not math.isfinite(velocity_rev_s):
+            raise ConfigurationError(
+                f"velocity_rev_s: a finite value or None, got {velocity_rev_s!r} (a non-finite "
+                "one is refused by the encoder already)"
+            )
+        with self._lock:
+            self._nodes([node_id])[0].velocity_override = velocity_rev_s
+            return self._note(f"encoder velocity {velocity_rev_s} node={node_id}")
 
     def inject_axis_error(self, node_id: int, error: int = AxisError.DRV_FAULT) -> float:
         """Latch ``error`` on one axis (it disarms and reports at once); return the time."""
@@ -648,7 +663,14 @@ class SimulatedDrives:
     def _publish_encoders(self, now: float) -> None:
         with self._lock:
             frames = [
-                (a, self.codec.encoder_estimates(a.node_id, a.position_rev, a.velocity_rev_s))
+                (
+                    a,
+                    self.codec.encoder_estimates(
+                        a.node_id,
+                        a.position_rev,
+                        a.velocity_rev_s if a.velocity_override is None else a.velocity_override,
+                    ),
+                )
                 for a in self._axes
             ]
         for axis, frame in frames:
