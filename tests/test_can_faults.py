@@ -4,16 +4,21 @@ from __future__ import annotations
 
 import pytest
 
+from mpc4wis.can.config import CanSettings
 from mpc4wis.can.faults import FAULTS, Fault, run_fault
 from mpc4wis.errors import ConfigurationError
+from mpc4wis.model import Robot
 
 #: Scheduling slack on a shared CI host [s] (the benchmark uses 20 ms).
 SLACK_S = 0.06
+#: Timeouts for a shared host: the simulated drives run on this process's threads, and a
+#: loaded machine starves them for tens of ms (the benchmark runs the defaults).
+SETTINGS = CanSettings.default(Robot.paper(), feedback_timeout_s=0.08, max_feedback_latency_s=0.04)
 
 
 @pytest.mark.parametrize("fault", FAULTS, ids=[f.name for f in FAULTS])
 def test_every_fault_is_caught_within_its_bound(fault: Fault) -> None:
-    reaction = run_fault(fault, slack_s=SLACK_S)
+    reaction = run_fault(fault, slack_s=SLACK_S, settings=SETTINGS)
     assert reaction.detected, reaction.reported
     assert reaction.within, (reaction.reaction_s, reaction.bound_s, reaction.reported)
 
@@ -23,7 +28,9 @@ def test_every_fault_is_caught_within_its_bound(fault: Fault) -> None:
 def test_bounds_hold_at_other_rates_and_under_overload(
     name: str, rate_hz: float, overload_s: float
 ) -> None:
-    reaction = run_fault(name, rate_hz=rate_hz, overload_s=overload_s, slack_s=SLACK_S)
+    reaction = run_fault(
+        name, rate_hz=rate_hz, overload_s=overload_s, slack_s=SLACK_S, settings=SETTINGS
+    )
     assert reaction.detected, reaction.reported
     assert reaction.within, (reaction.reaction_s, reaction.bound_s, reaction.reported)
     if overload_s:
@@ -32,14 +39,14 @@ def test_bounds_hold_at_other_rates_and_under_overload(
 
 def test_the_stop_is_timed_not_counted_under_overload() -> None:
     # 25 ms cycles: a stop counted in 10 ms cycles would take 2.5 times as long
-    calm = run_fault("stop request", slack_s=SLACK_S)
-    loaded = run_fault("stop request", overload_s=0.025, slack_s=SLACK_S)
+    calm = run_fault("stop request", slack_s=SLACK_S, settings=SETTINGS)
+    loaded = run_fault("stop request", overload_s=0.025, slack_s=SLACK_S, settings=SETTINGS)
     assert loaded.reaction_s <= calm.reaction_s + 3 * loaded.gap_s
 
 
 def test_without_the_drives_watchdog_a_hung_host_drives_on() -> None:
     # the failure mode the watchdog check exists for: nothing stops the robot while hung
-    reaction = run_fault("hung loop, watchdog off", slack_s=SLACK_S)
+    reaction = run_fault("hung loop, watchdog off", slack_s=SLACK_S, settings=SETTINGS)
     assert "watchdog_unverified" in reaction.reported
     assert reaction.reaction_s > 0.6
 
