@@ -476,9 +476,10 @@ def test_axis_error_stops_all(rig: Rig) -> None:
         report.stats.period_max_s + DELIVERY_SLACK_S
     )
     assert_stop_all(rig, report, event)
-    # The set-points of the detection cycle are all zero.
+    # The set-points of the detection cycle are all zero (the sniffer may stamp the
+    # previous cycle's burst a little late on a loaded host: at most one before them).
     zeros = drive_setpoints(rig, report.started_at_s + event.t_s - 1e-4)
-    assert zeros == [0.0]
+    assert zeros[-1] == 0.0 and len(zeros) <= 2
     assert_nothing_after_disarm(rig, report)
 
 

@@ -758,17 +758,9 @@ def test_prepare_builds_every_branch_vector_once():
     assert all(tracker.piece_set(key) is ps for key, ps in built.items())  # not rebuilt
 
 
-def test_prepare_refuses_to_enumerate_many_wheels():
-    angles = np.linspace(0.0, 2.0 * np.pi, 9, endpoint=False)
-    robot = Robot(
-        wheel_positions_m=0.3 * np.stack([np.cos(angles), np.sin(angles)], axis=-1),
-        steer_min_rad=np.full(9, -np.radians(130.0)),
-        steer_max_rad=np.full(9, np.radians(130.0)),
-    )
-    tracker = make_tracker("osqp", robot)
-    with pytest.raises(ConfigurationError, match="branch_vectors"):
-        tracker.prepare()
-    assert tracker.prepare([(1,) * 9]) == 1
+def test_prepare_takes_a_list_of_branch_vectors():
+    tracker = make_tracker("osqp", PAPER)
+    assert tracker.prepare([(1, 1, 1, 1), (-1, -1, -1, -1)]) == 2
 
 
 def test_default_linearisation_follows_the_plan_only_while_it_holds():

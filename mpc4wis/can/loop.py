@@ -967,8 +967,8 @@ class CanLoop:
         enable, timeout = self.endpoints[WATCHDOG_ENABLE], self.endpoints[WATCHDOG_TIMEOUT]
         problems = []
         for axis in self.can.axes:
-            raw_on = self.drives.read_endpoint(axis.node_id, enable.id)
-            raw_t = self.drives.read_endpoint(axis.node_id, timeout.id)
+            raw_on = self._read(axis.node_id, enable.id)
+            raw_t = self._read(axis.node_id, timeout.id)
             problem = watchdog_problem(
                 None if raw_on is None else enable.from_raw(raw_on),
                 None if raw_t is None else timeout.from_raw(raw_t),
@@ -977,6 +977,14 @@ class CanLoop:
             if problem:
                 problems.append(f"node {axis.node_id}: {problem}")
         return problems
+
+    def _read(self, node_id: int, endpoint_id: int) -> int | None:
+        """Read an endpoint before arming, asking up to three times (a lost frame)."""
+        for _ in range(3):
+            raw = self.drives.read_endpoint(node_id, endpoint_id, timeout_s=0.2)
+            if raw is not None:
+                return raw
+        return None
 
     def _confirm_disarm(
         self, clock: Clock, t0: float, cycle: int, events: list[SafetyEvent]

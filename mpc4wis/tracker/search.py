@@ -278,15 +278,11 @@ class Tracker(ABC):
         A branch vector's pieces are found once, by a linear program per candidate cone
         (tens of ms); :meth:`solve` does it on first use. A real-time loop calls this
         before it starts so that no tick pays for it (the first pricing of an alternative
-        branch vector would). ``None`` prepares every vector of up to eight wheels.
+        branch vector would). ``None`` prepares every vector: 2^N, at most 256 for the
+        eight wheels a robot may have.
         """
         if branch_vectors is None:
             n_w = self.robot.n_wheels
-            if n_w > 8:
-                raise ConfigurationError(
-                    f"branch_vectors: {n_w} wheels have {2**n_w} branch vectors; name the "
-                    "ones to prepare"
-                )
             branch_vectors = itertools.product((BRANCH_FORWARD, BRANCH_REVERSED), repeat=n_w)
         count = 0
         for branches in branch_vectors:
