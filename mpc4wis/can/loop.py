@@ -965,7 +965,7 @@ class CanLoop:
         if self.endpoints is None:
             return ["no endpoint ids of the drives' firmware ([can].endpoints_file)"]
         enable, timeout = self.endpoints[WATCHDOG_ENABLE], self.endpoints[WATCHDOG_TIMEOUT]
-        problems = []
+        found: dict[str, list[int]] = {}
         for axis in self.can.axes:
             raw_on = self._read(axis.node_id, enable.id)
             raw_t = self._read(axis.node_id, timeout.id)
@@ -975,8 +975,12 @@ class CanLoop:
                 self.can.drive_watchdog_s,
             )
             if problem:
-                problems.append(f"node {axis.node_id}: {problem}")
-        return problems
+                found.setdefault(problem, []).append(axis.node_id)
+        # one line per problem, with the nodes that have it
+        return [
+            f"node{'s' if len(nodes) > 1 else ''} {', '.join(map(str, nodes))}: {problem}"
+            for problem, nodes in found.items()
+        ]
 
     def _read(self, node_id: int, endpoint_id: int) -> int | None:
         """Read an endpoint before arming, asking up to three times (a lost frame)."""
