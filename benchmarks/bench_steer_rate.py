@@ -247,6 +247,11 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
     parser.add_argument("--timing", action="store_true")
+    parser.add_argument(
+        "--checked-only",
+        action="store_true",
+        help="closed-loop runs with the check on only (the shipped tracker)",
+    )
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     header = f"{'case':34s} {'ticks':>6s} {'>5% %':>7s} {'p99':>7s} {'max':>7s}"
@@ -263,7 +268,7 @@ def main() -> None:
     if args.closed_loop:
         for backend in args.backends:
             for scenario, seed in itertools.product(args.scenarios, args.seeds):
-                for check in (False, True):
+                for check in (True,) if args.checked_only else (False, True):
                     rec = closed_loop(backend, scenario, check, seed)
                     name = f"{scenario}/{seed} mpc-{backend} check={'on' if check else 'off'}"
                     rec |= {"case": name}
