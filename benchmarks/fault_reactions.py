@@ -27,6 +27,8 @@ CONDITIONS = (
 
 
 def _ms(value: float) -> str:
+    if value != value:  # NaN: not injected
+        return "–"
     return "never" if value == float("inf") else f"{value * 1e3:.0f}"
 
 
@@ -52,6 +54,7 @@ def main(argv: list[str] | None = None) -> int:
                 "bound_ms": r.bound_s * 1e3,
                 "gap_ms": r.gap_s * 1e3,
                 "within": r.within,
+                "injected": r.injected,
             }
         )
     print("| fault | " + " | ".join(c[0] for c in CONDITIONS) + " |")
@@ -64,6 +67,12 @@ def main(argv: list[str] | None = None) -> int:
             cells.append(f"{_ms(row['reaction_ms'] / 1e3)} / {_ms(row['bound_ms'] / 1e3)}{mark}")
         print(f"| {fault.name} | " + " | ".join(cells) + " |")
     missed = [x for x in rows if not x["within"]]
+    for x in rows:
+        if not x["injected"]:
+            print(
+                f"not injected: {x['fault']} at {x['condition']}: the loop stopped before "
+                f"({', '.join(x['reported'])})"
+            )
     print(
         f"\n{len(rows) - len(missed)} of {len(rows)} reactions within their bound "
         "(ms: measured / bound)"

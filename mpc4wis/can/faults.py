@@ -259,6 +259,9 @@ class FaultReaction:
         The documented bound [s].
     gap_s
         The largest gap between two cycles [s].
+    injected
+        The fault was injected (False: the loop had stopped before, for the reason in
+        ``reported``, e.g. stale feedback on a host too loaded for its timeouts).
     report
         The loop's report.
     """
@@ -271,12 +274,13 @@ class FaultReaction:
     reaction_s: float
     bound_s: float
     gap_s: float
+    injected: bool = True
     report: LoopReport | None = field(default=None, compare=False, repr=False)
 
     @property
     def within(self) -> bool:
         """True when the fault was detected and the reaction kept its bound."""
-        return self.detected and self.reaction_s <= self.bound_s
+        return self.injected and self.detected and self.reaction_s <= self.bound_s
 
 
 def run_fault(
@@ -359,6 +363,7 @@ def run_fault(
         drives.close()
         sim.close()
     t_inject = state.get("t", np.inf)
+    injected = "t" in state
     kinds = tuple(e.kind.value for e in report.events)
     detected = fault.kind is None or fault.kind.value in kinds
     gap = max(report.stats.period_max_s, can_settings.period_s)
@@ -369,9 +374,10 @@ def run_fault(
         overload_s=float(overload_s),
         reported=kinds,
         detected=detected,
-        reaction_s=idle_at - t_inject,
+        reaction_s=idle_at - t_inject if injected else float("nan"),
         bound_s=fault.bound(context, gap, speed) + slack_s,
         gap_s=gap,
+        injected=injected,
         report=report,
     )
 
