@@ -13,7 +13,7 @@ from mpc4wis.model import Robot
 SLACK_S = 0.06
 #: Timeouts for a shared host: the simulated drives run on this process's threads, and a
 #: loaded machine starves them for tens of ms (the benchmark runs the defaults).
-SETTINGS = CanSettings.default(Robot.paper(), feedback_timeout_s=0.08, max_feedback_latency_s=0.04)
+SETTINGS = CanSettings.default(Robot.paper(), feedback_timeout_s=0.1, max_feedback_latency_s=0.06)
 
 
 @pytest.mark.parametrize("fault", FAULTS, ids=[f.name for f in FAULTS])

@@ -57,8 +57,8 @@ ROBOT = Robot.paper()
 #: and a spurious stale-feedback stop would hide the fault under test. Every bound below is
 #: computed from these settings, so the reactions are checked exactly as for the default.
 #: The latency bound of the rigs: the simulated drives answer from this process's threads,
-#: and on a loaded 2-core host their round trips reached 17 ms (real drives: ~1 ms).
-SETTINGS = CanSettings.default(ROBOT, feedback_timeout_s=0.08, max_feedback_latency_s=0.04)
+#: and on a loaded 2-core host their round trips reached 45 ms (real drives: ~1 ms).
+SETTINGS = CanSettings.default(ROBOT, feedback_timeout_s=0.08, max_feedback_latency_s=0.07)
 PERIOD_S = SETTINGS.period_s
 CODEC = Codec()
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -688,7 +688,7 @@ def test_the_loop_steps_the_simulator_s_stack_to_a_goal() -> None:
 @pytest.fixture
 def robot_file(tmp_path: Path) -> Path:
     path = tmp_path / "robot.toml"
-    text = ROBOT.to_toml() + "\n[can]\nfeedback_timeout_s = 0.08\nmax_feedback_latency_s = 0.04\n"
+    text = ROBOT.to_toml() + "\n[can]\nfeedback_timeout_s = 0.08\nmax_feedback_latency_s = 0.07\n"
     path.write_text(text, encoding="utf-8")
     return path
 

@@ -110,7 +110,7 @@ def robot_run(tmp_path: Path, port: int) -> Iterator[RobotRun]:
     # A generous feedback timeout: the machine may be loaded, the run must not stop early.
     robot_file.write_text(
         Robot.paper().to_toml()
-        + "\n[can]\nfeedback_timeout_s = 0.25\nmax_feedback_latency_s = 0.05\n",
+        + "\n[can]\nfeedback_timeout_s = 0.25\nmax_feedback_latency_s = 0.1\n",
         encoding="utf-8",
     )
     commands = tmp_path / "commands.toml"
