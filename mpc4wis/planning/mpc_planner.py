@@ -119,9 +119,9 @@ class MpcPlannerSettings:
     collision_margin_m
         Extra clearance [m] beyond the footprint that the predicted horizon keeps. It covers
         the pose estimate's error near obstacles: the simulator's localisation (2 cm bias
-        and 1 cm jitter per axis, 1σ) put the footprint 5 cm closer than estimated, and on
-        the 16 generated runs that touched with 0.05 m, 0.07 m still touched in 3 and
-        0.09 m in none (some of them 10-20 % slower).
+        and 1 cm jitter per axis, 1σ) put the footprint 5 cm closer than estimated. Of the
+        16 generated runs that had touched, 15 touched again with 0.05 m, 5 with 0.07 m and
+        none with 0.09 m (some of them 10-20 % slower).
     goal_yaw_distance_m
         Within this distance [m] of a goal with a heading that is passed without a stop,
         the robot turns to that heading (a goal with a stop: at rest).
