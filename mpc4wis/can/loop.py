@@ -994,14 +994,10 @@ class CanLoop:
         self, clock: Clock, t0: float, cycle: int, events: list[SafetyEvent]
     ) -> None:
         """Wait for every axis to report IDLE; send ``Estop`` to those that do not."""
-        deadline = clock() + self.can.disarm_confirm_s
-        while True:
-            states = self.drives.snapshot().axis_state
-            idle = states == AxisState.IDLE
-            if bool(np.all(idle)) or clock() >= deadline:
-                break
-            self._sleep(0.002)
-        if bool(np.all(idle)):
+        if self.drives.wait_disarmed(self.can.disarm_confirm_s, poll_s=0.002):
+            return
+        idle = self.drives.snapshot().axis_state == AxisState.IDLE
+        if bool(np.all(idle)):  # confirmed just after the wait
             return
         ids = self.can.node_ids
         nodes = [ids[i] for i in np.flatnonzero(~idle)]
