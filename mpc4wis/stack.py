@@ -28,36 +28,43 @@ clock work alike: a planner runs at the first step at or after each of its due t
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
-from typing import Protocol, runtime_checkable
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mpc4wis.errors import ConfigurationError, InfeasibleProblemError, SolverError, check_fields
+from mpc4wis.errors import ConfigurationError, check_fields
+from mpc4wis.executors import EXECUTORS, PlanningExecutor, make_executor
 from mpc4wis.flip_manager import FlipManager
 from mpc4wis.footprint import Footprint
-from mpc4wis.geometry import FloatArray, wrap_angle
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot, WheelCommand
+from mpc4wis.navigator import (
+    Navigator,
+    NavigatorSpec,
+    NavigatorSummary,
+    Plan,
+    PlanRequest,
+    StackStats,
+    _Schedule,
+    goal_reached,
+)
 from mpc4wis.planning.costmap import Costmap
 from mpc4wis.planning.global_planner import GlobalPlanner
-from mpc4wis.planning.interfaces import CostmapLike, Goal, LocalPlanner, PlannerContext
+from mpc4wis.planning.interfaces import CostmapLike, Goal, LocalPlanner
 from mpc4wis.planning.progress import ProgressMonitor, ProgressSettings
 
 __all__ = [
     "NavigationStack",
+    "PlanRequest",
     "Sensing",
     "StackSettings",
     "StackStats",
     "VelocitySource",
     "goal_reached",
 ]
-
-
-#: A due time counts as reached this long before it [s] (rounding of k / rate).
-_DUE_EPS_S = 1e-8
 
 
 @runtime_checkable
@@ -102,6 +109,18 @@ class StackSettings:
         Odometry below both counts as at rest (for goals that need a stop).
     progress
         The progress monitor's settings (stall detection, recoveries, the guard).
+    executor
+        Where the local planner runs (:data:`mpc4wis.executors.EXECUTORS`): ``"inline"``
+        in the step (the simulator: a step waits for its plan), ``"thread"`` or
+        ``"process"`` beside the control loop (the robot: the loop never waits).
+    plan_stale_s
+        Beside the loop, a plan older than this [s] (counted from the request it answers)
+        is stale: the stack scales the last planned velocity down to rest (a positive
+        scale keeps it inside its smooth set) and counts the episode. None: three
+        planning periods, at least 0.3 s.
+    plan_timeout_s
+        Beside the loop, no fresh plan for this long [s] makes :attr:`NavigationStack.fault`
+        (the loop then stops the robot and disarms).
     """
 
     control_rate_hz: float = 100.0
@@ -112,6 +131,9 @@ class StackSettings:
     rest_speed_m_s: float = 0.03
     rest_yaw_rate_rad_s: float = 0.05
     progress: ProgressSettings = field(default_factory=ProgressSettings)
+    executor: str = "inline"
+    plan_stale_s: float | None = None
+    plan_timeout_s: float = 2.0
 
     def __post_init__(self) -> None:
         check_fields(
@@ -124,7 +146,26 @@ class StackSettings:
                 "rest_yaw_rate_rad_s",
             ),
         )
-        check_fields(self, positive=("velocity_rate_hz", "footprint_radius_m"), optional=True)
+        check_fields(
+            self,
+            positive=("velocity_rate_hz", "footprint_radius_m", "plan_stale_s"),
+            optional=True,
+        )
+        check_fields(self, positive=("plan_timeout_s",))
+        if self.executor not in EXECUTORS:
+            raise ConfigurationError(
+                f"executor: expected one of {', '.join(EXECUTORS)}, got {self.executor!r}"
+            )
+        if self.stale_after_s >= self.plan_timeout_s:
+            raise ConfigurationError(
+                f"plan_timeout_s: {self.plan_timeout_s} s must exceed the staleness bound "
+                f"({self.stale_after_s:g} s): a stale plan first slows the robot down"
+            )
+        if self.plan_stale_s is not None and self.plan_stale_s < 1.0 / self.plan_rate_hz:
+            raise ConfigurationError(
+                f"plan_stale_s: {self.plan_stale_s} s is shorter than one planning period "
+                f"({1.0 / self.plan_rate_hz:g} s); every plan would be stale"
+            )
         for key in ("plan_rate_hz", "global_rate_hz", "velocity_rate_hz"):
             rate = getattr(self, key)
             if rate is not None and rate > self.control_rate_hz * (1.0 + 1e-12):
@@ -138,83 +179,12 @@ class StackSettings:
         """The control period in [s]."""
         return 1.0 / self.control_rate_hz
 
-
-@dataclass
-class StackStats:
-    """What the stack did so far (reset by :meth:`NavigationStack.reset`).
-
-    Attributes
-    ----------
-    goal_times_s
-        Time at which each reached goal was reached.
-    paths
-        The first global path planned towards each goal.
-    planner_times_s
-        Wall time of every local-planner call in [s].
-    solve_times_s
-        The planners' own ``PlannerOutput.solve_time_s`` of every successful call in [s].
-    planner_failures
-        Local-planner calls that raised a solver or infeasibility error (each a stop).
-    global_plan_failures
-        Global plans that found no path.
-    finished_at_s
-        Time at which the mission ended (every goal reached, the source finished, or a
-        goal failed).
-    goal_failure
-        Why the mission stopped at a goal it could not reach, or None.
-    """
-
-    goal_times_s: list[float] = field(default_factory=list)
-    paths: list[FloatArray] = field(default_factory=list)
-    planner_times_s: list[float] = field(default_factory=list)
-    solve_times_s: list[float] = field(default_factory=list)
-    planner_failures: int = 0
-    global_plan_failures: int = 0
-    finished_at_s: float | None = None
-    goal_failure: str | None = None
-
-
-class _Schedule:
-    """Due times ``k / rate`` on the time the world passes in."""
-
-    def __init__(self, rate_hz: float | None) -> None:
-        self.period_s = 0.0 if rate_hz is None else 1.0 / rate_hz
-        self._k = 0
-
-    def reset(self) -> None:
-        self._k = 0
-
-    def due(self, t_s: float) -> bool:
-        """Return True when a due time has come, and move on past ``t_s``."""
-        if self.period_s == 0.0:
-            return True  # every step
-        if t_s < self._k * self.period_s - _DUE_EPS_S:
-            return False
-        self._k += 1
-        while self._k * self.period_s <= t_s + _DUE_EPS_S:
-            self._k += 1
-        return True
-
-
-def goal_reached(
-    goal: Goal,
-    pose: FloatArray,
-    velocity: FloatArray,
-    last: bool,
-    rest_speed_m_s: float,
-    rest_yaw_rate_rad_s: float,
-) -> bool:
-    """Return True when the estimated ``pose`` satisfies ``goal`` (at rest where required)."""
-    dx, dy = pose[0] - goal.x_m, pose[1] - goal.y_m
-    if dx * dx + dy * dy > goal.xy_tolerance_m**2:
-        return False
-    heading = goal.yaw_rad
-    if heading is not None and abs(wrap_angle(float(pose[2]) - heading)) > goal.yaw_tolerance_rad:
-        return False
-    if goal.stop or last:
-        speed = math.hypot(float(velocity[0]), float(velocity[1]))
-        return speed <= rest_speed_m_s and abs(velocity[2]) <= rest_yaw_rate_rad_s
-    return True
+    @property
+    def stale_after_s(self) -> float:
+        """Age [s] beyond which a plan is stale (:attr:`plan_stale_s` or its default)."""
+        if self.plan_stale_s is not None:
+            return self.plan_stale_s
+        return max(3.0 / self.plan_rate_hz, 0.3)
 
 
 class NavigationStack:
@@ -227,7 +197,9 @@ class NavigationStack:
     flip_manager
         The motion controller (its policy and settings).
     local_planner
-        The local planner (goal missions).
+        The local planner (goal missions): a planner object, or a registry name or
+        :class:`~mpc4wis.planning.registry.PlannerParams` (the ``"process"`` executor
+        needs one of these: the planner is built in the planning process).
     goals
         The goals in order (goal missions).
     costmap
@@ -238,27 +210,32 @@ class NavigationStack:
         A source of body-velocity commands (velocity missions; then no planner, goals or
         map).
     settings
-        Rates and goal bookkeeping.
+        Rates, goal bookkeeping and where the planner runs.
 
     Attributes
     ----------
-    stats
-        :class:`StackStats` of the mission so far.
     goal_index
         Index of the active goal (the number of goals once all are reached).
     footprint
         The collision footprint the planners check with.
     pose_estimate, odometry
-        The pose estimate and odometry velocity the planners last saw.
+        The pose estimate and odometry velocity of the last planning request.
     velocity_planned
         The last body-velocity command of the planner or source (NaN after a failure).
+    fault
+        Beside the loop: why planning can no longer be trusted (the planner raised, its
+        process died, no fresh plan for ``plan_timeout_s``), else None.
+    stale_plans
+        Episodes in which the newest plan went stale (the robot was slowed to rest).
+    plan_latencies_s
+        Beside the loop: time from each request to its plan's arrival in [s].
     """
 
     def __init__(
         self,
         robot: Robot,
         flip_manager: FlipManager,
-        local_planner: LocalPlanner | None = None,
+        local_planner: LocalPlanner | str | Any | None = None,
         *,
         goals: Sequence[Goal] = (),
         costmap: CostmapLike | None = None,
@@ -277,8 +254,13 @@ class NavigationStack:
             )
         if flip_manager.robot != robot:
             raise ConfigurationError("flip_manager: it was built for another robot")
+        s = self.settings
         self.goals = tuple(goals)
         self.velocity_source = velocity_source
+        radius = s.footprint_radius_m
+        self.footprint = robot.footprint if radius is None else Footprint.circle(radius)
+        self.navigator: Navigator | None = None
+        self.executor: PlanningExecutor | None = None
         if velocity_source is not None:
             if local_planner is not None or self.goals or costmap is not None:
                 raise ConfigurationError(
@@ -286,54 +268,159 @@ class NavigationStack:
                     "give either a velocity source or a local planner with goals"
                 )
         else:
-            if local_planner is None or not isinstance(local_planner, LocalPlanner):
-                raise ConfigurationError(
-                    f"local_planner: expected a LocalPlanner (name, reset(robot), "
-                    f"plan(context)), got {local_planner!r}"
-                )
-            if not self.goals or costmap is None:
-                raise ConfigurationError(
-                    "goals / costmap: a goal mission needs at least one goal and a costmap"
-                )
-        self.local_planner = local_planner
+            self.navigator, self.executor = self._planning(local_planner, costmap, global_planner)
         self.costmap = costmap
-        if velocity_source is None and global_planner is None:
-            if not isinstance(costmap, Costmap):
-                raise ConfigurationError("global_planner: give one, or a Costmap to build one on")
-            global_planner = GlobalPlanner(costmap)  # replanned on the stack's schedule
-        self.global_planner = global_planner
-        s = self.settings
-        radius = s.footprint_radius_m
-        self.footprint = robot.footprint if radius is None else Footprint.circle(radius)
         self._plan = _Schedule(s.velocity_rate_hz if velocity_source else s.plan_rate_hz)
-        self._global = _Schedule(self.settings.global_rate_hz)
-        self.progress = ProgressMonitor(s.progress)
+        self._started = False
+        self._summary: NavigatorSummary | None = None
+        self._built = False
         self.reset()
+        self._built = True
+
+    def _planning(
+        self,
+        local_planner: Any,
+        costmap: CostmapLike | None,
+        global_planner: GlobalPlanner | None,
+    ) -> tuple[Navigator | None, PlanningExecutor]:
+        """Build the navigator (or its recipe) and the executor that runs it."""
+        s = self.settings
+        options: dict[str, Any] = {
+            "global_rate_hz": s.global_rate_hz,
+            "footprint": self.footprint,
+            "rest_speed_m_s": s.rest_speed_m_s,
+            "rest_yaw_rate_rad_s": s.rest_yaw_rate_rad_s,
+            "progress": s.progress,
+        }
+        by_name = isinstance(local_planner, str) or _is_params(local_planner)
+        if s.executor == "process":
+            if not by_name:
+                raise ConfigurationError(
+                    "local_planner: the 'process' executor builds the planner in its own "
+                    "process; give a registry name or PlannerParams, not a planner object"
+                )
+            if not isinstance(costmap, Costmap) or not self.goals:
+                raise ConfigurationError(
+                    "goals / costmap: a goal mission needs at least one goal and a Costmap"
+                )
+            spec = NavigatorSpec(self.robot, local_planner, self.goals, costmap, options)
+            return None, make_executor("process", spec=spec)
+        if by_name:
+            from mpc4wis.planning.registry import make_planner
+
+            local_planner = make_planner(local_planner, self.robot)
+        navigator = Navigator(
+            self.robot,
+            local_planner,
+            self.goals,
+            costmap,  # type: ignore[arg-type]  # Navigator refuses None with a clear message
+            global_planner=global_planner,
+            **options,
+        )
+        return navigator, make_executor(s.executor, navigator)
 
     # -- state ----------------------------------------------------------------------------
+    def prepare(self, warm_up: PlanRequest | None = None) -> None:
+        """Start the planner's executor (a thread or a process: built, prepared, warm).
+
+        Call it before the drives arm; :meth:`step` starts an executor that was not.
+        ``warm_up`` is a request planned once and forgotten (first-call costs).
+        """
+        if self.executor is None or self._started:
+            return
+        self.executor.start(warm_up)
+        self._started = True
+
+    def close(self) -> None:
+        """Stop the planner's thread or process (its final statistics are kept)."""
+        if self.executor is not None:
+            self.executor.close()
+            if self.navigator is None:
+                self._summary = self.executor.summary()
+            self._started = False
+
     def reset(self, steer_rad: ArrayLike | None = None) -> None:
         """Start the mission again; the wheels stand at ``steer_rad``."""
         self.flip_manager.reset(steer_rad=steer_rad)
-        if self.local_planner is not None:
-            self.local_planner.reset(self.robot)
+        if self.executor is not None and self._built:  # a new navigator starts reset
+            self.executor.reset()
         self._plan.reset()
-        self._global.reset()
-        self.progress.reset()
-        self.stats = StackStats()
-        self.goal_index = 0
+        self._stats = StackStats()
+        self._summary = None
+        self._goal_index = 0
         self.finished = False
         self.pose_estimate = np.zeros(3)
         self.odometry = np.zeros(3)
         self.velocity_planned = np.zeros(3)
-        self.last_command = np.zeros(3)
-        self.path: FloatArray | None = None
-        self._path_goal = -1
         self._requested: NDArray[np.int8] | None = None
+        self._plan_t_s = 0.0
+        self._stale_since: float | None = None
+        self._stale_scale_rate = 0.0
+        self.fault: str | None = None
+        self.stale_plans = 0
+        self.stale_time_s = 0.0
+        self.plan_latencies_s: list[float] = []
+
+    @property
+    def stats(self) -> StackStats:
+        """:class:`StackStats` of the mission so far."""
+        if self.navigator is not None:
+            return self.navigator.stats
+        if self._summary is not None:
+            return self._summary.stats
+        return self._stats
+
+    @property
+    def goal_index(self) -> int:
+        """Index of the active goal (the number of goals once all are reached)."""
+        inline = self.executor is not None and self.executor.name == "inline"
+        if self.navigator is not None and inline:
+            return self.navigator.goal_index
+        return self._goal_index
+
+    @property
+    def progress(self) -> ProgressMonitor:
+        """The progress monitor (for a planner in this process)."""
+        if self.navigator is None:
+            raise ConfigurationError(
+                "progress: the planner runs in another process (or there is none); use "
+                "summary() for its recoveries"
+            )
+        return self.navigator.progress
+
+    def summary(self) -> NavigatorSummary:
+        """Return the planning's statistics, recoveries and guard stops (any executor)."""
+        if self._summary is not None:
+            return self._summary
+        if self.executor is not None:
+            return self.executor.summary()
+        return NavigatorSummary(self._stats)
+
+    @property
+    def local_planner(self) -> LocalPlanner | None:
+        """The local planner (None in a velocity mission or when it runs in a process)."""
+        return None if self.navigator is None else self.navigator.local_planner
+
+    @property
+    def global_planner(self) -> GlobalPlanner | None:
+        """The global planner (None in a velocity mission or when it runs in a process)."""
+        return None if self.navigator is None else self.navigator.global_planner
+
+    @property
+    def last_command(self) -> FloatArray:
+        """The last velocity the planners were told was commanded."""
+        return np.zeros(3) if self.navigator is None else self.navigator.last_command
+
+    @property
+    def path(self) -> FloatArray | None:
+        """The present global path (None before the first plan or out of this process)."""
+        return None if self.navigator is None else self.navigator.path
 
     @property
     def goal(self) -> Goal | None:
         """The active goal (None in a velocity mission or once every goal is reached)."""
-        return self.goals[self.goal_index] if self.goal_index < len(self.goals) else None
+        index = self.goal_index
+        return self.goals[index] if index < len(self.goals) else None
 
     # -- the step -------------------------------------------------------------------------
     def step(
@@ -361,21 +448,35 @@ class NavigationStack:
             self.pose_estimate = np.asarray(sensing.pose(t_s), dtype=np.float64)
             self.odometry = np.asarray(sensing.velocity(t_s), dtype=np.float64)
             if self.velocity_source is not None:
-                more = self._ask_source(t_s)
+                if not self._ask_source(t_s):
+                    self._finish(t_s)
+                    return None
             else:
-                more = self._navigate(t_s)
-            if not more:
-                self.finished = True
-                self.stats.finished_at_s = t_s
+                if not self._started:
+                    self.prepare()
+                assert self.executor is not None
+                self.executor.submit(
+                    PlanRequest(t_s, self.pose_estimate, self.odometry, self.flip_manager.branches)
+                )
+        if self.executor is not None:
+            plan = self.executor.poll()
+            if plan is not None and not self._take(plan, t_s):
                 return None
+        velocity = self.velocity_planned
+        if self.executor is not None and self.executor.name != "inline":
+            velocity = self._fresh(t_s)
         return self.flip_manager.step(
             t_s,
-            self.velocity_planned,
+            velocity,
             steer_rad,
             speed_rad_s,
             self.settings.control_period_s,
             self._requested,
         )
+
+    def _finish(self, t_s: float) -> None:
+        self.finished = True
+        self.stats.finished_at_s = t_s
 
     def _ask_source(self, t_s: float) -> bool:
         assert self.velocity_source is not None
@@ -385,91 +486,59 @@ class NavigationStack:
         self.velocity_planned = np.asarray(out, dtype=np.float64)
         return True
 
-    def _navigate(self, t_s: float) -> bool:
-        """Goal bookkeeping, global and local planning; False once every goal is reached."""
-        s, goals, stats = self.settings, self.goals, self.stats
-        n_goals = len(goals)
-        while self.goal_index < n_goals and goal_reached(
-            goals[self.goal_index],
-            self.pose_estimate,
-            self.odometry,
-            self.goal_index == n_goals - 1,
-            s.rest_speed_m_s,
-            s.rest_yaw_rate_rad_s,
-        ):
-            stats.goal_times_s.append(t_s)
-            self.goal_index += 1
-        if self.goal_index >= n_goals:
-            return False
-        goal = goals[self.goal_index]
-        self._global_plan(t_s, goal)
-        assert self.local_planner is not None and self.costmap is not None
-        assert self.path is not None
-        context = PlannerContext(
-            t_s=t_s,
-            pose=self.pose_estimate,
-            velocity=self.odometry,
-            last_command=self.last_command,
-            path=self.path,
-            goal=goal,
-            costmap=self.costmap,
-            robot=self.robot,
-            branches=self.flip_manager.branches,
-            footprint=self.footprint,
-        )
-        action = self.progress.step(context, self.goal_index)
-        if action == "fail":
-            stats.goal_failure = self.progress.failure
-            self.velocity_planned = np.zeros(3)
-            return False
-        if action == "replan":
-            self.local_planner.reset(self.robot)
-            self._global_plan(t_s, goal, force=True)
-            context = replace(context, path=self.path)
-        t0 = time.perf_counter()
-        if action in (None, "replan"):
-            try:
-                out = self.local_planner.plan(context)
-            except (SolverError, InfeasibleProblemError):
-                out = None
-            if out is not None:
-                guarded = self.progress.guard(context, np.asarray(out.velocity, dtype=float))
-                if guarded is not out.velocity:
-                    out = replace(out, velocity=guarded, branches=None)
-        else:
-            out = self.progress.command(context)
-        stats.planner_times_s.append(time.perf_counter() - t0)
-        if out is None:
-            stats.planner_failures += 1
+    def _take(self, plan: Plan, t_s: float) -> bool:
+        """Adopt ``plan``; return False once the mission is over."""
+        inline = self.executor is not None and self.executor.name == "inline"
+        if plan.error is not None:
+            self.fault = f"planner failed: {plan.error}"
             self.velocity_planned = np.full(3, np.nan)
             self._requested = None
-        else:
-            v = np.asarray(out.velocity, dtype=np.float64).reshape(-1)
-            if v.shape != (3,):
-                raise ConfigurationError(
-                    f"planner {self.local_planner.name!r}: velocity must be (vx, vy, wz), got "
-                    f"shape {v.shape}"
-                )
-            self.velocity_planned = v
-            self._requested = None if out.branches is None else np.asarray(out.branches)
-            stats.solve_times_s.append(float(out.solve_time_s))
-        v = self.velocity_planned
-        self.last_command = v if np.isfinite(v).all() else np.zeros(3)
+            return True
+        if not inline:
+            self.plan_latencies_s.append(max(0.0, t_s - plan.t_s))
+            reached = plan.goal_index - self._goal_index
+            self._stats.goal_times_s.extend([plan.t_s] * max(0, reached))
+            self._stats.planner_times_s.append(plan.planner_time_s)
+            self._goal_index = plan.goal_index
+            self._plan_t_s = plan.t_s
+            if self._stale_since is not None:
+                self.stale_time_s += t_s - self._stale_since
+                self._stale_since = None
+        if plan.finished:
+            self.finished = True
+            self._stats.finished_at_s = plan.t_s
+            self._stats.goal_failure = plan.goal_failure
+            if plan.goal_failure is not None:
+                self.velocity_planned = np.zeros(3)
+            return False
+        self.velocity_planned = plan.velocity
+        self._requested = plan.branches
         return True
 
-    def _global_plan(self, t_s: float, goal: Goal, force: bool = False) -> None:
-        """Plan a path to ``goal``: at once for a new goal or ``force``, else at the rate."""
-        new_goal = self._path_goal != self.goal_index
-        if not (self._global.due(t_s) or new_goal or force):
-            return
-        assert self.global_planner is not None
-        try:
-            self.path = self.global_planner.plan(self.pose_estimate[:2], goal.xy, t_s=t_s)
-        except InfeasibleProblemError:
-            self.stats.global_plan_failures += 1
-            if new_goal:  # a straight line, so that the planner has something to follow
-                self.path = np.vstack([self.pose_estimate[:2], goal.xy])
-        if new_goal:
-            assert self.path is not None
-            self.stats.paths.append(np.array(self.path))
-            self._path_goal = self.goal_index
+    def _fresh(self, t_s: float) -> FloatArray:
+        """Return the planned velocity, scaled down to rest while the newest plan is stale."""
+        s = self.settings
+        age = t_s - self._plan_t_s
+        if age <= s.stale_after_s:
+            return self.velocity_planned
+        v = self.velocity_planned
+        if self._stale_since is None:
+            self._stale_since = t_s
+            self.stale_plans += 1
+            # the slowest stop the robot's acceleration allows on every axis, as one scale
+            accel = np.maximum(np.asarray(self.robot.max_body_accel, dtype=np.float64), 1e-6)
+            finite = np.where(np.isfinite(v), np.abs(v), 0.0)
+            ramp_s = float(np.max(finite / accel))
+            self._stale_scale_rate = 1.0 / ramp_s if ramp_s > 0 else math.inf
+        if age > s.plan_timeout_s and self.fault is None:
+            self.fault = f"stale plan: no plan for {age:.2f} s (timeout {s.plan_timeout_s:g} s)"
+        elapsed = t_s - self._stale_since
+        scale = max(0.0, 1.0 - elapsed * self._stale_scale_rate)
+        out: FloatArray = v * scale
+        return out
+
+
+def _is_params(value: object) -> bool:
+    from mpc4wis.planning.registry import PlannerParams
+
+    return isinstance(value, PlannerParams)
