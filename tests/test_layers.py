@@ -23,7 +23,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("control", ("flip_manager",)),
     ("tracker", ("tracker", "mpc")),
     ("planning", ("planning", "dwa_reference")),
-    ("stack", ("stack",)),
+    ("stack", ("stack", "pose")),
     ("edges", ("io", "sim", "can", "experiments", "robustness", "bench", "cli")),
 )
 #: The design card's public faces, importable under these names.
