@@ -206,6 +206,22 @@ def register(subparsers: Any) -> None:
         help="run as the child of process PID (robot --simulate passes its own): exit "
         "when it has gone, and skip the interpreter's teardown on exit",
     )
+    sim.add_argument(
+        "--scenario",
+        default=None,
+        metavar="NAME|PATH",
+        help="put the drives in this scenario's world (a shipped name or a .toml file): the "
+        "plant starts at its start pose, seeded from --seed as `simulate` seeds a run, and "
+        "the final state carries the world's metrics (collisions, clearance, scrub)",
+    )
+    sim.add_argument(
+        "--pose-port",
+        type=int,
+        default=None,
+        metavar="PORT",
+        help="send the scenario world's simulated localisation fixes (JSON datagrams) to "
+        "127.0.0.1:PORT (needs --scenario)",
+    )
     sim.add_argument("--json", action="store_true", help="print the final state as JSON")
     _add_watchdog_argument(sim, "the drives'")
     sim.set_defaults(func=_cmd_drives_sim)
@@ -277,10 +293,55 @@ def _follow_parent(parent_pid: int, done: threading.Event) -> None:
     ).start()
 
 
+#: How often the localisation publisher polls the world's pose source [s].
+_POSE_POLL_S = 0.01
+
+
+def _world(args: argparse.Namespace, robot: Any) -> Any:
+    """Return the ``--scenario`` world (a :class:`~mpc4wis.sim.robot_world.SimWorld`) or None."""
+    if args.scenario is None:
+        if args.pose_port is not None:
+            raise ConfigurationError(
+                "--pose-port: the localisation needs a world; add --scenario NAME|PATH"
+            )
+        return None
+    from mpc4wis.sim.robot_world import SimWorld
+
+    return SimWorld(args.scenario, robot, args.seed)
+
+
+def _publish_poses(world: Any, port: int, done: threading.Event) -> threading.Thread:
+    """Start a thread that sends the world's localisation fixes to 127.0.0.1:``port``.
+
+    The fixes are stamped with ``time.perf_counter`` (the drives' clock; on Linux the
+    monotonic clock every process on the machine shares).
+    """
+    from mpc4wis.io.pose_link import UdpPosePublisher
+
+    publisher = UdpPosePublisher(port)
+    source = world.pose_source(clock_start_s=time.perf_counter())
+
+    def run() -> None:
+        try:
+            while not done.wait(_POSE_POLL_S):
+                now = time.perf_counter()
+                for fix in source.poll(now):
+                    publisher.publish(fix, now)
+        finally:
+            source.close()
+            publisher.close()
+
+    thread = threading.Thread(target=run, name="pose-publisher", daemon=True)
+    thread.start()
+    return thread
+
+
 def _cmd_drives_sim(args: argparse.Namespace) -> int:
     from mpc4wis.can.sim_drives import SimulatedDrives
 
     check_port(args.port, "--port")
+    if args.pose_port is not None:
+        check_port(args.pose_port, "--pose-port")
     done = threading.Event()
 
     def stop(signum: int, frame: FrameType | None) -> None:
@@ -292,31 +353,40 @@ def _cmd_drives_sim(args: argparse.Namespace) -> int:
         if args.parent_pid is not None:
             _follow_parent(args.parent_pid, done)
         robot, settings = load_robot_file(args.robot)
+        world = _world(args, robot)
         bus = open_bus(args.interface, args.channel, args.port, args.multicast_interface)
         sim = SimulatedDrives(
             bus,
             robot,
             settings,
+            physics=None if world is None else world.physics,
             seed=args.seed,
             own_bus=True,
             watchdog_s=_sim_watchdog_s(args, settings),
         )
+        poses_done = threading.Event()
+        poses: threading.Thread | None = None
         try:
             sim.start()
+            if args.pose_port is not None:
+                poses = _publish_poses(world, args.pose_port, poses_done)
             print(_READY, flush=True)
             done.wait(timeout=args.duration_s)
         finally:
+            poses_done.set()
+            if poses is not None:
+                poses.join(timeout=1.0)
             sim.close()
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
     if args.parent_pid is not None:
-        _exit_child(sim, args.json, args.parent_pid)
-    _print_sim_state(sim, args.json)
+        _exit_child(sim, args.json, args.parent_pid, world)
+    _print_sim_state(sim, args.json, world)
     return 0
 
 
-def _exit_child(sim: Any, as_json: bool, parent_pid: int) -> NoReturn:
+def _exit_child(sim: Any, as_json: bool, parent_pid: int, world: Any = None) -> NoReturn:
     """End a drive simulator that ``robot`` started, its bus already closed.
 
     The final state goes to the parent if it still runs. Then the process ends without
@@ -325,13 +395,13 @@ def _exit_child(sim: Any, as_json: bool, parent_pid: int) -> NoReturn:
     """
     if os.getppid() == parent_pid:
         with contextlib.suppress(BrokenPipeError):
-            _print_sim_state(sim, as_json)
+            _print_sim_state(sim, as_json, world)
     with contextlib.suppress(OSError):
         sys.stderr.flush()
     os._exit(0)
 
 
-def _print_sim_state(sim: Any, as_json: bool) -> None:
+def _print_sim_state(sim: Any, as_json: bool, world: Any = None) -> None:
     pose = [float(v) for v in sim.pose]
     state: dict[str, Any] = {
         "pose": pose,
@@ -339,13 +409,23 @@ def _print_sim_state(sim: Any, as_json: bool) -> None:
         "axis_errors": {str(k): v for k, v in sim.axis_errors().items()},
         "counters": sim.counters.__dict__,
     }
+    if world is not None:
+        state["world"] = {"scenario": world.world.name, "seed": world.seed, **world.metrics()}
     if as_json:
         print(json.dumps(state), flush=True)
-    else:
-        x, y, yaw = pose
+        return
+    x, y, yaw = pose
+    print(
+        f"drives-sim: final pose x {x:.3f} m, y {y:.3f} m, yaw {math.degrees(yaw):.1f} deg;"
+        f" counters {state['counters']}",
+        flush=True,
+    )
+    if world is not None:
+        w = state["world"]
         print(
-            f"drives-sim: final pose x {x:.3f} m, y {y:.3f} m, yaw {math.degrees(yaw):.1f} deg;"
-            f" counters {state['counters']}",
+            f"drives-sim: world {w['scenario']} seed {w['seed']}: {w['collisions']} collisions,"
+            f" min clearance {w['min_clearance_m']:.3f} m, scrub {w['scrub_m']:.3f} m,"
+            f" distance {w['distance_m']:.2f} m",
             flush=True,
         )
 
@@ -512,6 +592,12 @@ def _spawn_drives(args: argparse.Namespace, lifetime: _Lifetime) -> subprocess.P
         cmd += ["--robot", str(args.robot)]
     if args.sim_watchdog_s is not None:
         cmd += ["--sim-watchdog-s", repr(args.sim_watchdog_s)]
+    # The robot's options may name a world for the drives (and where its poses go).
+    scenario, pose_port = getattr(args, "scenario", None), getattr(args, "pose_port", None)
+    if scenario is not None:
+        cmd += ["--scenario", str(scenario)]
+    if pose_port is not None:
+        cmd += ["--pose-port", str(pose_port)]
     proc = lifetime.spawn(cmd)
     print(f"{_CHILD_PID} {proc.pid}", file=sys.stderr, flush=True)
     assert proc.stdout is not None
