@@ -281,3 +281,83 @@ def test_udp_host_only_with_udp_commands(tmp_path: Path, capsys) -> None:
     args = ["robot", "--interface", "virtual", "--simulate", "--commands", str(commands)]
     assert main([*args, "--udp-host", "0.0.0.0"]) == 2
     assert "--udp-host: only with --udp-commands" in capsys.readouterr().err
+
+
+def test_drives_sim_in_a_scenario_world_publishes_fixes(port: int, capsys) -> None:
+    import json
+
+    from mpc4wis.cli import main
+    from mpc4wis.sim.robot_world import SimWorld
+
+    if not _multicast_available(port):
+        pytest.skip("UDP multicast on the loopback interface is not available here")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
+        rx.bind(("127.0.0.1", 0))
+        rx.settimeout(5.0)
+        pose_port = int(rx.getsockname()[1])
+        args = ["drives-sim", "--interface", "udp_multicast", "--port", str(port)]
+        world = ["--scenario", "maze", "--seed", "3", "--pose-port", str(pose_port)]
+        assert main([*args, *world, "--duration-s", "0.6", "--json"]) == 0
+        fix = json.loads(rx.recv(65536))
+    state = json.loads(capsys.readouterr().out.splitlines()[-1])
+    start = SimWorld("maze", Robot.paper(), 3).world.start_pose
+    # Idle drives: the robot stays at the simulator's start pose for that seed.
+    assert abs(fix["pose"][0] - start[0]) + abs(fix["pose"][1] - start[1]) < 0.2
+    assert len(fix["covariance"]) == 3 and fix["covariance"][0][0] > 0.0
+    metrics = state["world"]
+    assert metrics["scenario"] == "maze" and metrics["seed"] == 3
+    assert metrics["steps"] > 10 and metrics["collisions"] == 0
+    assert 0.0 < metrics["min_clearance_m"] < 10.0
+    assert metrics["true_pose"] == state["pose"]
+    assert max(abs(a - b) for a, b in zip(metrics["true_pose"], start, strict=True)) < 0.01
+    # A localisation needs a world.
+    assert main([*args, "--pose-port", str(pose_port), "--duration-s", "0"]) == 2
+    assert "--pose-port: the localisation needs a world" in capsys.readouterr().err
+
+
+def _multicast_available(port: int) -> bool:
+    try:
+        bus = open_bus("udp_multicast", None, port)
+    except Exception:
+        return False
+    bus.shutdown()
+    return True
+
+
+class _Recorder:
+    """A lifetime whose children only say that they are ready."""
+
+    def __init__(self) -> None:
+        self.cmds: list[list[str]] = []
+
+    def spawn(self, cmd: list[str]) -> subprocess.Popen[str]:
+        self.cmds.append(list(cmd))
+        script = f"print({robot_cli._READY!r}, flush=True)"
+        return subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+
+
+@pytest.mark.parametrize("world", [True, False])
+def test_spawn_drives_passes_the_world_through(world: bool) -> None:
+    import argparse
+
+    args = argparse.Namespace(
+        interface="udp_multicast",
+        port=4000,
+        multicast_interface="lo",
+        seed=5,
+        channel=None,
+        robot=None,
+        sim_watchdog_s=None,
+    )
+    if world:
+        args.scenario, args.pose_port = "figure-8", 4100
+    lifetime = _Recorder()
+    proc = robot_cli._spawn_drives(args, lifetime)  # type: ignore[arg-type]
+    proc.wait(timeout=30.0)
+    assert proc.stdout is not None
+    proc.stdout.close()
+    (cmd,) = lifetime.cmds
+    if world:
+        assert cmd[-4:] == ["--scenario", "figure-8", "--pose-port", "4100"]
+    else:
+        assert "--scenario" not in cmd and "--pose-port" not in cmd
