@@ -287,6 +287,7 @@ def test_drives_sim_in_a_scenario_world_publishes_fixes(port: int, capsys) -> No
     import json
 
     from mpc4wis.cli import main
+    from mpc4wis.io.pose_link import parse_fix
     from mpc4wis.sim.robot_world import SimWorld
 
     if not _multicast_available(port):
@@ -298,12 +299,12 @@ def test_drives_sim_in_a_scenario_world_publishes_fixes(port: int, capsys) -> No
         args = ["drives-sim", "--interface", "udp_multicast", "--port", str(port)]
         world = ["--scenario", "maze", "--seed", "3", "--pose-port", str(pose_port)]
         assert main([*args, *world, "--duration-s", "0.6", "--json"]) == 0
-        fix = json.loads(rx.recv(65536))
+        fix = parse_fix(rx.recv(65536), 0.0)
     state = json.loads(capsys.readouterr().out.splitlines()[-1])
     start = SimWorld("maze", Robot.paper(), 3).world.start_pose
     # Idle drives: the robot stays at the simulator's start pose for that seed.
-    assert abs(fix["pose"][0] - start[0]) + abs(fix["pose"][1] - start[1]) < 0.2
-    assert len(fix["covariance"]) == 3 and fix["covariance"][0][0] > 0.0
+    assert abs(fix.pose[0] - start[0]) + abs(fix.pose[1] - start[1]) < 0.2
+    assert fix.covariance.shape == (3, 3) and fix.covariance[0, 0] > 0.0
     metrics = state["world"]
     assert metrics["scenario"] == "maze" and metrics["seed"] == 3
     assert metrics["steps"] > 10 and metrics["collisions"] == 0

@@ -95,7 +95,8 @@ def test_a_late_poll_samples_once_and_skips_the_missed_times() -> None:
     assert len(source.poll(0.0)) == 1
     clock.t = 0.35
     got = source.poll(0.35)
-    assert [fix.stamp_s for fix in got] == [pytest.approx(0.3)]
+    # the pose taken at 0.35 s was true then: stamped with the poll, not the sample time
+    assert [fix.stamp_s for fix in got] == [pytest.approx(0.35)]
     assert source.skipped == 2
     assert source.poll(0.36) == []
     assert len(source.poll(0.4)) == 1

@@ -1,8 +1,8 @@
 """The simulator's localisation as a :class:`mpc4wis.pose.PoseSource`: delayed noisy fixes.
 
 :class:`SimulatedPoseSource` samples the true pose on a fixed schedule, passes it through
-a :class:`mpc4wis.sim.world.Localiser` (bias and jitter), stamps it with the sample time
-and hands it over ``latency_s`` later, as a localiser on the robot would.
+a :class:`mpc4wis.sim.world.Localiser` (bias and jitter), stamps it with the time it was
+taken and hands it over ``latency_s`` later, as a localiser on the robot would.
 """
 
 from __future__ import annotations
@@ -29,12 +29,11 @@ class SimulatedPoseSource:
     """Fixes of the true pose at ``rate_hz``, with localisation noise, ``latency_s`` late.
 
     Sample times are ``start_s + k / rate_hz``. The first poll at or after a sample time
-    takes the present true pose once, observes it through the localiser at the sample
-    time and stamps the fix with it; the fix is returned by the first poll at or after
-    ``stamp + latency_s``. A poll that comes late for several sample times samples once,
-    for the newest of them, and skips the others (counted in :attr:`skipped`), like a
-    schedule. The pose is taken when polled: poll at the sample times (the simulator's
-    loop does) for fixes true at their stamps.
+    takes the present true pose once, observes it through the localiser and stamps the fix
+    with the poll's time (when that pose was true: a late poll stamps late, never early);
+    the fix is returned by the first poll at or after ``stamp + latency_s``. A poll that
+    comes late for several sample times samples once and skips the others (counted in
+    :attr:`skipped`), like a schedule.
 
     Parameters
     ----------
@@ -117,7 +116,8 @@ class SimulatedPoseSource:
         due = math.floor((now - self._start_s) * self.rate_hz + _EPS_S * self.rate_hz)
         if due >= self._next:
             self.skipped += due - self._next
-            stamp = self.sample_time(due)
+            # the pose sampled now is true now: a late poll stamps it late, not early
+            stamp = now
             observed = self.localiser.observe(self._true_pose(), stamp)
             self._pending.append(PoseFix(stamp, observed, self._covariance))
             self.produced += 1
