@@ -87,6 +87,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from mpc4wis.can.autonomy import LoopSensing, StatusLine, mission_summary
 from mpc4wis.can.config import CanSettings, load_robot_file
 from mpc4wis.can.driver import BusCounters, DriveBus, FeedbackSnapshot
 from mpc4wis.can.endpoints import (
@@ -99,8 +100,10 @@ from mpc4wis.can.protocol import AxisState
 from mpc4wis.can.sources import ScriptedSource, Segment
 from mpc4wis.errors import BusFaultError, ConfigurationError
 from mpc4wis.flip_manager import FlipManager
-from mpc4wis.geometry import FloatArray, step_pose
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot, WheelCommand, forward_kinematics
+from mpc4wis.navigator import PlanRequest
+from mpc4wis.pose import FusionSettings, PoseSource
 from mpc4wis.stack import NavigationStack, StackSettings, VelocitySource
 
 __all__ = [
@@ -158,6 +161,10 @@ class FaultKind(enum.Enum):
     ESCALATED = "escalated"
     ESTOP = "estop"
     WATCHDOG_UNVERIFIED = "watchdog_unverified"
+    PLANNER_FAULT = "planner_fault"
+    STALE_PLAN = "stale_plan"
+    POSE_JUMP = "pose_jump"
+    GOAL_UNREACHABLE = "goal_unreachable"
     MISSION_FINISHED = "mission_finished"
     DURATION_ELAPSED = "duration_elapsed"
     DISARMED = "disarmed"
@@ -179,6 +186,10 @@ REACTIONS: dict[FaultKind, str] = {
     FaultKind.ESCALATED: "stop_all",
     FaultKind.ESTOP: "estop",
     FaultKind.WATCHDOG_UNVERIFIED: "none",
+    FaultKind.PLANNER_FAULT: "controlled_stop",
+    FaultKind.STALE_PLAN: "controlled_stop",
+    FaultKind.POSE_JUMP: "controlled_stop",
+    FaultKind.GOAL_UNREACHABLE: "controlled_stop",
     FaultKind.MISSION_FINISHED: "controlled_stop",
     FaultKind.DURATION_ELAPSED: "controlled_stop",
     FaultKind.DISARMED: "none",
@@ -196,6 +207,10 @@ _FAULTS = frozenset(
         FaultKind.LATE_FEEDBACK,
         FaultKind.IMPLAUSIBLE_FEEDBACK,
         FaultKind.ESTOP,
+        FaultKind.PLANNER_FAULT,
+        FaultKind.STALE_PLAN,
+        FaultKind.POSE_JUMP,
+        FaultKind.GOAL_UNREACHABLE,
     }
 )
 
@@ -423,6 +438,10 @@ class LoopReport:
     trace
         Per-cycle arrays when ``LoopSettings.record_trace`` is set: ``t_s``, ``pose``,
         ``v_meas``, ``v_cmd``, ``phase``.
+    mission
+        A goal mission's summary (:func:`mpc4wis.can.autonomy.mission_summary`: goals
+        reached, discontinuities, wheel flips, travel time, planner latency, stale plans)
+        and the pose fusion's counters; empty for a velocity mission.
     """
 
     stats: CycleStats
@@ -440,6 +459,7 @@ class LoopReport:
     controller: dict[str, Any] = field(default_factory=dict)
     realtime: str = ""
     trace: dict[str, NDArray[Any]] | None = None
+    mission: dict[str, Any] = field(default_factory=dict)
 
     @property
     def faults(self) -> tuple[SafetyEvent, ...]:
@@ -463,6 +483,7 @@ class LoopReport:
             "stop_speed_rad_s": self.stop_speed_rad_s,
             "controller": self.controller,
             "realtime": self.realtime,
+            "mission": self.mission,
         }
 
     def format_text(self) -> str:
@@ -482,6 +503,8 @@ class LoopReport:
             )
         if self.realtime:
             lines.append(self.realtime)
+        if self.mission:
+            lines.append(_format_mission(self.mission))
         lines.append(f"safety events ({len(self.events)}):")
         for e in self.events:
             nodes = f" nodes {list(e.nodes)}" if e.nodes else ""
@@ -532,22 +555,6 @@ def velocity_stack(
     return NavigationStack(robot, fm, velocity_source=source, settings=settings)
 
 
-class LoopSensing:
-    """The loop's odometry, as the stack's :class:`~mpc4wis.stack.Sensing` (set every cycle)."""
-
-    def __init__(self) -> None:
-        self.pose_now = np.zeros(3)
-        self.velocity_now = np.zeros(3)
-
-    def pose(self, t_s: float) -> FloatArray:
-        """Return the integrated odometry pose (copied)."""
-        return self.pose_now.copy()
-
-    def velocity(self, t_s: float) -> FloatArray:
-        """Return the measured body velocity (copied)."""
-        return self.velocity_now.copy()
-
-
 class CanLoop:
     """The real-time loop over a :class:`DriveBus`.
 
@@ -570,6 +577,17 @@ class CanLoop:
     endpoints
         The endpoint ids of the drives' firmware (default: ``[can] endpoints_file``, else
         none: the watchdogs cannot be verified and there is no latency probe).
+    pose_source
+        An external pose source fused with the wheel odometry (None: dead reckoning from
+        ``initial_pose``); the loop arms only after its first fix (``pose_wait_s``).
+    fusion
+        Settings of the fusion of odometry and pose fixes.
+    initial_pose
+        The start pose without a pose source (default the origin).
+    status
+        Called with a status line once a second while the stack runs (None: silent).
+    pose_wait_s
+        How long to wait for the first pose fix before refusing to arm in [s].
     """
 
     def __init__(
@@ -583,6 +601,11 @@ class CanLoop:
         clock: Clock = time.perf_counter,
         sleep: Callable[[float], None] = time.sleep,
         endpoints: EndpointTable | None = None,
+        pose_source: PoseSource | None = None,
+        fusion: FusionSettings | None = None,
+        initial_pose: Any = None,
+        status: Callable[[str], None] | None = None,
+        pose_wait_s: float = 5.0,
     ) -> None:
         if drives.settings.n_wheels != robot.n_wheels:
             raise ConfigurationError(
@@ -606,6 +629,11 @@ class CanLoop:
         self.stack = stack
         self.settings = settings
         self.cycle_hook = cycle_hook
+        self.pose_source = pose_source
+        self.fusion = fusion
+        self.initial_pose = initial_pose
+        self.status = status
+        self.pose_wait_s = pose_wait_s
         self._clock = clock
         self._sleep = sleep
         self.period_s = self.can.period_s
@@ -686,7 +714,8 @@ class CanLoop:
             else None
         )
 
-        sensing = LoopSensing()
+        sensing = LoopSensing(self.pose_source, self.fusion, self.initial_pose)
+        status = None if self.status is None else StatusLine(self.status)
         problems = self._verify_watchdogs()
         if problems and not self.settings.allow_no_watchdog:
             raise BusFaultError(
@@ -701,6 +730,7 @@ class CanLoop:
             if self.endpoints is not None and WATCHDOG_TIMEOUT in self.endpoints
             else None
         )
+        self._prepare(sensing)
         t0 = clock()
         if problems:
             events.append(
@@ -861,13 +891,27 @@ class CanLoop:
                     self.drives.probe_latency(probe_id, self.can.max_feedback_latency_s)
 
             if self.phase in (LoopPhase.RUNNING, LoopPhase.STOPPING, LoopPhase.STOP_ALL):
-                v_meas, _ = forward_kinematics(self.robot, snap.steer_rad, snap.speed_rad_s)
-                pose = step_pose(pose, v_meas, dt)
+                v_meas, residual = forward_kinematics(self.robot, snap.steer_rad, snap.speed_rad_s)
+                jump = sensing.update(now, v_meas, float(np.max(residual)), dt)
+                pose = sensing.pose_now
+                if jump is not None and FaultKind.POSE_JUMP not in reported:
+                    event(
+                        FaultKind.POSE_JUMP,
+                        now,
+                        detail=f"a pose fix {jump.distance_m:.2f} m / "
+                        f"{math.degrees(abs(float(jump.innovation[2]))):.1f} deg from the "
+                        "estimate",
+                    )
+                    if self.phase is LoopPhase.RUNNING:
+                        begin_stop(now)
+                    else:
+                        begin_stop_all()
+            elif self.phase is LoopPhase.ARMING and self.pose_source is not None:
+                sensing.update(now, np.zeros(3), 0.0, dt)  # at rest: keep taking fixes
 
             v_cmd = np.zeros(3)
             if self.phase is LoopPhase.RUNNING and run_start is not None:
                 t_run = now - run_start
-                sensing.pose_now, sensing.velocity_now = pose, v_meas
                 if duration_s is not None and t_run >= duration_s:
                     event(FaultKind.DURATION_ELAPSED, now, detail=f"{duration_s} s")
                     begin_stop(now)
@@ -889,8 +933,21 @@ class CanLoop:
                         )
                         begin_stop_all()
                     else:
+                        fault = self.stack.fault
                         if cmd is None:
-                            event(FaultKind.MISSION_FINISHED, now)
+                            failure = self.stack.stats.goal_failure
+                            if failure is not None:
+                                event(FaultKind.GOAL_UNREACHABLE, now, detail=failure)
+                            else:
+                                event(FaultKind.MISSION_FINISHED, now)
+                            begin_stop(now)
+                        elif fault is not None:
+                            kind = (
+                                FaultKind.STALE_PLAN
+                                if fault.startswith("stale plan")
+                                else FaultKind.PLANNER_FAULT
+                            )
+                            event(kind, now, detail=fault)
                             begin_stop(now)
                         else:
                             v_cmd = np.array(self.stack.velocity_planned, dtype=np.float64)
@@ -927,6 +984,8 @@ class CanLoop:
                 trace["phase"].append(self.phase.value)
             if self.cycle_hook is not None:
                 self.cycle_hook(CycleInfo(cycle, now - t0, self.phase, snap, pose.copy()))
+            if status is not None and self.phase is LoopPhase.RUNNING:
+                status.maybe(now - t0, self.stack, pose, works, sum(e.is_fault for e in events))
 
             end = clock()
             works.append(end - now)
@@ -940,6 +999,13 @@ class CanLoop:
                     skipped += 1
 
         self._confirm_disarm(clock, t0, cycle, events)
+        self.stack.close()  # after the disarm: nothing more to plan
+        mission: dict[str, Any] = {}
+        if self.stack.goals:
+            run_s = (now - run_start) if run_start is not None else 0.0
+            mission = mission_summary(self.stack, run_s)
+            if self.pose_source is not None:
+                mission["pose_fixes"] = sensing.counts()
         stats = CycleStats.from_samples(periods, works, lateness, misses, skipped, period, cpu)
         return LoopReport(
             stats=stats,
@@ -957,7 +1023,14 @@ class CanLoop:
             controller=_controller_info(self.stack.flip_manager),
             realtime=realtime,
             trace=None if trace is None else {k: np.array(v) for k, v in trace.items()},
+            mission=mission,
         )
+
+    def _prepare(self, sensing: LoopSensing) -> None:
+        """Before the drives arm: start the planner (built, prepared, warm), take the pose."""
+        sensing.begin(self._clock, self._sleep, self.pose_wait_s)
+        warm = PlanRequest(0.0, sensing.pose(0.0), np.zeros(3), self.stack.flip_manager.branches)
+        self.stack.prepare(warm if self.stack.goals else None)
 
     # -- helpers ---------------------------------------------------------------------------
     def _verify_watchdogs(self) -> list[str]:
@@ -1168,6 +1241,31 @@ class CanLoop:
             i = int(np.flatnonzero(leap & fresh[n:])[0])
             return f"wheel {i} speed jumped {speed[i] - speed_prev[i]:.4g} rad/s in one cycle"
         return ""
+
+
+def _format_mission(m: dict[str, Any]) -> str:
+    """Return the mission lines of the report."""
+
+    def ms(key: str) -> str:
+        value = m.get(key)
+        return "-" if value is None else f"{value * 1e3:.1f} ms"
+
+    line = (
+        f"mission: goals {m.get('goals_reached')}/{m.get('n_goals')}"
+        f"{' reached' if m.get('reached') else ' NOT reached'}, travel "
+        f"{m.get('travel_time_s', math.nan):.1f} s, discontinuities {m.get('discontinuities')}, "
+        f"wheel flips {m.get('wheel_flips')}"
+    )
+    if m.get("goal_failure"):
+        line += f", failure: {m['goal_failure']}"
+    line += (
+        f"\nplanner ({m.get('executor')}): {m.get('plans')} plans, latency p50 "
+        f"{ms('planner_latency_p50_s')} p99 {ms('planner_latency_p99_s')}, own time p99 "
+        f"{ms('planner_time_p99_s')}, stale plans {m.get('stale_plans')}"
+    )
+    if "pose_fixes" in m:
+        line += "\npose fixes " + ", ".join(f"{k} {v}" for k, v in m["pose_fixes"].items())
+    return line
 
 
 def _controller_info(fm: FlipManager) -> dict[str, Any]:
