@@ -117,6 +117,7 @@ __all__ = [
     "LoopSettings",
     "SafetyEvent",
     "VirtualRun",
+    "goal_stack",
     "main",
     "run_virtual",
     "set_realtime_priority",
@@ -553,6 +554,37 @@ def velocity_stack(
     fm = FlipManager(robot) if flip_manager is None else flip_manager
     settings = StackSettings(control_rate_hz=can_settings.control_rate_hz)
     return NavigationStack(robot, fm, velocity_source=source, settings=settings)
+
+
+def goal_stack(
+    robot: Robot,
+    planner: Any,
+    goals: Sequence[Any],
+    costmap: Any,
+    can_settings: CanSettings,
+    *,
+    flip_manager: FlipManager | None = None,
+    plan_rate_hz: float = 5.0,
+    executor: str = "process",
+    progress: Any = None,
+) -> NavigationStack:
+    """Return a stack that drives to ``goals`` on ``costmap`` at the loop's rate.
+
+    ``planner`` is a registry name or :class:`~mpc4wis.planning.registry.PlannerParams`;
+    ``executor`` is where it plans (``"thread"`` or ``"process"``: the loop never waits
+    for a plan; ``"inline"`` plans in the loop's cycle, as the simulator does).
+    """
+    from mpc4wis.planning.registry import make_flip_manager, planner_params
+
+    params = planner_params(planner) if isinstance(planner, str) else planner
+    fm = make_flip_manager(params, robot) if flip_manager is None else flip_manager
+    settings = StackSettings(
+        control_rate_hz=can_settings.control_rate_hz,
+        plan_rate_hz=plan_rate_hz,
+        executor=executor,
+        progress=params.progress if progress is None else progress,
+    )
+    return NavigationStack(robot, fm, params, goals=goals, costmap=costmap, settings=settings)
 
 
 class CanLoop:
@@ -1326,6 +1358,9 @@ def run_virtual(
     physics: Any = None,
     cycle_hook: Callable[[CycleInfo], None] | None = None,
     drive_watchdog_s: float | str | None = "configured",
+    pose_source: PoseSource | None = None,
+    initial_pose: Any = None,
+    status: Callable[[str], None] | None = None,
 ) -> VirtualRun:
     """Run the loop against simulated drives on a python-can virtual bus in this process.
 
@@ -1334,6 +1369,8 @@ def run_virtual(
     are set up as on a prepared robot, their watchdogs at ``[can].drive_watchdog_s``
     (``drive_watchdog_s``: another timeout [s], or None = off as ODrive ships them; the loop
     then refuses to arm unless ``loop_settings.allow_no_watchdog``).
+    ``physics`` is the drives' plant (e.g. ``SimWorld.physics``), ``pose_source``,
+    ``initial_pose`` and ``status`` go to :class:`CanLoop`.
     """
     import can
 
@@ -1373,6 +1410,9 @@ def run_virtual(
             loop_settings,
             cycle_hook=cycle_hook,
             endpoints=sim.endpoints,
+            pose_source=pose_source,
+            initial_pose=initial_pose,
+            status=status,
         )
         report = loop.run(duration_s)
         time.sleep(2 * settings.encoder_period_s)

@@ -36,7 +36,7 @@ from mpc4wis.sim.runner import _scenario
 from mpc4wis.sim.scenarios import Scenario
 from mpc4wis.sim.world import LocalisationNoise, Localiser
 
-__all__ = ["RecordingPlant", "SimWorld"]
+__all__ = ["RecordingPlant", "SimWorld", "jittered_scenario"]
 
 #: Rows the recording starts with (10 s at the drives' 100 Hz encoder rate).
 _INITIAL_ROWS = 1024
@@ -96,6 +96,17 @@ class RecordingPlant:
         with self._lock:
             n = self._n
             return self._t[:n].copy(), self._pose[:n].copy(), float(self._plant.state.scrub_m)
+
+
+def jittered_scenario(scenario: Scenario | str | Path, seed: int) -> Scenario:
+    """Return the scenario as ``simulate`` runs it with ``seed`` (its goals jittered).
+
+    The same share of the seed as :class:`SimWorld` and
+    :func:`~mpc4wis.sim.runner.run_closed_loop` use, so a loop in another process than
+    the simulated drives plans to the goals the drives' world has.
+    """
+    seq_jitter = np.random.SeedSequence(int(seed)).spawn(4)[0]
+    return _scenario(scenario).jittered(np.random.default_rng(seq_jitter))
 
 
 class SimWorld:
