@@ -47,6 +47,7 @@ from mpc4wis.can.bus import (
 )
 from mpc4wis.can.config import load_robot_file
 from mpc4wis.cli.common import check_output, check_port
+from mpc4wis.cli.robot_mission import add_mission_arguments, check_mission_arguments
 from mpc4wis.errors import BusFaultError, ConfigurationError, check_positive
 from mpc4wis.model import POLICIES
 
@@ -114,6 +115,13 @@ def register(subparsers: Any) -> None:
         help="simulate the drives (in this process on 'virtual', in a second process otherwise)",
     )
     src = robot.add_mutually_exclusive_group(required=True)
+    src.add_argument(
+        "--planner",
+        metavar="NAME",
+        help="drive to goals with this planner of the registry (follow, baseline-1/2, "
+        "aug-DWA-1..4, mpc-osqp, mpc-daqp, ...; `mpc4wis config --list`): give the goals "
+        "with --scenario, --map with --goals or --goal, or --goal alone",
+    )
     src.add_argument("--commands", type=Path, help="scripted commands TOML ([[segments]])")
     src.add_argument(
         "--udp-commands",
@@ -121,6 +129,7 @@ def register(subparsers: Any) -> None:
         metavar="PORT",
         help="take JSON velocity commands from UDP port PORT (on --udp-host)",
     )
+    add_mission_arguments(robot)
     robot.add_argument(
         "--udp-host",
         default=None,
@@ -163,7 +172,8 @@ def register(subparsers: Any) -> None:
         type=Path,
         default=None,
         metavar="PARAMS.toml",
-        help="a parameter file: its policy and [flip_manager] settings",
+        help="a parameter file: its policy and [flip_manager] settings (with --planner: "
+        "the planner's parameters as well)",
     )
     robot.add_argument(
         "--rt-priority",
@@ -647,6 +657,7 @@ def _check_robot_arguments(args: argparse.Namespace) -> None:
         check_positive(args.duration_s, "--duration-s")
     check_output(args.log, _LOG_SUFFIXES, "--log")
     check_output(args.record, (".mcap",), "--record")
+    check_mission_arguments(args)
     if args.interface == "virtual" and not args.simulate:
         raise ConfigurationError(
             "--interface virtual: nothing else is on an in-process virtual bus; add --simulate"
@@ -692,6 +703,10 @@ def _run_robot(args: argparse.Namespace, lifetime: _Lifetime) -> int:
     _check_robot_arguments(args)
     robot, settings = load_robot_file(args.robot)
     loop_settings = _loop_settings(args)
+    if args.planner is not None:
+        from mpc4wis.cli.robot_mission import run_goal_mission
+
+        return run_goal_mission(args, lifetime, robot, settings, loop_settings, _run_on_bus)
     source, udp = _command_source(args)
     extra: dict[str, Any] = {}
     recorder = None
@@ -760,8 +775,13 @@ def _run_on_bus(
     stack: Any,
     recorder: Any,
     extra: dict[str, Any],
+    loop_options: dict[str, Any] | None = None,
 ) -> Any:
-    """Run the loop on a real bus, with the drive simulator in a child when asked."""
+    """Run the loop on a real bus, with the drive simulator in a child when asked.
+
+    ``loop_options`` are further keyword arguments of :class:`~mpc4wis.can.loop.CanLoop`
+    (a goal mission's pose source, start pose and status line).
+    """
     from mpc4wis.can.driver import DriveBus
     from mpc4wis.can.endpoints import EndpointTable
     from mpc4wis.can.loop import CanLoop
@@ -782,6 +802,7 @@ def _run_on_bus(
                 _loop_settings(args),
                 cycle_hook=recorder,
                 endpoints=endpoints,
+                **(loop_options or {}),
             )
             with lifetime.running(loop):
                 report = loop.run(args.duration_s)
