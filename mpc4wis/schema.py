@@ -45,7 +45,10 @@ __all__ = [
     "CommandsFile",
     "Document",
     "FileModel",
+    "GoalsFile",
+    "MapFile",
     "RobotFile",
+    "RosMapFile",
     "ScenarioFile",
     "model_for",
     "parse_toml",
@@ -232,6 +235,53 @@ class ScenarioFile(FileModel):
         "map": "add a [map] table (resolution_m and bounds_m, or rows)",
         "start": "add a [start] table with x_m, y_m (and yaw_deg)",
         "time_limit_s": "add `time_limit_s = <seconds>`",
+    }
+
+
+class MapFile(FileModel):
+    """A scenario file read for its map: only ``[map]`` is required.
+
+    The other keys of a scenario may be present (a whole scenario file serves as a map);
+    they are checked like a scenario's.
+    """
+
+    name: StrictStr | None = Field(None, min_length=1)
+    description: StrictStr = ""
+    time_limit_s: Number | None = Field(None, gt=0.0, le=MAX_TIME_LIMIT_S)
+    nominal_travel_time_s: Number | None = Field(None, gt=0.0)
+    jitter_m: Number = Field(0.08, ge=0.0)
+    map: MapTable
+    start: StartTable | None = None
+    goal_defaults: GoalDefaults = GoalDefaults()
+    goals: list[GoalTable] = Field(default_factory=list)
+    hints: ClassVar[dict[str, str]] = {"map": ScenarioFile.hints["map"]}
+
+
+class GoalsFile(FileModel):
+    """A goals file: an optional ``[start]``, ``[goal_defaults]`` and the ``[[goals]]``."""
+
+    start: StartTable | None = None
+    goal_defaults: GoalDefaults = GoalDefaults()
+    goals: list[GoalTable] = Field(min_length=1)
+    hints: ClassVar[dict[str, str]] = {"goals": ScenarioFile.hints["goals"]}
+
+
+class RosMapFile(FileModel):
+    """A ROS ``map_server`` map YAML (``image`` relative to the YAML file)."""
+
+    image: StrictStr = Field(min_length=1)
+    resolution: Number = Field(gt=0.0)
+    origin: tuple[Number, Number, Number]
+    negate: Literal[0, 1] = 0
+    occupied_thresh: Number = Field(ge=0.0, le=1.0)
+    free_thresh: Number = Field(ge=0.0, le=1.0)
+    mode: Literal["trinary", "scale", "raw"] = "trinary"
+    hints: ClassVar[dict[str, str]] = {
+        "image": "add `image: <file>.pgm` (relative to the YAML file)",
+        "resolution": "add `resolution: <metres per pixel>`",
+        "origin": "add `origin: [x, y, 0.0]` (the lower-left pixel's corner in metres)",
+        "occupied_thresh": "add `occupied_thresh: 0.65`",
+        "free_thresh": "add `free_thresh: 0.196`",
     }
 
 
