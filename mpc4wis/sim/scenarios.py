@@ -61,6 +61,7 @@ from mpc4wis.planning.costmap import Costmap, OccupancyGrid
 from mpc4wis.planning.interfaces import Goal
 from mpc4wis.schema import (
     Document,
+    GoalsFile,
     MapTable,
     ScenarioFile,
     StartTable,
@@ -340,15 +341,20 @@ def _build(doc: Document, spec: ScenarioFile) -> Scenario:
         jitter_m=spec.jitter_m,
         source=doc.source,
     )
-    planner = _check_connected(doc, scenario)
+    planner = _check_connected(scenario, lambda i, m: doc.error(("goals", i, "x_m"), m))
     nominal = spec.nominal_travel_time_s
     if nominal is None:
         nominal = scenario.estimate_travel_time_s(planner=planner)
     return replace(scenario, nominal_travel_time_s=nominal)
 
 
-def _check_connected(doc: Document, scenario: Scenario) -> GlobalPlanner:
-    """Plan from the start through every goal; a goal that cannot be reached is an error."""
+def _check_connected(
+    scenario: Scenario, error: Callable[[int, str], ConfigurationError]
+) -> GlobalPlanner:
+    """Plan from the start through every goal; a goal that cannot be reached is an error.
+
+    ``error(i, message)`` makes the error for goal ``i`` (naming where the goal came from).
+    """
     from mpc4wis.planning.global_planner import GlobalPlanner
 
     planner = GlobalPlanner(scenario.costmap)
@@ -357,8 +363,8 @@ def _check_connected(doc: Document, scenario: Scenario) -> GlobalPlanner:
         try:
             planner.plan(previous, goal.xy)
         except InfeasibleProblemError as exc:
-            raise doc.error(
-                ("goals", i, "x_m"),
+            raise error(
+                i,
                 f"goal ({goal.x_m}, {goal.y_m}) is not connected to the "
                 f"{'start' if i == 0 else 'previous goal'} through free space ({exc}); "
                 "open a passage or move the goal",
@@ -417,30 +423,44 @@ def _costmap(doc: Document, spec: MapTable) -> Costmap:
         raise doc.error(("map", "inflation_radius_m"), str(exc)) from exc
 
 
+def _start_problem(costmap: Costmap, x: float, y: float) -> str | None:
+    """Return why a start at ``(x, y)`` is not in free space, or None when it is."""
+    if bool(costmap.collides(np.array([x, y]), costmap.robot_radius_m)):
+        return (
+            f"the start ({x}, {y}) is closer than robot_radius_m = {costmap.robot_radius_m} m "
+            "to an obstacle or outside the map; move it into free space"
+        )
+    return None
+
+
+def _goal_problem(costmap: Costmap, x: float, y: float) -> str | None:
+    """Return why a goal at ``(x, y)`` is not in free space, or None when it is."""
+    if not bool(costmap.is_free(np.array([x, y]))):
+        return (
+            f"goal ({x}, {y}) is closer than robot_radius_m = {costmap.robot_radius_m} m "
+            "to an obstacle or outside the map; move it into free space"
+        )
+    return None
+
+
 def _start(doc: Document, spec: StartTable, costmap: Costmap) -> FloatArray:
     """Return the start pose of ``[start]`` (in free space)."""
     x, y = spec.x_m, spec.y_m
-    if bool(costmap.collides(np.array([x, y]), costmap.robot_radius_m)):
-        raise doc.error(
-            ("start", "x_m"),
-            f"the start ({x}, {y}) is closer than robot_radius_m = {costmap.robot_radius_m} m "
-            "to an obstacle or outside the map; move it into free space",
-        )
+    problem = _start_problem(costmap, x, y)
+    if problem is not None:
+        raise doc.error(("start", "x_m"), problem)
     return np.array([x, y, wrap_angle(math.radians(spec.yaw_deg))])
 
 
-def _goals(doc: Document, spec: ScenarioFile, costmap: Costmap) -> tuple[Goal, ...]:
+def _goals(doc: Document, spec: ScenarioFile | GoalsFile, costmap: Costmap) -> tuple[Goal, ...]:
     """Return the goals of ``[[goals]]`` (each in free space)."""
     defaults = spec.goal_defaults
     goals: list[Goal] = []
     for i, item in enumerate(spec.goals):
         x, y = item.x_m, item.y_m
-        if not bool(costmap.is_free(np.array([x, y]))):
-            raise doc.error(
-                ("goals", i, "x_m"),
-                f"goal ({x}, {y}) is closer than robot_radius_m = {costmap.robot_radius_m} m "
-                "to an obstacle or outside the map; move it into free space",
-            )
+        problem = _goal_problem(costmap, x, y)
+        if problem is not None:
+            raise doc.error(("goals", i, "x_m"), problem)
         yaw = None if item.yaw_deg is None else wrap_angle(math.radians(item.yaw_deg))
         tol = defaults.xy_tolerance_m if item.xy_tolerance_m is None else item.xy_tolerance_m
         yaw_tol = (
