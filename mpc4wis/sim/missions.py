@@ -71,8 +71,9 @@ __all__ = ["MIN_TIME_LIMIT_S", "load_goals", "load_mission", "parse_pose"]
 MIN_TIME_LIMIT_S = 60.0
 #: An estimated time limit is this many times the estimated travel time.
 _TIME_LIMIT_FACTOR = 10.0
-#: With a larger ``robot_radius_m`` the inflation radius keeps at least the default gap.
+#: A scenario's ``[map]`` defaults (robot and inflation radii), also those of a ROS map.
 _DEFAULT_MAP = MapTable()
+#: With a larger ``robot_radius_m`` the inflation radius keeps at least the default gap.
 _INFLATION_GAP_M = _DEFAULT_MAP.inflation_radius_m - _DEFAULT_MAP.robot_radius_m
 _POSE_FORM = "X,Y or X,Y,YAW_DEG (metres and degrees; YAW_DEG may be 'none')"
 _ROS_SUFFIXES = (".yaml", ".yml")
