@@ -161,7 +161,7 @@ def test_a_missing_goals_file_is_reported(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({}, r"exactly one of --scenario NAME_OR_FILE and --map FILE, got neither"),
+        ({}, r"exactly one of --scenario NAME_OR_FILE and --map FILE \(or --goal.*got neither"),
         ({"scenario": "maze", "map_path": "m.yaml"}, r"exactly one of .* got both"),
         ({"scenario": "maze", "goal": "1,1", "goals_path": "g.toml"}, r"--goal .* or --goals"),
         ({"scenario": "maze", "robot_radius_m": -0.1}, r"--robot-radius: must be a finite"),
@@ -388,3 +388,17 @@ def test_a_toml_map_without_a_start_needs_one(tmp_path: Path) -> None:
     path = write(tmp_path / "hall.toml", MAP_TOML.split("[start]")[0])
     with pytest.raises(ConfigurationError, match=r"hall\.toml: the map has no start pose"):
         load_mission(map_path=path, goal="5,2")
+
+
+def test_a_lone_goal_is_driven_to_on_an_open_floor() -> None:
+    from mpc4wis.sim.missions import OPEN_FLOOR_MARGIN_M
+
+    mission = load_mission(goal="2,1,90", start="-1,0,0")
+    assert mission.name == "open-floor+goal" and mission.jitter_m == 0.0
+    assert mission.goals[0].stop and mission.goals[0].yaw_rad == pytest.approx(math.pi / 2)
+    assert np.allclose(mission.start_pose, [-1.0, 0.0, 0.0])
+    x0, y0, x1, y1 = mission.costmap.grid.bounds_m
+    m = OPEN_FLOOR_MARGIN_M
+    assert (x0, y0) == pytest.approx((-1.0 - m, -m), abs=0.06)
+    assert (x1, y1) == pytest.approx((2.0 + m, 1.0 + m), abs=0.06)
+    assert mission.time_limit_s >= 60.0

@@ -247,9 +247,7 @@ def run_goal_mission(
         else:
             pose_source, options = _pose_options(args, mission)
             args.duration_s = duration
-            report = run_on_bus(
-                args, lifetime, robot, settings, stack, recorder, extra, options
-            )
+            report = run_on_bus(args, lifetime, robot, settings, stack, recorder, extra, options)
             sim = extra.get("sim") or {}
             if "world" in sim:
                 extra["world"] = sim["world"]

@@ -6,7 +6,9 @@ A mission is a :class:`~mpc4wis.sim.scenarios.Scenario` built from
   or a goals file (``--goals``) may replace, or
 * a map (``--map``): a ROS ``map_server`` ``.yaml`` (:func:`~mpc4wis.io.ros_map.load_ros_map`)
   or a scenario-format ``.toml`` whose ``[map]`` (and ``[start]``) is used, with the goals
-  of ``--goal`` or ``--goals``;
+  of ``--goal`` or ``--goals``, or
+* ``--goal`` alone: an open floor around the start (``--start``, else the origin) and the
+  goal, walled at :data:`OPEN_FLOOR_MARGIN_M` beyond both;
 
 and a start pose: ``--start X,Y,YAW_DEG``, else the goals file's ``[start]``, else the
 scenario's (or the ``.toml`` map's) ``[start]``. A goals file has the layout of a
@@ -205,10 +207,44 @@ def load_mission(
         return _from_scenario(scenario, goals_path, goal, start, robot_radius_m)
     if map_path is not None and scenario is None:
         return _from_map(Path(map_path), goals_path, goal, start, robot_radius_m)
+    if scenario is None and goal is not None:
+        return _open_floor(goal, start, robot_radius_m)
     raise ConfigurationError(
-        "mission: give exactly one of --scenario NAME_OR_FILE and --map FILE, got "
-        + ("both" if scenario is not None else "neither")
+        "mission: give exactly one of --scenario NAME_OR_FILE and --map FILE (or --goal "
+        "alone, on an open floor), got " + ("both" if scenario is not None else "neither")
     )
+
+
+#: How far the open floor of a lone ``--goal`` reaches beyond its start and goal [m].
+OPEN_FLOOR_MARGIN_M = 3.0
+
+
+def _open_floor(goal: str, start: str | None, robot_radius_m: float | None) -> Scenario:
+    """Return the mission of a lone ``--goal``: an empty walled floor around start and goal."""
+    from mpc4wis.planning.costmap import OccupancyGrid
+
+    gx, gy, _ = parse_pose(goal, "--goal")
+    sx, sy, syaw = (0.0, 0.0, 0.0) if start is None else parse_pose(start, "--start")
+    m = OPEN_FLOOR_MARGIN_M
+    bounds = (min(sx, gx) - m, min(sy, gy) - m, max(sx, gx) + m, max(sy, gy) + m)
+    grid = OccupancyGrid.empty(bounds, _DEFAULT_MAP.resolution_m, border_m=0.1)
+    radius = _DEFAULT_MAP.robot_radius_m if robot_radius_m is None else robot_radius_m
+    costmap = Costmap(
+        grid,
+        inflation_radius_m=max(_DEFAULT_MAP.inflation_radius_m, radius + _INFLATION_GAP_M),
+        robot_radius_m=radius,
+    )
+    mission = Scenario(
+        name="open-floor+goal",
+        costmap=costmap,
+        start_pose=np.array([sx, sy, 0.0 if syaw is None else syaw]),
+        goals=(_goal_option(goal, costmap),),
+        time_limit_s=MAX_TIME_LIMIT_S,
+        nominal_travel_time_s=1.0,
+        description="a lone --goal on an open floor",
+        jitter_m=0.0,
+    )
+    return _connected(mission, None, goal, start, keep_time_limit=False)
 
 
 def _from_scenario(
