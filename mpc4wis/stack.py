@@ -271,6 +271,7 @@ class NavigationStack:
             self.navigator, self.executor = self._planning(local_planner, costmap, global_planner)
         self.costmap = costmap
         self._plan = _Schedule(s.velocity_rate_hz if velocity_source else s.plan_rate_hz)
+        self._inline = s.executor == "inline"
         self._started = False
         self._summary: NavigatorSummary | None = None
         self._built = False
@@ -335,7 +336,7 @@ class NavigationStack:
         """Stop the planner's thread or process (its final statistics are kept)."""
         if self.executor is not None:
             self.executor.close()
-            if self.navigator is None:
+            if not self._inline:
                 self._summary = self.executor.summary()
             self._started = False
 
@@ -363,8 +364,13 @@ class NavigationStack:
 
     @property
     def stats(self) -> StackStats:
-        """:class:`StackStats` of the mission so far."""
-        if self.navigator is not None:
+        """:class:`StackStats` of the mission so far.
+
+        Planning in the step: the navigator's. Beside the loop: what the plans that arrived
+        told (goal times, planner times, the end), and the navigator's own complete
+        statistics once :meth:`close` has stopped it.
+        """
+        if self.navigator is not None and self._inline:
             return self.navigator.stats
         if self._summary is not None:
             return self._summary.stats

@@ -220,3 +220,151 @@ def test_goal_reached_checks_position_heading_and_rest() -> None:
     assert not goal_reached(goal, here, np.array([0.1, 0, 0]), True, 0.03, 0.05)
     wrapped = np.array([1.0, 0.0, 0.5 - 2 * np.pi])
     assert goal_reached(goal, wrapped, still, True, 0.03, 0.05)
+
+
+class Answering:
+    """An executor stand-in: the plans arrive when the test says so."""
+
+    name = "thread"
+
+    def __init__(self) -> None:
+        self.requests: list = []
+        self.ready: list = []
+
+    def start(self, warm_up=None) -> None:  # type: ignore[no-untyped-def]
+        self.started = True
+
+    def reset(self) -> None:
+        self.requests, self.ready = [], []
+
+    def submit(self, request) -> None:  # type: ignore[no-untyped-def]
+        self.requests.append(request)
+
+    def poll(self):  # type: ignore[no-untyped-def]
+        return self.ready.pop() if self.ready else None
+
+    def summary(self):  # type: ignore[no-untyped-def]
+        from mpc4wis.navigator import NavigatorSummary, StackStats
+
+        return NavigatorSummary(StackStats())
+
+    def close(self) -> None:
+        pass
+
+
+def answered(velocity=(0.3, 0.0, 0.0), **settings) -> tuple[NavigationStack, Answering]:  # type: ignore[no-untyped-def]
+    stack = goal_stack(executor="thread", **settings)
+    fake = Answering()
+    stack.executor = fake
+    stack._started = True
+    return stack, fake
+
+
+def plan_for(request, velocity=(0.3, 0.0, 0.0), goal_index=0):  # type: ignore[no-untyped-def]
+    from mpc4wis.navigator import Plan
+
+    return Plan(request.t_s, np.array(velocity, float), None, goal_index)
+
+
+def test_beside_the_loop_a_step_never_waits_for_its_plan() -> None:
+    stack, fake = answered()
+    stack.step(0.0, STILL, STILL, Fixed())
+    assert len(fake.requests) == 1 and np.array_equal(stack.velocity_planned, np.zeros(3))
+    fake.ready.append(plan_for(fake.requests[0]))
+    stack.step(0.03, STILL, STILL, Fixed())  # the plan arrives 30 ms after its request
+    assert np.array_equal(stack.velocity_planned, [0.3, 0.0, 0.0])
+    assert stack.plan_latencies_s == pytest.approx([0.03])
+    assert stack.stats.planner_times_s == [0.0]  # the navigator's own time, reported by its plan
+
+
+def test_a_stale_plan_slows_the_robot_to_rest_then_faults() -> None:
+    stack, fake = answered(plan_stale_s=0.3, plan_timeout_s=1.0)
+    stack.step(0.0, STILL, STILL, Fixed())
+    fake.ready.append(plan_for(fake.requests[0]))
+    scales = []
+    for k in range(1, 120):
+        t = k / 100.0
+        stack.step(t, STILL, STILL, Fixed())
+        scales.append(stack._fresh(t)[0] / 0.3)
+    scales_arr = np.array(scales)
+    t = np.arange(1, 120) / 100.0
+    assert np.all(scales_arr[t <= 0.3] == 1.0)  # fresh: followed as planned
+    late = scales_arr[t > 0.3]
+    assert np.all(np.diff(late) <= 1e-12) and late[-1] == 0.0  # down to rest, monotonically
+    # one episode; the ramp takes the robot's acceleration: 0.3 m/s at max_body_accel
+    assert stack.stale_plans == 1
+    ramp = 0.3 / PAPER.max_body_accel[0]
+    assert np.all(late[t[t > 0.3] > 0.3 + ramp + 0.011] == 0.0)
+    assert stack.fault is not None and stack.fault.startswith("stale plan")
+    fresh = plan_for(fake.requests[-1])
+    fake.ready.append(fresh)
+    stack.step(1.2, STILL, STILL, Fixed())
+    assert stack.stale_time_s > 0.0
+
+
+def test_a_planner_error_in_a_plan_is_the_stacks_fault() -> None:
+    from mpc4wis.navigator import Plan
+
+    stack, fake = answered()
+    stack.step(0.0, STILL, STILL, Fixed())
+    fake.ready.append(Plan(0.0, np.full(3, np.nan), None, -1, error="RuntimeError: broken"))
+    stack.step(0.01, STILL, STILL, Fixed())
+    assert stack.fault == "planner failed: RuntimeError: broken"
+    assert np.isnan(stack.velocity_planned).all()
+
+
+def test_a_plan_that_finishes_the_mission_ends_it_at_its_request_time() -> None:
+    from mpc4wis.navigator import Plan
+
+    stack, fake = answered()
+    stack.step(0.0, STILL, STILL, Fixed())
+    fake.ready.append(Plan(0.0, np.zeros(3), None, 1, finished=True))
+    assert stack.step(0.05, STILL, STILL, Fixed()) is None
+    assert stack.finished and stack.stats.finished_at_s == 0.0
+    assert stack.goal_index == 1 and stack.stats.goal_times_s == [0.0]
+
+
+def test_a_thread_executor_plans_beside_the_step() -> None:
+    import time
+
+    stack = goal_stack(executor="thread")
+    stack.prepare()
+    try:
+        t0 = time.monotonic()
+        k = 0
+        while not stack.plan_latencies_s and time.monotonic() - t0 < 5.0:
+            stack.step(k / 100.0, STILL, STILL, Fixed())
+            k += 1
+            time.sleep(0.002)
+        assert stack.plan_latencies_s and np.array_equal(stack.velocity_planned, [0.1, 0, 0])
+    finally:
+        stack.close()
+
+
+@pytest.mark.parametrize(
+    ("settings", "match"),
+    [
+        ({"executor": "fork"}, "executor: expected one of inline, thread, process"),
+        ({"plan_stale_s": 0.1}, "plan_stale_s: 0.1 s is shorter than one planning period"),
+        ({"plan_stale_s": 1.0, "plan_timeout_s": 0.5}, "plan_timeout_s: 0.5 s must exceed"),
+    ],
+)
+def test_planning_beside_the_loop_is_checked(settings, match) -> None:  # type: ignore[no-untyped-def]
+    with pytest.raises(ConfigurationError, match=match):
+        StackSettings(**settings)
+
+
+def test_a_planning_process_needs_a_planner_by_name() -> None:
+    with pytest.raises(ConfigurationError, match="registry name or PlannerParams"):
+        goal_stack(executor="process")
+    stack = NavigationStack(
+        PAPER,
+        FlipManager(PAPER),
+        "follow",
+        goals=AHEAD,
+        costmap=OPEN,
+        settings=StackSettings(executor="process"),
+    )
+    assert stack.local_planner is None and stack.navigator is None  # built in the process
+    with pytest.raises(ConfigurationError, match="another process"):
+        _ = stack.progress
