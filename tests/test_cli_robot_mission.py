@@ -1,0 +1,115 @@
+"""``mpc4wis robot --planner``: goal missions on the CAN loop from the command line."""
+
+from __future__ import annotations
+
+import json
+import socket
+from pathlib import Path
+
+import pytest
+
+from mpc4wis.can.bus import open_bus
+from mpc4wis.cli import main
+
+#: A short open-floor course: one goal 0.8 m ahead (a few seconds of driving).
+SHORT = ["--goal", "0.8,0", "--time-limit-s", "20"]
+
+
+def run_json(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, dict]:  # type: ignore[type-arg]
+    code = main(args)
+    out = capsys.readouterr().out
+    return code, json.loads(out)
+
+
+@pytest.mark.parametrize("executor", ["process", "thread"])
+def test_a_goal_on_an_open_floor_is_reached_on_simulated_drives(
+    executor: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["robot", "--interface", "virtual", "--simulate", "--planner", "follow", *SHORT]
+    code, report = run_json([*args, "--executor", executor, "--quiet", "--json"], capsys)
+    assert code == 0, report["events"]
+    # the summary fields of `simulate --json` come first
+    assert list(report)[:7] == [
+        "reached",
+        "collisions",
+        "discontinuities",
+        "wheel_flips",
+        "travel_time_s",
+        "min_clearance_m",
+        "scrub_m",
+    ]
+    assert report["reached"] and report["collisions"] == 0 and report["goals_reached"] == 1
+    assert 0.5 < report["travel_time_s"] < 20.0
+    assert report["executor"] == executor and report["stale_plans"] == 0
+    assert report["planner_latency_p99_s"] > 0.0 and report["faults"] == []
+    assert report["mission"]["pose_fixes"]["accepted"] > 5  # the world's localisation
+    assert report["world"]["steps"] > 100 and report["scenario"] == "open-floor+goal"
+
+
+def test_the_status_line_reports_the_goal_and_the_planner(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    args = ["robot", "--interface", "virtual", "--simulate", "--planner", "follow", *SHORT]
+    assert main([*args, "--executor", "thread"]) == 0
+    captured = capsys.readouterr()
+    lines = [ln for ln in captured.err.splitlines() if ln.startswith("robot: t ")]
+    assert lines and "goal 1/1" in lines[0] and "planner p99" in lines[0]
+    assert "summary: reached 1/1 goals of open-floor+goal with follow" in captured.out
+
+
+def _multicast_available(port: int) -> bool:
+    try:
+        bus = open_bus("udp_multicast", None, port)
+    except Exception:
+        return False
+    bus.shutdown()
+    return True
+
+
+def test_the_drives_and_their_world_in_a_second_process(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = int(probe.getsockname()[1])
+    if not _multicast_available(port):
+        pytest.skip("UDP multicast on the loopback interface is not available here")
+    course = tmp_path / "short.toml"
+    course.write_text(
+        'name = "short"\ntime_limit_s = 20.0\njitter_m = 0.0\n'
+        "[map]\nresolution_m = 0.05\nbounds_m = [-2.0, -2.0, 3.0, 2.0]\n"
+        "[start]\nx_m = 0.0\ny_m = 0.0\nyaw_deg = 0.0\n"
+        "[[goals]]\nx_m = 0.8\ny_m = 0.0\n"
+    )
+    args = ["robot", "--interface", "udp_multicast", "--port", str(port), "--simulate"]
+    mission = ["--planner", "follow", "--scenario", str(course), "--quiet", "--json"]
+    code, report = run_json([*args, *mission], capsys)
+    assert code == 0, report["events"]
+    assert report["reached"] and report["collisions"] == 0 and report["scenario"] == "short"
+    assert report["world"]["steps"] > 100  # the child's world measured the true trajectory
+    assert report["mission"]["pose_fixes"]["accepted"] > 5  # fixes came over UDP
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--commands", "c.toml", "--scenario", "maze"], "--scenario: only for a goal mission"),
+        (["--planner", "follow"], "--planner: give the goals"),
+        (["--planner", "follow", "--goal", "1,0", "--pose-udp", "0"], "--pose-udp: with"),
+        (["--planner", "follow", "--goal", "1,0", "--repeat"], "--repeat: only for"),
+        (["--planner", "follow", "--goal", "1,0", "--plan-rate-hz", "0"], "--plan-rate-hz"),
+    ],
+)
+def test_mission_options_are_checked_before_anything_arms(
+    extra: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["robot", "--interface", "virtual", "--simulate", *extra]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_a_map_mission_in_a_second_process_is_refused_with_the_way_out(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    args = ["robot", "--interface", "udp_multicast", "--simulate", "--planner", "follow"]
+    assert main([*args, "--goal", "1,0"]) == 2
+    assert "run this mission with --interface virtual --simulate" in capsys.readouterr().err
