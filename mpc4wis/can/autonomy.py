@@ -163,7 +163,8 @@ class StatusLine:
             return
         if t_s < self._next_s:
             return
-        self._next_s += self.period_s * max(1, math.floor((t_s - self._next_s) / self.period_s))
+        # past t_s, however late this call: one line, never two in a row after a stall
+        self._next_s += self.period_s * (math.floor((t_s - self._next_s) / self.period_s) + 1)
         recent = works_s[self._works_seen :]
         self._works_seen = len(works_s)
         lat = stack.plan_latencies_s[self._latencies_seen :]

@@ -936,7 +936,8 @@ class CanLoop:
                     )
                     if self.phase is LoopPhase.RUNNING:
                         begin_stop(now)
-                    else:
+                    elif self.phase is LoopPhase.STOPPING:
+                        event(FaultKind.ESCALATED, now, detail="a pose jump during a stop")
                         begin_stop_all()
             elif self.phase is LoopPhase.ARMING and self.pose_source is not None:
                 sensing.update(now, np.zeros(3), 0.0, dt)  # at rest: keep taking fixes
