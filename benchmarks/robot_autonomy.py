@@ -47,9 +47,15 @@ def _cli(args: list[str]) -> dict[str, Any]:
     return out
 
 
-def robot_run(scenario: str, planner: str, seed: int, **options: Any) -> dict[str, Any]:
-    """Return the JSON of one autonomous run on simulated drives."""
-    args = ["robot", "--interface", "virtual", "--simulate", "--quiet"]
+def robot_run(
+    scenario: str, planner: str, seed: int, interface: str = "virtual", **options: Any
+) -> dict[str, Any]:
+    """Return the JSON of one autonomous run on simulated drives.
+
+    On ``virtual`` the drives share the loop's process; on ``udp_multicast`` they run in
+    a second process (as real drives are not in the loop's interpreter).
+    """
+    args = ["robot", "--interface", interface, "--simulate", "--quiet"]
     args += ["--scenario", scenario, "--planner", planner, "--seed", str(seed)]
     for key, value in options.items():
         args += [f"--{key.replace('_', '-')}", str(value)]
@@ -125,13 +131,15 @@ def _row(
     }
 
 
-def timing(scenario: str, planner: str, seed: int) -> dict[str, Any]:
+def timing(scenario: str, planner: str, seed: int, interface: str) -> dict[str, Any]:
     """Run the scenario with the planner in a thread and in a process, at 5 and 20 Hz."""
     rows = []
     for executor in ("thread", "process"):
         for rate in (5.0, 20.0):
             t0 = time.monotonic()
-            out = robot_run(scenario, planner, seed, executor=executor, plan_rate_hz=rate)
+            out = robot_run(
+                scenario, planner, seed, interface, executor=executor, plan_rate_hz=rate
+            )
             stats = out["stats"]
             rows.append(
                 {
@@ -158,7 +166,13 @@ def timing(scenario: str, planner: str, seed: int) -> dict[str, Any]:
                 file=sys.stderr,
                 flush=True,
             )
-    return {"scenario": scenario, "planner": planner, "rows": rows, "machine": _machine()}
+    return {
+        "scenario": scenario,
+        "planner": planner,
+        "interface": interface,
+        "rows": rows,
+        "machine": _machine(),
+    }
 
 
 def _machine() -> dict[str, Any]:
@@ -222,6 +236,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", default="0,1,2", help="comma list of seeds")
     parser.add_argument("--scenario", default="maze", help="the scenario of --timing")
     parser.add_argument("--planner", default="mpc-daqp", help="the planner of --timing")
+    parser.add_argument(
+        "--interface",
+        choices=("virtual", "udp_multicast"),
+        default="virtual",
+        help="--timing: the drives in the loop's process (virtual) or in a second one",
+    )
     parser.add_argument("--json", type=Path, default=None, help="write the result here")
     args = parser.parse_args(argv)
     if args.compare:
@@ -232,7 +252,8 @@ def main(argv: list[str] | None = None) -> int:
         name = "robot_compare.json"
         ok = all(r["ok"] for r in result["rows"])
     else:
-        result = timing(args.scenario, args.planner, int(args.seeds.split(",")[0]))
+        seed = int(args.seeds.split(",")[0])
+        result = timing(args.scenario, args.planner, seed, args.interface)
         print_timing(result)
         name = "robot_timing.json"
         ok = all(r["deadline_misses"] == 0 for r in result["rows"])
