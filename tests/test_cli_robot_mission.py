@@ -66,8 +66,9 @@ def _multicast_available(port: int) -> bool:
     return True
 
 
+@pytest.mark.parametrize("given", ["scenario", "goal"])
 def test_the_drives_and_their_world_in_a_second_process(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    given: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
@@ -82,10 +83,12 @@ def test_the_drives_and_their_world_in_a_second_process(
         "[[goals]]\nx_m = 0.8\ny_m = 0.0\n"
     )
     args = ["robot", "--interface", "udp_multicast", "--port", str(port), "--simulate"]
-    mission = ["--planner", "follow", "--scenario", str(course), "--quiet", "--json"]
+    where = ["--scenario", str(course)] if given == "scenario" else SHORT
+    mission = ["--planner", "follow", *where, "--quiet", "--json"]
     code, report = run_json([*args, *mission], capsys)
     assert code == 0, report["events"]
-    assert report["reached"] and report["collisions"] == 0 and report["scenario"] == "short"
+    name = "short" if given == "scenario" else "open-floor+goal"
+    assert report["reached"] and report["collisions"] == 0 and report["scenario"] == name
     assert report["world"]["steps"] > 100  # the child's world measured the true trajectory
     assert report["mission"]["pose_fixes"]["accepted"] > 5  # fixes came over UDP
 
@@ -105,11 +108,3 @@ def test_mission_options_are_checked_before_anything_arms(
 ) -> None:
     assert main(["robot", "--interface", "virtual", "--simulate", *extra]) == 2
     assert message in capsys.readouterr().err
-
-
-def test_a_map_mission_in_a_second_process_is_refused_with_the_way_out(
-    capsys: pytest.CaptureFixture[str],
-) -> None:
-    args = ["robot", "--interface", "udp_multicast", "--simulate", "--planner", "follow"]
-    assert main([*args, "--goal", "1,0"]) == 2
-    assert "run this mission with --interface virtual --simulate" in capsys.readouterr().err

@@ -224,6 +224,13 @@ def register(subparsers: Any) -> None:
         "plant starts at its start pose, seeded from --seed as `simulate` seeds a run, and "
         "the final state carries the world's metrics (collisions, clearance, scrub)",
     )
+    for option, metavar, what in (
+        ("--map", "MAP", "a map (ROS .yaml or scenario-format .toml) as the world"),
+        ("--goals", "GOALS.toml", "the goals of a --map world (or in place of a scenario's)"),
+        ("--goal", "X,Y[,YAW_DEG]", "one goal (alone: an open-floor world)"),
+        ("--start", "X,Y,YAW_DEG", "the world's start pose"),
+    ):
+        sim.add_argument(option, default=None, metavar=metavar, help=what)
     sim.add_argument(
         "--pose-port",
         type=int,
@@ -309,6 +316,19 @@ _POSE_POLL_S = 0.01
 
 def _world(args: argparse.Namespace, robot: Any) -> Any:
     """Return the ``--scenario`` world (a :class:`~mpc4wis.sim.robot_world.SimWorld`) or None."""
+    pieces = {k: getattr(args, k, None) for k in ("map", "goals", "goal", "start")}
+    if any(v is not None for v in pieces.values()):
+        from mpc4wis.sim.missions import load_mission
+        from mpc4wis.sim.robot_world import SimWorld
+
+        mission = load_mission(
+            scenario=args.scenario,
+            map_path=pieces["map"],
+            goals_path=pieces["goals"],
+            goal=pieces["goal"],
+            start=pieces["start"],
+        )
+        return SimWorld(mission, robot, args.seed)
     if args.scenario is None:
         if args.pose_port is not None:
             raise ConfigurationError(
@@ -606,6 +626,10 @@ def _spawn_drives(args: argparse.Namespace, lifetime: _Lifetime) -> subprocess.P
     scenario, pose_port = getattr(args, "scenario", None), getattr(args, "pose_port", None)
     if scenario is not None:
         cmd += ["--scenario", str(scenario)]
+    for key in ("map", "goals", "goal", "start"):
+        value = getattr(args, key, None)
+        if value is not None:
+            cmd += [f"--{key}", str(value)]
     if pose_port is not None:
         cmd += ["--pose-port", str(pose_port)]
     proc = lifetime.spawn(cmd)

@@ -129,12 +129,6 @@ def check_mission_arguments(args: argparse.Namespace) -> None:
         )
     if args.repeat:
         raise ConfigurationError("--repeat: only for scripted --commands")
-    built = [k for k in ("map", "goals", "goal", "start") if getattr(args, k) is not None]
-    if args.simulate and args.interface != "virtual" and built:
-        raise ConfigurationError(
-            f"--{built[0]}: the drive simulator in a second process builds its world from "
-            "--scenario only; run this mission with --interface virtual --simulate"
-        )
     check_positive(args.plan_rate_hz, "--plan-rate-hz")
     if args.time_limit_s is not None:
         check_positive(args.time_limit_s, "--time-limit-s")
