@@ -217,6 +217,43 @@ def test_estop_latches_the_transmit_path(buses: Any) -> None:
         assert bus.send_command(WheelCommand(np.zeros(4), np.zeros(4))) == 0
 
 
+def test_send_command_frames_are_the_cantools_frames(buses: Any) -> None:
+    # the struct path and plain-float conversions give the bytes of the numpy conversions
+    # (CanSettings) encoded by cantools (Codec.encode), rate feed-forward included
+    host, drive = buses
+    settings = CanSettings.from_mapping(
+        {
+            "steer_direction": [1, -1, 1, -1],
+            "drive_direction": [1, 1, -1, -1],
+            "steer_gear_ratio": [3.0, 7.5, 1.0, 2.2],
+            "drive_gear_ratio": 2.0,
+            "steer_offset_deg": [0.0, 12.5, -90.0, 1.0],
+        },
+        ROBOT,
+    )
+    rng = np.random.default_rng(4)
+    with DriveBus(host, settings) as bus:
+        for rate in (None, rng.normal(size=4) * 20.0, np.array([1.0, math.nan, -2.0, math.inf])):
+            steer, speed = rng.normal(size=4) * 2.0, rng.normal(size=4) * 30.0
+            assert bus.send_command(WheelCommand(steer, speed), steer_rate_rad_s=rate) == 8
+            sent = [(m.arbitration_id, bytes(m.data)) for m in drain(drive)]
+            pos = settings.steer_to_motor_rev(steer)
+            vel = settings.speed_to_motor_rev_s(speed)
+            ff = np.zeros(4) if rate is None else np.where(np.isfinite(rate), rate, 0.0)
+            ff = settings.steer_rate_to_motor_rev_s(ff)
+            expected = []
+            for i, axis in enumerate(settings.steer_axes):
+                clipped = max(-32.768, min(32.767, round(float(ff[i]), 3)))
+                values = {"Input_Pos": float(pos[i]), "Vel_FF": clipped, "Torque_FF": 0.0}
+                frame = CODEC.encode(axis.node_id, Cmd.SET_INPUT_POS, values)
+                expected.append((frame.arbitration_id, bytes(frame.data)))
+            for i, axis in enumerate(settings.drive_axes):
+                values = {"Input_Vel": float(vel[i]), "Input_Torque_FF": 0.0}
+                frame = CODEC.encode(axis.node_id, Cmd.SET_INPUT_VEL, values)
+                expected.append((frame.arbitration_id, bytes(frame.data)))
+            assert sent == expected
+
+
 @pytest.mark.parametrize(
     "command",
     [

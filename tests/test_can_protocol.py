@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import can
 import cantools
@@ -12,8 +13,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from mpc4wis.can import protocol
 from mpc4wis.can.config import AxisConfig, CanSettings, load_can_settings
 from mpc4wis.can.protocol import (
+    DBC_FILENAME,
     HOST_TO_DRIVE,
     AxisError,
     AxisState,
@@ -145,6 +148,129 @@ def test_feed_forward_is_clipped_to_int16_grid(ff: float) -> None:
     decoded = CODEC.decode(CODEC.set_input_pos(2, 0.0, ff, -ff))
     expected = min(32.767, max(-32.768, round(ff, 3)))
     assert decoded.signals["Vel_FF"] == pytest.approx(expected, abs=1e-3)
+
+
+def _variant(*edits: tuple[str, str]) -> Codec:
+    """Return a codec of the shipped DBC with text replacements (a user's own DBC)."""
+    text = (Path(protocol.__file__).parent / DBC_FILENAME).read_text(encoding="utf-8")
+    for old, new in edits:
+        assert old in text
+        text = text.replace(old, new)
+    db = cantools.database.load_string(text, database_format="dbc")
+    assert isinstance(db, cantools.database.can.Database)
+    return Codec(db)
+
+
+# Set_Input_Pos / Set_Input_Vel laid out big-endian (Motorola start bits: the MSB).
+BIG_ENDIAN = _variant(
+    ("Input_Pos : 0|32@1-", "Input_Pos : 7|32@0-"),
+    ("Vel_FF : 32|16@1-", "Vel_FF : 39|16@0-"),
+    ("Torque_FF : 48|16@1-", "Torque_FF : 55|16@0-"),
+    ("Input_Vel : 0|32@1-", "Input_Vel : 7|32@0-"),
+    ("Input_Torque_FF : 32|32@1-", "Input_Torque_FF : 39|32@0-"),
+)
+# Other scales, an offset and range limits: still a struct, with this arithmetic.
+RESCALED = _variant(
+    ("Vel_FF : 32|16@1- (0.001,0) [-32.768|32.767]", "Vel_FF : 32|16@1- (0.01,0.5) [-20|20]"),
+    ("Input_Vel : 0|32@1- (1,0) [0|0]", "Input_Vel : 0|32@1- (1,0) [-50|50]"),
+)
+# Layouts a struct cannot express: cantools encodes them.
+NOT_BYTE_ALIGNED = _variant(("Vel_FF : 32|16@1-", "Vel_FF : 33|15@1-"))
+INT24 = _variant(
+    (
+        "Input_Torque_FF : 32|32@1- (1,0) [0|0]",
+        "Input_Torque_FF : 32|24@1- (0.001,0) [-8000|8000]",
+    ),
+    ("SIG_VALTYPE_ 13 Input_Torque_FF : 1;", ""),
+)
+CODECS = [CODEC, BIG_ENDIAN, RESCALED, NOT_BYTE_ALIGNED, INT24]
+
+
+def test_set_points_use_a_struct_derived_from_the_dbc(monkeypatch: pytest.MonkeyPatch) -> None:
+    assert CODEC.fast_path_problems == {}
+    assert BIG_ENDIAN.fast_path_problems == {}
+    assert RESCALED.fast_path_problems == {}
+    assert set(NOT_BYTE_ALIGNED.fast_path_problems) == {Cmd.SET_INPUT_POS}
+    assert "byte boundary" in NOT_BYTE_ALIGNED.fast_path_problems[Cmd.SET_INPUT_POS]
+    assert set(INT24.fast_path_problems) == {Cmd.SET_INPUT_VEL}
+    assert "24-bit integer" in INT24.fast_path_problems[Cmd.SET_INPUT_VEL]
+    # the fast path does not touch cantools for values it can pack (the messages are the
+    # cached database's: patched for this test only)
+    for cmd in (Cmd.SET_INPUT_POS, Cmd.SET_INPUT_VEL):
+        monkeypatch.setattr(CODEC.message(cmd), "encode", None)
+    assert bytes(CODEC.set_input_pos(1, -2.5, 0.25).data) == bytes.fromhex("000020c0fa000000")
+    assert bytes(CODEC.set_input_vel(1, -2.5, 0.25).data) == bytes.fromhex("000020c00000803e")
+
+
+def _cantools_frame(codec: Codec, node: int, cmd: Cmd, values: dict[str, float]) -> object:
+    """Return the frame's id, length and bytes through cantools (Codec.encode), or the error.
+
+    The error's type: a layout cantools cannot fill (a 15-bit field given a 16-bit value)
+    raises what cantools raises, through the fast path as well.
+    """
+    return _frame(lambda: codec.encode(node, cmd, values))
+
+
+def _frame(make: Any) -> object:
+    try:
+        frame = make()
+    except Exception as exc:
+        return type(exc)
+    return (frame.arbitration_id, frame.dlc, bytes(frame.data))
+
+
+def _clipped(ff: float) -> float:
+    return max(-32.768, min(32.767, round(ff, 3)))
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    codec=st.sampled_from(CODECS),
+    node=st.integers(0, 63),
+    pos=st.floats(width=64) | st.floats(-100.0, 100.0),
+    vel_ff=st.floats(-40.0, 40.0) | st.just(0.0),
+    torque_ff=st.floats(-40.0, 40.0) | st.just(0.0),
+)
+def test_fast_set_input_pos_is_cantools_bytes(
+    codec: Codec, node: int, pos: float, vel_ff: float, torque_ff: float
+) -> None:
+    expected = _cantools_frame(
+        codec,
+        node,
+        Cmd.SET_INPUT_POS,
+        {"Input_Pos": pos, "Vel_FF": _clipped(vel_ff), "Torque_FF": _clipped(torque_ff)},
+    )
+    assert _frame(lambda: codec.set_input_pos(node, pos, vel_ff, torque_ff)) == expected
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    codec=st.sampled_from(CODECS),
+    node=st.integers(0, 63),
+    vel=st.floats(width=64) | st.floats(-100.0, 100.0),
+    torque=st.floats(width=64) | st.floats(-5.0, 5.0) | st.just(0.0),
+)
+def test_fast_set_input_vel_is_cantools_bytes(
+    codec: Codec, node: int, vel: float, torque: float
+) -> None:
+    expected = _cantools_frame(
+        codec, node, Cmd.SET_INPUT_VEL, {"Input_Vel": vel, "Input_Torque_FF": torque}
+    )
+    assert _frame(lambda: codec.set_input_vel(node, vel, torque)) == expected
+
+
+def test_fast_set_points_refuse_what_cantools_refuses() -> None:
+    for bad in (math.nan, math.inf, -math.inf):
+        with pytest.raises(ConfigurationError, match="not finite"):
+            CODEC.set_input_pos(1, bad)
+        with pytest.raises(ConfigurationError, match="not finite"):
+            CODEC.set_input_vel(1, 0.0, bad)
+        with pytest.raises(ConfigurationError, match="not finite"):
+            CODEC.set_input_pos(1, 0.0, bad)
+    with pytest.raises(ConfigurationError, match="Input_Vel"):
+        RESCALED.set_input_vel(1, 50.5)  # the user DBC's range
+    with pytest.raises(ConfigurationError, match="node_id"):
+        CODEC.set_input_vel(64, 1.0)
 
 
 def test_arbitration_ids() -> None:

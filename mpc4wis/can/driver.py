@@ -241,6 +241,13 @@ class DriveBus:
         self._send_timeout_s = send_timeout_s
         self._n = settings.n_wheels
         m = 2 * self._n
+        # the axes as plain floats for send_command (the settings are frozen)
+        self._steer_nodes = tuple(a.node_id for a in settings.steer_axes)
+        self._drive_nodes = tuple(a.node_id for a in settings.drive_axes)
+        self._steer_offset = tuple(float(a.offset_rad) for a in settings.steer_axes)
+        self._steer_scale = tuple(float(a.rev_per_rad) for a in settings.steer_axes)
+        self._drive_scale = tuple(float(a.rev_per_rad) for a in settings.drive_axes)
+        self._zero_ff = [0.0] * self._n
         self._lock = threading.Lock()
         self._pos_rev = np.zeros(m)
         self._vel_rev_s = np.zeros(m)
@@ -619,19 +626,26 @@ class DriveBus:
                 f"command: expected {n} steering angles and {n} speeds, got shapes "
                 f"{steer.shape} and {speed.shape}"
             )
-        if not (np.all(np.isfinite(steer)) and np.all(np.isfinite(speed))):
+        # 2N values: a few float operations per frame cost less than numpy on 4 elements
+        values = steer.tolist() + speed.tolist()
+        if not all(map(math.isfinite, values)):
             raise BusFaultError("command: NaN or infinite set-point; nothing was sent")
-        pos_rev = self.settings.steer_to_motor_rev(steer)
-        vel_rev_s = self.settings.speed_to_motor_rev_s(speed)
         if steer_rate_rad_s is None:
-            ff = np.zeros(n)
+            ff = self._zero_ff
         else:
             rate = np.asarray(steer_rate_rad_s, dtype=np.float64)
-            ff = self.settings.steer_rate_to_motor_rev_s(np.where(np.isfinite(rate), rate, 0.0))
+            ff = self.settings.steer_rate_to_motor_rev_s(
+                np.where(np.isfinite(rate), rate, 0.0)
+            ).tolist()
         sent = 0
-        codec = self.codec
-        for i, axis in enumerate(self.settings.steer_axes):
-            sent += self._send(codec.set_input_pos(axis.node_id, float(pos_rev[i]), float(ff[i])))
-        for i, axis in enumerate(self.settings.drive_axes):
-            sent += self._send(codec.set_input_vel(axis.node_id, float(vel_rev_s[i])))
+        codec, send = self.codec, self._send
+        # the arithmetic of CanSettings.steer_to_motor_rev / speed_to_motor_rev_s
+        for node, angle, offset, scale, rate_ff in zip(
+            self._steer_nodes, values[:n], self._steer_offset, self._steer_scale, ff, strict=True
+        ):
+            sent += send(codec.set_input_pos(node, (angle - offset) * scale, rate_ff))
+        for node, wheel, scale in zip(
+            self._drive_nodes, values[n:], self._drive_scale, strict=True
+        ):
+            sent += send(codec.set_input_vel(node, wheel * scale))
         return sent

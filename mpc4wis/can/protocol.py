@@ -7,8 +7,17 @@ that message and adds the node id to a sent one. :func:`node_database` expands t
 generic messages into one message per (node, command) (``Axis4_Set_Input_Vel`` ...) for
 tools that decode logs with a plain DBC; :func:`write_node_dbc` writes it.
 
-Payloads are never packed by hand: every byte on the bus comes from
-:meth:`cantools.database.can.Message.encode` and is read by ``decode``.
+The DBC is the source of truth for every payload. Frames are encoded with
+:meth:`cantools.database.can.Message.encode` and read by ``decode``, with one exception:
+the set-points the real-time loop sends every cycle (``Set_Input_Pos``,
+``Set_Input_Vel``) are packed with a precompiled :class:`struct.Struct` whose layout
+:class:`Codec` derives from the database's signals (start bits, lengths, byte order,
+signedness, float type, scale and offset) and checks against cantools when it is built.
+A database whose set-point messages do not have a layout a struct can express (or whose
+bytes differ from cantools' in that check) keeps cantools for them: see
+:attr:`Codec.fast_path_problems`. Any value the fast path would not pack exactly as cantools
+does (out of a signal's range, not finite, too large for its type) goes through cantools,
+so that errors are the same either way.
 
 Messages (direction, cmd id, signals)::
 
@@ -34,7 +43,9 @@ import copy
 import enum
 import functools
 import math
-from collections.abc import Iterable, Mapping
+import struct
+import sys
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -87,6 +98,10 @@ class Cmd(enum.IntEnum):
     SET_INPUT_VEL = 0x0D
     CLEAR_ERRORS = 0x18
 
+
+# plain ints for the set-point path: an IntEnum in ``<<`` / ``|`` costs a method call
+_SET_INPUT_POS = int(Cmd.SET_INPUT_POS)
+_SET_INPUT_VEL = int(Cmd.SET_INPUT_VEL)
 
 #: Commands sent by the host to the drives (everything else is sent by the drives).
 HOST_TO_DRIVE = frozenset(
@@ -256,6 +271,140 @@ def write_node_dbc(path: str | Path, node_ids: Iterable[int]) -> Path:
     return path
 
 
+#: The set-point signals packed with a struct, in the order their encoders take values.
+_FAST_SIGNALS: dict[Cmd, tuple[str, ...]] = {
+    Cmd.SET_INPUT_POS: ("Input_Pos", "Vel_FF", "Torque_FF"),
+    Cmd.SET_INPUT_VEL: ("Input_Vel", "Input_Torque_FF"),
+}
+_INT_CODES = {8: "b", 16: "h", 32: "i", 64: "q"}
+_FLOAT_CODES = {32: "f", 64: "d"}
+#: The largest finite float: a range within +-it refuses NaN and inf in one comparison.
+_LARGEST = sys.float_info.max
+
+#: (lowest value, highest value, scale, offset, integer raw) of one packed signal
+_Field = tuple[float, float, float, float, bool]
+
+
+class _FastEncoder:
+    """Pack the signals of one message with a precompiled :class:`struct.Struct`.
+
+    Built by :func:`_fast_encoder` from the message's signals in the database.
+
+    Parameters
+    ----------
+    layout
+        The struct of the whole payload (pad bytes where no signal is).
+    fields
+        Per value: the range cantools accepts with ``strict=True`` (its tolerance
+        included), the signal's scale and offset, and whether the raw value is an integer.
+    """
+
+    __slots__ = ("_fields", "_struct")
+
+    def __init__(self, layout: struct.Struct, fields: tuple[_Field, ...]) -> None:
+        self._struct = layout
+        self._fields = fields
+
+    def pack(self, values: Sequence[float]) -> bytes | None:
+        """Return the payload of ``values``, or None when cantools must decide.
+
+        None for a value that is not finite, outside its signal's range or too large for
+        its type: the caller encodes those with cantools, which raises what it raises.
+        """
+        raw: list[float] = []
+        for value, (low, high, scale, offset, integer) in zip(values, self._fields, strict=True):
+            if not low <= value <= high:  # finite bounds: False for NaN and inf as well
+                return None
+            # the arithmetic of cantools' numeric_scaled_to_raw, so the raw values match
+            scaled = (value - offset) / scale
+            raw.append(round(scaled) if integer else scaled)
+        try:
+            return self._struct.pack(*raw)
+        except (struct.error, OverflowError):
+            return None
+
+
+def _fast_encoder(msg: DbcMessage, names: tuple[str, ...]) -> _FastEncoder | str:
+    """Return a struct encoder of ``msg`` taking ``names`` in order, or why there is none.
+
+    The layout comes from the database: every signal must be whole bytes at a byte
+    boundary (one byte order for all), an integer of 8/16/32/64 bits or a float of 32/64
+    bits (``SIG_VALTYPE_``), without value choices, with ``names`` in the order of their
+    bytes. The encoder is then checked against cantools on sample values.
+    """
+    if msg.is_container or msg.is_multiplexed():
+        return "a container or multiplexed message"
+    signals = {sig.name: sig for sig in msg.signals}
+    if sorted(signals) != sorted(names):
+        return f"signals {sorted(signals)}, expected {sorted(names)}"
+    orders = {sig.byte_order for sig in msg.signals}
+    if len(orders) != 1:
+        return "signals of both byte orders"
+    big = orders == {"big_endian"}
+    parts = [">" if big else "<"]
+    fields: list[_Field] = []
+    position = 0  # the first byte not yet laid out
+    for name in names:
+        sig = signals[name]
+        # a big-endian (Motorola) start bit is the most significant bit: bit 7 of a byte
+        if sig.start % 8 != (7 if big else 0) or sig.length % 8:
+            return f"{name}: not whole bytes at a byte boundary"
+        first = sig.start // 8
+        if first < position:
+            return f"{name}: overlaps or precedes the signal before it"
+        code = (_FLOAT_CODES if sig.is_float else _INT_CODES).get(sig.length)
+        if code is None:
+            kind = "float" if sig.is_float else "integer"
+            return f"{name}: a {sig.length}-bit {kind} has no struct code"
+        if not (sig.is_float or sig.is_signed):
+            code = code.upper()
+        if sig.conversion.choices:
+            return f"{name}: has value choices"
+        scale, offset = sig.conversion.scale, sig.conversion.offset
+        if scale == 0 or (not sig.is_float and isinstance(scale, int) and scale != 1):
+            # cantools divides an integer scale exactly (divmod): not this arithmetic
+            return f"{name}: scale {scale!r}"
+        tolerance = abs(scale) * 1e-6  # cantools' slack on the range in strict mode
+        low = -_LARGEST if sig.minimum is None else max(sig.minimum - tolerance, -_LARGEST)
+        high = _LARGEST if sig.maximum is None else min(sig.maximum + tolerance, _LARGEST)
+        parts.append("x" * (first - position) + code)
+        position = first + sig.length // 8
+        fields.append((low, high, scale, offset, not sig.is_float))
+    if position > msg.length:
+        return f"signals end after byte {msg.length}"
+    parts.append("x" * (msg.length - position))
+    encoder = _FastEncoder(struct.Struct("".join(parts)), tuple(fields))
+    # derived, not assumed: the bytes must be cantools' bytes before the loop uses them
+    checked = 0
+    for sample in _samples(fields):
+        data = encoder.pack(sample)
+        if data is None:
+            continue
+        try:
+            expected = msg.encode(
+                dict(zip(names, sample, strict=True)), scaling=True, padding=False, strict=True
+            )
+        except Exception as exc:
+            return f"cantools refused the sample {sample}: {exc}"
+        if data != expected:
+            return f"the struct packs {sample} as {data.hex()}, cantools as {expected.hex()}"
+        checked += 1
+    if not checked:
+        return "no sample value to check the layout with"
+    return encoder
+
+
+def _samples(fields: Sequence[_Field]) -> list[tuple[float, ...]]:
+    """Return value tuples on the signals' grids (a few steps from the offset, in range)."""
+    steps = (0.0, 3.0, -5.0, 1234.0, -32000.0)
+    columns = []
+    for low, high, scale, offset, _integer in fields:
+        values = [offset + k * scale for k in steps]
+        columns.append([v for v in values if low <= v <= high] or [offset])
+    depth = max(len(c) for c in columns)
+    return [tuple(c[k % len(c)] for c in columns) for k in range(depth)]
+
+
 class Codec:
     """Encode and decode protocol frames with the generic database.
 
@@ -282,6 +431,20 @@ class Codec:
                     f"command id {int(cmd):#x} (node 0)"
                 )
             self._by_cmd[int(cmd)] = msg
+        #: Why a set-point message is encoded with cantools (empty: both use a struct).
+        self.fast_path_problems: dict[Cmd, str] = {}
+        fast: dict[Cmd, _FastEncoder | None] = {}
+        for cmd, names in _FAST_SIGNALS.items():
+            found = _fast_encoder(self._by_cmd[int(cmd)], names)
+            if isinstance(found, str):
+                self.fast_path_problems[cmd] = found
+                fast[cmd] = None
+            else:
+                fast[cmd] = found
+        self._fast_pos = fast[Cmd.SET_INPUT_POS]
+        self._fast_vel = fast[Cmd.SET_INPUT_VEL]
+        self._pos_length = self._by_cmd[int(Cmd.SET_INPUT_POS)].length
+        self._vel_length = self._by_cmd[int(Cmd.SET_INPUT_VEL)].length
 
     def message(self, cmd: Cmd) -> DbcMessage:
         """Return the database message of ``cmd``."""
@@ -372,25 +535,35 @@ class Codec:
         torque_ff_nm: float = 0.0,
     ) -> can.Message:
         """Return a ``Set_Input_Pos`` frame (feed-forwards are clipped to their int16 range)."""
-        return self.encode(
-            node_id,
-            Cmd.SET_INPUT_POS,
-            {
-                "Input_Pos": float(position_rev),
-                "Vel_FF": _clip_ff(velocity_ff_rev_s),
-                "Torque_FF": _clip_ff(torque_ff_nm),
-            },
+        values = (float(position_rev), _clip_ff(velocity_ff_rev_s), _clip_ff(torque_ff_nm))
+        data = None if self._fast_pos is None else self._fast_pos.pack(values)
+        if data is None:
+            return self._encode_values(node_id, Cmd.SET_INPUT_POS, values)
+        return can.Message(
+            arbitration_id=arbitration_id(node_id, _SET_INPUT_POS),
+            is_extended_id=False,
+            data=data,
+            dlc=self._pos_length,
         )
 
     def set_input_vel(
         self, node_id: int, velocity_rev_s: float, torque_ff_nm: float = 0.0
     ) -> can.Message:
         """Return a ``Set_Input_Vel`` frame."""
-        return self.encode(
-            node_id,
-            Cmd.SET_INPUT_VEL,
-            {"Input_Vel": float(velocity_rev_s), "Input_Torque_FF": float(torque_ff_nm)},
+        values = (float(velocity_rev_s), float(torque_ff_nm))
+        data = None if self._fast_vel is None else self._fast_vel.pack(values)
+        if data is None:
+            return self._encode_values(node_id, Cmd.SET_INPUT_VEL, values)
+        return can.Message(
+            arbitration_id=arbitration_id(node_id, _SET_INPUT_VEL),
+            is_extended_id=False,
+            data=data,
+            dlc=self._vel_length,
         )
+
+    def _encode_values(self, node_id: int, cmd: Cmd, values: tuple[float, ...]) -> can.Message:
+        """Encode a set-point with cantools (no struct, or values cantools must judge)."""
+        return self.encode(node_id, cmd, dict(zip(_FAST_SIGNALS[cmd], values, strict=True)))
 
     def read_endpoint(self, node_id: int, endpoint_id: int) -> can.Message:
         """Return an ``RxSdo`` read request (4 bytes, as ODrive's own tools send it)."""
@@ -471,6 +644,8 @@ class Codec:
 
 def _clip_ff(value: float) -> float:
     """Clip a feed-forward to the int16 x 0.001 range of ``Set_Input_Pos``."""
+    if value == 0.0:  # the usual feed-forward: skip the rounding (-0.0 packs as 0.0 does)
+        return 0.0
     if not math.isfinite(value):
         raise ConfigurationError(f"feed-forward {value!r} is not finite")
     return max(-32.768, min(32.767, round(float(value), 3)))
