@@ -141,6 +141,36 @@ def test_feedback_and_ages(buses: Any) -> None:
         np.testing.assert_allclose(later.feedback_age_s, snap.feedback_age_s + 0.5)
 
 
+def test_snapshot_zero_until_each_first_estimate_and_a_copy(buses: Any) -> None:
+    host, drive = buses
+    settings = CanSettings.from_mapping(
+        {"steer_direction": [1, -1, 1, -1], "steer_offset_deg": [0.0, 10.0, -20.0, 30.0]}, ROBOT
+    )
+    with DriveBus(host, settings) as bus:
+        drive.send(CODEC.encoder_estimates(1, 0.25, -1.0))  # steering axis 1
+        drive.send(CODEC.encoder_estimates(6, -0.5, 2.0))  # drive axis 6 (wheel 2)
+        assert wait_until(lambda: bus.counters.rx == 2)
+        snap = bus.snapshot()
+        steer = np.zeros(4)
+        steer[1] = settings.motor_rev_to_steer([0.0, 0.25, 0.0, 0.0])[1]
+        np.testing.assert_array_equal(snap.steer_rad, steer)
+        np.testing.assert_array_equal(snap.speed_rad_s, [0.0, 0.0, 2.0 * 2 * math.pi, 0.0])
+        for axis in settings.axes:
+            drive.send(CODEC.encoder_estimates(axis.node_id, 0.5, 1.0))
+        drive.send(CODEC.heartbeat(0, 0x20, AxisState.IDLE))
+        assert wait_until(lambda: bus.counters.rx == 11)
+        # an earlier snapshot keeps its values; changing a snapshot changes nothing else
+        np.testing.assert_array_equal(snap.steer_rad, steer)
+        assert snap.axis_error[0] == 0
+        snap.axis_state[:] = 99
+        snap.feedback_age_s[:] = -1.0
+        now = bus.snapshot()
+        np.testing.assert_array_equal(now.steer_rad, settings.motor_rev_to_steer(np.full(4, 0.5)))
+        np.testing.assert_array_equal(now.speed_rad_s, settings.motor_rev_s_to_speed(np.ones(4)))
+        assert now.axis_error[0] == 0x20 and now.axis_state[0] == AxisState.IDLE
+        assert np.all(now.axis_state[1:] == 0) and np.all(now.feedback_age_s >= 0.0)
+
+
 def test_unknown_and_malformed_frames_are_counted_and_ignored(buses: Any) -> None:
     host, drive = buses
     with DriveBus(host, CanSettings.default(ROBOT)) as bus:

@@ -249,16 +249,23 @@ class DriveBus:
         self._drive_scale = tuple(float(a.rev_per_rad) for a in settings.drive_axes)
         self._zero_ff = [0.0] * self._n
         self._lock = threading.Lock()
-        self._pos_rev = np.zeros(m)
-        self._vel_rev_s = np.zeros(m)
-        self._fb_time = np.full(m, -np.inf)
-        self._hb_time = np.full(m, -np.inf)
-        self._axis_error = np.zeros(m, dtype=np.int64)
-        self._axis_state = np.zeros(m, dtype=np.int64)
-        self._latency = np.full(m, np.nan)
+        # the axis tables are rows of two blocks, so that a snapshot copies or subtracts
+        # each block in one numpy call (a call on an 8-element array costs its overhead)
+        self._floats = np.zeros((5, m))
+        self._pos_rev, self._vel_rev_s, self._fb_time, self._hb_time, self._latency = self._floats
+        self._times = self._floats[2:4]  # the receive times of estimates and heartbeats
+        self._fb_time[:] = -np.inf
+        self._hb_time[:] = -np.inf
+        self._latency[:] = np.nan
+        self._ints = np.zeros((4, m), dtype=np.int64)
+        self._axis_error, self._axis_state, self._probe_misses, self._late_probes = self._ints
         self._probe_sent = np.full(m, np.nan)  # wall time of an unanswered probe
-        self._probe_misses = np.zeros(m, dtype=np.int64)
-        self._late_probes = np.zeros(m, dtype=np.int64)
+        self._every_estimate = False  # True once every axis has sent an encoder estimate
+        # per axis the estimate a wheel reading comes from (a steering axis' position, a
+        # drive axis' velocity) as an index into the float block, and its motor scale
+        self._wheel_index = np.concatenate((np.arange(self._n), m + np.arange(self._n, m)))
+        self._wheel_scale = np.array(self._steer_scale + self._drive_scale)
+        self._wheel_offset = np.array(self._steer_offset)
         self._late_s = math.inf
         self._probe_endpoint: int | None = None
         self._answers: dict[tuple[int, int], tuple[int, float]] = {}
@@ -359,6 +366,8 @@ class DriveBus:
                 self._pos_rev[index] = s["Pos_Estimate"]
                 self._vel_rev_s[index] = s["Vel_Estimate"]
                 self._fb_time[index] = now
+                if not self._every_estimate:
+                    self._every_estimate = bool(np.all(np.isfinite(self._fb_time)))
             elif frame.cmd is Cmd.HEARTBEAT:
                 self._axis_error[index] = int(s["Axis_Error"])
                 self._axis_state[index] = int(s["Axis_State"])
@@ -412,30 +421,28 @@ class DriveBus:
         now = self._clock() if now is None else now
         n = self._n
         with self._lock:
-            pos = self._pos_rev.copy()
-            vel = self._vel_rev_s.copy()
-            fb = now - self._fb_time
-            hb = now - self._hb_time
-            err = self._axis_error.copy()
-            state = self._axis_state.copy()
+            ints = self._ints.copy()
+            ages = now - self._times
+            wheel = self._floats.take(self._wheel_index)
             latency = self._latency.copy()
-            misses = self._probe_misses.copy()
-            late = self._late_probes.copy()
-        steer = self.settings.motor_rev_to_steer(pos[:n])
-        steer = np.where(np.isfinite(fb[:n]), steer, 0.0)
-        speed = self.settings.motor_rev_s_to_speed(vel[n:])
-        speed = np.where(np.isfinite(fb[n:]), speed, 0.0)
+            every_estimate = self._every_estimate
+        fb = ages[0]  # rows by index: iterating a 2-D array costs more
+        # the arithmetic of CanSettings.motor_rev_to_steer / motor_rev_s_to_speed
+        np.divide(wheel, self._wheel_scale, out=wheel)
+        wheel[:n] += self._wheel_offset
+        if not (every_estimate and math.isfinite(now)):
+            wheel[~np.isfinite(fb)] = 0.0  # 0 until an axis' first estimate
         return FeedbackSnapshot(
             t_s=now,
-            steer_rad=steer,
-            speed_rad_s=speed,
+            steer_rad=wheel[:n],
+            speed_rad_s=wheel[n:],
             feedback_age_s=fb,
-            heartbeat_age_s=hb,
-            axis_error=err,
-            axis_state=state,
+            heartbeat_age_s=ages[1],
+            axis_error=ints[0],
+            axis_state=ints[1],
             latency_s=latency,
-            probe_misses=misses,
-            late_probes=late,
+            probe_misses=ints[2],
+            late_probes=ints[3],
         )
 
     # -- transmit ---------------------------------------------------------------------------------
