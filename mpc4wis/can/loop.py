@@ -70,6 +70,7 @@ from __future__ import annotations
 
 import argparse
 import enum
+import functools
 import gc
 import json
 import math
@@ -1150,7 +1151,14 @@ class CanLoop:
         previous: tuple[float, FloatArray, FloatArray] | None = None,
     ) -> tuple[bool, bool]:
         """Return (stop all, controlled stop) after recording new faults."""
-        ids = self.can.node_ids
+        errors = self.drives.error_frames_within(self.can.error_window_s, now)
+        if (
+            errors < self.can.max_error_frames
+            and self.drives.consecutive_send_failures < self.can.max_send_failures
+            and self._nominal(snap, previous)
+        ):
+            return False, False  # the common case, in a few numpy calls
+        ids = self._node_ids
         fast = slow = False
         bad_state = (snap.axis_error != 0) | (snap.axis_state != AxisState.CLOSED_LOOP_CONTROL)
         if np.any(bad_state):
@@ -1163,7 +1171,6 @@ class CanLoop:
                     for i in idx
                 )
                 event(FaultKind.AXIS_ERROR, now, [ids[i] for i in idx], detail)
-        errors = self.drives.error_frames_within(self.can.error_window_s, now)
         if errors >= self.can.max_error_frames:
             fast = True
             if FaultKind.BUS_ERROR not in reported:
@@ -1180,11 +1187,11 @@ class CanLoop:
                     now,
                     detail=f"{self.drives.consecutive_send_failures} consecutive failed sends",
                 )
-        stale = ~(snap.feedback_age_s <= self.can.feedback_timeout_s)
-        if np.any(stale):
+        fresh = snap.feedback_age_s <= self.can.feedback_timeout_s
+        if not fresh.all():
             slow = True
             if FaultKind.STALE_FEEDBACK not in reported:
-                idx = np.flatnonzero(stale)
+                idx = np.flatnonzero(~fresh)
                 age = float(np.max(snap.feedback_age_s[idx]))
                 event(
                     FaultKind.STALE_FEEDBACK,
@@ -1206,29 +1213,114 @@ class CanLoop:
                     f"heartbeat {age * 1e3:.1f} ms old",
                     age,
                 )
-        late = self._late_nodes(snap)
+        late = self._late_nodes(snap, fresh)
         if late:
             slow = True
             if FaultKind.LATE_FEEDBACK not in reported:
                 detail = ", ".join(late.values())
                 event(FaultKind.LATE_FEEDBACK, now, list(late), detail)
-        odd = self._implausible(snap, now, previous)
+        odd = self._implausible(snap, now, previous, fresh)
         if odd:
             slow = True
             if FaultKind.IMPLAUSIBLE_FEEDBACK not in reported:
                 event(FaultKind.IMPLAUSIBLE_FEEDBACK, now, detail=odd)
         return fast, slow
 
-    def _late_nodes(self, snap: FeedbackSnapshot) -> dict[int, str]:
-        """Return the nodes whose latency probes show late feedback, with the reason."""
+    @functools.cached_property
+    def _node_ids(self) -> tuple[int, ...]:
+        """Node id of every axis (``CanSettings.node_ids`` builds a new tuple per call)."""
+        return self.can.node_ids
+
+    @functools.cached_property
+    def _bounds(self) -> _NominalBounds:
+        """The static bounds of :meth:`_nominal` and the steering ranges of the checks."""
+        robot, n, m = self.robot, self.robot.n_wheels, 2 * self.robot.n_wheels
+        limited = ~robot.unlimited
+        steer_low = robot.steer_min_rad - PLAUSIBLE_STEER_SLACK_RAD
+        steer_high = robot.steer_max_rad + PLAUSIBLE_STEER_SLACK_RAD
+        speed = 2.0 * robot.max_wheel_speed_rad_s + 1.0
+        # the shortest gap between two cycles allows the smallest jump (dt >= one period)
+        jump = 3.0 * robot.max_steer_rate_rad_s * self.period_s + PLAUSIBLE_STEER_SLACK_RAD
+        inf, largest = math.inf, sys.float_info.max  # finite: an infinite angle is odd
+
+        def rows(*parts: tuple[int, float | FloatArray]) -> FloatArray:
+            return np.concatenate([np.broadcast_to(value, (k,)) for k, value in parts])
+
+        low = rows(
+            (m, -inf),  # feedback ages
+            (m, -inf),  # heartbeat ages
+            (m, 0.0),  # axis errors
+            (m, float(AxisState.CLOSED_LOOP_CONTROL)),  # axis states
+            (m, -inf),  # unanswered probes
+            (m, -inf),  # late probes
+            (n, -speed),  # wheel speeds
+            (n, np.where(limited, steer_low, -largest)),  # steering angles
+        )
+        high = rows(
+            (m, self.can.feedback_timeout_s),
+            (m, self.can.heartbeat_timeout_s),
+            (m, 0.0),
+            (m, float(AxisState.CLOSED_LOOP_CONTROL)),
+            (m, MISSED_PROBES_TO_FAULT - 1.0),
+            (m, LATE_PROBES_TO_FAULT - 1.0),
+            (n, speed),
+            (n, np.where(limited, steer_high, largest)),
+        )
+        change = rows((n, jump), (n, robot.max_wheel_speed_rad_s))
+        zeros = np.zeros(m, dtype=np.int64)
+        return _NominalBounds(low, high, change, zeros, limited, steer_low, steer_high)
+
+    def _nominal(
+        self, snap: FeedbackSnapshot, previous: tuple[float, FloatArray, FloatArray] | None
+    ) -> bool:
+        """Return True when the feedback passes every check of :meth:`_check` by a margin.
+
+        Every checked quantity in one vector against static bounds, each as tight as or
+        tighter than its check's (NaN and infinities fail, the change bounds are those of
+        the shortest cycle): True means no check can fail, False only that
+        :meth:`_check` must look.
+        """
+        b = self._bounds
+        probes: tuple[NDArray[Any], NDArray[Any]] = (b.zeros, b.zeros)
+        misses, late = snap.probe_misses, snap.late_probes
+        if snap.latency_s is not None and misses is not None and late is not None:
+            probes = (misses, late)
+        q = np.concatenate(
+            (
+                snap.feedback_age_s,
+                snap.heartbeat_age_s,
+                snap.axis_error,
+                snap.axis_state,
+                *probes,
+                snap.speed_rad_s,
+                snap.steer_rad,
+            ),
+            dtype=np.float64,
+        )
+        if not ((q >= b.low) & (q <= b.high)).all():
+            return False
+        if previous is None:
+            return True
+        # the angles and speeds are finite here: their changes raise no invalid-value warning
+        change = np.concatenate((snap.steer_rad - previous[1], snap.speed_rad_s - previous[2]))
+        return bool((np.abs(change) <= b.change).all())
+
+    def _late_nodes(
+        self, snap: FeedbackSnapshot, fresh: NDArray[np.bool_] | None = None
+    ) -> dict[int, str]:
+        """Return the nodes whose latency probes show late feedback, with the reason.
+
+        ``fresh`` is ``feedback_age_s <= feedback_timeout_s`` when the caller has it.
+        """
         if snap.latency_s is None or snap.probe_misses is None or snap.late_probes is None:
             return {}
-        ids, out = self.can.node_ids, {}
+        ids, out = self._node_ids, {}
         for i in np.flatnonzero(snap.late_probes >= LATE_PROBES_TO_FAULT):
             out[ids[i]] = f"node {ids[i]} round trip {snap.latency_s[i] * 1e3:.1f} ms"
         # an axis whose encoder frames stopped is stale already: its unanswered probes
         # are the same fault, not a new one
-        fresh = snap.feedback_age_s <= self.can.feedback_timeout_s
+        if fresh is None:
+            fresh = snap.feedback_age_s <= self.can.feedback_timeout_s
         for i in np.flatnonzero((snap.probe_misses >= MISSED_PROBES_TO_FAULT) & fresh):
             out.setdefault(ids[i], f"node {ids[i]} {int(snap.probe_misses[i])} probes unanswered")
         return out
@@ -1238,23 +1330,25 @@ class CanLoop:
         snap: FeedbackSnapshot,
         now: float,
         previous: tuple[float, FloatArray, FloatArray] | None,
+        fresh: NDArray[np.bool_] | None = None,
     ) -> str:
-        """Return what is implausible in the newest feedback ("" when nothing is)."""
-        robot, n = self.robot, self.robot.n_wheels
-        fresh = snap.feedback_age_s <= self.can.feedback_timeout_s
+        """Return what is implausible in the newest feedback ("" when nothing is).
+
+        ``fresh`` is ``feedback_age_s <= feedback_timeout_s`` when the caller has it.
+        """
+        robot, n, b = self.robot, self.robot.n_wheels, self._bounds
+        if fresh is None:
+            fresh = snap.feedback_age_s <= self.can.feedback_timeout_s
         steer, speed = snap.steer_rad, snap.speed_rad_s
         w_max = robot.max_wheel_speed_rad_s
-        too_fast = fresh[n:] & (np.abs(speed) > 2.0 * w_max + 1.0)
+        fresh_steer, fresh_speed = fresh[:n], fresh[n:]
+        too_fast = fresh_speed & (np.abs(speed) > 2.0 * w_max + 1.0)
         if np.any(too_fast):
             i = int(np.flatnonzero(too_fast)[0])
             return (
                 f"wheel {i} speed {speed[i]:.4g} rad/s, twice the limit {w_max:.3g} is the bound"
             )
-        limited = ~robot.unlimited & fresh[:n]
-        outside = limited & (
-            (steer < robot.steer_min_rad - PLAUSIBLE_STEER_SLACK_RAD)
-            | (steer > robot.steer_max_rad + PLAUSIBLE_STEER_SLACK_RAD)
-        )
+        outside = (b.limited & fresh_steer) & ((steer < b.steer_low) | (steer > b.steer_high))
         if np.any(outside):
             i = int(np.flatnonzero(outside)[0])
             return f"wheel {i} steering {math.degrees(steer[i]):.1f} deg, far outside its range"
@@ -1265,14 +1359,28 @@ class CanLoop:
         jump = np.abs(steer - steer_prev) > 3.0 * robot.max_steer_rate_rad_s * dt + (
             PLAUSIBLE_STEER_SLACK_RAD
         )
-        if np.any(jump & fresh[:n]):
-            i = int(np.flatnonzero(jump & fresh[:n])[0])
+        jumped = jump & fresh_steer
+        if np.any(jumped):
+            i = int(np.flatnonzero(jumped)[0])
             return f"wheel {i} steering jumped {math.degrees(steer[i] - steer_prev[i]):.1f} deg"
-        leap = np.abs(speed - speed_prev) > w_max
-        if np.any(leap & fresh[n:]):
-            i = int(np.flatnonzero(leap & fresh[n:])[0])
+        leapt = (np.abs(speed - speed_prev) > w_max) & fresh_speed
+        if np.any(leapt):
+            i = int(np.flatnonzero(leapt)[0])
             return f"wheel {i} speed jumped {speed[i] - speed_prev[i]:.4g} rad/s in one cycle"
         return ""
+
+
+@dataclass(frozen=True)
+class _NominalBounds:
+    """Precomputed arrays of :meth:`CanLoop._nominal` and :meth:`CanLoop._implausible`."""
+
+    low: FloatArray
+    high: FloatArray
+    change: FloatArray  # the largest steering and speed changes from the previous feedback
+    zeros: NDArray[np.int64]  # stands in for the probe counters of a snapshot without them
+    limited: NDArray[np.bool_]  # wheels with a steering range under 2π
+    steer_low: FloatArray  # steering range minus the slack
+    steer_high: FloatArray
 
 
 def _format_mission(m: dict[str, Any]) -> str:
