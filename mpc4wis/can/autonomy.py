@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from mpc4wis.errors import BusFaultError, ConfigurationError
-from mpc4wis.geometry import FloatArray, step_pose
+from mpc4wis.geometry import FloatArray
 from mpc4wis.pose import FixOutcome, FixResult, FusionSettings, OdometryFusion, PoseSource
 from mpc4wis.stack import NavigationStack
 
@@ -52,7 +52,8 @@ class LoopSensing:
         initial_pose: ArrayLike | None = None,
     ) -> None:
         self.source = source
-        self.fusion = OdometryFusion(fusion) if source is not None else None
+        # without a source the fusion only dead-reckons (its float step is ~10x numpy's)
+        self.fusion = OdometryFusion(fusion)
         start = np.zeros(3) if initial_pose is None else np.asarray(initial_pose, dtype=float)
         if start.shape != (3,) or not np.all(np.isfinite(start)):
             raise ConfigurationError(
@@ -75,7 +76,8 @@ class LoopSensing:
         BusFaultError
             No fix arrived in time (the robot does not arm without knowing where it is).
         """
-        if self.source is None or self.fusion is None:
+        if self.source is None:
+            self.fusion.reset(self.pose_now, clock())
             return
         deadline = clock() + wait_s
         while True:
@@ -101,10 +103,12 @@ class LoopSensing:
         Returns the first rejected jump of the cycle (the loop stops the robot), or None.
         """
         self.velocity_now = velocity
-        if self.fusion is None or self.source is None:
-            self.pose_now = step_pose(self.pose_now, velocity, dt_s)
-            return None
+        if not self.fusion.initialised:  # begin() was not called: start where we are
+            self.fusion.reset(self.pose_now, now_s - dt_s)
         self.fusion.predict(now_s, velocity, residual_m_s)
+        if self.source is None:
+            self.pose_now = self.fusion.pose
+            return None
         jump: FixResult | None = None
         for fix in self.source.poll(now_s):
             result = self.fusion.correct(fix)
@@ -124,7 +128,7 @@ class LoopSensing:
 
     def counts(self) -> dict[str, Any]:
         """Return the fusion's fix counters (empty without a source)."""
-        return {} if self.fusion is None else dict(self.fusion.counts)
+        return {} if self.source is None else dict(self.fusion.counts)
 
 
 def _pct(values: Sequence[float], q: float) -> float | None:

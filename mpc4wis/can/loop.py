@@ -126,6 +126,9 @@ __all__ = [
 
 Clock = Callable[[], float]
 
+#: The body velocity while arming (the wheels hold still).
+_AT_REST = np.zeros(3)
+_AT_REST.setflags(write=False)
 #: Consecutive late answers (round trip above ``max_feedback_latency_s``) that make a late-
 #: feedback fault: one late answer can be a scheduling hiccup, two in a row are a delay.
 LATE_PROBES_TO_FAULT = 2
@@ -940,8 +943,8 @@ class CanLoop:
                     elif self.phase is LoopPhase.STOPPING:
                         event(FaultKind.ESCALATED, now, detail="a pose jump during a stop")
                         begin_stop_all()
-            elif self.phase is LoopPhase.ARMING and self.pose_source is not None:
-                sensing.update(now, np.zeros(3), 0.0, dt)  # at rest: keep taking fixes
+            elif self.phase is LoopPhase.ARMING:
+                sensing.update(now, _AT_REST, 0.0, dt)  # at rest: keep the clock, take fixes
 
             v_cmd = np.zeros(3)
             if self.phase is LoopPhase.RUNNING and run_start is not None:
