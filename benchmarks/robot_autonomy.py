@@ -71,7 +71,9 @@ def _median(rows: list[dict[str, Any]], key: str) -> float:
     return float(statistics.median(float(r[key]) for r in rows))
 
 
-def compare(scenarios: list[str], planners: list[str], seeds: list[int]) -> dict[str, Any]:
+def compare(
+    scenarios: list[str], planners: list[str], seeds: list[int], interface: str = "virtual"
+) -> dict[str, Any]:
     """Run every case on the loop and in the simulator; return the rows and the verdicts."""
     rows = []
     total = len(scenarios) * len(planners) * len(seeds)
@@ -82,7 +84,7 @@ def compare(scenarios: list[str], planners: list[str], seeds: list[int]) -> dict
             for seed in seeds:
                 k += 1
                 t0 = time.monotonic()
-                robot.append(robot_run(scenario, planner, seed))
+                robot.append(robot_run(scenario, planner, seed, interface))
                 sim.append(simulate_run(scenario, planner, seed))
                 print(
                     f"[{k}/{total}] {scenario} {planner} seed {seed}: robot "
@@ -92,7 +94,7 @@ def compare(scenarios: list[str], planners: list[str], seeds: list[int]) -> dict
                     flush=True,
                 )
             rows.append(_row(scenario, planner, seeds, robot, sim))
-    return {"rows": rows, "machine": _machine()}
+    return {"interface": interface, "rows": rows, "machine": _machine()}
 
 
 def _row(
@@ -240,14 +242,14 @@ def main(argv: list[str] | None = None) -> int:
         "--interface",
         choices=("virtual", "udp_multicast"),
         default="virtual",
-        help="--timing: the drives in the loop's process (virtual) or in a second one",
+        help="the drives in the loop's process (virtual) or in a second one",
     )
     parser.add_argument("--json", type=Path, default=None, help="write the result here")
     args = parser.parse_args(argv)
     if args.compare:
         scenarios = list(SCENARIOS) if args.scenarios == "all" else args.scenarios.split(",")
         seeds = [int(s) for s in args.seeds.split(",")]
-        result = compare(scenarios, args.planners.split(","), seeds)
+        result = compare(scenarios, args.planners.split(","), seeds, args.interface)
         print_compare(result)
         name = "robot_compare.json"
         ok = all(r["ok"] for r in result["rows"])
