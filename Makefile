@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: demo test lint bench experiments figures robustness notebooks clean
+.PHONY: demo test lint bench experiments figures robustness robot-runs notebooks clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || python3 -m venv $(VENV)
@@ -40,6 +40,8 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_budget.py --json $(OUT)/budget.json
 	$(BIN)/python benchmarks/fault_reactions.py --json $(OUT)/fault_reactions.json
 	$(BIN)/python benchmarks/bench_steer_rate.py --json $(OUT)/steer_rate.json
+	$(BIN)/python benchmarks/robot_autonomy.py --timing --scenario rectangle --json $(OUT)/robot_timing.json
+	$(BIN)/python benchmarks/autonomy_faults.py --scenario rectangle --at-s 3 --json $(OUT)/autonomy_faults.json
 
 experiments: $(STAMP)
 	$(BIN)/pytest -m slow
@@ -52,6 +54,16 @@ figures: $(STAMP)
 		--configs paper,mpc-osqp,mpc-casadi,mpc-daqp,dwa-mpc --runs 10 --jobs 2 -o docs/sweep
 	$(BIN)/mpc4wis bench --ticks 300 --rounds 5 --plot docs/timing.png | tee docs/timing.txt
 	$(BIN)/python benchmarks/bench_budget.py --ticks 300 | tee docs/budget.txt
+
+# The robot tables of README: autonomous runs on the CAN loop (simulated drives in the
+# scenario's world) against simulate, the loop's timing with the planner beside it, and
+# faults injected into an autonomous maze run (about 50 minutes, all in real time).
+robot-runs: $(STAMP)
+	$(BIN)/python benchmarks/robot_autonomy.py --compare --planners mpc-daqp,aug-DWA-2 --seeds 0,1,2
+	$(BIN)/python benchmarks/robot_autonomy.py --compare --scenarios figure-8 --planners mpc-daqp --interface udp_multicast
+	$(BIN)/python benchmarks/robot_autonomy.py --timing --scenario maze --planner mpc-daqp
+	$(BIN)/python benchmarks/robot_autonomy.py --timing --scenario maze --planner mpc-daqp --interface udp_multicast
+	$(BIN)/python benchmarks/autonomy_faults.py --scenario maze --at-s 5
 
 # The robustness sweep of README: 40 generated courses x 4 generated robots x 3 seeds x
 # aug-DWA-1..4 and the trackers (2,880 runs; about 90 minutes on two cores).

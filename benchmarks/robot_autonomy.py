@@ -251,13 +251,13 @@ def main(argv: list[str] | None = None) -> int:
         seeds = [int(s) for s in args.seeds.split(",")]
         result = compare(scenarios, args.planners.split(","), seeds, args.interface)
         print_compare(result)
-        name = "robot_compare.json"
+        name = f"robot_compare_{args.interface}.json"
         ok = all(r["ok"] for r in result["rows"])
     else:
         seed = int(args.seeds.split(",")[0])
         result = timing(args.scenario, args.planner, seed, args.interface)
         print_timing(result)
-        name = "robot_timing.json"
+        name = f"robot_timing_{args.interface}.json"
         ok = all(r["deadline_misses"] == 0 for r in result["rows"])
     print(f"machine: {result['machine']}")
     path = args.json or OUT / name
