@@ -75,7 +75,8 @@ def compare(
     scenarios: list[str], planners: list[str], seeds: list[int], interface: str = "virtual"
 ) -> dict[str, Any]:
     """Run every case on the loop and in the simulator; return the rows and the verdicts."""
-    rows = []
+    rows: list[dict[str, Any]] = []
+    runs: list[dict[str, Any]] = []
     total = len(scenarios) * len(planners) * len(seeds)
     k = 0
     for scenario in scenarios:
@@ -86,15 +87,24 @@ def compare(
                 t0 = time.monotonic()
                 robot.append(robot_run(scenario, planner, seed, interface))
                 sim.append(simulate_run(scenario, planner, seed))
+                faults = "; ".join(
+                    f"{e['kind']}: {e['detail']}"
+                    for e in robot[-1]["events"]
+                    if e["kind"] in {f for f in robot[-1]["faults"]}
+                )
                 print(
                     f"[{k}/{total}] {scenario} {planner} seed {seed}: robot "
                     f"{robot[-1]['travel_time_s']:.1f} s, simulate {sim[-1]['travel_time_s']:.1f}"
-                    f" s ({time.monotonic() - t0:.0f} s)",
+                    f" s ({time.monotonic() - t0:.0f} s){' FAULTS ' + faults if faults else ''}",
                     file=sys.stderr,
                     flush=True,
                 )
             rows.append(_row(scenario, planner, seeds, robot, sim))
-    return {"interface": interface, "rows": rows, "machine": _machine()}
+            runs.extend(
+                {"scenario": scenario, "planner": planner, "seed": seed, "robot": r, "sim": m}
+                for seed, r, m in zip(seeds, robot, sim, strict=True)
+            )
+    return {"interface": interface, "rows": rows, "runs": runs, "machine": _machine()}
 
 
 def _row(
@@ -118,6 +128,7 @@ def _row(
         "robot": med["robot"],
         "simulate": med["simulate"],
         "robot_reached": sum(bool(x["reached"]) for x in robot),
+        "robot_faults": sorted({f for x in robot for f in x["faults"]}),
         "robot_collisions": sum(int(x["collisions"] or 0) for x in robot),
         "robot_stale_plans": sum(int(x["stale_plans"] or 0) for x in robot),
         "robot_deadline_misses": sum(int(x["deadline_misses"]) for x in robot),
