@@ -33,6 +33,8 @@ from pathlib import Path
 from typing import Any
 
 SCENARIOS = ("rectangle", "figure-x", "figure-8", "maze")
+#: ``--robot FILE`` of every robot run (set from the command line).
+ROBOT: list[str] = []
 #: Where the JSON goes without --json (the Makefile's OUT).
 OUT = Path("out")
 
@@ -55,7 +57,7 @@ def robot_run(
     On ``virtual`` the drives share the loop's process; on ``udp_multicast`` they run in
     a second process (as real drives are not in the loop's interpreter).
     """
-    args = ["robot", "--interface", interface, "--simulate", "--quiet"]
+    args = ["robot", "--interface", interface, "--simulate", "--quiet", *ROBOT]
     args += ["--scenario", scenario, "--planner", planner, "--seed", str(seed)]
     for key, value in options.items():
         args += [f"--{key.replace('_', '-')}", str(value)]
@@ -144,10 +146,12 @@ def _row(
     }
 
 
-def timing(scenario: str, planner: str, seed: int, interface: str) -> dict[str, Any]:
+def timing(
+    scenario: str, planner: str, seed: int, interface: str, executors: list[str]
+) -> dict[str, Any]:
     """Run the scenario with the planner in a thread and in a process, at 5 and 20 Hz."""
     rows = []
-    for executor in ("thread", "process"):
+    for executor in executors:
         for rate in (5.0, 20.0):
             t0 = time.monotonic()
             out = robot_run(
@@ -159,6 +163,7 @@ def timing(scenario: str, planner: str, seed: int, interface: str) -> dict[str, 
                     "executor": executor,
                     "plan_rate_hz": rate,
                     "reached": out["reached"],
+                    "faults": out["faults"],
                     "travel_time_s": out["travel_time_s"],
                     "cycles": stats["cycles"],
                     "deadline_misses": stats["deadline_misses"],
@@ -220,13 +225,18 @@ def print_compare(result: dict[str, Any]) -> None:
         )
 
 
+def _ms(value: float | None) -> str:
+    return "-" if value is None else f"{value * 1e3:.1f}"
+
+
 def print_timing(result: dict[str, Any]) -> None:
     """Print the timing as a markdown table."""
     print(
         "| planner in | local planning | deadline misses | work p50 / p99 [ms] | p99 of period "
-        "| cpu p99 [ms] | lateness p99 / max [ms] | planner latency p50 / p99 [ms] | stale |"
+        "| cpu p99 [ms] | lateness p99 / max [ms] | planner latency p50 / p99 [ms] | stale "
+        "| reached, faults |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in result["rows"]:
         ms = 1e3
         print(
@@ -234,8 +244,9 @@ def print_timing(result: dict[str, Any]) -> None:
             f"{r['work_p50_s'] * ms:.2f} / {r['work_p99_s'] * ms:.2f} | "
             f"{100 * r['work_p99_s'] / r['period_s']:.1f} % | {r['cpu_p99_s'] * ms:.2f} | "
             f"{r['lateness_p99_s'] * ms:.2f} / {r['lateness_max_s'] * ms:.2f} | "
-            f"{r['planner_latency_p50_s'] * ms:.1f} / {r['planner_latency_p99_s'] * ms:.1f} | "
-            f"{r['stale_plans']} |"
+            f"{_ms(r['planner_latency_p50_s'])} / {_ms(r['planner_latency_p99_s'])} | "
+            f"{r['stale_plans']} | {'yes' if r['reached'] else 'no'}, "
+            f"{', '.join(r['faults']) or 'none'} |"
         )
 
 
@@ -255,8 +266,12 @@ def main(argv: list[str] | None = None) -> int:
         default="virtual",
         help="the drives in the loop's process (virtual) or in a second one",
     )
+    parser.add_argument("--executors", default="thread,process", help="--timing: comma list")
+    parser.add_argument("--robot", type=Path, default=None, help="robot TOML of the runs")
     parser.add_argument("--json", type=Path, default=None, help="write the result here")
     args = parser.parse_args(argv)
+    if args.robot is not None:
+        ROBOT[:] = ["--robot", str(args.robot)]
     if args.compare:
         scenarios = list(SCENARIOS) if args.scenarios == "all" else args.scenarios.split(",")
         seeds = [int(s) for s in args.seeds.split(",")]
@@ -266,7 +281,9 @@ def main(argv: list[str] | None = None) -> int:
         ok = all(r["ok"] for r in result["rows"])
     else:
         seed = int(args.seeds.split(",")[0])
-        result = timing(args.scenario, args.planner, seed, args.interface)
+        result = timing(
+            args.scenario, args.planner, seed, args.interface, args.executors.split(",")
+        )
         print_timing(result)
         name = f"robot_timing_{args.interface}.json"
         ok = all(r["deadline_misses"] == 0 for r in result["rows"])

@@ -54,6 +54,15 @@ EXECUTORS = ("inline", "thread", "process")
 START_TIMEOUT_S = 120.0
 #: How often a planning process checks that its parent still runs [s].
 _PARENT_POLL_S = 0.2
+#: The planner's niceness beside the loop: on a busy host the CPU goes to the 100 Hz loop
+#: (and the drives) first; a late plan only slows the robot, late feedback stops it.
+PLANNER_NICENESS = 10
+
+
+def _lower_priority() -> None:
+    """Make the calling thread (Linux: only it; elsewhere the process) yield the CPU."""
+    with contextlib.suppress(OSError, AttributeError):
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), PLANNER_NICENESS)
 
 
 class PlanningExecutor(Protocol):
@@ -224,6 +233,7 @@ class ThreadPlanning:
             self._thread.join(timeout=10.0)
 
     def _run(self) -> None:
+        _lower_priority()
         while True:
             with self._cond:
                 while not (self._stop or self._reset or self._pending is not None):
@@ -262,6 +272,7 @@ def _die_with_parent(parent_pid: int) -> None:
 def _serve(conn: Connection, spec: NavigatorSpec, warm: PlanRequest | None, parent: int) -> None:
     """Serve as the planning process: build, prepare, then plan the newest request."""
     _die_with_parent(parent)
+    _lower_priority()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when planning stops
     try:
         navigator = spec.build()
