@@ -40,7 +40,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_budget.py --json $(OUT)/budget.json
 	$(BIN)/python benchmarks/fault_reactions.py --json $(OUT)/fault_reactions.json
 	$(BIN)/python benchmarks/bench_steer_rate.py --json $(OUT)/steer_rate.json
-	$(BIN)/python benchmarks/robot_autonomy.py --timing --scenario rectangle --json $(OUT)/robot_timing.json
+	$(BIN)/python benchmarks/robot_autonomy.py --timing --scenario rectangle --robot examples/robot_sim_host.toml --json $(OUT)/robot_timing.json
 	$(BIN)/python benchmarks/autonomy_faults.py --scenario rectangle --at-s 3 --json $(OUT)/autonomy_faults.json
 
 experiments: $(STAMP)
@@ -60,9 +60,9 @@ figures: $(STAMP)
 # faults injected into an autonomous maze run (about 50 minutes, all in real time).
 robot-runs: $(STAMP)
 	$(BIN)/python benchmarks/robot_autonomy.py --compare --planners mpc-daqp,aug-DWA-2 --seeds 0,1,2
-	$(BIN)/python benchmarks/robot_autonomy.py --compare --scenarios figure-8 --planners mpc-daqp --interface udp_multicast
-	$(BIN)/python benchmarks/robot_autonomy.py --timing --scenario maze --planner mpc-daqp
-	$(BIN)/python benchmarks/robot_autonomy.py --timing --scenario maze --planner mpc-daqp --interface udp_multicast
+	$(BIN)/python benchmarks/robot_autonomy.py --timing --scenario maze --planner mpc-daqp --robot examples/robot_sim_host.toml
+	$(BIN)/python benchmarks/robot_autonomy.py --compare --scenarios figure-8 --planners mpc-daqp --interface udp_multicast --robot examples/robot_sim_host.toml
+	$(BIN)/python benchmarks/robot_autonomy.py --timing --scenario maze --planner mpc-daqp --executors process --interface udp_multicast --robot examples/robot_sim_host.toml
 	$(BIN)/python benchmarks/autonomy_faults.py --scenario maze --at-s 5
 
 # The robustness sweep of README: 40 generated courses x 4 generated robots x 3 seeds x
