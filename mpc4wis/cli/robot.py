@@ -730,7 +730,10 @@ def _run_robot(args: argparse.Namespace, lifetime: _Lifetime) -> int:
     if args.planner is not None:
         from mpc4wis.cli.robot_mission import run_goal_mission
 
-        return run_goal_mission(args, lifetime, robot, settings, loop_settings, _run_on_bus)
+        watchdog = _sim_watchdog_s(args, settings)
+        return run_goal_mission(
+            args, lifetime, robot, settings, loop_settings, _run_on_bus, watchdog
+        )
     source, udp = _command_source(args)
     extra: dict[str, Any] = {}
     recorder = None

@@ -176,8 +176,13 @@ def run_goal_mission(
     settings: Any,
     loop_settings: Any,
     run_on_bus: Callable[..., Any],
+    drive_watchdog_s: float | None,
 ) -> int:
-    """Run ``robot --planner``; return the exit code (0: every goal reached, no fault)."""
+    """Run ``robot --planner``; return the exit code (0: every goal reached, no fault).
+
+    ``run_on_bus`` runs the loop on a real bus (``robot``'s own); ``drive_watchdog_s`` is
+    the simulated drives' watchdog (None = off).
+    """
     from mpc4wis.can.loop import goal_stack, run_virtual
     from mpc4wis.planning.params import load_params
     from mpc4wis.planning.registry import make_flip_manager, planner_params
@@ -234,7 +239,7 @@ def run_goal_mission(
                     physics=world.physics,
                     pose_source=world.pose_source(),
                     status=_status(args),
-                    drive_watchdog_s=_watchdog(args, settings),
+                    drive_watchdog_s=drive_watchdog_s,
                 )
             report = result.report
             extra["world"] = world.metrics()
@@ -257,12 +262,6 @@ def run_goal_mission(
     extra["robot"] = {"name": robot.name, "sha256": robot.digest}
     _print(args, robot, summary, report, extra)
     return 0 if summary["reached"] and not report.faults else 1
-
-
-def _watchdog(args: argparse.Namespace, settings: Any) -> Any:
-    from mpc4wis.cli.robot import _sim_watchdog_s
-
-    return _sim_watchdog_s(args, settings)
 
 
 def _pose_options(args: argparse.Namespace, mission: Any) -> tuple[Any, dict[str, Any]]:
