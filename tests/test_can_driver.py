@@ -345,3 +345,42 @@ def test_frame_log_refuses_unknown_suffix(buses: Any, tmp_path: Path) -> None:
     host, _ = buses
     with pytest.raises(ConfigurationError, match="suffix"):
         DriveBus(host, CanSettings.default(ROBOT), frame_log=tmp_path / "frames.xyz")
+
+
+class AnsweringBus(can.BusABC):
+    """A bus whose drives answer an endpoint read inside ``send`` (before it returns)."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="answering")
+        self.codec = Codec()
+        self.drives: DriveBus | None = None
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        frame = self.codec.decode(msg)
+        if self.drives is not None and frame.cmd is Cmd.RX_SDO:
+            reply = self.codec.endpoint_value(frame.node_id, int(frame.signals["Endpoint_ID"]), 0)
+            reply.timestamp = time.time()
+            self.drives._on_message(reply)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[None, bool]:
+        return None, False
+
+
+def test_an_answer_that_beats_the_send_returning_is_timed_against_its_own_probe() -> None:
+    from mpc4wis.can.endpoints import WATCHDOG_TIMEOUT, EndpointTable
+
+    bus = AnsweringBus()
+    drives = DriveBus(bus, CanSettings.default(ROBOT))
+    bus.drives = drives
+    endpoint = EndpointTable.simulated()[WATCHDOG_TIMEOUT].id
+    try:
+        for _ in range(3):
+            drives.probe_latency(endpoint, late_s=0.05)
+            time.sleep(0.1)
+        snap = drives.snapshot()
+        assert snap.latency_s is not None and snap.probe_misses is not None
+        assert np.all(snap.latency_s < 0.02)  # not the 0.1 s between two probes
+        assert np.all(snap.probe_misses == 0) and np.all(snap.late_probes == 0)
+    finally:
+        drives.close()
+        bus.shutdown()

@@ -596,11 +596,16 @@ class DriveBus:
             missed = np.isfinite(self._probe_sent)
             self._probe_misses[missed] += 1
         for i, axis in enumerate(self.settings.axes):
-            now = time.time()
+            # the send time is set before the send: an answer can come back (on the receive
+            # thread) before the send returns, and must find its own probe's time, not the
+            # last one's (that read a round trip of one probe period)
+            with self._lock:
+                self._probe_sent[i] = time.time()
             if self._send(self.codec.read_endpoint(axis.node_id, endpoint_id)):
-                with self._lock:
-                    self._probe_sent[i] = now
                 sent += 1
+            else:
+                with self._lock:
+                    self._probe_sent[i] = np.nan
         return sent
 
     def send_command(
