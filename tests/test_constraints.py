@@ -153,6 +153,11 @@ def _crosses_half_plane(robot: Robot, a: np.ndarray, c: np.ndarray) -> bool:
 def test_region_changes_only_across_half_planes(
     robot: Robot, a: np.ndarray, c: np.ndarray
 ) -> None:
+    # every half-plane meets at the origin (the apex of every cone): a segment through it,
+    # or through its subnormal neighbourhood, has no region there to change
+    d = c - a
+    t = float(np.clip(-(a @ d) / (d @ d), 0.0, 1.0)) if d @ d > 0.0 else 0.0
+    assume(float(np.linalg.norm(a + t * d)) > 1e-6)
     rmap = RegionMap(robot)
     path = a + np.linspace(0.0, 1.0, 400)[:, None] * (c - a)
     regions = rmap.region_of(path)
