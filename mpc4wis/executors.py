@@ -37,7 +37,14 @@ from typing import Any, Protocol
 import numpy as np
 
 from mpc4wis.errors import ConfigurationError, SolverError
-from mpc4wis.navigator import Navigator, NavigatorSpec, NavigatorSummary, Plan, PlanRequest
+from mpc4wis.navigator import (
+    Navigator,
+    NavigatorSpec,
+    NavigatorSummary,
+    Plan,
+    PlanRequest,
+    StackStats,
+)
 
 __all__ = [
     "EXECUTORS",
@@ -388,12 +395,12 @@ class ProcessPlanning:
         if self._summary is not None:
             return self._summary
         if self._conn is None or self._proc is None or not self._proc.is_alive():
-            return NavigatorSummary(stats=_empty_stats())
+            return NavigatorSummary(StackStats())
         self._send(("summary", None))
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline and self._summary is None:
             self._drain(timeout_s=0.05)
-        return self._summary if self._summary is not None else NavigatorSummary(_empty_stats())
+        return self._summary if self._summary is not None else NavigatorSummary(StackStats())
 
     def close(self) -> None:
         """Ask for the final statistics, then end the process (idempotent)."""
@@ -437,12 +444,6 @@ class ProcessPlanning:
         except (EOFError, OSError):
             pass
         return plans
-
-
-def _empty_stats() -> Any:
-    from mpc4wis.navigator import StackStats
-
-    return StackStats()
 
 
 def make_executor(

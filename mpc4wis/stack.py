@@ -379,8 +379,7 @@ class NavigationStack:
     @property
     def goal_index(self) -> int:
         """Index of the active goal (the number of goals once all are reached)."""
-        inline = self.executor is not None and self.executor.name == "inline"
-        if self.navigator is not None and inline:
+        if self.navigator is not None and self._inline:
             return self.navigator.goal_index
         return self._goal_index
 
@@ -469,7 +468,7 @@ class NavigationStack:
             if plan is not None and not self._take(plan, t_s):
                 return None
         velocity = self.velocity_planned
-        if self.executor is not None and self.executor.name != "inline":
+        if self.executor is not None and not self._inline:
             velocity = self._fresh(t_s)
         return self.flip_manager.step(
             t_s,
@@ -494,13 +493,12 @@ class NavigationStack:
 
     def _take(self, plan: Plan, t_s: float) -> bool:
         """Adopt ``plan``; return False once the mission is over."""
-        inline = self.executor is not None and self.executor.name == "inline"
         if plan.error is not None:
             self.fault = f"planner failed: {plan.error}"
             self.velocity_planned = np.full(3, np.nan)
             self._requested = None
             return True
-        if not inline:
+        if not self._inline:
             self.plan_latencies_s.append(max(0.0, t_s - plan.t_s))
             reached = plan.goal_index - self._goal_index
             self._stats.goal_times_s.extend([plan.t_s] * max(0, reached))
