@@ -15,6 +15,10 @@ REPO = Path(__file__).resolve().parents[1]
 
 #: A short open-floor course: one goal 0.8 m ahead (a few seconds of driving).
 SHORT = ["--goal", "0.8,0", "--time-limit-s", "20"]
+#: Simulated drives share the test host's two cores with the loop, the planner and
+#: pytest: their encoder frames can come further apart than real drives' 30 ms bound,
+#: so these runs use the shared-host feedback bounds (the safety tests keep the robot's).
+HOST = ["--robot", str(REPO / "examples" / "robot_sim_host.toml")]
 
 
 def run_json(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, dict]:  # type: ignore[type-arg]
@@ -27,7 +31,7 @@ def run_json(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, 
 def test_a_goal_on_an_open_floor_is_reached_on_simulated_drives(
     executor: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    args = ["robot", "--interface", "virtual", "--simulate", "--planner", "follow", *SHORT]
+    args = ["robot", "--interface", "virtual", "--simulate", "--planner", "follow", *SHORT, *HOST]
     code, report = run_json([*args, "--executor", executor, "--quiet", "--json"], capsys)
     assert code == 0, report["events"]
     # the summary fields of `simulate --json` come first
@@ -51,7 +55,7 @@ def test_a_goal_on_an_open_floor_is_reached_on_simulated_drives(
 def test_the_status_line_reports_the_goal_and_the_planner(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    args = ["robot", "--interface", "virtual", "--simulate", "--planner", "follow", *SHORT]
+    args = ["robot", "--interface", "virtual", "--simulate", "--planner", "follow", *SHORT, *HOST]
     assert main([*args, "--executor", "thread"]) == 0
     captured = capsys.readouterr()
     lines = [ln for ln in captured.err.splitlines() if ln.startswith("robot: t ")]
@@ -86,8 +90,7 @@ def test_the_drives_and_their_world_in_a_second_process(
     )
     args = ["robot", "--interface", "udp_multicast", "--port", str(port), "--simulate"]
     where = ["--scenario", str(course)] if given == "scenario" else SHORT
-    host = ["--robot", str(REPO / "examples" / "robot_sim_host.toml")]
-    mission = ["--planner", "follow", *where, *host, "--quiet", "--json"]
+    mission = ["--planner", "follow", *where, *HOST, "--quiet", "--json"]
     code, report = run_json([*args, *mission], capsys)
     name = "short" if given == "scenario" else "open-floor+goal"
     assert report["scenario"] == name and report["collisions"] == 0
