@@ -55,6 +55,7 @@ from mpc4wis.planning.costmap import Costmap
 from mpc4wis.planning.global_planner import GlobalPlanner
 from mpc4wis.planning.interfaces import CostmapLike, Goal, LocalPlanner
 from mpc4wis.planning.progress import ProgressMonitor, ProgressSettings
+from mpc4wis.velocity_filter import VelocityFilter
 
 __all__ = [
     "NavigationStack",
@@ -209,6 +210,11 @@ class NavigationStack:
     velocity_source
         A source of body-velocity commands (velocity missions; then no planner, goals or
         map).
+    velocity_filter
+        A velocity mission's steering-limit filter
+        (:class:`~mpc4wis.velocity_filter.VelocityFilter`): each command of the source
+        comes out inside the smooth set of the present wheels or as a deliberate flip.
+        None: the commands go to the flip manager as they are.
     settings
         Rates, goal bookkeeping and where the planner runs.
 
@@ -241,6 +247,7 @@ class NavigationStack:
         costmap: CostmapLike | None = None,
         global_planner: GlobalPlanner | None = None,
         velocity_source: VelocitySource | None = None,
+        velocity_filter: VelocityFilter | None = None,
         settings: StackSettings | None = None,
     ) -> None:
         self.robot = robot
@@ -257,6 +264,14 @@ class NavigationStack:
         s = self.settings
         self.goals = tuple(goals)
         self.velocity_source = velocity_source
+        if velocity_filter is not None:
+            if velocity_source is None:
+                raise ConfigurationError(
+                    "velocity_filter: filters the commands of a velocity source; give one"
+                )
+            if velocity_filter.robot != robot:
+                raise ConfigurationError("velocity_filter: it was built for another robot")
+        self.velocity_filter = velocity_filter
         radius = s.footprint_radius_m
         self.footprint = robot.footprint if radius is None else Footprint.circle(radius)
         self.navigator: Navigator | None = None
@@ -325,8 +340,12 @@ class NavigationStack:
         """Start the planner's executor (a thread or a process: built, prepared, warm).
 
         Call it before the drives arm; :meth:`step` starts an executor that was not.
-        ``warm_up`` is a request planned once and forgotten (first-call costs).
+        ``warm_up`` is a request planned once and forgotten (first-call costs). A velocity
+        filter builds its tracker pieces here.
         """
+        if self.velocity_filter is not None and not self._started:
+            self.velocity_filter.prepare()
+            self._started = True
         if self.executor is None or self._started:
             return
         self.executor.start(warm_up)
@@ -343,6 +362,8 @@ class NavigationStack:
     def reset(self, steer_rad: ArrayLike | None = None) -> None:
         """Start the mission again; the wheels stand at ``steer_rad``."""
         self.flip_manager.reset(steer_rad=steer_rad)
+        if self.velocity_filter is not None:
+            self.velocity_filter.reset()
         if self.executor is not None and self._built:  # a new navigator starts reset
             self.executor.reset()
         self._plan.reset()
@@ -489,6 +510,13 @@ class NavigationStack:
         if out is None:
             return False
         self.velocity_planned = np.asarray(out, dtype=np.float64)
+        if self.velocity_filter is not None:
+            fm = self.flip_manager
+            cmd = self.velocity_filter.filter(
+                t_s, self.velocity_planned, fm.commanded_velocity, fm.branches
+            )
+            self.velocity_planned = np.array(cmd.velocity)
+            self._requested = np.array(cmd.branches, dtype=np.int8) if cmd.flip else None
         return True
 
     def _take(self, plan: Plan, t_s: float) -> bool:

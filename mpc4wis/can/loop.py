@@ -106,6 +106,7 @@ from mpc4wis.model import Robot, WheelCommand, forward_kinematics
 from mpc4wis.navigator import PlanRequest
 from mpc4wis.pose import FusionSettings, PoseSource
 from mpc4wis.stack import NavigationStack, StackSettings, VelocitySource
+from mpc4wis.velocity_filter import VelocityFilter
 
 __all__ = [
     "CanLoop",
@@ -548,16 +549,33 @@ def set_realtime_priority(priority: int) -> str:
     return f"SCHED_FIFO priority {priority}: granted"
 
 
+#: Default rate [Hz] of a filtered velocity mission (ROS 2 controllers publish at 20 Hz).
+FILTER_RATE_HZ = 20.0
+
+
 def velocity_stack(
     robot: Robot,
     source: VelocitySource,
     can_settings: CanSettings,
     flip_manager: FlipManager | None = None,
+    *,
+    velocity_filter: VelocityFilter | None = None,
+    velocity_rate_hz: float | None = None,
 ) -> NavigationStack:
-    """Return a stack that follows ``source`` at the loop's rate (a velocity mission)."""
+    """Return a stack that follows ``source`` (a velocity mission).
+
+    ``source`` is asked at ``velocity_rate_hz`` (None: every cycle, or 20 Hz through a
+    ``velocity_filter``, whose tracker then runs at that rate in the loop's cycle).
+    """
     fm = FlipManager(robot) if flip_manager is None else flip_manager
-    settings = StackSettings(control_rate_hz=can_settings.control_rate_hz)
-    return NavigationStack(robot, fm, velocity_source=source, settings=settings)
+    if velocity_rate_hz is None and velocity_filter is not None:
+        velocity_rate_hz = FILTER_RATE_HZ
+    settings = StackSettings(
+        control_rate_hz=can_settings.control_rate_hz, velocity_rate_hz=velocity_rate_hz
+    )
+    return NavigationStack(
+        robot, fm, velocity_source=source, velocity_filter=velocity_filter, settings=settings
+    )
 
 
 def goal_stack(
