@@ -69,8 +69,8 @@ def test_no_command_leaves_the_smooth_set_over_random_inputs(robot: Robot) -> No
         else:
             v0 = out.velocity
     outputs_ = np.array(outputs)
-    inside = [in_smooth_set(robot, v, b, margin=-1e-9) for v, b in zip(outputs_, out_branches)]
-    assert all(inside)
+    pairs = zip(outputs_, out_branches, strict=True)
+    assert all(in_smooth_set(robot, v, b, margin=-1e-9) for v, b in pairs)
     assert np.all(np.abs(outputs_) <= np.asarray(robot.max_body_velocity) + 1e-9)
     stats = f.stats()
     # all three answers occur: passed, tracked along the boundary, deliberate flips
