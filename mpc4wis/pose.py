@@ -397,6 +397,23 @@ class OdometryFusion:
         return np.array([[xx, xy, xt], [xy, yy, yt], [xt, yt, tt]])
 
     @property
+    def odom_pose(self) -> FloatArray:
+        """(3,) pose in the odometry frame (the origin at :meth:`reset`), a copy.
+
+        Dead reckoning alone: continuous, never moved by a fix (REP-105's ``odom`` frame).
+        """
+        ox, oy, oth = self._odom
+        return np.array([ox, oy, wrap_angle(oth)])
+
+    @property
+    def map_to_odom(self) -> FloatArray:
+        """(3,) the transform ``(x, y, yaw)`` of the odometry frame in the world, a copy.
+
+        ``pose = map_to_odom ∘ odom_pose``; each accepted fix moves it (``map → odom``).
+        """
+        return np.array(self._tf[:3])
+
+    @property
     def t_s(self) -> float:
         """The newest odometry time in [s]."""
         return self._t

@@ -385,3 +385,26 @@ def test_check_covariance_tolerates_rounding_only() -> None:
     out = check_covariance(almost, "c")
     np.testing.assert_array_equal(out, out.T)
     check_covariance(np.diag([1.0, -1e-12, 1.0]), "c")
+
+
+def compose_poses(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return np.array(
+        [a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap_angle(a[2] + b[2])]
+    )
+
+
+def test_the_estimate_is_the_map_to_odom_transform_of_the_odometry_frame() -> None:
+    f = OdometryFusion()
+    start = np.array([1.0, -2.0, 0.7])
+    f.reset(start, 0.0)
+    assert np.allclose(f.odom_pose, 0.0) and np.allclose(f.map_to_odom, start)
+    for k in range(1, 101):
+        f.predict(0.01 * k, [0.4, 0.1, 0.8])
+    odom_before = f.odom_pose
+    assert np.allclose(compose_poses(f.map_to_odom, odom_before), f.pose)
+    f.correct(PoseFix(1.0, f.pose + np.array([0.05, -0.03, 0.02]), np.eye(3) * 1e-4))
+    # a fix moves map -> odom, never the odometry frame's pose
+    assert np.array_equal(f.odom_pose, odom_before)
+    assert not np.allclose(f.map_to_odom, start)
+    assert np.allclose(compose_poses(f.map_to_odom, f.odom_pose), f.pose)

@@ -692,6 +692,11 @@ class CanLoop:
         self._sleep = sleep
         self.period_s = self.can.period_s
         self.phase = LoopPhase.ARMING
+        #: While running: the safety events so far, each cycle's work in [s] and the pose
+        #: estimate with its fusion (what a cycle hook may publish).
+        self.events: list[SafetyEvent] = []
+        self.works_s: list[float] = []
+        self.sensing: LoopSensing | None = None
         self._signals = 0
         self._stop_request: str | None = None
         self._lock = threading.Lock()
@@ -759,6 +764,7 @@ class CanLoop:
         reported: set[FaultKind] = set()
         periods: list[float] = []
         works: list[float] = []
+        self.events, self.works_s = events, works  # live: cycle hooks read them
         cpu: list[float] = []
         lateness: list[float] = []
         misses = skipped = 0
@@ -769,6 +775,7 @@ class CanLoop:
         )
 
         sensing = LoopSensing(self.pose_source, self.fusion, self.initial_pose)
+        self.sensing = sensing
         status = None if self.status is None else StatusLine(self.status)
         problems = self._verify_watchdogs()
         if problems and not self.settings.allow_no_watchdog:
