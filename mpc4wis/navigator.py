@@ -30,6 +30,7 @@ from mpc4wis.planning.interfaces import CostmapLike, Goal, LocalPlanner, Planner
 from mpc4wis.planning.progress import ProgressMonitor, ProgressSettings
 
 __all__ = [
+    "MissionUpdate",
     "Navigator",
     "NavigatorSpec",
     "NavigatorSummary",
@@ -76,6 +77,43 @@ class StackStats:
 
 
 @dataclass(frozen=True)
+class MissionUpdate:
+    """New goals for a running mission (a goal from ROS 2's ``/goal_pose``, a ``/plan``).
+
+    Attributes
+    ----------
+    goals
+        The goals that replace the remaining ones (the first is active at once).
+    path
+        (M, 2) a path to follow in [m] instead of planning one (ending at the last
+        goal), or None: the global planner plans on the costmap.
+    serial
+        Its number in the mission: a navigator takes an update once, and an older one
+        never after a newer (requests beside the loop may carry it more than once).
+    """
+
+    goals: tuple[Goal, ...]
+    path: FloatArray | None = None
+    serial: int = 0
+
+    def __post_init__(self) -> None:
+        goals = tuple(self.goals)
+        if not goals or not all(isinstance(g, Goal) for g in goals):
+            raise ConfigurationError("goals: a mission update needs at least one Goal")
+        object.__setattr__(self, "goals", goals)
+        if self.path is not None:
+            path = np.array(self.path, dtype=np.float64)
+            if path.ndim != 2 or path.shape[1] != 2 or len(path) < 2:
+                raise ConfigurationError(
+                    f"path: expected (M, 2) points with M >= 2, got shape {path.shape}"
+                )
+            if not np.all(np.isfinite(path)):
+                raise ConfigurationError("path: every point must be finite")
+            path.flags.writeable = False
+            object.__setattr__(self, "path", path)
+
+
+@dataclass(frozen=True)
 class PlanRequest:
     """What a planning cycle starts from.
 
@@ -89,12 +127,15 @@ class PlanRequest:
         (3,) odometry body velocity ``(vx, vy, wz)`` in [m/s, m/s, rad/s].
     branches
         (N,) the wheels' branches (+1 forward, -1 reversed) when the request was made.
+    update
+        New goals (and path) to take before planning, or None.
     """
 
     t_s: float
     pose: FloatArray
     odometry: FloatArray
     branches: NDArray[np.int8]
+    update: MissionUpdate | None = None
 
 
 @dataclass(frozen=True)
@@ -221,6 +262,9 @@ class Navigator:
         Odometry below both counts as at rest (for goals that need a stop).
     progress
         The progress monitor's settings.
+    hold
+        Once every goal is reached, wait at rest for new goals (a :class:`MissionUpdate`)
+        instead of ending the mission; with ``hold`` the navigator may start without goals.
 
     Attributes
     ----------
@@ -247,6 +291,7 @@ class Navigator:
         rest_speed_m_s: float = 0.03,
         rest_yaw_rate_rad_s: float = 0.05,
         progress: ProgressSettings | None = None,
+        hold: bool = False,
     ) -> None:
         if local_planner is None or not isinstance(local_planner, LocalPlanner):
             raise ConfigurationError(
@@ -254,7 +299,8 @@ class Navigator:
                 f"plan(context)), got {local_planner!r}"
             )
         self.goals = tuple(goals)
-        if not self.goals or costmap is None:
+        self.hold = bool(hold)
+        if (not self.goals and not self.hold) or costmap is None:
             raise ConfigurationError(
                 "goals / costmap: a goal mission needs at least one goal and a costmap"
             )
@@ -283,6 +329,33 @@ class Navigator:
         self.last_command = np.zeros(3)
         self.path: FloatArray | None = None
         self._path_goal = -1
+        self._external_path: FloatArray | None = None
+        self._goal_base = 0  # goals of earlier updates reached before the present ones
+        self._idle = False  # holding: the present goal was given up
+        self._serial = -1  # the newest update taken
+
+    def update(self, update: MissionUpdate) -> None:
+        """Replace the remaining goals (and the path) with ``update``'s; go at once."""
+        if not isinstance(update, MissionUpdate):
+            raise ConfigurationError(
+                f"update: expected a MissionUpdate, got {type(update).__name__}"
+            )
+        self._serial = update.serial
+        self._goal_base += self.goal_index
+        self.goals = update.goals
+        self.goal_index = 0
+        self._external_path = update.path
+        self.path = None
+        self._path_goal = -1
+        self.progress.reset()
+        self.stats.finished_at_s = None
+        self.stats.goal_failure = None
+        self._idle = False
+
+    @property
+    def goals_reached(self) -> int:
+        """Goals reached over the whole mission (every update's)."""
+        return self._goal_base + self.goal_index
 
     def summary(self) -> NavigatorSummary:
         """Return the mission's statistics, recoveries and guard stops."""
@@ -295,6 +368,8 @@ class Navigator:
     # -- one planning cycle ---------------------------------------------------------------
     def plan(self, request: PlanRequest) -> Plan:
         """Goal bookkeeping, global and local planning for ``request``."""
+        if request.update is not None and request.update.serial > self._serial:
+            self.update(request.update)
         t_s, stats, goals = request.t_s, self.stats, self.goals
         n_goals = len(goals)
         while self.goal_index < n_goals and goal_reached(
@@ -307,6 +382,9 @@ class Navigator:
         ):
             stats.goal_times_s.append(t_s)
             self.goal_index += 1
+        if self.hold and (self.goal_index >= n_goals or self._idle):
+            self.last_command = np.zeros(3)  # at rest, waiting for goals
+            return Plan(t_s, np.zeros(3), None, self.goals_reached)
         if self.goal_index >= n_goals:
             return self._finish(t_s, np.zeros(3), None)
         goal = goals[self.goal_index]
@@ -327,6 +405,10 @@ class Navigator:
         action = self.progress.step(context, self.goal_index)
         if action == "fail":
             stats.goal_failure = self.progress.failure
+            if self.hold:  # give the goal up, wait for another
+                self._idle = True
+                self.last_command = np.zeros(3)
+                return Plan(t_s, np.zeros(3), None, self.goals_reached)
             return self._finish(t_s, np.zeros(3), self.progress.failure)
         if action == "replan":
             self.local_planner.reset(self.robot)
@@ -360,16 +442,24 @@ class Navigator:
             requested = None if out.branches is None else np.asarray(out.branches)
             stats.solve_times_s.append(float(out.solve_time_s))
         self.last_command = velocity if np.isfinite(velocity).all() else np.zeros(3)
-        return Plan(t_s, velocity, requested, self.goal_index, planner_time_s=elapsed)
+        return Plan(t_s, velocity, requested, self.goals_reached, planner_time_s=elapsed)
 
     def _finish(self, t_s: float, velocity: FloatArray, failure: str | None) -> Plan:
         self.stats.finished_at_s = t_s
-        return Plan(t_s, velocity, None, self.goal_index, finished=True, goal_failure=failure)
+        index = self.goals_reached
+        return Plan(t_s, velocity, None, index, finished=True, goal_failure=failure)
 
     def _global_plan(self, t_s: float, pose: FloatArray, goal: Goal, force: bool = False) -> None:
         """Plan a path to ``goal``: at once for a new goal or ``force``, else at the rate."""
         new_goal = self._path_goal != self.goal_index
         if not (self._global.due(t_s) or new_goal or force):
+            return
+        if self._external_path is not None and self.goal_index == len(self.goals) - 1:
+            # a path given with the goals (ROS 2's /plan): followed as it is, not replanned
+            self.path = self._external_path
+            if new_goal:
+                self.stats.paths.append(np.array(self.path))
+                self._path_goal = self.goal_index
             return
         try:
             self.path = self.global_planner.plan(pose[:2], goal.xy, t_s=t_s)

@@ -42,6 +42,7 @@ from mpc4wis.footprint import Footprint
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot, WheelCommand
 from mpc4wis.navigator import (
+    MissionUpdate,
     Navigator,
     NavigatorSpec,
     NavigatorSummary,
@@ -122,6 +123,10 @@ class StackSettings:
     plan_timeout_s
         Beside the loop, no fresh plan for this long [s] makes :attr:`NavigationStack.fault`
         (the loop then stops the robot and disarms).
+    hold
+        Once every goal is reached (or one is given up), wait at rest for new goals
+        (:meth:`NavigationStack.update_mission`) instead of ending the mission; the stack
+        may then start without goals (a ROS 2 navigator waiting for ``/goal_pose``).
     """
 
     control_rate_hz: float = 100.0
@@ -135,6 +140,7 @@ class StackSettings:
     executor: str = "inline"
     plan_stale_s: float | None = None
     plan_timeout_s: float = 2.0
+    hold: bool = False
 
     def __post_init__(self) -> None:
         check_fields(
@@ -307,6 +313,7 @@ class NavigationStack:
             "rest_speed_m_s": s.rest_speed_m_s,
             "rest_yaw_rate_rad_s": s.rest_yaw_rate_rad_s,
             "progress": s.progress,
+            "hold": s.hold,
         }
         by_name = isinstance(local_planner, str) or _is_params(local_planner)
         if s.executor == "process":
@@ -315,7 +322,7 @@ class NavigationStack:
                     "local_planner: the 'process' executor builds the planner in its own "
                     "process; give a registry name or PlannerParams, not a planner object"
                 )
-            if not isinstance(costmap, Costmap) or not self.goals:
+            if not isinstance(costmap, Costmap) or not (self.goals or s.hold):
                 raise ConfigurationError(
                     "goals / costmap: a goal mission needs at least one goal and a Costmap"
                 )
@@ -382,6 +389,9 @@ class NavigationStack:
         self.stale_plans = 0
         self.stale_time_s = 0.0
         self.plan_latencies_s: list[float] = []
+        self._update: MissionUpdate | None = None
+        self._update_t_s = math.inf
+        self._serial = 0
 
     @property
     def stats(self) -> StackStats:
@@ -401,7 +411,7 @@ class NavigationStack:
     def goal_index(self) -> int:
         """Index of the active goal (the number of goals once all are reached)."""
         if self.navigator is not None and self._inline:
-            return self.navigator.goal_index
+            return self.navigator.goals_reached
         return self._goal_index
 
     @property
@@ -448,6 +458,29 @@ class NavigationStack:
         index = self.goal_index
         return self.goals[index] if index < len(self.goals) else None
 
+    def update_mission(self, goals: Sequence[Goal], path: ArrayLike | None = None) -> None:
+        """Replace the remaining goals (a new ``/goal_pose``, a ``/plan`` and its end).
+
+        The planner takes them with its next request (wherever it runs); the robot goes at
+        once, also when it was holding at rest.
+
+        Parameters
+        ----------
+        goals
+            The new goals in order (at least one).
+        path
+            (M, 2) a path to the last goal to follow instead of planning one, or None.
+        """
+        if self.velocity_source is not None:
+            raise ConfigurationError("update_mission: a velocity mission has no goals")
+        self._serial += 1
+        arr = None if path is None else np.asarray(path, dtype=np.float64)
+        update = MissionUpdate(tuple(goals), arr, self._serial)
+        self._update = update
+        self._update_t_s = math.inf  # the time of the first request that carries it
+        self.goals = self.goals[: self.goal_index] + update.goals
+        self.finished = False
+
     # -- the step -------------------------------------------------------------------------
     def step(
         self, t_s: float, steer_rad: ArrayLike, speed_rad_s: ArrayLike, sensing: Sensing
@@ -481,9 +514,15 @@ class NavigationStack:
                 if not self._started:
                     self.prepare()
                 assert self.executor is not None
-                self.executor.submit(
-                    PlanRequest(t_s, self.pose_estimate, self.odometry, self.flip_manager.branches)
+                branches = self.flip_manager.branches
+                if self._update is not None:
+                    self._update_t_s = min(self._update_t_s, t_s)
+                request = PlanRequest(
+                    t_s, self.pose_estimate, self.odometry, branches, self._update
                 )
+                self.executor.submit(request)
+                if self._inline:
+                    self._update = None
         if self.executor is not None:
             plan = self.executor.poll()
             if plan is not None and not self._take(plan, t_s):
@@ -526,6 +565,8 @@ class NavigationStack:
             self.velocity_planned = np.full(3, np.nan)
             self._requested = None
             return True
+        if self._update is not None and plan.t_s >= self._update_t_s:
+            self._update = None  # the planner has it: it answered a request carrying it
         if not self._inline:
             self.plan_latencies_s.append(max(0.0, t_s - plan.t_s))
             reached = plan.goal_index - self._goal_index

@@ -9,7 +9,7 @@ import pytest
 
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.model import Robot
-from mpc4wis.navigator import Navigator, NavigatorSpec, PlanRequest, goal_reached
+from mpc4wis.navigator import MissionUpdate, Navigator, NavigatorSpec, PlanRequest, goal_reached
 from mpc4wis.planning.costmap import Costmap, OccupancyGrid
 from mpc4wis.planning.interfaces import Goal, PlannerContext, PlannerOutput
 
@@ -95,3 +95,45 @@ def test_goal_reached_needs_rest_only_where_asked() -> None:
     moving = np.array([0.3, 0.0, 0.0])
     assert goal_reached(goal, np.zeros(3), moving, False, 0.03, 0.05)
     assert not goal_reached(goal, np.zeros(3), moving, True, 0.03, 0.05)
+
+
+def update_req(t_s: float, update, pose=(0.0, 0.0, 0.0)) -> PlanRequest:  # type: ignore[no-untyped-def]
+    return PlanRequest(t_s, np.array(pose, float), np.zeros(3), np.ones(4, np.int8), update=update)
+
+
+def test_a_holding_navigator_waits_at_rest_for_goals_and_counts_every_update() -> None:
+    nav = Navigator(PAPER, Echo(), (), OPEN, hold=True)
+    idle = nav.plan(req(0.0))
+    assert not idle.finished and np.array_equal(idle.velocity, np.zeros(3))
+    assert idle.goal_index == 0 and nav.local_planner.contexts == []
+    first = MissionUpdate((Goal(1.0, 0.0, stop=True),), serial=1)
+    moving = nav.plan(update_req(0.2, first))
+    assert np.array_equal(moving.velocity, [0.2, 0.0, 0.0]) and moving.goal_index == 0
+    reached = nav.plan(update_req(0.4, first, pose=(1.0, 0.0, 0.0)))  # the same update again
+    assert reached.goal_index == 1 and not reached.finished  # taken once: not restarted
+    assert np.array_equal(reached.velocity, np.zeros(3))
+    second = MissionUpdate((Goal(1.0, 1.0, stop=True),), serial=2)
+    assert nav.plan(update_req(0.6, second, pose=(1.0, 0.0, 0.0))).goal_index == 1
+    assert nav.plan(req(0.8, pose=(1.0, 1.0, 0.0))).goal_index == 2  # cumulative
+    assert nav.stats.goal_times_s == [0.4, 0.8]
+    # an older update never comes back after a newer one
+    assert nav.plan(update_req(1.0, first, pose=(1.0, 1.0, 0.0))).goal_index == 2
+
+
+def test_a_path_given_with_the_goal_is_followed_not_replanned() -> None:
+    nav = Navigator(PAPER, Echo(), (), OPEN, hold=True, global_rate_hz=10.0)
+    path = np.array([[0.0, 0.0], [0.5, 0.5], [1.0, 0.0]])
+    nav.plan(update_req(0.0, MissionUpdate((Goal(1.0, 0.0, stop=True),), path, serial=1)))
+    for t in (0.2, 0.4, 0.6):
+        nav.plan(req(t, pose=(0.1, 0.1, 0.0)))
+        assert np.array_equal(nav.path, path)
+    assert np.array_equal(nav.local_planner.contexts[-1].path, path)
+
+
+def test_without_hold_a_navigator_needs_goals_and_an_update_needs_one() -> None:
+    with pytest.raises(ConfigurationError, match="at least one goal"):
+        Navigator(PAPER, Echo(), (), OPEN)
+    with pytest.raises(ConfigurationError, match="at least one Goal"):
+        MissionUpdate(())
+    with pytest.raises(ConfigurationError, match=r"path: expected \(M, 2\)"):
+        MissionUpdate((Goal(1.0, 0.0),), np.zeros((1, 2)))

@@ -368,3 +368,41 @@ def test_a_planning_process_needs_a_planner_by_name() -> None:
     assert stack.local_planner is None and stack.navigator is None  # built in the process
     with pytest.raises(ConfigurationError, match="another process"):
         _ = stack.progress
+
+
+def test_new_goals_ride_every_request_until_a_plan_answers_one_that_carried_them() -> None:
+    stack, fake = answered(hold=True)
+    sensing = Fixed()
+    stack.step(0.0, STILL, STILL, sensing)
+    fake.ready.append(plan_for(fake.requests[0]))
+    stack.step(0.01, STILL, STILL, sensing)
+    stack.update_mission([Goal(1.0, 1.0, stop=True)], path=[[0.0, 0.0], [1.0, 1.0]])
+    assert stack.goals == (Goal(1.0, 1.0, stop=True),)  # the remaining goals replaced
+    for k in range(1, 4):  # three requests, no plan yet: each carries the update
+        stack.step(0.2 * k, STILL, STILL, sensing)
+        assert fake.requests[-1].update is not None and fake.requests[-1].update.serial == 1
+    fake.ready.append(plan_for(fake.requests[1]))  # answers an older request than the last
+    stack.step(0.7, STILL, STILL, sensing)
+    stack.step(0.8, STILL, STILL, sensing)
+    assert fake.requests[-1].update is None  # the planner has it
+    np.testing.assert_array_equal(fake.requests[1].update.path, [[0.0, 0.0], [1.0, 1.0]])
+
+
+def test_a_holding_stack_waits_at_rest_then_drives_to_new_goals() -> None:
+    stack = goal_stack(goals=(), hold=True)
+    sensing = Fixed()
+    for k in range(50):
+        assert stack.step(k / 100.0, STILL, STILL, sensing) is not None
+    assert not stack.finished and stack.local_planner.times == []
+    assert np.array_equal(stack.velocity_planned, np.zeros(3))
+    stack.update_mission([Goal(2.0, 0.0, stop=True)])
+    stack.step(0.6, STILL, STILL, sensing)
+    assert np.array_equal(stack.velocity_planned, [0.1, 0.0, 0.0]) and stack.goal is not None
+    sensing.pose_value = np.array([2.0, 0.0, 0.0])
+    for k in range(61, 130):
+        assert stack.step(k / 100.0, STILL, STILL, sensing) is not None
+    assert stack.goal_index == 1 and not stack.finished and stack.goal is None
+    with pytest.raises(ConfigurationError, match="a velocity mission has no goals"):
+        NavigationStack(
+            PAPER, FlipManager(PAPER), velocity_source=lambda t, p, v: None
+        ).update_mission([Goal(1.0, 0.0)])
