@@ -130,7 +130,8 @@ def yaw_from_quaternion(q: m.Quaternion) -> float:
         raise ConfigurationError(
             "orientation: a zero quaternion is no rotation; set w = 1 for the identity"
         )
-    return wrap_angle(math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+    # homogeneous in q (w² + x² - y² - z² is 1 - 2(y² + z²) for a unit q): any norm works
+    return wrap_angle(math.atan2(2.0 * (w * z + x * y), w * w + x * x - y * y - z * z))
 
 
 # -- covariances ---------------------------------------------------------------------------
