@@ -35,7 +35,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mpc4wis.errors import ConfigurationError, check_fields
+from mpc4wis.errors import ConfigurationError, check_fields, check_flags, check_integer
 from mpc4wis.executors import EXECUTORS, PlanningExecutor, make_executor
 from mpc4wis.flip_manager import FlipManager
 from mpc4wis.footprint import Footprint
@@ -127,6 +127,8 @@ class StackSettings:
         Once every goal is reached (or one is given up), wait at rest for new goals
         (:meth:`NavigationStack.update_mission`) instead of ending the mission; the stack
         may then start without goals (a ROS 2 navigator waiting for ``/goal_pose``).
+    max_goals
+        End the mission once this many goals are reached (with ``hold``), or None.
     """
 
     control_rate_hz: float = 100.0
@@ -141,6 +143,7 @@ class StackSettings:
     plan_stale_s: float | None = None
     plan_timeout_s: float = 2.0
     hold: bool = False
+    max_goals: int | None = None
 
     def __post_init__(self) -> None:
         check_fields(
@@ -159,6 +162,9 @@ class StackSettings:
             optional=True,
         )
         check_fields(self, positive=("plan_timeout_s",))
+        check_flags(self, ("hold",))
+        if self.max_goals is not None:
+            check_integer(self.max_goals, "max_goals", minimum=1)
         if self.executor not in EXECUTORS:
             raise ConfigurationError(
                 f"executor: expected one of {', '.join(EXECUTORS)}, got {self.executor!r}"
@@ -296,6 +302,8 @@ class NavigationStack:
         self._started = False
         self._summary: NavigatorSummary | None = None
         self._built = False
+        self._last_update: MissionUpdate | None = None
+        self._serial = 0
         self.reset()
         self._built = True
 
@@ -389,9 +397,10 @@ class NavigationStack:
         self.stale_plans = 0
         self.stale_time_s = 0.0
         self.plan_latencies_s: list[float] = []
-        self._update: MissionUpdate | None = None
+        # goals given while running are part of the mission: a reset (the loop resets the
+        # stack when the drives are ready) hands the newest update to the planner again
+        self._update: MissionUpdate | None = self._last_update
         self._update_t_s = math.inf
-        self._serial = 0
 
     @property
     def stats(self) -> StackStats:
@@ -476,7 +485,7 @@ class NavigationStack:
         self._serial += 1
         arr = None if path is None else np.asarray(path, dtype=np.float64)
         update = MissionUpdate(tuple(goals), arr, self._serial)
-        self._update = update
+        self._update = self._last_update = update
         self._update_t_s = math.inf  # the time of the first request that carries it
         self.goals = self.goals[: self.goal_index] + update.goals
         self.finished = False
@@ -502,6 +511,10 @@ class NavigationStack:
             The command, or None when the mission is over (then nothing was stepped).
         """
         if self.finished:
+            return None
+        limit = self.settings.max_goals
+        if limit is not None and self.goal_index >= limit:
+            self._finish(t_s)
             return None
         if self._plan.due(t_s):
             self.pose_estimate = np.asarray(sensing.pose(t_s), dtype=np.float64)

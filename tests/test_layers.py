@@ -22,7 +22,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("core", ("errors", "geometry", "footprint", "schema", "paper", "model", "constraints")),
     ("control", ("flip_manager",)),
     ("tracker", ("tracker", "mpc")),
-    ("planning", ("planning", "dwa_reference")),
+    ("planning", ("planning", "dwa_reference", "velocity_filter")),
     ("stack", ("stack", "navigator", "executors", "pose")),
     ("edges", ("io", "sim", "can", "ros2", "experiments", "robustness", "bench", "cli")),
 )

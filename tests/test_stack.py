@@ -406,3 +406,12 @@ def test_a_holding_stack_waits_at_rest_then_drives_to_new_goals() -> None:
         NavigationStack(
             PAPER, FlipManager(PAPER), velocity_source=lambda t, p, v: None
         ).update_mission([Goal(1.0, 0.0)])
+
+
+def test_goals_given_before_a_reset_are_handed_to_the_planner_again() -> None:
+    stack, fake = answered(hold=True)
+    stack.update_mission([Goal(1.0, 1.0, stop=True)])
+    stack.reset()  # the loop resets the stack once the drives are ready
+    stack.step(0.0, STILL, STILL, Fixed())
+    update = fake.requests[-1].update
+    assert update is not None and update.goals == (Goal(1.0, 1.0, stop=True),)

@@ -523,13 +523,14 @@ class LoopReport:
 
 @dataclass(frozen=True)
 class CycleInfo:
-    """What a cycle hook sees at the end of each cycle."""
+    """What a cycle hook sees at the end of each cycle (``loop``: the loop that ran it)."""
 
     cycle: int
     t_s: float
     phase: LoopPhase
     snapshot: FeedbackSnapshot
     pose: FloatArray
+    loop: CanLoop | None = None
 
 
 def set_realtime_priority(priority: int) -> str:
@@ -589,12 +590,16 @@ def goal_stack(
     plan_rate_hz: float = 5.0,
     executor: str = "process",
     progress: Any = None,
+    hold: bool = False,
+    max_goals: int | None = None,
 ) -> NavigationStack:
     """Return a stack that drives to ``goals`` on ``costmap`` at the loop's rate.
 
     ``planner`` is a registry name or :class:`~mpc4wis.planning.registry.PlannerParams`;
     ``executor`` is where it plans (``"thread"`` or ``"process"``: the loop never waits
-    for a plan; ``"inline"`` plans in the loop's cycle, as the simulator does).
+    for a plan; ``"inline"`` plans in the loop's cycle, as the simulator does). ``hold``
+    waits at rest for new goals (:meth:`NavigationStack.update_mission`), ending after
+    ``max_goals`` when given (see :class:`~mpc4wis.stack.StackSettings`).
     """
     from mpc4wis.planning.registry import make_flip_manager, planner_params
 
@@ -605,6 +610,8 @@ def goal_stack(
         plan_rate_hz=plan_rate_hz,
         executor=executor,
         progress=params.progress if progress is None else progress,
+        hold=hold,
+        max_goals=max_goals,
     )
     return NavigationStack(robot, fm, params, goals=goals, costmap=costmap, settings=settings)
 
@@ -1045,7 +1052,7 @@ class CanLoop:
                 trace["v_cmd"].append(v_cmd)
                 trace["phase"].append(self.phase.value)
             if self.cycle_hook is not None:
-                self.cycle_hook(CycleInfo(cycle, now - t0, self.phase, snap, pose.copy()))
+                self.cycle_hook(CycleInfo(cycle, now - t0, self.phase, snap, pose.copy(), self))
             if status is not None and self.phase is LoopPhase.RUNNING:
                 status.maybe(now - t0, self.stack, pose, works, sum(e.is_fault for e in events))
 

@@ -12,13 +12,13 @@ import os
 import sys
 from collections.abc import Sequence
 
-from mpc4wis.cli import analysis, bench, config, experiment, robot, simulate
+from mpc4wis.cli import analysis, bench, config, experiment, robot, ros2, simulate
 from mpc4wis.errors import Mpc4wisError
 
 __all__ = ["build_parser", "main"]
 
 #: The subcommand modules, in the order of ``mpc4wis --help``.
-_COMMANDS = (analysis, simulate, experiment, config, robot, bench)
+_COMMANDS = (analysis, simulate, experiment, config, robot, ros2, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,355 @@
+"""``mpc4wis ros2``: the CAN loop as a ROS 2 node, over DDS, with no ROS install.
+
+``mpc4wis ros2 --mode filter --interface virtual --simulate``
+    a steering-limit velocity filter downstream of any ROS 2 controller: commands on
+    ``/cmd_vel_in`` (TwistStamped) come out inside the wheels' smooth set, or as a
+    deliberate stop-and-flip, and drive the (simulated) robot; ``--no-filter`` sends them
+    as they are (the comparison).
+``mpc4wis ros2 --mode navigator --planner mpc-daqp --scenario maze --simulate``
+    takes goals from ``/goal_pose`` and plans on the scenario's map (or ``/map``).
+``mpc4wis ros2 --mode controller --planner mpc-daqp --scenario maze --simulate``
+    follows the paths of ``/plan`` from any global planner with the chosen local planner.
+
+Every mode publishes ``/odom``, ``/tf``, ``/tf_static``, ``/joint_states``, ``/cmd_vel``,
+``/diagnostics`` and ``/discontinuity_events``; without ``--simulate`` the pose comes
+from ``/amcl_pose`` (and ``/initialpose``). The DDS domain is ``ROS_DOMAIN_ID``; without
+``CYCLONEDDS_URI`` the participant stays on the loopback interface (nothing leaves this
+machine): export a Cyclone configuration for the robot's network, the same one as the
+ROS 2 nodes it talks to.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mpc4wis.errors import ConfigurationError
+
+__all__ = ["register"]
+
+MODES = ("filter", "controller", "navigator")
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``ros2`` subcommand."""
+    from mpc4wis.can.bus import INTERFACES
+    from mpc4wis.cli.robot import _add_bus_arguments, _add_watchdog_argument
+
+    p = subparsers.add_parser(
+        "ros2",
+        help="run the CAN loop as a ROS 2 node over DDS (filter, controller, navigator)",
+        description="Run the real-time CAN loop as a ROS 2 node: a steering-limit velocity "
+        "filter for any controller, a local controller for /plan, or a navigator for "
+        "/goal_pose. Publishes /odom, /tf, /tf_static, /joint_states, /cmd_vel, "
+        "/diagnostics and /discontinuity_events.",
+    )
+    p.add_argument("--mode", choices=MODES, required=True, help="what the node does")
+    _add_bus_arguments(p, INTERFACES)
+    p.add_argument(
+        "--simulate",
+        action="store_true",
+        help="simulate the drives (and with --scenario their world and localisation)",
+    )
+    p.add_argument(
+        "--planner",
+        default="mpc-daqp",
+        metavar="NAME",
+        help="the local planner of controller and navigator modes (default mpc-daqp)",
+    )
+    p.add_argument("--config", type=Path, default=None, metavar="PARAMS.toml")
+    p.add_argument(
+        "--scenario",
+        default=None,
+        metavar="NAME|PATH",
+        help="the map (and with --simulate the world and start pose) of controller and "
+        "navigator modes; without it they wait for /map",
+    )
+    p.add_argument(
+        "--no-filter",
+        action="store_true",
+        help="filter mode: pass /cmd_vel_in to the flip manager unfiltered (for comparison)",
+    )
+    p.add_argument("--cmd-vel-in", default="/cmd_vel_in", metavar="TOPIC")
+    p.add_argument(
+        "--unstamped",
+        action="store_true",
+        help="velocity commands are geometry_msgs/Twist (default TwistStamped)",
+    )
+    p.add_argument(
+        "--filter-rate-hz",
+        type=float,
+        default=20.0,
+        help="filter mode: rate of the filter's tracker in [Hz] (default 20)",
+    )
+    p.add_argument(
+        "--max-goals",
+        type=int,
+        default=None,
+        metavar="N",
+        help="controller / navigator: end the run once N goals are reached (default: run on)",
+    )
+    p.add_argument("--duration-s", type=float, default=None, help="end the run after this long")
+    p.add_argument("--executor", choices=("process", "thread"), default="process")
+    p.add_argument("--plan-rate-hz", type=float, default=5.0)
+    p.add_argument("--policy", default=None, help="the flip manager's policy")
+    p.add_argument("--allow-no-watchdog", action="store_true")
+    p.add_argument("--rt-priority", type=int, default=None)
+    p.add_argument("--clear-errors", action="store_true")
+    p.add_argument("--log", type=Path, default=None)
+    _add_watchdog_argument(p, "the simulated drives' (with --simulate)")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.set_defaults(func=_cmd_ros2)
+
+
+def _check(args: argparse.Namespace) -> None:
+    if args.mode == "filter":
+        if args.scenario is not None or args.max_goals is not None:
+            raise ConfigurationError("--scenario / --max-goals: only for controller, navigator")
+        if not (math.isfinite(args.filter_rate_hz) and 0 < args.filter_rate_hz <= 100):
+            raise ConfigurationError("--filter-rate-hz: a rate in (0, 100] Hz")
+    elif args.no_filter:
+        raise ConfigurationError("--no-filter: only in filter mode")
+    if args.max_goals is not None and args.max_goals < 1:
+        raise ConfigurationError("--max-goals: at least 1")
+    if args.mode != "filter" and args.scenario is None:
+        raise ConfigurationError(
+            f"--scenario: {args.mode} mode needs a map; give a scenario (waiting for /map "
+            "is not available in this version)"
+        )
+
+
+def _cmd_ros2(args: argparse.Namespace) -> int:
+    from mpc4wis.cli.robot import _Lifetime, _Terminated
+
+    _check(args)
+    try:
+        with _Lifetime() as lifetime:
+            return _run(args, lifetime)
+    except _Terminated as exc:
+        print(f"ros2: {exc}: stopped before the loop ran", file=sys.stderr)
+        return 128 + exc.signum
+
+
+def _run(args: argparse.Namespace, lifetime: Any) -> int:
+    from mpc4wis.can.config import load_robot_file
+    from mpc4wis.ros2.participant import Ros2Participant, use_loopback_if_unset
+
+    if use_loopback_if_unset():
+        print(
+            "ros2: CYCLONEDDS_URI is not set: DDS on the loopback interface only",
+            file=sys.stderr,
+        )
+    robot, settings = load_robot_file(args.robot)
+    with Ros2Participant() as participant:
+        node = _Node(args, participant, robot, settings)
+        try:
+            report, extra = node.run(lifetime)
+        finally:
+            node.close()
+    _print(args, robot, report, extra)
+    short = args.max_goals is not None and extra.get("goals_reached", 0) < args.max_goals
+    return 1 if report.faults or short else 0
+
+
+class _Node:
+    """The parts of one ``ros2`` run: stack, sources, publisher, world."""
+
+    def __init__(self, args: argparse.Namespace, participant: Any, robot: Any, can: Any):
+        from mpc4wis.ros2.bridge import BridgeSettings, LoopPublisher, WallClock
+
+        self.args, self.participant, self.robot, self.can = args, participant, robot, can
+        self.wall = WallClock()
+        self.bridge = BridgeSettings(cmd_vel_in=args.cmd_vel_in, stamped=not args.unstamped)
+        self.cmd: Any = None
+        self.goals: Any = None
+        self.world: Any = None
+        self.mission: Any = None
+        self.stack = self._stack()
+        self.publisher = LoopPublisher(
+            participant,
+            robot,
+            settings=self.bridge,
+            wall=self.wall,
+            extra_diagnostics=self._diagnostics,
+        )
+
+    def _stack(self) -> Any:
+        from mpc4wis.can.loop import goal_stack, velocity_stack
+        from mpc4wis.flip_manager import FlipManager
+        from mpc4wis.planning.params import load_params
+        from mpc4wis.planning.registry import make_flip_manager, planner_params
+        from mpc4wis.ros2.bridge import CmdVelSource
+
+        args, robot = self.args, self.robot
+        if args.mode == "filter":
+            from mpc4wis.velocity_filter import VelocityFilter
+
+            self.cmd = CmdVelSource(self.participant, self.bridge)
+            fm = FlipManager(robot, args.policy or "sticky")
+            vf = None if args.no_filter else VelocityFilter(robot)
+            rate = None if args.no_filter else args.filter_rate_hz
+            return velocity_stack(
+                robot, self.cmd, self.can, fm, velocity_filter=vf, velocity_rate_hz=rate
+            )
+        params = (
+            load_params(args.config, args.planner)
+            if args.config is not None
+            else planner_params(args.planner)
+        )
+        from mpc4wis.sim.scenarios import load_scenario
+
+        self.mission = load_scenario(args.scenario)
+        if args.simulate and args.interface == "virtual":
+            from mpc4wis.sim.robot_world import SimWorld
+
+            self.world = SimWorld(self.mission, robot, args.seed)
+        stack = goal_stack(
+            robot,
+            params,
+            (),
+            self.mission.costmap,
+            self.can,
+            flip_manager=make_flip_manager(params, robot, args.policy),
+            plan_rate_hz=args.plan_rate_hz,
+            executor=args.executor,
+            hold=True,
+            max_goals=args.max_goals,
+        )
+        from mpc4wis.ros2.missions import GoalTopics
+
+        self.goals = GoalTopics(self.participant, stack, args.mode, self.wall)
+        return stack
+
+    def _diagnostics(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"mode": self.args.mode}
+        vf = self.stack.velocity_filter
+        if vf is not None:
+            out.update({f"filter_{k}": v for k, v in vf.stats().items()})
+        if self.cmd is not None:
+            out.update({f"cmd_{k}": v for k, v in self.cmd.stats().items()})
+        return out
+
+    def hook(self, info: Any) -> None:
+        """Take new goals, then publish (the loop's cycle hook)."""
+        if self.goals is not None:
+            self.goals.poll()
+        self.publisher(info)
+
+    def run(self, lifetime: Any) -> tuple[Any, dict[str, Any]]:
+        """Run the loop; return its report and the run's extra fields."""
+        from mpc4wis.can.loop import LoopSettings, run_virtual
+        from mpc4wis.cli.robot import _run_on_bus, _sim_watchdog_s
+
+        args = self.args
+        extra: dict[str, Any] = {"mode": args.mode}
+        loop_settings = LoopSettings(
+            realtime_priority=args.rt_priority,
+            clear_errors_on_arm=args.clear_errors,
+            allow_no_watchdog=args.allow_no_watchdog,
+        )
+        pose_source, options = self._pose()
+        watchdog = _sim_watchdog_s(args, self.can)
+        if args.interface == "virtual":
+            if not args.simulate:
+                raise ConfigurationError("--interface virtual: needs --simulate (no drives)")
+            with lifetime.running(None):
+                result = run_virtual(
+                    self.robot,
+                    self.stack,
+                    can_settings=self.can,
+                    cycle_hook=self.hook,
+                    duration_s=args.duration_s,
+                    loop_settings=loop_settings,
+                    frame_log=args.log,
+                    seed=args.seed,
+                    channel=args.channel,
+                    physics=None if self.world is None else self.world.physics,
+                    drive_watchdog_s=watchdog,
+                    **options,
+                )
+            report = result.report
+            if self.world is not None:
+                extra["world"] = self.world.metrics()
+        else:
+            args.record = None
+            report = _run_on_bus(
+                args, lifetime, self.robot, self.can, self.stack, self.hook, extra, options
+            )
+        if pose_source is not None:
+            extra["pose_topics"] = {"received": pose_source.received}
+        extra["published"] = dict(self.publisher.counts)
+        if self.cmd is not None:
+            extra["cmd_vel_in"] = self.cmd.stats()
+            extra["latency"] = _latency(self.cmd.arrivals_s, self.publisher.send_times_s)
+        if self.stack.velocity_filter is not None:
+            extra["filter"] = self.stack.velocity_filter.stats()
+        if self.goals is not None:
+            extra["goals"] = self.goals.stats()
+            extra["goals_reached"] = self.stack.goal_index
+        extra["discontinuities"] = self.stack.flip_manager.discontinuities
+        extra["wheel_flips"] = self.stack.flip_manager.wheel_flips
+        return report, extra
+
+    def _pose(self) -> tuple[Any, dict[str, Any]]:
+        """Return the ROS 2 pose source (or None) and the loop's pose options."""
+        from mpc4wis.ros2.bridge import Ros2PoseSource
+
+        if self.world is not None:
+            return None, {"pose_source": self.world.pose_source()}
+        if self.args.simulate:  # simulated drives without a world: dead reckoning
+            start = None if self.mission is None else self.mission.start_pose
+            return None, {"initial_pose": None if start is None else np.asarray(start)}
+        source = Ros2PoseSource(
+            self.participant, (self.bridge.pose, self.bridge.initial_pose), self.wall
+        )
+        return source, {"pose_source": source}
+
+    def close(self) -> None:
+        """Stop the planner and the subscriptions."""
+        self.stack.close()
+        if self.cmd is not None:
+            self.cmd.close()
+
+
+def _latency(arrivals_s: list[float], sends_s: list[float]) -> dict[str, Any]:
+    """Return p50/p99 of the time from a command's arrival to the next command sent [s]."""
+    if not arrivals_s or not sends_s:
+        return {"samples": 0}
+    sends = np.asarray(sends_s)
+    arr = np.asarray(arrivals_s)
+    k = np.searchsorted(sends, arr, side="left")
+    ok = k < len(sends)
+    delays = sends[k[ok]] - arr[ok]
+    if delays.size == 0:
+        return {"samples": 0}
+    return {
+        "samples": int(delays.size),
+        "p50_s": float(np.quantile(delays, 0.5)),
+        "p99_s": float(np.quantile(delays, 0.99)),
+    }
+
+
+def _print(args: argparse.Namespace, robot: Any, report: Any, extra: dict[str, Any]) -> None:
+    if args.json:
+        print(json.dumps({**report.to_dict(), **extra}, indent=2, default=str))
+        return
+    print(f"ros2 {args.mode}: robot {robot.name} ({robot.digest})")
+    print(report.format_text())
+    print(
+        f"discontinuities {extra['discontinuities']}, wheel flips {extra['wheel_flips']}; "
+        f"published {extra['published']}"
+    )
+    if "latency" in extra and extra["latency"].get("samples"):
+        lat = extra["latency"]
+        print(
+            f"command latency /cmd_vel_in -> CAN: p50 {1e3 * lat['p50_s']:.2f} ms, "
+            f"p99 {1e3 * lat['p99_s']:.2f} ms over {lat['samples']} commands"
+        )
+    _ = time  # stamps come from the bridge's wall clock

@@ -1,0 +1,172 @@
+"""``mpc4wis ros2``: the loop as a ROS 2 node, with a second process playing the ROS side."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from mpc4wis.cli import main
+from mpc4wis.ros2.participant import CYCLONEDDS_URI, ROS_DOMAIN_ID, loopback_config
+
+REPO = Path(__file__).resolve().parents[1]
+HOST = ["--robot", str(REPO / "examples" / "robot_sim_host.toml")]
+#: A domain of this run's own (parallel runs on one host must not hear each other).
+DOMAIN = 100 + os.getpid() % 50
+os.environ[CYCLONEDDS_URI] = loopback_config()  # before any participant: loopback only
+
+#: The ROS 2 side: a node with its own participant (no mpc4wis code on the wire path but
+#: the generated message types); rosbags' own CDR decodes the bytes it receives.
+NODE = """
+import json, math, sys, time
+from rosbags.typesys import Stores, get_typestore
+from mpc4wis.ros2 import convert, messages as m
+from mpc4wis.ros2.participant import Ros2Participant
+store = get_typestore(Stores.ROS2_JAZZY)
+seen = {"odom": 0, "tf": 0, "tf_static": 0, "joint_states": 0, "diagnostics": 0}
+first = {}
+with Ros2Participant() as p:
+    subs = {
+        "odom": p.subscriber("/odom", m.Odometry),
+        "tf": p.subscriber("/tf", m.TFMessage, "tf"),
+        "tf_static": p.subscriber("/tf_static", m.TFMessage, "tf_static"),
+        "joint_states": p.subscriber("/joint_states", m.JointState, "sensor_data"),
+        "diagnostics": p.subscriber("/diagnostics", m.DiagnosticArray),
+    }
+    {setup}
+    t0 = time.time()
+    while time.time() - t0 < {seconds}:
+        t = time.time() - t0
+        {each}
+        for key, sub in subs.items():
+            got = sub.take()
+            seen[key] += len(got)
+            if got and key not in first:
+                first[key] = got[-1]
+        time.sleep(0.05)
+odom = store.deserialize_cdr(first["odom"].serialize(), "nav_msgs/msg/Odometry")
+joints = store.deserialize_cdr(first["joint_states"].serialize(), "sensor_msgs/msg/JointState")
+static = first["tf_static"]
+print(json.dumps({
+    "seen": seen,
+    "odom_frames": [odom.header.frame_id, odom.child_frame_id],
+    "odom_cov_xx": float(odom.pose.covariance[0]),
+    "odom_cov_zz": float(odom.pose.covariance[14]),
+    "odom_stamp_s": odom.header.stamp.sec + 1e-9 * odom.header.stamp.nanosec,
+    "joints": list(joints.name),
+    "static": [(t.header.frame_id, t.child_frame_id) for t in static.transforms],
+    "now_s": time.time(),
+}))
+"""
+
+
+def ros_node(seconds: float, setup: str = "", each: str = "pass") -> subprocess.Popen[str]:
+    code = NODE.replace("{setup}", setup).replace("{each}", each)
+    code = code.replace("{seconds}", str(seconds))
+    env = {**os.environ, CYCLONEDDS_URI: loopback_config(), ROS_DOMAIN_ID: str(DOMAIN)}
+    return subprocess.Popen(
+        [sys.executable, "-c", textwrap.dedent(code)],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def finish(node: subprocess.Popen[str]) -> dict:  # type: ignore[type-arg]
+    out, err = node.communicate(timeout=60)
+    assert node.returncode == 0, err
+    return json.loads(out)
+
+
+def run(args: list[str], capsys: pytest.CaptureFixture[str], monkeypatch) -> tuple[int, dict]:  # type: ignore[no-untyped-def, type-arg]
+    monkeypatch.setenv(ROS_DOMAIN_ID, str(DOMAIN))
+    code = main(["ros2", "--interface", "virtual", "--simulate", *HOST, *args, "--json"])
+    return code, json.loads(capsys.readouterr().out)
+
+
+#: A teleop that turns its heading from 120° to 140°, past the wheels' 130°.
+TELEOP = (
+    "pub = p.publisher('/cmd_vel_in', m.TwistStamped)",
+    "h = math.radians(120.0 if t < 2.5 else 140.0); "
+    "pub.write(convert.twist_stamped(time.time(), 0.3 * math.cos(h), 0.3 * math.sin(h), 0.0))",
+)
+
+
+@pytest.mark.parametrize("filtered", [True, False], ids=["filter", "no-filter"])
+def test_the_filter_drives_the_robot_from_a_ros_node_and_publishes_its_state(
+    filtered: bool, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    node = ros_node(9.0, *TELEOP)
+    extra = [] if filtered else ["--no-filter"]
+    code, report = run(["--mode", "filter", "--duration-s", "6", *extra], capsys, monkeypatch)
+    seen = finish(node)
+    assert code == 0, report["events"]
+    assert report["cmd_vel_in"]["received"] > 40 and report["latency"]["samples"] > 40
+    assert 0.0 < report["latency"]["p50_s"] < 0.05  # the next cycle sends it
+    if filtered:  # past 130° the robot slides along the boundary: no stop
+        assert report["discontinuities"] == 0 and report["filter"]["tracked"] > 10
+    else:  # the flip manager stops and swings the wheels when the heading crosses 130°
+        assert report["discontinuities"] >= 1 and "filter" not in report
+    # the ROS side heard every topic, and rosbags' CDR reads the bridge's bytes
+    assert all(seen["seen"][k] > 0 for k in ("odom", "tf", "joint_states", "diagnostics"))
+    assert seen["seen"]["tf_static"] == 1
+    assert seen["odom_frames"] == ["odom", "base_link"]
+    assert seen["odom_cov_xx"] > 0.0 and seen["odom_cov_zz"] >= 1e6  # real, z unobserved
+    assert abs(seen["odom_stamp_s"] - seen["now_s"]) < 30.0  # wall-clock stamps
+    assert seen["joints"][:1] == ["front_left_steer"] and len(seen["joints"]) == 8
+    assert ("base_link", "front_left_steer_link") in [tuple(s) for s in seen["static"]]
+
+
+# Sent once, as `ros2 topic pub --once` does: when the node's subscription has matched.
+GOAL = (
+    "pub = p.publisher('/goal_pose', m.PoseStamped); sent = False",
+    "sent = sent or (pub.matched_subscribers() > 0 and "
+    "pub.write(convert.pose_stamped(time.time(), 1.5, 0.0, 0.785)) is None)",
+)
+PLAN = (
+    "pub = p.publisher('/plan', m.Path); sent = False",
+    "sent = sent or (pub.matched_subscribers() > 0 and pub.write(convert.path_msg("
+    "time.time(), [[0, 0, 0.785], [0.8, 0.0, 0.785], [1.5, 0.0, 0.785]])) is None)",
+)
+
+
+@pytest.mark.parametrize(("mode", "topic"), [("navigator", GOAL), ("controller", PLAN)])
+def test_a_goal_or_a_plan_from_a_ros_node_is_reached(
+    mode: str,
+    topic: tuple[str, str],
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    node = ros_node(25.0, *topic)
+    args = ["--mode", mode, "--planner", "follow", "--scenario", "rectangle"]
+    code, report = run([*args, "--max-goals", "1", "--duration-s", "40"], capsys, monkeypatch)
+    node.kill()
+    node.communicate()
+    assert code == 0, report["events"]
+    assert report["goals"]["taken"] == 1 and report["goals"]["refused"] == 0
+    assert report["world"]["collisions"] == 0
+    x, y, _ = report["world"]["true_pose"]
+    assert abs(x - 1.5) < 0.3 and abs(y) < 0.3
+    assert report["mission"]["goals_reached"] == 1
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--mode", "filter", "--scenario", "maze"], "--scenario / --max-goals"),
+        (["--mode", "navigator", "--no-filter", "--scenario", "maze"], "--no-filter: only"),
+        (["--mode", "controller"], "--scenario: controller mode needs a map"),
+        (["--mode", "filter", "--filter-rate-hz", "0"], "--filter-rate-hz"),
+    ],
+)
+def test_options_are_checked_before_anything_runs(
+    extra: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["ros2", "--interface", "virtual", "--simulate", *extra]) == 2
+    assert message in capsys.readouterr().err
