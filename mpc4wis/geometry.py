@@ -100,7 +100,9 @@ def rollout(start_pose: ArrayLike, velocities: ArrayLike, times_s: ArrayLike) ->
     return out
 
 
-def rollout_steps(start_pose: ArrayLike, velocities: ArrayLike, dt_s: float) -> FloatArray:
+def rollout_steps(
+    start_pose: ArrayLike, velocities: ArrayLike, dt_s: float | ArrayLike
+) -> FloatArray:
     """Return the poses after each step of piecewise-constant body velocities.
 
     Parameters
@@ -110,7 +112,7 @@ def rollout_steps(start_pose: ArrayLike, velocities: ArrayLike, dt_s: float) -> 
     velocities
         (K, 3) body velocities, velocity k held over step k.
     dt_s
-        Step length in [s].
+        Step length in [s], one for all steps or (K,) one per step.
 
     Returns
     -------
@@ -119,11 +121,12 @@ def rollout_steps(start_pose: ArrayLike, velocities: ArrayLike, dt_s: float) -> 
     """
     v = np.asarray(velocities, dtype=np.float64).reshape(-1, 3)
     start = np.asarray(start_pose, dtype=np.float64)
-    a, b = _arc(v[:, 2], np.full(v.shape[0], float(dt_s)))
+    dt = np.broadcast_to(np.asarray(dt_s, dtype=np.float64), v.shape[:1])
+    a, b = _arc(v[:, 2], dt)
     # the body-frame displacement of each step, then each rotated by the yaw before it
     dx = v[:, 0] * a - v[:, 1] * b
     dy = v[:, 0] * b + v[:, 1] * a
-    yaw = start[2] + np.concatenate([[0.0], np.cumsum(v[:, 2] * dt_s)])
+    yaw = start[2] + np.concatenate([[0.0], np.cumsum(v[:, 2] * dt)])
     c, s = np.cos(yaw[:-1]), np.sin(yaw[:-1])
     out = np.empty((v.shape[0], 3))
     out[:, 0] = start[0] + np.cumsum(c * dx - s * dy)

@@ -135,6 +135,17 @@ def test_steps_follow_changing_velocities():
     )
 
 
+def test_steps_of_their_own_lengths_chain_single_steps():
+    v = np.array([[0.5, 0.1, 0.3], [0.2, -0.4, -1.0], [0.0, 0.3, 2.0]])
+    dt = np.array([0.1, 0.25, 0.02])
+    poses = rollout_steps([1.0, -2.0, 0.4], v, dt)
+    pose = np.array([1.0, -2.0, 0.4])
+    for k in range(3):
+        pose = step_pose(pose, v[k], float(dt[k]))
+        np.testing.assert_allclose(poses[k, :2], pose[:2], atol=1e-12)
+    assert poses[-1, 2] == pytest.approx(0.4 + 0.03 - 0.25 + 0.04)
+
+
 def test_polyline_keeps_repeated_points_and_handles_one_point():
     line = Polyline([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 1.0]])
     assert line.points.shape == (5, 2) and line.length_m == pytest.approx(2.0)
