@@ -522,13 +522,30 @@ class LoopReport:
 
 @dataclass(frozen=True)
 class CycleInfo:
-    """What a cycle hook sees at the end of each cycle."""
+    """What a cycle hook sees at the end of each cycle.
+
+    Attributes
+    ----------
+    cycle
+        The cycle's number.
+    t_s
+        The loop time in [s] since the loop start.
+    phase
+        The loop's phase after the cycle.
+    snapshot
+        The drives' feedback the cycle used.
+    pose
+        (3,) the fused pose estimate ``(x, y, yaw)`` [m, m, rad] (a copy).
+    pose_covariance
+        (3, 3) its covariance [m², m², rad²] (the fusion's; None: not known).
+    """
 
     cycle: int
     t_s: float
     phase: LoopPhase
     snapshot: FeedbackSnapshot
     pose: FloatArray
+    pose_covariance: FloatArray | None = None
 
 
 def set_realtime_priority(priority: int) -> str:
@@ -1020,7 +1037,8 @@ class CanLoop:
                 trace["v_cmd"].append(v_cmd)
                 trace["phase"].append(self.phase.value)
             if self.cycle_hook is not None:
-                self.cycle_hook(CycleInfo(cycle, now - t0, self.phase, snap, pose.copy()))
+                cov = sensing.fusion.covariance
+                self.cycle_hook(CycleInfo(cycle, now - t0, self.phase, snap, pose.copy(), cov))
             if status is not None and self.phase is LoopPhase.RUNNING:
                 status.maybe(now - t0, self.stack, pose, works, sum(e.is_fault for e in events))
 

@@ -1,65 +1,114 @@
-"""Record the real-time loop as MCAP, with the same topics as a simulated run.
+"""Record the real-time loop as ROS 2 MCAP, with the topics of a simulated run.
 
-A :class:`LoopRecorder` is a cycle hook of :class:`~mpc4wis.can.loop.CanLoop`: after every
-cycle it writes the loop's odometry (``/localization/odom``), the wheel joints
-(``/joint_states``), the controller's commanded body velocity (``/cmd_vel``) and any new
-discontinuity event (``/discontinuity_events``). See :mod:`mpc4wis.io.recording`.
+A :class:`LoopRecorder` is a cycle hook of :class:`~mpc4wis.can.loop.CanLoop`: it writes
+``/tf_static`` (the wheels' steering frames) before the first cycle, then after every
+cycle the wheel odometry (``/odom``, frame ``odom``), the loop's fused pose estimate
+(``/localization/odom``, frame ``map``, with the fusion's covariance), ``/tf``
+(``map → odom → base_link``), the wheel joints (``/joint_states``), the controller's
+commanded body velocity (``/cmd_vel``) and any new discontinuity event
+(``/discontinuity_events``). See :mod:`mpc4wis.io.recording` for the topics and files.
+
+Stamps are wall-clock: UNIX epoch [ns] at the loop start plus the loop time, in the
+headers and as log times alike. The wheel odometry starts at the odom origin at the first
+cycle and integrates the forward kinematics of the drives' feedback over the cycles; the
+drive joints' angles integrate their speeds, the steering rates are differences between
+cycles (the feedback carries neither).
 """
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mpc4wis.io.recording import McapRecorder
+from mpc4wis.geometry import step_pose
+from mpc4wis.io.recording import McapRecorder, map_to_odom
 from mpc4wis.model import forward_kinematics
 
 if TYPE_CHECKING:
     from mpc4wis.can.loop import CycleInfo
     from mpc4wis.flip_manager import FlipManager
+    from mpc4wis.geometry import FloatArray
     from mpc4wis.model import Robot
 
 __all__ = ["LoopRecorder"]
 
 
 class LoopRecorder:
-    """A cycle hook that writes every cycle of the loop to an MCAP file.
+    """A cycle hook that writes every cycle of the loop to a ROS 2 MCAP recording.
 
     Parameters
     ----------
     path
-        Output ``.mcap`` file.
+        Output ``.mcap`` file, or a bag directory to create (a path without a suffix).
     robot
-        The drive (wheel names and kinematics).
+        The drive (wheel names, positions and kinematics).
     controller
         The loop's flip manager, whose ``commanded_velocity`` and ``events`` are recorded
-        (None: odometry and joints only).
+        (None: odometry, transforms and joints only).
+    start_time_ns
+        Wall-clock time of the loop start, UNIX epoch in [ns]; None: taken at the first
+        cycle (``time.time_ns()`` less the cycle's loop time).
     """
 
     def __init__(
-        self, path: str | Path, robot: Robot, controller: FlipManager | None = None
+        self,
+        path: str | Path,
+        robot: Robot,
+        controller: FlipManager | None = None,
+        *,
+        start_time_ns: int | None = None,
     ) -> None:
         self.robot = robot
         self.controller = controller
-        self._rec = McapRecorder(path, robot.wheel_names)
+        self._rec = McapRecorder(path, robot.wheel_names, start_time_ns or 0)
+        self._anchor = start_time_ns is None
         self._events_seen = 0
+        self._odom: FloatArray = np.zeros(3)
+        self._last_t: float | None = None
+
+    @property
+    def start_time_ns(self) -> int:
+        """The wall-clock time of the loop start, UNIX epoch [ns] (0 before an anchor)."""
+        return self._rec.start_time_ns
 
     def __call__(self, info: CycleInfo) -> None:
-        """Write the topics of one cycle (the loop's time base, [s] since the loop start)."""
+        """Write the topics of one cycle (at the loop's time ``info.t_s`` [s])."""
         snap = info.snapshot
         t = float(info.t_s)
+        if self._last_t is None:
+            self._begin(t)
         v, _ = forward_kinematics(self.robot, snap.steer_rad, snap.speed_rad_s)
-        self._rec.odometry("/localization/odom", t, info.pose, v)
-        self._rec.joints(t, snap.steer_rad, None, snap.speed_rad_s)
+        if self._last_t is not None and t > self._last_t:
+            # the velocity measured now is held since the last cycle (as the fusion's)
+            self._odom = step_pose(self._odom, v, t - self._last_t)
+        self._last_t = t
+        rec = self._rec
+        rec.odometry("/odom", t, self._odom, v)
+        rec.odometry("/localization/odom", t, info.pose, v, pose_covariance=info.pose_covariance)
+        rec.transforms(
+            t,
+            [
+                ("map", "odom", map_to_odom(info.pose, self._odom)),
+                ("odom", "base_link", self._odom),
+            ],
+        )
+        rec.joints(t, snap.steer_rad, None, snap.speed_rad_s)
         if self.controller is None:
             return
-        self._rec.twist("/cmd_vel", t, np.asarray(self.controller.commanded_velocity, dtype=float))
+        rec.twist("/cmd_vel", t, np.asarray(self.controller.commanded_velocity, dtype=float))
         events = self.controller.events
         for ev in events[self._events_seen :]:
-            self._rec.event(t, ev.wheels, ev.from_branches, ev.to_branches, ev.velocity, ev.cause)
+            rec.event(t, ev.wheels, ev.from_branches, ev.to_branches, ev.velocity, ev.cause)
         self._events_seen = len(events)
+
+    def _begin(self, t_s: float) -> None:
+        """Anchor the stamps on the wall clock (unless given) and write ``/tf_static``."""
+        if self._anchor:
+            self._rec.start_time_ns = time.time_ns() - round(t_s * 1e9)
+        self._rec.static_wheel_frames(self.robot.wheel_positions_m, t_s)
 
     @property
     def counts(self) -> dict[str, int]:
@@ -67,5 +116,5 @@ class LoopRecorder:
         return dict(self._rec.counts)
 
     def close(self) -> None:
-        """Finish and close the file."""
+        """Finish and close the recording."""
         self._rec.close()
