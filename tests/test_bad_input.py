@@ -476,6 +476,10 @@ def _output_cases() -> dict[str, Case]:
             (*rob, "--record", missing + ".mcap"), "missing does not exist"
         ),
         "robot-record-txt": Case((*rob, "--record", "{tmp}/r.txt"), "ending in .mcap"),
+        "robot-record-existing-bag": Case((*rob, "--record", "{tmp}"), "exists already"),
+        "simulate-record-bag-missing-folder": Case(
+            (*sim, "--record", missing), "missing does not exist"
+        ),
         "robot-log-missing-folder": Case((*rob, "--log", missing + ".blf"), "does not exist"),
         "robot-log-xyz": Case((*rob, "--log", "{tmp}/f.xyz"), ".asc, .blf, .csv, .log, .trc"),
         "planes-o-txt": Case(("planes", "-o", "{tmp}/p.txt"), "one of .png, .svg, .pdf"),

@@ -59,6 +59,17 @@ def test_every_registry_name_simulates_and_records(name: str, tmp_path, capsys) 
     assert {"/ground_truth/odom", "/cmd_vel", "/joint_states"} <= topics
 
 
+def test_simulate_records_a_bag_directory(tmp_path, capsys) -> None:
+    from mpc4wis.io.recording import read_mcap
+
+    bag = tmp_path / "run"
+    args = ["simulate", "--scenario", "rectangle", "--seed", "0", "--time-limit-s", "0.5"]
+    assert main([*args, "--json", "--record", str(bag)]) == 1
+    capsys.readouterr()
+    assert sorted(p.name for p in bag.iterdir()) == ["metadata.yaml", "run_0.mcap"]
+    assert {"/odom", "/tf", "/tf_static"} <= {m.topic for m in read_mcap(bag)}
+
+
 def test_output_paths_are_checked_before_the_run(tmp_path, capsys) -> None:
     missing = tmp_path / "nowhere" / "run.png"
     assert main(["simulate", "--scenario", "rectangle", "-o", str(missing)]) == 2

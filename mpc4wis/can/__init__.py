@@ -22,7 +22,8 @@ Modules
     :class:`~mpc4wis.stack.NavigationStack`, with its safety reactions;
     ``python -m mpc4wis.can.loop --bench 60`` times it.
 ``recording``
-    The loop's run as MCAP, with the topics of a simulated run.
+    The loop's run as a ROS 2 recording (MCAP), with the topics of a simulated run and
+    wall-clock stamps.
 
 The ``robot`` and ``drives-sim`` subcommands are in :mod:`mpc4wis.cli.robot`.
 Importing this package imports only the configuration and protocol layers; the loop, the

@@ -23,6 +23,7 @@ __all__ = [
     "check_output",
     "check_output_dir",
     "check_port",
+    "check_recording",
     "params_from_args",
     "robot_from_args",
     "robots_from_args",
@@ -137,6 +138,26 @@ def check_output(
     elif not folder.is_dir():
         raise ConfigurationError(
             f"{option} {path}: the folder {folder} does not exist; create it or write elsewhere"
+        )
+
+
+def check_recording(path: Path | None, option: str) -> None:
+    """Refuse a recording path before a run (see :mod:`mpc4wis.io.recording`).
+
+    A ``.mcap`` file is checked as :func:`check_output`; a path without a suffix is a bag
+    directory to create: it must not exist, its folder must.
+    """
+    if path is None or path.suffix:
+        check_output(path, (".mcap",), option)
+        return
+    if path.exists():
+        raise ConfigurationError(
+            f"{option} {path}: the bag directory exists already; give a new name or remove it"
+        )
+    if not path.parent.is_dir():
+        raise ConfigurationError(
+            f"{option} {path}: the folder {path.parent} does not exist; create it or write "
+            "elsewhere"
         )
 
 

@@ -46,7 +46,7 @@ from mpc4wis.can.bus import (
     open_bus,
 )
 from mpc4wis.can.config import load_robot_file
-from mpc4wis.cli.common import check_output, check_port
+from mpc4wis.cli.common import check_output, check_port, check_recording
 from mpc4wis.cli.robot_mission import add_mission_arguments, check_mission_arguments
 from mpc4wis.errors import BusFaultError, ConfigurationError, check_positive
 from mpc4wis.model import POLICIES
@@ -159,7 +159,8 @@ def register(subparsers: Any) -> None:
         type=Path,
         default=None,
         metavar="RUN.mcap",
-        help="record odometry, joints, commands and events as MCAP (ROS 2 messages)",
+        help="record odometry, tf, joints, commands and events as ROS 2 MCAP (a .mcap file, "
+        "or a rosbag2 bag directory when the path has no suffix)",
     )
     robot.add_argument(
         "--policy",
@@ -680,7 +681,7 @@ def _check_robot_arguments(args: argparse.Namespace) -> None:
     if args.duration_s is not None:
         check_positive(args.duration_s, "--duration-s")
     check_output(args.log, _LOG_SUFFIXES, "--log")
-    check_output(args.record, (".mcap",), "--record")
+    check_recording(args.record, "--record")
     check_mission_arguments(args)
     if args.interface == "virtual" and not args.simulate:
         raise ConfigurationError(

@@ -15,6 +15,7 @@ from mpc4wis.cli.common import (
     add_planner_arguments,
     add_robot_arguments,
     check_output,
+    check_recording,
     params_from_args,
     robot_from_args,
 )
@@ -64,7 +65,8 @@ def register(subparsers: Any) -> None:
         type=Path,
         default=None,
         metavar="RUN.mcap",
-        help="write the run as MCAP (ROS 2 messages, for Foxglove / PlotJuggler)",
+        help="write the run as ROS 2 MCAP (a .mcap file, or a rosbag2 bag directory when the "
+        "path has no suffix; Foxglove, PlotJuggler, ros2 bag)",
     )
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -77,7 +79,7 @@ def simulate_command(args: argparse.Namespace) -> int:
     from mpc4wis.sim.runner import run_closed_loop
 
     check_output(args.output, FIGURE_SUFFIXES, "-o")
-    check_output(args.record, (".mcap",), "--record")
+    check_recording(args.record, "--record")
     robot = robot_from_args(args)
     params = params_from_args(args)
     progress = not (args.json or args.no_progress) and sys.stderr.isatty()

@@ -295,12 +295,15 @@ class RunResult:
         return json.dumps(data, indent=indent, allow_nan=False)
 
     def save_mcap(self, path: str | Path, rate_hz: float | None = None) -> dict[str, int]:
-        """Write the run as MCAP with ROS 2 message types (see :mod:`mpc4wis.io.recording`).
+        """Write the run as a ROS 2 recording (see :mod:`mpc4wis.io.recording`).
+
+        Stamps are simulated time from t = 0 (the epoch).
 
         Parameters
         ----------
         path
-            Output ``.mcap`` file; Foxglove and PlotJuggler open it with no ROS install.
+            Output ``.mcap`` file (Foxglove, PlotJuggler and ``ros2 bag`` open it with no
+            ROS install), or a rosbag2 bag directory to create (a path without a suffix).
         rate_hz
             Rate of the 100 Hz streams in the file (None: every control tick).
 
