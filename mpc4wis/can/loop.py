@@ -523,13 +523,32 @@ class LoopReport:
 
 @dataclass(frozen=True)
 class CycleInfo:
-    """What a cycle hook sees at the end of each cycle (``loop``: the loop that ran it)."""
+    """What a cycle hook sees at the end of each cycle.
+
+    Attributes
+    ----------
+    cycle
+        The cycle's number.
+    t_s
+        The loop time in [s] since the loop start.
+    phase
+        The loop's phase after the cycle.
+    snapshot
+        The drives' feedback the cycle used.
+    pose
+        (3,) the fused pose estimate ``(x, y, yaw)`` [m, m, rad] (a copy).
+    pose_covariance
+        (3, 3) its covariance [m², m², rad²] (the fusion's; None: not known).
+    loop
+        The loop that ran the cycle (its events, cycle works and fusion), or None.
+    """
 
     cycle: int
     t_s: float
     phase: LoopPhase
     snapshot: FeedbackSnapshot
     pose: FloatArray
+    pose_covariance: FloatArray | None = None
     loop: CanLoop | None = None
 
 
@@ -1052,7 +1071,9 @@ class CanLoop:
                 trace["v_cmd"].append(v_cmd)
                 trace["phase"].append(self.phase.value)
             if self.cycle_hook is not None:
-                self.cycle_hook(CycleInfo(cycle, now - t0, self.phase, snap, pose.copy(), self))
+                cov = sensing.fusion.covariance
+                info = CycleInfo(cycle, now - t0, self.phase, snap, pose.copy(), cov, self)
+                self.cycle_hook(info)
             if status is not None and self.phase is LoopPhase.RUNNING:
                 status.maybe(now - t0, self.stack, pose, works, sum(e.is_fault for e in events))
 
