@@ -156,12 +156,35 @@ def test_a_goal_or_a_plan_from_a_ros_node_is_reached(
     assert report["mission"]["goals_reached"] == 1
 
 
+MAP_AND_GOAL = (
+    "from mpc4wis.sim.scenarios import load_scenario; "
+    "grid = load_scenario('rectangle').costmap.grid; "
+    "p.publisher('/map', m.OccupancyGrid, 'map').write("
+    "convert.occupancy_grid_to_msg(grid, time.time())); " + GOAL[0],
+    GOAL[1],
+)
+
+
+def test_a_navigator_without_a_scenario_plans_on_the_latched_map(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    node = ros_node(25.0, *MAP_AND_GOAL)  # the map is published before the navigator starts
+    args = ["--mode", "navigator", "--planner", "follow", "--start", "0,0,45", "--max-goals", "1"]
+    code, report = run([*args, "--duration-s", "40"], capsys, monkeypatch)
+    node.kill()
+    node.communicate()
+    assert code == 0, report["events"]
+    assert report["goals"]["taken"] == 1 and report["goals_reached"] == 1
+    assert report["mission"]["goals_reached"] == 1
+
+
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
-        (["--mode", "filter", "--scenario", "maze"], "--scenario / --max-goals"),
+        (["--mode", "filter", "--max-goals", "1"], "--max-goals: only for"),
         (["--mode", "navigator", "--no-filter", "--scenario", "maze"], "--no-filter: only"),
-        (["--mode", "controller"], "--scenario: controller mode needs a map"),
+        (["--mode", "navigator", "--scenario", "maze", "--start", "0,0,0"], "--start: the"),
+        (["--mode", "controller", "--map-wait-s", "0.3"], "/map: no map within 0.3 s"),
         (["--mode", "filter", "--filter-rate-hz", "0"], "--filter-rate-hz"),
     ],
 )

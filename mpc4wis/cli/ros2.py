@@ -68,8 +68,22 @@ def register(subparsers: Any) -> None:
         "--scenario",
         default=None,
         metavar="NAME|PATH",
-        help="the map (and with --simulate the world and start pose) of controller and "
-        "navigator modes; without it they wait for /map",
+        help="the map, world and start pose: with --simulate the drives run in its world "
+        "(walls, localisation, metrics); controller and navigator plan on its map (without "
+        "it they wait for /map)",
+    )
+    p.add_argument(
+        "--map-wait-s",
+        type=float,
+        default=10.0,
+        help="controller / navigator without --scenario: how long to wait for /map [s]",
+    )
+    p.add_argument(
+        "--start",
+        default=None,
+        metavar="X,Y,YAW_DEG",
+        help="the start pose when no localisation gives one (simulated drives without "
+        "--scenario; default the origin)",
     )
     p.add_argument(
         "--no-filter",
@@ -109,20 +123,23 @@ def register(subparsers: Any) -> None:
 
 
 def _check(args: argparse.Namespace) -> None:
+    if args.scenario is not None and args.start is not None:
+        raise ConfigurationError("--start: the scenario has its start pose")
     if args.mode == "filter":
-        if args.scenario is not None or args.max_goals is not None:
-            raise ConfigurationError("--scenario / --max-goals: only for controller, navigator")
+        if args.max_goals is not None:
+            raise ConfigurationError("--max-goals: only for controller, navigator")
+        if args.scenario is not None and not args.simulate:
+            raise ConfigurationError(
+                "--scenario: in filter mode only the simulated drives' world (--simulate)"
+            )
         if not (math.isfinite(args.filter_rate_hz) and 0 < args.filter_rate_hz <= 100):
             raise ConfigurationError("--filter-rate-hz: a rate in (0, 100] Hz")
     elif args.no_filter:
         raise ConfigurationError("--no-filter: only in filter mode")
     if args.max_goals is not None and args.max_goals < 1:
         raise ConfigurationError("--max-goals: at least 1")
-    if args.mode != "filter" and args.scenario is None:
-        raise ConfigurationError(
-            f"--scenario: {args.mode} mode needs a map; give a scenario (waiting for /map "
-            "is not available in this version)"
-        )
+    if not (math.isfinite(args.map_wait_s) and args.map_wait_s > 0):
+        raise ConfigurationError("--map-wait-s: a positive number of seconds")
 
 
 def _cmd_ros2(args: argparse.Namespace) -> int:
@@ -188,6 +205,7 @@ class _Node:
         from mpc4wis.ros2.bridge import CmdVelSource
 
         args, robot = self.args, self.robot
+        self._world()
         if args.mode == "filter":
             from mpc4wis.velocity_filter import VelocityFilter
 
@@ -203,18 +221,18 @@ class _Node:
             if args.config is not None
             else planner_params(args.planner)
         )
-        from mpc4wis.sim.scenarios import load_scenario
+        if self.mission is not None:
+            costmap = self.mission.costmap
+        else:
+            from mpc4wis.ros2.missions import wait_for_map
 
-        self.mission = load_scenario(args.scenario)
-        if args.simulate and args.interface == "virtual":
-            from mpc4wis.sim.robot_world import SimWorld
-
-            self.world = SimWorld(self.mission, robot, args.seed)
+            print(f"ros2: waiting up to {args.map_wait_s:g} s for /map", file=sys.stderr)
+            costmap = wait_for_map(self.participant, args.map_wait_s)
         stack = goal_stack(
             robot,
             params,
             (),
-            self.mission.costmap,
+            costmap,
             self.can,
             flip_manager=make_flip_manager(params, robot, args.policy),
             plan_rate_hz=args.plan_rate_hz,
@@ -226,6 +244,19 @@ class _Node:
 
         self.goals = GoalTopics(self.participant, stack, args.mode, self.wall)
         return stack
+
+    def _world(self) -> None:
+        """Load the scenario and, for simulated drives on ``virtual``, its world."""
+        args = self.args
+        if args.scenario is None:
+            return
+        from mpc4wis.sim.scenarios import load_scenario
+
+        self.mission = load_scenario(args.scenario)
+        if args.simulate and args.interface == "virtual":
+            from mpc4wis.sim.robot_world import SimWorld
+
+            self.world = SimWorld(self.mission, self.robot, args.seed)
 
     def _diagnostics(self) -> dict[str, Any]:
         out: dict[str, Any] = {"mode": self.args.mode}
@@ -304,12 +335,22 @@ class _Node:
         if self.world is not None:
             return None, {"pose_source": self.world.pose_source()}
         if self.args.simulate:  # simulated drives without a world: dead reckoning
-            start = None if self.mission is None else self.mission.start_pose
-            return None, {"initial_pose": None if start is None else np.asarray(start)}
+            return None, {"initial_pose": self._start_pose()}
         source = Ros2PoseSource(
             self.participant, (self.bridge.pose, self.bridge.initial_pose), self.wall
         )
         return source, {"pose_source": source}
+
+    def _start_pose(self) -> Any:
+        """Return the start pose of dead reckoning (the scenario's, --start or the origin)."""
+        if self.mission is not None:
+            return np.asarray(self.mission.start_pose, dtype=float)
+        if self.args.start is None:
+            return np.zeros(3)
+        from mpc4wis.sim.missions import parse_pose
+
+        x, y, yaw = parse_pose(self.args.start, "--start")
+        return np.array([x, y, 0.0 if yaw is None else yaw])
 
     def close(self) -> None:
         """Stop the planner and the subscriptions."""

@@ -10,6 +10,8 @@ it is, its last pose the goal. Messages in a frame other than ``map`` are refuse
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -20,14 +22,56 @@ from mpc4wis.ros2 import convert
 from mpc4wis.ros2 import messages as msg
 
 if TYPE_CHECKING:
+    from mpc4wis.planning.costmap import Costmap
     from mpc4wis.ros2.bridge import WallClock
     from mpc4wis.ros2.participant import Ros2Participant
     from mpc4wis.stack import NavigationStack
 
-__all__ = ["GoalTopics", "goal_from_pose"]
+__all__ = ["GoalTopics", "goal_from_pose", "wait_for_map"]
 
 #: The topic of each mode.
 TOPICS = {"navigator": "/goal_pose", "controller": "/plan"}
+
+
+def wait_for_map(
+    participant: Ros2Participant,
+    timeout_s: float,
+    topic: str = "/map",
+    robot_radius_m: float | None = None,
+    sleep: Callable[[float], None] = time.sleep,
+) -> Costmap:
+    """Return the costmap of the first ``nav_msgs/OccupancyGrid`` on ``topic``.
+
+    ``/map`` is latched (transient-local, as Nav2's map_server publishes it), so a map
+    published before this call arrives too.
+
+    Raises
+    ------
+    ConfigurationError
+        No map within ``timeout_s`` [s], or a map that cannot be used (rotated origin,
+        wrong size), naming the topic.
+    """
+    from mpc4wis.sim.missions import costmap_of_grid
+
+    sub: Any = participant.subscriber(topic, msg.OccupancyGrid, "map")
+    try:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            maps = sub.take()
+            if maps:
+                try:
+                    grid = convert.occupancy_grid_from_msg(maps[-1])
+                except ConfigurationError as exc:
+                    raise ConfigurationError(f"{topic}: {exc}") from exc
+                return costmap_of_grid(grid, robot_radius_m)
+            if time.monotonic() >= deadline:
+                raise ConfigurationError(
+                    f"{topic}: no map within {timeout_s:g} s; start a map server (Nav2's "
+                    "map_server publishes it latched) or give --scenario"
+                )
+            sleep(0.05)
+    finally:
+        sub.close()
 
 
 def goal_from_pose(x: float, y: float, yaw: float, **tolerances: float) -> Goal:

@@ -45,7 +45,7 @@ import numpy as np
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.geometry import FloatArray, wrap_angle
 from mpc4wis.io.ros_map import load_ros_map
-from mpc4wis.planning.costmap import Costmap
+from mpc4wis.planning.costmap import Costmap, OccupancyGrid
 from mpc4wis.planning.interfaces import Goal
 from mpc4wis.schema import (
     MAX_TIME_LIMIT_S,
@@ -67,7 +67,7 @@ from mpc4wis.sim.scenarios import (
     load_scenario,
 )
 
-__all__ = ["MIN_TIME_LIMIT_S", "load_goals", "load_mission", "parse_pose"]
+__all__ = ["MIN_TIME_LIMIT_S", "costmap_of_grid", "load_goals", "load_mission", "parse_pose"]
 
 #: The shortest time limit [s] of a mission whose limit is estimated.
 MIN_TIME_LIMIT_S = 60.0
@@ -296,13 +296,7 @@ def _from_map(
         raise _no_goals(path)
     map_start: Callable[[], FloatArray] | None = None
     if path.suffix.lower() in _ROS_SUFFIXES:
-        grid = load_ros_map(path)
-        radius = _DEFAULT_MAP.robot_radius_m if robot_radius_m is None else robot_radius_m
-        costmap = Costmap(
-            grid,
-            inflation_radius_m=max(_DEFAULT_MAP.inflation_radius_m, radius + _INFLATION_GAP_M),
-            robot_radius_m=radius,
-        )
+        costmap = costmap_of_grid(load_ros_map(path), robot_radius_m)
     elif path.suffix.lower() == ".toml":
         doc = read_toml(path, _MAP_KIND)
         spec = validate(MapFile, doc)
@@ -349,6 +343,20 @@ def _from_map(
         source=str(path),
     )
     return _connected(mission, goals_path, goal, start, keep_time_limit=False)
+
+
+def costmap_of_grid(grid: OccupancyGrid, robot_radius_m: float | None = None) -> Costmap:
+    """Return the costmap of a map's grid (a ROS map file, ROS 2's ``/map``).
+
+    The robot radius defaults to a scenario's ``[map]`` default; the inflation radius
+    keeps at least the default gap beyond it.
+    """
+    radius = _DEFAULT_MAP.robot_radius_m if robot_radius_m is None else robot_radius_m
+    return Costmap(
+        grid,
+        inflation_radius_m=max(_DEFAULT_MAP.inflation_radius_m, radius + _INFLATION_GAP_M),
+        robot_radius_m=radius,
+    )
 
 
 def _connected(
