@@ -38,6 +38,8 @@ import numpy as np
 
 from mpc4wis.errors import ConfigurationError, SolverError
 from mpc4wis.navigator import (
+    FilterNavigator,
+    FilterSpec,
     Navigator,
     NavigatorSpec,
     NavigatorSummary,
@@ -116,7 +118,7 @@ def _error_plan(request: PlanRequest, exc: BaseException, elapsed_s: float) -> P
     )
 
 
-def _plan_safely(navigator: Navigator, request: PlanRequest) -> Plan:
+def _plan_safely(navigator: Navigator | FilterNavigator, request: PlanRequest) -> Plan:
     """Plan, turning an exception into a plan that carries it."""
     t0 = time.perf_counter()
     try:
@@ -125,7 +127,7 @@ def _plan_safely(navigator: Navigator, request: PlanRequest) -> Plan:
         return _error_plan(request, exc, time.perf_counter() - t0)
 
 
-def _warm_up(navigator: Navigator, request: PlanRequest | None) -> None:
+def _warm_up(navigator: Navigator | FilterNavigator, request: PlanRequest | None) -> None:
     """Plan once from ``request`` and forget it (first-call costs before the drives arm)."""
     if request is None:
         return
@@ -146,7 +148,7 @@ class InlinePlanning:
 
     name = "inline"
 
-    def __init__(self, navigator: Navigator) -> None:
+    def __init__(self, navigator: Navigator | FilterNavigator) -> None:
         self.navigator = navigator
         self._plan: Plan | None = None
 
@@ -187,7 +189,7 @@ class ThreadPlanning:
 
     name = "thread"
 
-    def __init__(self, navigator: Navigator) -> None:
+    def __init__(self, navigator: Navigator | FilterNavigator) -> None:
         self.navigator = navigator
         self._cond = threading.Condition()
         self._pending: PlanRequest | None = None
@@ -276,7 +278,9 @@ def _die_with_parent(parent_pid: int) -> None:
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
-def _serve(conn: Connection, spec: NavigatorSpec, warm: PlanRequest | None, parent: int) -> None:
+def _serve(
+    conn: Connection, spec: NavigatorSpec | FilterSpec, warm: PlanRequest | None, parent: int
+) -> None:
     """Serve as the planning process: build, prepare, then plan the newest request."""
     _die_with_parent(parent)
     _lower_priority()
@@ -326,11 +330,13 @@ class ProcessPlanning:
 
     def __init__(
         self,
-        spec: NavigatorSpec,
+        spec: NavigatorSpec | FilterSpec,
         start_timeout_s: float = START_TIMEOUT_S,
     ) -> None:
-        if not isinstance(spec, NavigatorSpec):
-            raise ConfigurationError(f"spec: expected a NavigatorSpec, got {type(spec)!r}")
+        if not isinstance(spec, NavigatorSpec | FilterSpec):
+            raise ConfigurationError(
+                f"spec: expected a NavigatorSpec or FilterSpec, got {type(spec)!r}"
+            )
         self.spec = spec
         self._timeout_s = start_timeout_s
         self._conn: Connection | None = None
@@ -447,7 +453,9 @@ class ProcessPlanning:
 
 
 def make_executor(
-    name: str, navigator: Navigator | None = None, spec: NavigatorSpec | None = None
+    name: str,
+    navigator: Navigator | FilterNavigator | None = None,
+    spec: NavigatorSpec | FilterSpec | None = None,
 ) -> PlanningExecutor:
     """Return the executor ``name`` (:data:`EXECUTORS`) for a navigator or its recipe."""
     if name == "inline" or name == "thread":

@@ -28,8 +28,11 @@ from mpc4wis.planning.costmap import Costmap
 from mpc4wis.planning.global_planner import GlobalPlanner
 from mpc4wis.planning.interfaces import CostmapLike, Goal, LocalPlanner, PlannerContext
 from mpc4wis.planning.progress import ProgressMonitor, ProgressSettings
+from mpc4wis.velocity_filter import VelocityFilter, VelocityFilterSettings
 
 __all__ = [
+    "FilterNavigator",
+    "FilterSpec",
     "MissionUpdate",
     "Navigator",
     "NavigatorSpec",
@@ -129,6 +132,11 @@ class PlanRequest:
         (N,) the wheels' branches (+1 forward, -1 reversed) when the request was made.
     update
         New goals (and path) to take before planning, or None.
+    command
+        A filtered velocity mission: the source's command ``(vx, vy, wz)`` to filter
+        (None: rest).
+    commanded
+        A filtered velocity mission: the flip manager's present command (None: rest).
     """
 
     t_s: float
@@ -136,6 +144,8 @@ class PlanRequest:
     odometry: FloatArray
     branches: NDArray[np.int8]
     update: MissionUpdate | None = None
+    command: FloatArray | None = None
+    commanded: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -162,6 +172,9 @@ class Plan:
     error
         The exception of a planner that raised, as text (a planner in a thread or a process
         cannot raise into the control loop), or None.
+    status
+        What made the velocity, when the planner says (the velocity filter: ``"passed"``,
+        ``"flip-request"``, ``"stop"`` or its tracker's status), else empty.
     """
 
     t_s: float
@@ -172,6 +185,7 @@ class Plan:
     goal_failure: str | None = None
     planner_time_s: float = 0.0
     error: str | None = None
+    status: str = ""
 
 
 @dataclass(frozen=True)
@@ -505,3 +519,56 @@ class NavigatorSpec:
 
         local = make_planner(self.planner, self.robot)
         return Navigator(self.robot, local, self.goals, self.costmap, **self.options)
+
+
+class FilterNavigator:
+    """A velocity filter behind the navigator's interface (its calls beside the loop).
+
+    Each :class:`PlanRequest` carries the source's command and the flip manager's; the
+    :class:`Plan` is the filter's answer (its branch vector when it asks for a flip).
+    """
+
+    def __init__(self, velocity_filter: VelocityFilter) -> None:
+        self.velocity_filter = velocity_filter
+        self.stats = StackStats()
+
+    def plan(self, request: PlanRequest) -> Plan:
+        """Filter the request's command."""
+        zero = np.zeros(3)
+        command = zero if request.command is None else request.command
+        commanded = zero if request.commanded is None else request.commanded
+        out = self.velocity_filter.filter(request.t_s, command, commanded, request.branches)
+        self.stats.planner_times_s.append(out.solve_time_s)
+        branches = np.array(out.branches, dtype=np.int8) if out.flip else None
+        velocity = np.array(out.velocity)
+        return Plan(
+            request.t_s,
+            velocity,
+            branches,
+            0,
+            planner_time_s=out.solve_time_s,
+            status=out.status,
+        )
+
+    def reset(self) -> None:
+        """Forget the filter's state."""
+        self.velocity_filter.reset()
+        self.stats = StackStats()
+
+    def summary(self) -> NavigatorSummary:
+        """Return the filter calls' times (no goals, recoveries or guard stops)."""
+        return NavigatorSummary(self.stats)
+
+
+@dataclass(frozen=True)
+class FilterSpec:
+    """A picklable recipe of a :class:`FilterNavigator` (for a filtering process)."""
+
+    robot: Robot
+    settings: VelocityFilterSettings | None = None
+
+    def build(self) -> FilterNavigator:
+        """Build the filter with every branch vector's pieces prepared."""
+        velocity_filter = VelocityFilter(self.robot, self.settings)
+        velocity_filter.prepare()
+        return FilterNavigator(velocity_filter)

@@ -28,6 +28,7 @@ clock work alike: a planner runs at the first step at or after each of its due t
 from __future__ import annotations
 
 import math
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
@@ -42,6 +43,8 @@ from mpc4wis.footprint import Footprint
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot, WheelCommand
 from mpc4wis.navigator import (
+    FilterNavigator,
+    FilterSpec,
     MissionUpdate,
     Navigator,
     NavigatorSpec,
@@ -226,7 +229,10 @@ class NavigationStack:
         A velocity mission's steering-limit filter
         (:class:`~mpc4wis.velocity_filter.VelocityFilter`): each command of the source
         comes out inside the smooth set of the present wheels or as a deliberate flip.
-        None: the commands go to the flip manager as they are.
+        None: the commands go to the flip manager as they are. With the ``"thread"`` or
+        ``"process"`` executor the filter runs there, beside the loop (the process builds
+        its own from the filter's robot and settings); plans then go stale as a planner's
+        do.
     settings
         Rates, goal bookkeeping and where the planner runs.
 
@@ -294,6 +300,8 @@ class NavigationStack:
                     "velocity_source: a velocity mission has no planner, goals or map; "
                     "give either a velocity source or a local planner with goals"
                 )
+            if velocity_filter is not None and s.executor != "inline":
+                self.executor = self._filtering(velocity_filter)
         else:
             self.navigator, self.executor = self._planning(local_planner, costmap, global_planner)
         self.costmap = costmap
@@ -350,6 +358,13 @@ class NavigationStack:
         )
         return navigator, make_executor(s.executor, navigator)
 
+    def _filtering(self, velocity_filter: VelocityFilter) -> PlanningExecutor:
+        """Return the executor that runs the velocity filter beside the loop."""
+        if self.settings.executor == "process":
+            spec = FilterSpec(self.robot, velocity_filter.settings)
+            return make_executor("process", spec=spec)
+        return make_executor("thread", FilterNavigator(velocity_filter))
+
     # -- state ----------------------------------------------------------------------------
     def prepare(self, warm_up: PlanRequest | None = None) -> None:
         """Start the planner's executor (a thread or a process: built, prepared, warm).
@@ -358,7 +373,7 @@ class NavigationStack:
         ``warm_up`` is a request planned once and forgotten (first-call costs). A velocity
         filter builds its tracker pieces here.
         """
-        if self.velocity_filter is not None and not self._started:
+        if self.velocity_filter is not None and self.executor is None and not self._started:
             self.velocity_filter.prepare()
             self._started = True
         if self.executor is None or self._started:
@@ -399,6 +414,10 @@ class NavigationStack:
         self.plan_latencies_s: list[float] = []
         # goals given while running are part of the mission: a reset (the loop resets the
         # stack when the drives are ready) hands the newest update to the planner again
+        self._last_filtered = np.zeros(3)
+        #: A filtered velocity mission: the filter's answers by kind (passed, tracked,
+        #: flip_requests, stops).
+        self.filter_statuses: Counter[str] = Counter()
         self._update: MissionUpdate | None = self._last_update
         self._update_t_s = math.inf
 
@@ -562,13 +581,29 @@ class NavigationStack:
         if out is None:
             return False
         self.velocity_planned = np.asarray(out, dtype=np.float64)
-        if self.velocity_filter is not None:
-            fm = self.flip_manager
+        fm = self.flip_manager
+        if self.velocity_filter is not None and self.executor is not None:
+            if not self._started:
+                self.prepare()
+            command = np.array(self.velocity_planned)
+            self.velocity_planned = self._last_filtered  # until the filter answers
+            self.executor.submit(
+                PlanRequest(
+                    t_s,
+                    self.pose_estimate,
+                    self.odometry,
+                    fm.branches,
+                    command=command,
+                    commanded=fm.commanded_velocity,
+                )
+            )
+        elif self.velocity_filter is not None:
             cmd = self.velocity_filter.filter(
                 t_s, self.velocity_planned, fm.commanded_velocity, fm.branches
             )
             self.velocity_planned = np.array(cmd.velocity)
             self._requested = np.array(cmd.branches, dtype=np.int8) if cmd.flip else None
+            self.filter_statuses[_status_kind(cmd.status)] += 1
         return True
 
     def _take(self, plan: Plan, t_s: float) -> bool:
@@ -599,6 +634,9 @@ class NavigationStack:
             return False
         self.velocity_planned = plan.velocity
         self._requested = plan.branches
+        if self.velocity_filter is not None:
+            self._last_filtered = plan.velocity
+            self.filter_statuses[_status_kind(plan.status)] += 1
         return True
 
     def _fresh(self, t_s: float) -> FloatArray:
@@ -622,6 +660,12 @@ class NavigationStack:
         scale = max(0.0, 1.0 - elapsed * self._stale_scale_rate)
         out: FloatArray = v * scale
         return out
+
+
+def _status_kind(status: str) -> str:
+    """Return the kind of a velocity filter's answer: passed, flip_requests, stops, tracked."""
+    kinds = {"passed": "passed", "flip-request": "flip_requests", "stop": "stops"}
+    return kinds.get(status, "tracked")
 
 
 def _is_params(value: object) -> bool:

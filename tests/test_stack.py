@@ -415,3 +415,35 @@ def test_goals_given_before_a_reset_are_handed_to_the_planner_again() -> None:
     stack.step(0.0, STILL, STILL, Fixed())
     update = fake.requests[-1].update
     assert update is not None and update.goals == (Goal(1.0, 1.0, stop=True),)
+
+
+@pytest.mark.parametrize("executor", ["thread", "process"])
+def test_a_velocity_filter_beside_the_loop_answers_the_newest_command(executor: str) -> None:
+    import time
+
+    from mpc4wis.constraints import in_smooth_set
+    from mpc4wis.velocity_filter import VelocityFilter
+
+    def teleop(t_s: float, pose: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        return np.array([-0.3, 0.25, 0.0])  # 140°: past the wheels' 130°
+
+    s = StackSettings(velocity_rate_hz=20.0, executor=executor)
+    vf = VelocityFilter(PAPER)
+    stack = NavigationStack(
+        PAPER, FlipManager(PAPER), velocity_source=teleop, velocity_filter=vf, settings=s
+    )
+    stack.prepare()
+    try:
+        t0, k = time.monotonic(), 0
+        while len(stack.plan_latencies_s) < 5 and time.monotonic() - t0 < 20.0:
+            stack.step(k / 100.0, STILL, STILL, Fixed())
+            k += 1
+            time.sleep(0.01)
+        assert len(stack.plan_latencies_s) >= 5
+        assert sum(stack.filter_statuses.values()) >= 5
+        assert set(stack.filter_statuses) <= {"passed", "tracked", "flip_requests", "stops"}
+        v = stack.velocity_planned
+        flipped = stack._requested is not None
+        assert flipped or in_smooth_set(PAPER, v, stack.flip_manager.branches, margin=-1e-9)
+    finally:
+        stack.close()

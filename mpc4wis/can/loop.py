@@ -581,17 +581,22 @@ def velocity_stack(
     *,
     velocity_filter: VelocityFilter | None = None,
     velocity_rate_hz: float | None = None,
+    executor: str = "process",
 ) -> NavigationStack:
     """Return a stack that follows ``source`` (a velocity mission).
 
     ``source`` is asked at ``velocity_rate_hz`` (None: every cycle, or 20 Hz through a
-    ``velocity_filter``, whose tracker then runs at that rate in the loop's cycle).
+    ``velocity_filter``). The filter runs where ``executor`` says: ``"process"`` (the
+    default) or ``"thread"`` beside the loop, ``"inline"`` in the loop's cycle (its
+    tracker takes milliseconds: the cycle would be late).
     """
     fm = FlipManager(robot) if flip_manager is None else flip_manager
     if velocity_rate_hz is None and velocity_filter is not None:
         velocity_rate_hz = FILTER_RATE_HZ
     settings = StackSettings(
-        control_rate_hz=can_settings.control_rate_hz, velocity_rate_hz=velocity_rate_hz
+        control_rate_hz=can_settings.control_rate_hz,
+        velocity_rate_hz=velocity_rate_hz,
+        executor=executor if velocity_filter is not None else "inline",
     )
     return NavigationStack(
         robot, fm, velocity_source=source, velocity_filter=velocity_filter, settings=settings

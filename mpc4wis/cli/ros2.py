@@ -25,6 +25,7 @@ import json
 import math
 import sys
 import time
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -110,7 +111,12 @@ def register(subparsers: Any) -> None:
         help="controller / navigator: end the run once N goals are reached (default: run on)",
     )
     p.add_argument("--duration-s", type=float, default=None, help="end the run after this long")
-    p.add_argument("--executor", choices=("process", "thread"), default="process")
+    p.add_argument(
+        "--executor",
+        choices=("process", "thread"),
+        default="process",
+        help="where the planner or the filter runs beside the loop (default process)",
+    )
     p.add_argument("--plan-rate-hz", type=float, default=5.0)
     p.add_argument("--policy", default=None, help="the flip manager's policy")
     p.add_argument("--allow-no-watchdog", action="store_true")
@@ -185,6 +191,7 @@ class _Node:
         self.wall = WallClock()
         self.bridge = BridgeSettings(cmd_vel_in=args.cmd_vel_in, stamped=not args.unstamped)
         self.cmd: Any = None
+        self.latency = _Latency()
         self.goals: Any = None
         self.world: Any = None
         self.mission: Any = None
@@ -209,12 +216,18 @@ class _Node:
         if args.mode == "filter":
             from mpc4wis.velocity_filter import VelocityFilter
 
-            self.cmd = CmdVelSource(self.participant, self.bridge)
+            self.cmd = CmdVelSource(self.participant, self.bridge, wall=self.wall)
             fm = FlipManager(robot, args.policy or "sticky")
             vf = None if args.no_filter else VelocityFilter(robot)
             rate = None if args.no_filter else args.filter_rate_hz
             return velocity_stack(
-                robot, self.cmd, self.can, fm, velocity_filter=vf, velocity_rate_hz=rate
+                robot,
+                self.cmd,
+                self.can,
+                fm,
+                velocity_filter=vf,
+                velocity_rate_hz=rate,
+                executor=args.executor,
             )
         params = (
             load_params(args.config, args.planner)
@@ -260,9 +273,8 @@ class _Node:
 
     def _diagnostics(self) -> dict[str, Any]:
         out: dict[str, Any] = {"mode": self.args.mode}
-        vf = self.stack.velocity_filter
-        if vf is not None:
-            out.update({f"filter_{k}": v for k, v in vf.stats().items()})
+        if self.stack.velocity_filter is not None:
+            out.update({f"filter_{k}": v for k, v in self.stack.filter_statuses.items()})
         if self.cmd is not None:
             out.update({f"cmd_{k}": v for k, v in self.cmd.stats().items()})
         return out
@@ -271,6 +283,8 @@ class _Node:
         """Take new goals, then publish (the loop's cycle hook)."""
         if self.goals is not None:
             self.goals.poll()
+        if self.cmd is not None:
+            self.latency.cycle(time.perf_counter(), self.stack, self.cmd)
         self.publisher(info)
 
     def run(self, lifetime: Any) -> tuple[Any, dict[str, Any]]:
@@ -318,9 +332,13 @@ class _Node:
         extra["published"] = dict(self.publisher.counts)
         if self.cmd is not None:
             extra["cmd_vel_in"] = self.cmd.stats()
-            extra["latency"] = _latency(self.cmd.arrivals_s, self.publisher.send_times_s)
+            extra["latency"] = self.latency.summary()
         if self.stack.velocity_filter is not None:
-            extra["filter"] = self.stack.velocity_filter.stats()
+            extra["filter"] = {
+                k: self.stack.filter_statuses.get(k, 0)
+                for k in ("passed", "tracked", "flip_requests", "stops")
+            }
+            extra["stale_plans"] = self.stack.stale_plans
         if self.goals is not None:
             extra["goals"] = self.goals.stats()
             extra["goals_reached"] = self.stack.goal_index
@@ -359,22 +377,54 @@ class _Node:
             self.cmd.close()
 
 
-def _latency(arrivals_s: list[float], sends_s: list[float]) -> dict[str, Any]:
-    """Return p50/p99 of the time from a command's arrival to the next command sent [s]."""
-    if not arrivals_s or not sends_s:
-        return {"samples": 0}
-    sends = np.asarray(sends_s)
-    arr = np.asarray(arrivals_s)
-    k = np.searchsorted(sends, arr, side="left")
-    ok = k < len(sends)
-    delays = sends[k[ok]] - arr[ok]
-    if delays.size == 0:
-        return {"samples": 0}
-    return {
-        "samples": int(delays.size),
-        "p50_s": float(np.quantile(delays, 0.5)),
-        "p99_s": float(np.quantile(delays, 0.99)),
-    }
+class _Latency:
+    """Time from a command's stamp to the cycle that sends what was made of it [s].
+
+    Unfiltered (or filtered in the cycle) the cycle that asks the source sends it; with the
+    filter beside the loop, the cycle that takes the filter's answer to a request made
+    after the command arrived (its request time is the answer's arrival less its
+    latency). Each command counts once, at the first cycle that sends it.
+    """
+
+    def __init__(self) -> None:
+        self.samples_s: deque[float] = deque(maxlen=100_000)
+        self._plans = 0
+        self._asked = -math.inf  # the newest query counted
+        self._counted: float | None = None
+
+    def cycle(self, now: float, stack: Any, source: Any) -> None:
+        queries = source.queries
+        if stack.executor is None:  # the command goes out in the cycle that asked for it
+            for asked, arrival in reversed(queries):
+                if asked <= self._asked:
+                    break
+                self._count(arrival, now)
+            self._asked = queries[-1][0] if queries else self._asked
+            return
+        latencies = stack.plan_latencies_s
+        for latency in latencies[self._plans :]:
+            asked = now - latency + 1e-4
+            for when, arrival in reversed(queries):  # the newest query at the request
+                if when <= asked:
+                    self._count(arrival, now)
+                    break
+        self._plans = len(latencies)
+
+    def _count(self, arrival: float | None, now: float) -> None:
+        if arrival is None or arrival == self._counted:
+            return
+        self._counted = arrival
+        self.samples_s.append(now - arrival)
+
+    def summary(self) -> dict[str, Any]:
+        if not self.samples_s:
+            return {"samples": 0}
+        d = np.asarray(self.samples_s)
+        return {
+            "samples": int(d.size),
+            "p50_s": float(np.quantile(d, 0.5)),
+            "p99_s": float(np.quantile(d, 0.99)),
+        }
 
 
 def _print(args: argparse.Namespace, robot: Any, report: Any, extra: dict[str, Any]) -> None:
@@ -393,4 +443,3 @@ def _print(args: argparse.Namespace, robot: Any, report: Any, extra: dict[str, A
             f"command latency /cmd_vel_in -> CAN: p50 {1e3 * lat['p50_s']:.2f} ms, "
             f"p99 {1e3 * lat['p99_s']:.2f} ms over {lat['samples']} commands"
         )
-    _ = time  # stamps come from the bridge's wall clock

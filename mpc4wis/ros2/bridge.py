@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -133,13 +134,17 @@ class CmdVelSource:
         Topic, message type and dead-man timeout.
     clock
         Monotonic clock in [s] at which commands are stamped on arrival.
+    wall
+        The wall clock by which a TwistStamped's header stamp becomes a monotonic time:
+        a command's age counts from its stamp (from its arrival when it has none).
 
     Attributes
     ----------
     received, timeouts
         Commands taken; times the dead man stopped the robot.
-    arrivals_s
-        Monotonic arrival time of every command in [s] (for the end-to-end latency).
+    queries
+        ``(time, stamp)`` of the last 1,000 times the stack asked [s, monotonic]: the stamp
+        of the command it was given (None before the first, or after the dead man).
     """
 
     def __init__(
@@ -147,8 +152,10 @@ class CmdVelSource:
         participant: Ros2Participant,
         settings: BridgeSettings | None = None,
         clock: Callable[[], float] = time.perf_counter,
+        wall: WallClock | None = None,
     ) -> None:
         self.settings = BridgeSettings() if settings is None else settings
+        self.wall = WallClock(clock) if wall is None else wall
         kind: Any = msg.TwistStamped if self.settings.stamped else msg.Twist
         self._sub: Any = participant.subscriber(self.settings.cmd_vel_in, kind)
         self._clock = clock
@@ -157,7 +164,8 @@ class CmdVelSource:
         self._timed_out = False
         self.received = 0
         self.timeouts = 0
-        self.arrivals_s: list[float] = []
+        self.queries: deque[tuple[float, float | None]] = deque(maxlen=1000)
+        self._stamp_s: float | None = None
 
     def poll(self) -> None:
         """Take every command that arrived (the newest wins)."""
@@ -165,13 +173,18 @@ class CmdVelSource:
         if not taken:
             return
         now = self._clock()
-        v = np.asarray(convert.twist_from_msg(taken[-1]), dtype=np.float64)
+        newest = taken[-1]
+        v = np.asarray(convert.twist_from_msg(newest), dtype=np.float64)
         if np.all(np.isfinite(v)):
             self._command = v
             self._last_rx_s = now
             self._timed_out = False
+            self._stamp_s = now
+            if isinstance(newest, msg.TwistStamped):
+                stamped = convert.seconds(newest.header.stamp)
+                if stamped > 0.0:  # a publisher that stamps: the age counts from there
+                    self._stamp_s = min(now, self.wall.monotonic_s(stamped))
         self.received += len(taken)
-        self.arrivals_s.extend([now] * len(taken))
 
     def __call__(self, t_s: float, pose: FloatArray, velocity: FloatArray) -> ArrayLike | None:
         """Return the newest command, or rest once the dead man has expired."""
@@ -181,7 +194,9 @@ class CmdVelSource:
             if not self._timed_out and self._last_rx_s is not None:
                 self.timeouts += 1
             self._timed_out = True
+            self.queries.append((now, None))
             return np.zeros(3)
+        self.queries.append((now, self._stamp_s))
         return self._command.copy()
 
     def stats(self) -> dict[str, int]:
@@ -282,8 +297,6 @@ class LoopPublisher:
     ----------
     counts
         Messages published per topic.
-    send_times_s
-        Monotonic time of every ``/cmd_vel`` publication in [s].
     """
 
     def __init__(
@@ -321,7 +334,6 @@ class LoopPublisher:
         self._events_seen = 0
         self._safety_seen = 0
         self.counts: dict[str, int] = {}
-        self.send_times_s: list[float] = []
         self._static_sent = False
 
     def attach(self, loop: CanLoop) -> None:
@@ -387,7 +399,6 @@ class LoopPublisher:
         if not self.settings.stamped:
             m = m.twist
         self._write(self._cmd, "cmd_vel", m)
-        self.send_times_s.append(now)
 
     def _send_odometry(self, stamp: float, steer: FloatArray, speed: FloatArray) -> None:
         s = self.settings
