@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: demo test lint bench experiments figures robustness robot-runs notebooks clean
+.PHONY: demo test lint bench experiments figures robustness robot-runs ros2-runs notebooks clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || python3 -m venv $(VENV)
@@ -42,6 +42,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_steer_rate.py --json $(OUT)/steer_rate.json
 	$(BIN)/python benchmarks/robot_autonomy.py --timing --scenario rectangle --robot examples/robot_sim_host.toml --json $(OUT)/robot_timing.json
 	$(BIN)/python benchmarks/autonomy_faults.py --scenario rectangle --at-s 3 --json $(OUT)/autonomy_faults.json
+	$(BIN)/python benchmarks/ros2_filter.py --tick 2000 > $(OUT)/filter_tick.json
 
 experiments: $(STAMP)
 	$(BIN)/pytest -m slow
@@ -64,6 +65,12 @@ robot-runs: $(STAMP)
 	$(BIN)/python benchmarks/robot_autonomy.py --compare --scenarios figure-8 --planners mpc-daqp --interface udp_multicast --robot examples/robot_sim_host.toml
 	$(BIN)/python benchmarks/robot_autonomy.py --timing --scenario maze --planner mpc-daqp --executors process --interface udp_multicast --robot examples/robot_sim_host.toml
 	$(BIN)/python benchmarks/autonomy_faults.py --scenario maze --at-s 5
+
+# The ROS 2 table of README: our follow planner as a separate DDS node driving the four
+# scenarios through the steering-limit filter and without it (about 10 minutes, real time).
+ros2-runs: $(STAMP)
+	mkdir -p $(OUT)
+	$(BIN)/python benchmarks/ros2_filter.py --scenarios rectangle,figure-x,figure-8,maze --seeds 0 --json $(OUT)/ros2_filter.json
 
 # The robustness sweep of README: 40 generated courses x 4 generated robots x 3 seeds x
 # aug-DWA-1..4 and the trackers (2,880 runs; about 90 minutes on two cores).

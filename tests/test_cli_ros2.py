@@ -108,7 +108,10 @@ def test_the_filter_drives_the_robot_from_a_ros_node_and_publishes_its_state(
     seen = finish(node)
     assert code == 0, report["events"]
     assert report["cmd_vel_in"]["received"] > 40 and report["latency"]["samples"] > 40
-    assert 0.0 < report["latency"]["p50_s"] < 0.05  # the next cycle sends it
+    # from the command's stamp to the set-point made of it: the 20 Hz filter rate and
+    # the filter's process beside the loop (unfiltered: the 100 Hz loop's next cycle)
+    assert 0.0 < report["latency"]["p50_s"] < (0.1 if filtered else 0.05)
+    assert report["publish_errors"] == 0 and report["stats"]["deadline_misses"] <= 5
     if filtered:  # past 130° the robot slides along the boundary: no stop
         assert report["discontinuities"] == 0 and report["filter"]["tracked"] > 10
     else:  # the flip manager stops and swings the wheels when the heading crosses 130°
@@ -193,3 +196,17 @@ def test_options_are_checked_before_anything_runs(
 ) -> None:
     assert main(["ros2", "--interface", "virtual", "--simulate", *extra]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_a_ros2_run_is_recorded_in_the_ros2_mcap_profile(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from mpc4wis.io.recording import read_mcap
+
+    bag = tmp_path / "run.mcap"
+    code, report = run(
+        ["--mode", "filter", "--duration-s", "1.5", "--record", str(bag)], capsys, monkeypatch
+    )
+    assert code == 0, report["events"]
+    topics = {m.topic for m in read_mcap(bag)}
+    assert {"/odom", "/tf", "/joint_states", "/cmd_vel"} <= topics

@@ -252,18 +252,22 @@ def test_diagnostic_array() -> None:
 
 
 def test_discontinuity_event() -> None:
+    # wheels 0 and 3 flip; the branch vectors are the whole robot's (four wheels)
     ev = c.discontinuity_event(
-        2.5, np.array([0, 3]), [1, -1], [-1, 1], (0.2, 0.0, 0.4), "steering limit"
+        2.5, np.array([0, 3]), [1, 1, 1, -1], [-1, 1, 1, 1], (0.2, 0.0, 0.4), "steering limit"
     )
-    assert ev.wheels == [0, 3] and ev.from_branches == [1, -1] and ev.to_branches == [-1, 1]
+    assert ev.wheels == [0, 3] and ev.from_branches == [1, 1, 1, -1]
+    assert ev.to_branches == [-1, 1, 1, 1]
     assert ev.velocity == m.Vector3(0.2, 0.0, 0.4) and ev.cause == "steering limit"
     assert ev.header.frame_id == "base_link"
     theirs: Any = typestore().deserialize_cdr(
         ev.serialize(), "mpc4wis_msgs/msg/DiscontinuityEvent"
     )
-    assert theirs.from_branches.tolist() == [1, -1] and theirs.cause == "steering limit"
+    assert theirs.from_branches.tolist() == [1, 1, 1, -1] and theirs.cause == "steering limit"
     with pytest.raises(ConfigurationError, match="from_branches, to_branches: expected one"):
         c.discontinuity_event(0.0, [0, 1], [1], [1, 1], (0, 0, 0), "x")
+    with pytest.raises(ConfigurationError, match=r"the flipped wheels \[0, 5\]"):
+        c.discontinuity_event(0.0, [0, 5], [1] * 4, [1] * 4, (0, 0, 0), "x")
     with pytest.raises(ConfigurationError, match=r"to_branches: values must lie in -128..127"):
         c.discontinuity_event(0.0, [0], [1], [200], (0, 0, 0), "x")
     with pytest.raises(ConfigurationError, match="wheels: expected a 1-D array of integers"):

@@ -64,6 +64,7 @@ class LoopRecorder:
         self.robot = robot
         self.controller = controller
         self._rec = McapRecorder(path, robot.wheel_names, start_time_ns or 0)
+        self._rec.warm_up()  # before the loop runs: no cycle pays for a serializer
         self._anchor = start_time_ns is None
         self._events_seen = 0
         self._odom: FloatArray = np.zeros(3)

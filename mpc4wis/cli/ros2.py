@@ -122,13 +122,24 @@ def register(subparsers: Any) -> None:
     p.add_argument("--allow-no-watchdog", action="store_true")
     p.add_argument("--rt-priority", type=int, default=None)
     p.add_argument("--clear-errors", action="store_true")
-    p.add_argument("--log", type=Path, default=None)
+    p.add_argument("--log", type=Path, default=None, help="log every CAN frame (python-can)")
+    p.add_argument(
+        "--record",
+        type=Path,
+        default=None,
+        metavar="RUN.mcap",
+        help="record the run in the ROS 2 MCAP profile (RUN without a suffix: a rosbag2 "
+        "bag directory)",
+    )
     _add_watchdog_argument(p, "the simulated drives' (with --simulate)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=_cmd_ros2)
 
 
 def _check(args: argparse.Namespace) -> None:
+    from mpc4wis.cli.common import check_recording
+
+    check_recording(args.record, "--record")
     if args.scenario is not None and args.start is not None:
         raise ConfigurationError("--start: the scenario has its start pose")
     if args.mode == "filter":
@@ -196,6 +207,11 @@ class _Node:
         self.world: Any = None
         self.mission: Any = None
         self.stack = self._stack()
+        self.recorder: Any = None
+        if args.record is not None:
+            from mpc4wis.can.recording import LoopRecorder
+
+            self.recorder = LoopRecorder(args.record, robot, self.stack.flip_manager)
         self.publisher = LoopPublisher(
             participant,
             robot,
@@ -286,6 +302,8 @@ class _Node:
         if self.cmd is not None:
             self.latency.cycle(time.perf_counter(), self.stack, self.cmd)
         self.publisher(info)
+        if self.recorder is not None:
+            self.recorder(info)
 
     def run(self, lifetime: Any) -> tuple[Any, dict[str, Any]]:
         """Run the loop; return its report and the run's extra fields."""
@@ -323,13 +341,16 @@ class _Node:
             if self.world is not None:
                 extra["world"] = self.world.metrics()
         else:
-            args.record = None
+            bus_args = argparse.Namespace(**{**vars(args), "record": None})
             report = _run_on_bus(
-                args, lifetime, self.robot, self.can, self.stack, self.hook, extra, options
+                bus_args, lifetime, self.robot, self.can, self.stack, self.hook, extra, options
             )
         if pose_source is not None:
             extra["pose_topics"] = {"received": pose_source.received}
         extra["published"] = dict(self.publisher.counts)
+        extra["publish_errors"] = self.publisher.errors
+        if self.publisher.last_error is not None:
+            extra["last_publish_error"] = self.publisher.last_error
         if self.cmd is not None:
             extra["cmd_vel_in"] = self.cmd.stats()
             extra["latency"] = self.latency.summary()
@@ -371,8 +392,10 @@ class _Node:
         return np.array([x, y, 0.0 if yaw is None else yaw])
 
     def close(self) -> None:
-        """Stop the planner and the subscriptions."""
+        """Stop the planner and the subscriptions, finish the recording."""
         self.stack.close()
+        if self.recorder is not None:
+            self.recorder.close()
         if self.cmd is not None:
             self.cmd.close()
 

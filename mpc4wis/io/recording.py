@@ -441,6 +441,18 @@ class McapRecorder:
         self._joint_prev: tuple[float, FloatArray, FloatArray, FloatArray] | None = None
         self._closed = False
 
+    def warm_up(self) -> None:
+        """Build every topic's serializer now; nothing is written.
+
+        rosbags generates a serializer on first use (up to 0.16 s), which a real-time loop
+        must not pay in a cycle.
+        """
+        store = _store()
+        for msgtype in set(TOPICS.values()):
+            store.get_msgdef(msgtype)
+            store.hash_rihs01(msgtype)
+            message_definition(msgtype)
+
     # -- low level ---------------------------------------------------------------------------
     def stamp_ns(self, t_s: float) -> int:
         """Return the log time (= header stamp) in [ns] of run time ``t_s`` [s]."""

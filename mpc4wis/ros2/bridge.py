@@ -297,6 +297,10 @@ class LoopPublisher:
     ----------
     counts
         Messages published per topic.
+    errors, last_error
+        Cycles whose publishing raised, and the newest exception as text: a publishing
+        fault never stops the loop (the robot's safety does not depend on its topics), it
+        is counted, reported on ``/diagnostics`` and in the run's report.
     """
 
     def __init__(
@@ -334,6 +338,8 @@ class LoopPublisher:
         self._events_seen = 0
         self._safety_seen = 0
         self.counts: dict[str, int] = {}
+        self.errors = 0
+        self.last_error: str | None = None
         self._static_sent = False
 
     def attach(self, loop: CanLoop) -> None:
@@ -342,7 +348,14 @@ class LoopPublisher:
 
     # -- the hook ---------------------------------------------------------------------------
     def __call__(self, info: CycleInfo) -> None:
-        """Publish what is due after one cycle."""
+        """Publish what is due after one cycle (an exception is counted, not raised)."""
+        try:
+            self._publish(info)
+        except Exception as exc:  # the loop must not stop for a topic
+            self.errors += 1
+            self.last_error = f"{type(exc).__name__}: {exc}"
+
+    def _publish(self, info: CycleInfo) -> None:
         if self.loop is None:
             self.loop = info.loop
         now = time.perf_counter()
@@ -463,6 +476,10 @@ class LoopPublisher:
             values["discontinuities"] = stack.flip_manager.discontinuities
             if stack.fault is not None or any(ev.reaction != "none" for ev in self.loop.events):
                 level = _WARN
+        if self.errors:
+            values["publish_errors"] = self.errors
+            values["last_publish_error"] = self.last_error
+            level = _WARN
         if self.extra_diagnostics is not None:
             values.update(self.extra_diagnostics())
         strings = {k: str(v) for k, v in values.items()}

@@ -482,9 +482,11 @@ def discontinuity_event(
     t_s
         When it happened [s].
     wheels
-        (K,) indices of the wheels that changed steering branch.
+        (K,) indices of the wheels that had to flip.
     from_branches, to_branches
-        (K,) each wheel's branch before and after (small signed integers, int8).
+        (N,) the whole branch vectors before and after, one entry per wheel of the robot
+        (+1 forward / -1 reversed; small signed integers, int8), as
+        :class:`~mpc4wis.flip_manager.DiscontinuityEvent` holds them.
     velocity
         (3,) body velocity ``(vx, vy, wz)`` [m/s, m/s, rad/s] at the event, carried in the
         message's ``Vector3`` as ``(x, y, z)``.
@@ -505,10 +507,10 @@ def discontinuity_event(
             raise ConfigurationError(f"{name}: expected a 1-D array of integers, got {arr!r}")
         if arr.size and (arr.min() < lo or arr.max() > hi):
             raise ConfigurationError(f"{name}: values must lie in {lo}..{hi}, got {arr.tolist()}")
-    if not w.size == fb.size == tb.size:
+    if fb.size != tb.size or (w.size and int(w.max()) >= fb.size):
         raise ConfigurationError(
-            f"from_branches, to_branches: expected one of each per wheel ({w.size}), got "
-            f"{fb.size} and {tb.size}"
+            f"from_branches, to_branches: expected one branch vector each of the robot's "
+            f"wheels, the flipped wheels {w.tolist()} among them; got {fb.size} and {tb.size}"
         )
     if not isinstance(cause, str):
         raise ConfigurationError(f"cause: expected a string, got {cause!r}")
