@@ -20,6 +20,9 @@ Per call, with the present command ``v0`` and branch vector ``b``:
    (:class:`~mpc4wis.tracker.advisor.FlipAdvisor`), the filter answers that branch
    vector with a velocity inside its smooth set; the flip manager stops, repositions
    the wheels and resumes. The request is repeated until the wheels have switched.
+   A slide that leaves the input's direction of travel by more than
+   ``max_deviation_deg`` for that long flips too, whatever the costs: the controller
+   upstream checked its own command against the map, not the slide.
 
 Every answer lies in the smooth set of the branch vector it names (checked exactly; a
 tracker solution outside by more than its feasibility tolerance is replaced by the safe
@@ -40,7 +43,7 @@ from mpc4wis.constraints import check_branches, in_smooth_set, smooth_set
 from mpc4wis.errors import ConfigurationError, check_fields, check_flags
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
-from mpc4wis.tracker.advisor import FlipAdvisor, FlipAdvisorSettings
+from mpc4wis.tracker.advisor import FlipAdvisor, FlipAdvisorSettings, best_branches
 from mpc4wis.tracker.backends import backend_class, make_tracker
 from mpc4wis.tracker.problem import check_velocity
 from mpc4wis.tracker.search import Tracker, fallback_horizon
@@ -71,6 +74,12 @@ class VelocityFilterSettings:
         slide along the set's boundary).
     request_timeout_s
         A flip request is repeated for at most this long [s] while the wheels switch.
+    max_deviation_deg
+        The largest angle [deg] between the input's direction of travel and the answer's
+        that the filter keeps up for longer than the advisor's hold time (inputs slower
+        than ``deviation_speed_m_s`` aside); beyond it, it flips. None: no bound.
+    deviation_speed_m_s
+        Inputs slower than this [m/s] have no direction of travel to keep.
     """
 
     backend: str = "daqp"
@@ -79,6 +88,8 @@ class VelocityFilterSettings:
     flip: FlipAdvisorSettings = field(default_factory=FlipAdvisorSettings)
     flips: bool = True
     request_timeout_s: float = 3.0
+    max_deviation_deg: float | None = 30.0
+    deviation_speed_m_s: float = 0.05
 
     def __post_init__(self) -> None:
         backend_class(self.backend)  # an unknown name fails here with the known ones
@@ -91,7 +102,8 @@ class VelocityFilterSettings:
                 f"flip: expected FlipAdvisorSettings, got {type(self.flip).__name__}"
             )
         check_flags(self, ("flips",))
-        check_fields(self, positive=("request_timeout_s",))
+        check_fields(self, positive=("request_timeout_s", "deviation_speed_m_s"))
+        check_fields(self, positive=("max_deviation_deg",), optional=True)
 
 
 @dataclass(frozen=True)
@@ -160,6 +172,7 @@ class VelocityFilter:
         self.advisor.reset()
         self._request: tuple[tuple[int, ...], float] | None = None
         self._last_t_s: float | None = None
+        self._deviating_since: float | None = None
         self.passed = 0
         self.tracked = 0
         self.flips = 0
@@ -209,6 +222,7 @@ class VelocityFilter:
         step = self._shift(t_s)
         self._expire_request(t_s, present)
         if not np.all(np.isfinite(raw)):
+            self._deviating_since = None
             self.stops += 1
             v = self._rest_step(v0_, present)
             return self._answer(v, present, present, False, "stop", start)
@@ -225,11 +239,38 @@ class VelocityFilter:
                 self._request = (wanted, t_s)
                 self.flips += 1
                 return self._flip(t_s, wanted, raw, present, start)
-        self.tracked += 1
         v = sol.command
+        if self.settings.flips and self._deviates_too_long(t_s, raw, v):
+            f = self.settings.flip
+            found = best_branches(
+                self.advisor.tracker, raw, present, f.candidates, f.mixed_penalty
+            )
+            if found is not None and found.branches != present:
+                self._request = (found.branches, t_s)
+                self._deviating_since = None
+                self.flips += 1
+                return self._flip(t_s, found.branches, raw, present, start)
+        self.tracked += 1
         if not self._inside(v, present):
             v = self._rest_step(v0_, present)
         return self._answer(v, present, present, False, sol.status, start)
+
+    def _deviates_too_long(self, t_s: float, v_in: FloatArray, v: FloatArray) -> bool:
+        """Return True once the answer has left the input's direction for the hold time."""
+        limit = self.settings.max_deviation_deg
+        speed_in = math.hypot(float(v_in[0]), float(v_in[1]))
+        if limit is None or speed_in < self.settings.deviation_speed_m_s:
+            self._deviating_since = None
+            return False
+        speed = math.hypot(float(v[0]), float(v[1]))
+        cos = float(v_in[0] * v[0] + v_in[1] * v[1]) / max(speed_in * speed, 1e-12)
+        deviating = speed < 1e-6 or cos < math.cos(math.radians(limit))
+        if not deviating:
+            self._deviating_since = None
+            return False
+        if self._deviating_since is None:
+            self._deviating_since = t_s
+        return t_s - self._deviating_since >= self.settings.flip.hold_time_s - 1e-12
 
     def _shift(self, t_s: float) -> int:
         """Return the horizon steps since the previous call (at least 1)."""

@@ -165,6 +165,34 @@ def test_a_lasting_command_on_the_other_branches_becomes_a_flip_until_switched()
     assert f.stats()["flips"] == 1
 
 
+def test_a_slide_far_from_the_inputs_direction_becomes_a_flip_after_the_hold_time() -> None:
+    from mpc4wis.tracker.advisor import FlipAdvisorSettings
+
+    # a flip the advisor would never pay for: only the deviation bound asks for it
+    costly = FlipAdvisorSettings(weight=1e6)
+    f = VelocityFilter(PAPER, VelocityFilterSettings(flip=costly, max_deviation_deg=30.0))
+    v0, t = np.zeros(3), 0.0
+    for _ in range(20):  # moving forward
+        v0 = f.filter(t, [0.4, 0.0, 0.0], v0, FORWARD).velocity
+        t += 0.05
+    backwards = np.array([-0.4, 0.05, 0.0])  # 173°: the best slide is 130°, 43° off
+    first, out = t, None
+    for _ in range(60):
+        out = f.filter(t, backwards, v0, FORWARD)
+        if out.flip:
+            break
+        v0, t = out.velocity, t + 0.05
+    assert out is not None and out.flip and in_smooth_set(PAPER, out.velocity, out.branches)
+    assert t - first >= costly.hold_time_s - 1e-9
+    # without the bound the slide goes on
+    g = VelocityFilter(PAPER, VelocityFilterSettings(flip=costly, max_deviation_deg=None))
+    v0 = np.zeros(3)
+    for k in range(60):
+        out = g.filter(0.05 * k, backwards, v0, FORWARD)
+        assert not out.flip
+        v0 = out.velocity
+
+
 def test_a_non_finite_input_decelerates_to_rest_inside_the_set() -> None:
     f = prepared(PAPER)
     v0 = np.array([0.4, 0.0, 0.0])
@@ -199,6 +227,7 @@ def test_bad_calls_are_refused_by_name(call, message: str) -> None:  # type: ign
         ({"backend": "nope"}, "nope"),
         ({"flips": 1}, "flips"),
         ({"request_timeout_s": 0.0}, "request_timeout_s"),
+        ({"max_deviation_deg": 0.0}, "max_deviation_deg"),
         ({"tracker": object()}, "tracker: expected TrackerSettings"),
     ],
 )
