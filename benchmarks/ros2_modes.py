@@ -4,7 +4,7 @@ A second process plays the ROS 2 side: it reads ``/odom`` and ``/tf`` (the fused
 ``map``) and, one goal after the other (the scenario's goals, jittered with the seed as the
 world's), publishes a ``/goal_pose`` (navigator mode) or a ``/plan`` from our global
 planner standing in for Nav2's planner server (controller mode). A goal is done when the
-robot is at rest within its tolerance and heading, as the node's goal check says; the
+loop's ``/diagnostics`` says so (its ``goals_reached``, as an action's result would); the
 loop ends itself after the last (``--max-goals``)::
 
     python benchmarks/ros2_modes.py --scenario maze --planner mpc-daqp
@@ -52,7 +52,6 @@ def headings(goals: Any, start: np.ndarray) -> list[float]:
 
 def run_node(mode: str, scenario: str, seed: int, limit_s: float) -> dict[str, Any]:
     """Send the goals one by one; return the times at which the node saw each done."""
-    from mpc4wis.geometry import wrap_angle
     from mpc4wis.planning.global_planner import GlobalPlanner
     from mpc4wis.ros2 import convert
     from mpc4wis.ros2 import messages as m
@@ -73,13 +72,17 @@ def run_node(mode: str, scenario: str, seed: int, limit_s: float) -> dict[str, A
         )
         odom_sub = node.subscriber("/odom", m.Odometry)
         tf_sub = node.subscriber("/tf", m.TFMessage, "tf")
-        map_to_odom, odom, speed = None, None, 0.0
-        i, sent, t0, settled_since = 0, False, time.monotonic(), None
+        diag_sub = node.subscriber("/diagnostics", m.DiagnosticArray)
+        map_to_odom, odom, reached = None, None, 0
+        i, sent, t0 = 0, False, time.monotonic()
         while i < len(goals) and time.monotonic() - t0 < limit_s:
             for msg in odom_sub.take():
                 odom = np.array(convert.pose_from_msg(msg.pose.pose))
-                vx, vy, wz = convert.twist_from_msg(msg.twist.twist)
-                speed = max(math.hypot(vx, vy), 0.2 * abs(wz))
+            for msg in diag_sub.take():
+                for status in msg.status:
+                    for kv in status.values:
+                        if kv.key == "goals_reached":
+                            reached = max(reached, int(kv.value))
             for msg in tf_sub.take():
                 for tf in msg.transforms:
                     if tf.header.frame_id == "map" and tf.child_frame_id == "odom":
@@ -102,15 +105,9 @@ def run_node(mode: str, scenario: str, seed: int, limit_s: float) -> dict[str, A
                     travel[-1] = yaws[i]
                     pub.write(convert.path_msg(now, np.column_stack([xy, travel])))
                 sent = True
-            close = math.hypot(pose[0] - goal.x_m, pose[1] - goal.y_m) <= goal.xy_tolerance_m
-            turned = abs(wrap_angle(pose[2] - yaws[i])) <= goal.yaw_tolerance_rad
-            if sent and close and turned and speed < 0.03:
-                settled_since = settled_since or time.monotonic()
-                if time.monotonic() - settled_since > 0.6:  # the loop's planner has seen it
-                    done_at.append(time.monotonic() - t0)
-                    i, sent, settled_since = i + 1, False, None
-            else:
-                settled_since = None
+            if sent and reached > i:  # the loop reached it
+                done_at.append(time.monotonic() - t0)
+                i, sent = i + 1, False
             time.sleep(0.05)
     return {"goals_done": i, "n_goals": len(goals), "done_at_s": done_at}
 

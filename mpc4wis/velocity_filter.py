@@ -21,8 +21,9 @@ Per call, with the present command ``v0`` and branch vector ``b``:
    vector with a velocity inside its smooth set; the flip manager stops, repositions
    the wheels and resumes. The request is repeated until the wheels have switched.
    A slide that leaves the input's direction of travel by more than
-   ``max_deviation_deg`` for that long flips too, whatever the costs: the controller
-   upstream checked its own command against the map, not the slide.
+   ``max_deviation_deg`` for ``deviation_hold_s`` flips too, whatever the costs: the
+   controller upstream checked its own command against the map, not the slide (at
+   0.5 m/s a 20° slide drifts 0.03 m sideways in 0.2 s).
 
 Every answer lies in the smooth set of the branch vector it names (checked exactly; a
 tracker solution outside by more than its feasibility tolerance is replaced by the safe
@@ -76,8 +77,10 @@ class VelocityFilterSettings:
         A flip request is repeated for at most this long [s] while the wheels switch.
     max_deviation_deg
         The largest angle [deg] between the input's direction of travel and the answer's
-        that the filter keeps up for longer than the advisor's hold time (inputs slower
+        that the filter keeps up for longer than ``deviation_hold_s`` (inputs slower
         than ``deviation_speed_m_s`` aside); beyond it, it flips. None: no bound.
+    deviation_hold_s
+        How long [s] a larger deviation may last before the flip.
     deviation_speed_m_s
         Inputs slower than this [m/s] have no direction of travel to keep.
     """
@@ -88,7 +91,8 @@ class VelocityFilterSettings:
     flip: FlipAdvisorSettings = field(default_factory=FlipAdvisorSettings)
     flips: bool = True
     request_timeout_s: float = 3.0
-    max_deviation_deg: float | None = 30.0
+    max_deviation_deg: float | None = 20.0
+    deviation_hold_s: float = 0.2
     deviation_speed_m_s: float = 0.05
 
     def __post_init__(self) -> None:
@@ -103,6 +107,7 @@ class VelocityFilterSettings:
             )
         check_flags(self, ("flips",))
         check_fields(self, positive=("request_timeout_s", "deviation_speed_m_s"))
+        check_fields(self, non_negative=("deviation_hold_s",))
         check_fields(self, positive=("max_deviation_deg",), optional=True)
 
 
@@ -270,7 +275,7 @@ class VelocityFilter:
             return False
         if self._deviating_since is None:
             self._deviating_since = t_s
-        return t_s - self._deviating_since >= self.settings.flip.hold_time_s - 1e-12
+        return t_s - self._deviating_since >= self.settings.deviation_hold_s - 1e-12
 
     def _shift(self, t_s: float) -> int:
         """Return the horizon steps since the previous call (at least 1)."""

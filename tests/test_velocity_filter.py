@@ -170,7 +170,8 @@ def test_a_slide_far_from_the_inputs_direction_becomes_a_flip_after_the_hold_tim
 
     # a flip the advisor would never pay for: only the deviation bound asks for it
     costly = FlipAdvisorSettings(weight=1e6)
-    f = VelocityFilter(PAPER, VelocityFilterSettings(flip=costly, max_deviation_deg=30.0))
+    bound = VelocityFilterSettings(flip=costly, max_deviation_deg=30.0, deviation_hold_s=0.4)
+    f = VelocityFilter(PAPER, bound)
     v0, t = np.zeros(3), 0.0
     for _ in range(20):  # moving forward
         v0 = f.filter(t, [0.4, 0.0, 0.0], v0, FORWARD).velocity
@@ -183,7 +184,7 @@ def test_a_slide_far_from_the_inputs_direction_becomes_a_flip_after_the_hold_tim
             break
         v0, t = out.velocity, t + 0.05
     assert out is not None and out.flip and in_smooth_set(PAPER, out.velocity, out.branches)
-    assert t - first >= costly.hold_time_s - 1e-9
+    assert t - first >= bound.deviation_hold_s - 1e-9
     # without the bound the slide goes on
     g = VelocityFilter(PAPER, VelocityFilterSettings(flip=costly, max_deviation_deg=None))
     v0 = np.zeros(3)

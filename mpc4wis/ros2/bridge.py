@@ -337,6 +337,7 @@ class LoopPublisher:
         self._last: tuple[float, FloatArray] | None = None  # time and steering of the last cycle
         self._events_seen = 0
         self._safety_seen = 0
+        self._goals_seen: int | None = None
         self.counts: dict[str, int] = {}
         self.errors = 0
         self.last_error: str | None = None
@@ -375,7 +376,10 @@ class LoopPublisher:
             m = convert.joint_state(stamp, self._joint_names, positions, velocities)
             self._write(self._joints, "joint_states", m)
         self._send_discontinuities(stamp)
-        if self._rates["diagnostics"].due(info.t_s):
+        goals = None if self.loop is None else self.loop.stack.goal_index
+        # a goal reached is news at once (a ROS 2 node waits for it to send the next)
+        if self._rates["diagnostics"].due(info.t_s) or goals != self._goals_seen:
+            self._goals_seen = goals
             self._send_diagnostics(stamp, info)
 
     def _integrate(self, t_s: float, steer: FloatArray, speed: FloatArray) -> FloatArray:
@@ -473,6 +477,8 @@ class LoopPublisher:
                 values["work_p99_ms"] = f"{1e3 * float(np.quantile(works, 0.99)):.3f}"
             stack = self.loop.stack
             values["stale_plans"] = stack.stale_plans
+            if stack.velocity_source is None:
+                values["goals_reached"] = stack.goal_index
             values["discontinuities"] = stack.flip_manager.discontinuities
             if stack.fault is not None or any(ev.reaction != "none" for ev in self.loop.events):
                 level = _WARN
