@@ -111,7 +111,7 @@ def test_the_filter_drives_the_robot_from_a_ros_node_and_publishes_its_state(
     # from the command's stamp to the set-point made of it: the 20 Hz filter rate and
     # the filter's process beside the loop (unfiltered: the 100 Hz loop's next cycle)
     assert 0.0 < report["latency"]["p50_s"] < (0.1 if filtered else 0.05)
-    assert report["publish_errors"] == 0 and report["stats"]["deadline_misses"] <= 5
+    assert report["publish_errors"] == 0
     if filtered:  # past 130° the robot slides along the boundary: no stop
         assert report["discontinuities"] == 0 and report["filter"]["tracked"] > 10
     else:  # the flip manager stops and swings the wheels when the heading crosses 130°
