@@ -15,7 +15,33 @@ from mpc4wis.cli import main
 from mpc4wis.ros2.participant import CYCLONEDDS_URI, ROS_DOMAIN_ID, loopback_config
 
 REPO = Path(__file__).resolve().parents[1]
-HOST = ["--robot", str(REPO / "examples" / "robot_sim_host.toml")]
+
+
+@pytest.fixture(scope="module")
+def slack_robot(tmp_path_factory: pytest.TempPathFactory) -> list[str]:
+    """The shared-host robot with feedback bounds slack enough for three processes.
+
+    These tests check the ROS 2 side, not the loop's timing: the loop, the filter or
+    planner process and the ROS node share two cores with pytest here, and a starved
+    simulated drive must not end a run whose topics are under test.
+    """
+    text = (REPO / "examples" / "robot_sim_host.toml").read_text()
+    for key, value in (
+        ("feedback_timeout_s", "0.2"),
+        ("heartbeat_timeout_s", "0.6"),
+        ("drive_watchdog_s", "0.25"),
+        ("max_feedback_latency_s", "0.15"),
+    ):
+        lines = [
+            f"{key} = {value}" if line.startswith(f"{key} =") else line
+            for line in text.splitlines()
+        ]
+        text = "\n".join(lines) + "\n"
+    path = tmp_path_factory.mktemp("robot") / "slack.toml"
+    path.write_text(text)
+    return ["--robot", str(path)]
+
+
 #: A domain of this run's own (parallel runs on one host must not hear each other).
 DOMAIN = 100 + os.getpid() % 50
 os.environ[CYCLONEDDS_URI] = loopback_config()  # before any participant: loopback only
@@ -84,10 +110,16 @@ def finish(node: subprocess.Popen[str]) -> dict:  # type: ignore[type-arg]
     return json.loads(out)
 
 
-def run(args: list[str], capsys: pytest.CaptureFixture[str], monkeypatch) -> tuple[int, dict]:  # type: ignore[no-untyped-def, type-arg]
-    monkeypatch.setenv(ROS_DOMAIN_ID, str(DOMAIN))
-    code = main(["ros2", "--interface", "virtual", "--simulate", *HOST, *args, "--json"])
-    return code, json.loads(capsys.readouterr().out)
+@pytest.fixture
+def run(slack_robot: list[str], capsys: pytest.CaptureFixture[str], monkeypatch):  # type: ignore[no-untyped-def]
+    def go(args: list[str]) -> tuple[int, dict]:  # type: ignore[type-arg]
+        monkeypatch.setenv(ROS_DOMAIN_ID, str(DOMAIN))
+        code = main(
+            ["ros2", "--interface", "virtual", "--simulate", *slack_robot, *args, "--json"]
+        )
+        return code, json.loads(capsys.readouterr().out)
+
+    return go
 
 
 #: A teleop that turns its heading from 120° to 140°, past the wheels' 130°.
@@ -100,11 +132,12 @@ TELEOP = (
 
 @pytest.mark.parametrize("filtered", [True, False], ids=["filter", "no-filter"])
 def test_the_filter_drives_the_robot_from_a_ros_node_and_publishes_its_state(
-    filtered: bool, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+    filtered: bool,
+    run,  # type: ignore[no-untyped-def]
 ) -> None:
     node = ros_node(9.0, *TELEOP)
     extra = [] if filtered else ["--no-filter"]
-    code, report = run(["--mode", "filter", "--duration-s", "6", *extra], capsys, monkeypatch)
+    code, report = run(["--mode", "filter", "--duration-s", "6", *extra])
     seen = finish(node)
     assert code == 0, report["events"]
     assert report["cmd_vel_in"]["received"] > 40 and report["latency"]["samples"] > 40
@@ -143,12 +176,11 @@ PLAN = (
 def test_a_goal_or_a_plan_from_a_ros_node_is_reached(
     mode: str,
     topic: tuple[str, str],
-    capsys: pytest.CaptureFixture[str],
-    monkeypatch: pytest.MonkeyPatch,
+    run,  # type: ignore[no-untyped-def]
 ) -> None:
     node = ros_node(25.0, *topic)
     args = ["--mode", mode, "--planner", "follow", "--scenario", "rectangle"]
-    code, report = run([*args, "--max-goals", "1", "--duration-s", "40"], capsys, monkeypatch)
+    code, report = run([*args, "--max-goals", "1", "--duration-s", "40"])
     node.kill()
     node.communicate()
     assert code == 0, report["events"]
@@ -168,12 +200,10 @@ MAP_AND_GOAL = (
 )
 
 
-def test_a_navigator_without_a_scenario_plans_on_the_latched_map(
-    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_a_navigator_without_a_scenario_plans_on_the_latched_map(run) -> None:  # type: ignore[no-untyped-def]
     node = ros_node(25.0, *MAP_AND_GOAL)  # the map is published before the navigator starts
     args = ["--mode", "navigator", "--planner", "follow", "--start", "0,0,45", "--max-goals", "1"]
-    code, report = run([*args, "--duration-s", "40"], capsys, monkeypatch)
+    code, report = run([*args, "--duration-s", "40"])
     node.kill()
     node.communicate()
     assert code == 0, report["events"]
@@ -198,15 +228,11 @@ def test_options_are_checked_before_anything_runs(
     assert message in capsys.readouterr().err
 
 
-def test_a_ros2_run_is_recorded_in_the_ros2_mcap_profile(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_a_ros2_run_is_recorded_in_the_ros2_mcap_profile(tmp_path: Path, run) -> None:  # type: ignore[no-untyped-def]
     from mpc4wis.io.recording import read_mcap
 
     bag = tmp_path / "run.mcap"
-    code, report = run(
-        ["--mode", "filter", "--duration-s", "1.5", "--record", str(bag)], capsys, monkeypatch
-    )
+    code, report = run(["--mode", "filter", "--duration-s", "1.5", "--record", str(bag)])
     assert code == 0, report["events"]
     topics = {m.topic for m in read_mcap(bag)}
     assert {"/odom", "/tf", "/joint_states", "/cmd_vel"} <= topics
