@@ -72,7 +72,7 @@ with Ros2Participant() as p:
         for key, sub in subs.items():
             got = sub.take()
             seen[key] += len(got)
-            if got and key not in first:
+            if got:  # the newest: the odometry's covariance after driving
                 first[key] = got[-1]
         time.sleep(0.05)
 odom = store.deserialize_cdr(first["odom"].serialize(), "nav_msgs/msg/Odometry")
