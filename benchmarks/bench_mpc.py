@@ -4,9 +4,8 @@ Run with ``make bench`` (pytest-benchmark) or, for p50 / p99 per case::
 
     .venv/bin/mpc4wis bench            # or: .venv/bin/python benchmarks/bench_mpc.py
 
-The cases are those of :mod:`mpc4wis.bench` (see its docstring). Targets:
-OSQP at most 1 ms p99 for all pieces of one tick, CasADi at most 8 ms p99, against the
-10 ms control period.
+The cases and their targets are those of :mod:`mpc4wis.bench` (see its docstring and
+``mpc4wis bench --list``); ``mpc4wis bench --check`` fails when one is missed.
 """
 
 from __future__ import annotations
@@ -43,7 +42,7 @@ def main() -> int:
         print(
             f"{r['case']:<20} p50 {r['p50_ms']:7.3f} ms  p99 {r['p99_ms']:7.3f} ms  "
             f"max {r['max_ms']:7.3f} ms  pieces {r['pieces_mean']:.2f}  "
-            f"{'ok' if r['meets_target'] else 'MISSED'} ({r['target_stat']} <= {r['target_ms']:g})"
+            + ", ".join(f"{c['target']} {'ok' if c['met'] else 'MISSED'}" for c in r["targets"])
         )
     return 0
 

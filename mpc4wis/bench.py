@@ -25,9 +25,18 @@ so that warm starts work as they do in a run:
     a run. Recording runs the scenario once per backend and horizon (seconds).
 
 plus ``dwa-cycle``, one cycle of the paper's DWA planner (aug-DWA-4). Figures are p50 /
-p99 / max in ms against the 10 ms control period and the project's targets (OSQP 1 ms
-p99, CasADi 8 ms p99, DWA 10 ms median; DAQP, our third backend, is held to OSQP's
-target).
+p99 / max in ms against the 10 ms control period and the project's targets
+(:data:`BENCH_CASES`, ``mpc4wis bench --list``). DAQP is the real-time backend: its
+closed-loop replay must reach p50 0.15 ms and p99 0.5 ms at N = 10, p99 1 ms at N = 20,
+and a tick at most twice the solver's own time at p50 (the tracker's work around the
+solver no larger than the solver's); its synthetic cases p99 1 ms. OSQP (the design
+card's backend and the parity reference) and CasADi must fit the 10 ms control period
+and 8 ms p99; the DWA cycle 10 ms median. The ``all`` cases (every piece, no pruning:
+not a configuration anyone runs) have no target.
+
+Beside every tick's wall time each case reports the solver's own time (as the solver
+clocks itself, summed over the tick's QPs) and the thread's CPU time, so that the
+tracker's own work and preemption on a shared host are visible as such.
 
 The host may be shared: every case runs in ``rounds`` rounds, the cases taking turns, and
 p50 / p99 are the medians over the rounds (``p99_range`` gives the lowest and highest
@@ -60,10 +69,12 @@ __all__ = [
     "REPLAY_SCENARIO",
     "BenchCase",
     "RecordedRun",
+    "Target",
     "cpu_name",
     "dwa_bench_context",
     "machine_info",
     "make_ticker",
+    "missed_targets",
     "record_tracker_calls",
     "run_case",
     "run_cases",
@@ -72,6 +83,35 @@ __all__ = [
 
 #: The control period the tracker must fit in [ms].
 CONTROL_PERIOD_MS = 10.0
+
+
+@dataclass(frozen=True)
+class Target:
+    """One target of a timing case.
+
+    Attributes
+    ----------
+    stat
+        ``"p50"`` or ``"p99"`` (of the tick's wall time, ``limit`` in [ms]) or
+        ``"solver_ratio"`` (tick p50 over the solver's own p50, ``limit`` a factor).
+    limit
+        The largest value that meets the target.
+    """
+
+    stat: str
+    limit: float
+
+    def __post_init__(self) -> None:
+        if self.stat not in ("p50", "p99", "solver_ratio"):
+            raise ConfigurationError(
+                f"stat: expected 'p50', 'p99' or 'solver_ratio', got {self.stat!r}"
+            )
+
+    def describe(self) -> str:
+        """Return the target as text (``p99 <= 0.5 ms``, ``tick <= 2x solver at p50``)."""
+        if self.stat == "solver_ratio":
+            return f"tick <= {self.limit:g}x solver at p50"
+        return f"{self.stat} <= {self.limit:g} ms"
 
 
 @dataclass(frozen=True)
@@ -88,27 +128,48 @@ class BenchCase:
         ``"track"``, ``"boundary"``, ``"rest"``, ``"all"``, ``"closed-loop"`` or ``"cycle"``.
     horizon
         Horizon N of the tracker (0 for the DWA).
-    target_ms
-        The project's target for the case in [ms].
-    target_stat
-        Which statistic the target applies to (``"p99"`` or ``"p50"``).
+    targets
+        The project's targets for the case (none: informational).
     """
 
     name: str
     backend: str
     kind: str
     horizon: int
-    target_ms: float
-    target_stat: str = "p99"
+    targets: tuple[Target, ...] = ()
+
+    @property
+    def target_ms(self) -> float | None:
+        """The first target in [ms] (None when the case has none)."""
+        timed = [t for t in self.targets if t.stat != "solver_ratio"]
+        return timed[0].limit if timed else None
+
+    @property
+    def target_stat(self) -> str | None:
+        """The statistic of :attr:`target_ms` (``"p50"`` or ``"p99"``; None without one)."""
+        timed = [t for t in self.targets if t.stat != "solver_ratio"]
+        return timed[0].stat if timed else None
+
+
+def _targets(backend: str, kind: str, n: int) -> tuple[Target, ...]:
+    """Return the project's targets of a tracker case (module notes)."""
+    if kind == "all":
+        return ()
+    if backend == "daqp" and kind == "closed-loop":
+        timed = (Target("p50", 0.15), Target("p99", 0.5)) if n == 10 else (Target("p99", 1.0),)
+        return (*timed, Target("solver_ratio", 2.0))
+    limit = {"osqp": CONTROL_PERIOD_MS, "casadi": 8.0, "daqp": 1.0}[backend]
+    return (Target("p99", limit),)
 
 
 def _cases() -> tuple[BenchCase, ...]:
     out = []
-    for backend, target in (("osqp", 1.0), ("casadi", 8.0), ("daqp", 1.0)):
+    for backend in ("osqp", "casadi", "daqp"):
         for kind in ("track", "boundary", "rest", "all", "closed-loop"):
             for n in (10, 20):
-                out.append(BenchCase(f"{backend}-{kind}-N{n}", backend, kind, n, target))
-    out.append(BenchCase("dwa-cycle", "dwa", "cycle", 0, 10.0, "p50"))
+                targets = _targets(backend, kind, n)
+                out.append(BenchCase(f"{backend}-{kind}-N{n}", backend, kind, n, targets))
+    out.append(BenchCase("dwa-cycle", "dwa", "cycle", 0, (Target("p50", CONTROL_PERIOD_MS),)))
     return tuple(out)
 
 
@@ -184,13 +245,18 @@ def make_ticker(
 def _timed_solve(tracker: Any, **call: Any) -> tuple[Any, dict[str, Any]]:
     """Run ``tracker.solve(**call)``; return the solution and the tick's report.
 
-    Only the call is timed (not the making of the test reference).
+    Only the call is timed (not the making of the test reference): its wall time, the
+    thread's CPU time and the solver's own time.
     """
+    c0 = time.thread_time()
     t0 = time.perf_counter()
     sol = tracker.solve(**call)
     elapsed = time.perf_counter() - t0
+    cpu = time.thread_time() - c0
     report = {
         "seconds": elapsed,
+        "cpu_seconds": cpu,
+        "solver_seconds": sol.solver_time_s,
         "pieces": sol.n_pieces_solved,
         "fallback": sol.fallback,
         "truncated": sol.truncated,
@@ -351,11 +417,14 @@ def _dwa_ticker(robot: Any) -> Callable[[], dict[str, Any]]:
     planner = make_planner("aug-DWA-4", robot)
 
     def tick() -> dict[str, Any]:
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         out = planner.plan(context)
         elapsed = time.perf_counter() - t0
         return {
             "seconds": elapsed,
+            "cpu_seconds": time.thread_time() - c0,
+            "solver_seconds": 0.0,
             "pieces": 0,
             "fallback": out.info.get("status") != "ok",
             "truncated": False,
@@ -366,30 +435,56 @@ def _dwa_ticker(robot: Any) -> Callable[[], dict[str, Any]]:
 
 def _time_ticks(tick: Callable[[], dict[str, Any]], ticks: int) -> dict[str, Any]:
     """Run ``ticks`` ticks; return their times in [ms] and what they reported."""
-    times = np.empty(ticks)
-    pieces = np.empty(ticks)
+    times, cpu, solver, pieces = (np.empty(ticks) for _ in range(4))
     fallbacks = truncated = 0
     for i in range(ticks):
         info = tick()
         times[i] = info["seconds"]
+        cpu[i] = info["cpu_seconds"]
+        solver[i] = info["solver_seconds"]
         pieces[i] = info["pieces"]
         fallbacks += int(info["fallback"])
         truncated += int(info["truncated"])
-    return {"ms": times * 1e3, "pieces": pieces, "fallbacks": fallbacks, "truncated": truncated}
+    return {
+        "ms": times * 1e3,
+        "cpu_ms": cpu * 1e3,
+        "solver_ms": solver * 1e3,
+        "pieces": pieces,
+        "fallbacks": fallbacks,
+        "truncated": truncated,
+    }
 
 
 def _summary(
     case: BenchCase, rounds: list[dict[str, Any]], budget_ms: float | None
 ) -> dict[str, Any]:
-    p50 = [float(np.percentile(r["ms"], 50)) for r in rounds]
+    def median_of(key: str, q: float) -> float:
+        return float(np.median([np.percentile(r[key], q) for r in rounds]))
+
     p99 = [float(np.percentile(r["ms"], 99)) for r in rounds]
     stats = {
-        "p50_ms": float(np.median(p50)),
-        "p99_ms": float(np.median(p99)),
+        "p50_ms": median_of("ms", 50),
+        "p99_ms": median_of("ms", 99),
         "max_ms": float(max(np.max(r["ms"]) for r in rounds)),
+        "cpu_p50_ms": median_of("cpu_ms", 50),
+        "cpu_p99_ms": median_of("cpu_ms", 99),
+        "solver_p50_ms": median_of("solver_ms", 50),
+        "solver_p99_ms": median_of("solver_ms", 99),
     }
+    solver_p50 = stats["solver_p50_ms"]
+    ratio = stats["p50_ms"] / solver_p50 if solver_p50 > 0 else math.inf
+    measured = {"p50": stats["p50_ms"], "p99": stats["p99_ms"], "solver_ratio": ratio}
+    checks = [
+        {
+            "stat": t.stat,
+            "limit": t.limit,
+            "measured": round(measured[t.stat], 4),
+            "met": bool(measured[t.stat] <= t.limit),
+            "target": t.describe(),
+        }
+        for t in case.targets
+    ]
     pieces = np.concatenate([r["pieces"] for r in rounds])
-    measured = stats["p99_ms" if case.target_stat == "p99" else "p50_ms"]
     return {
         "case": case.name,
         "backend": case.backend,
@@ -404,9 +499,11 @@ def _summary(
         "fallbacks": int(sum(r["fallbacks"] for r in rounds)),
         "truncated": int(sum(r["truncated"] for r in rounds)),
         "budget_ms": budget_ms if case.backend != "dwa" else None,
+        "solver_ratio_p50": round(ratio, 3) if math.isfinite(ratio) else None,
         "target_ms": case.target_ms,
         "target_stat": case.target_stat,
-        "meets_target": bool(measured <= case.target_ms),
+        "targets": checks,
+        "meets_target": all(c["met"] for c in checks),
         "fits_control_period": bool(stats["p99_ms"] <= CONTROL_PERIOD_MS),
     }
 
@@ -499,3 +596,13 @@ def cpu_name() -> str:
     except OSError:
         pass
     return platform.processor() or "unknown"
+
+
+def missed_targets(results: Sequence[Mapping[str, Any]]) -> list[str]:
+    """Return one line per missed target of :func:`run_cases` records (empty: all met)."""
+    return [
+        f"{r['case']}: {c['target']} missed (measured {c['measured']:g})"
+        for r in results
+        for c in r.get("targets", ())
+        if not c["met"]
+    ]

@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 import os
+import sys
 from pathlib import Path
 
 from mpc4wis.cli.common import FIGURE_SUFFIXES, check_output
@@ -20,12 +21,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         CONTROL_PERIOD_MS,
         cpu_name,
         machine_info,
+        missed_targets,
         run_cases,
     )
 
     if args.list:
         for name, case in BENCH_CASES.items():
-            print(f"{name:<22} target {case.target_stat} <= {case.target_ms:g} ms")
+            targets = ", ".join(t.describe() for t in case.targets) or "none (informational)"
+            print(f"{name:<22} targets: {targets}")
         return 0
     if args.ticks < 1:
         raise ConfigurationError(f"--ticks: must be at least 1, got {args.ticks}")
@@ -46,6 +49,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         fig = plot_bench(results, CONTROL_PERIOD_MS)
         args.plot.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(args.plot, dpi=110)
+    missed = missed_targets(results)
     if args.json:
         print(
             json.dumps(
@@ -55,10 +59,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                     "rounds": args.rounds,
                     "budget_ms": args.budget_ms,
                     "cases": results,
+                    "missed": missed,
                 }
             )
         )
-        return 0
+        return _verdict(args.check, missed)
     budget = "none" if args.budget_ms is None else f"{args.budget_ms:g} ms"
     print(
         f"one tick per case: {args.rounds} rounds of {args.ticks} ticks (medians over the "
@@ -66,18 +71,38 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     )
     print(f"machine: {cpu_name()}, {os.cpu_count()} cpus")
     print(
+        "wall: the tick's wall time; solver: the solver's own time in the tick; cpu: the "
+        "thread's CPU time (wall above cpu: the thread was preempted)"
+    )
+    print(
         f"{'case':<22} {'p50 ms':>8} {'p99 ms':>8} {'p99 range':>15} {'max ms':>8} "
-        f"{'pieces':>7} {'fallb':>5} {'trunc':>5}  target"
+        f"{'solver p50':>10} {'p99':>7} {'ratio':>6} {'cpu p50':>8} {'p99':>7} "
+        f"{'pieces':>6} {'fallb':>5} {'trunc':>5}  targets"
     )
     for r in results:
-        verdict = "ok" if r["meets_target"] else "MISSED"
         lo, hi = r["p99_range_ms"]
+        ratio = "-" if r["solver_ratio_p50"] is None else f"{r['solver_ratio_p50']:.1f}"
+        targets = ", ".join(
+            f"{c['target']} {'ok' if c['met'] else 'MISSED'}" for c in r["targets"]
+        )
         print(
             f"{r['case']:<22} {r['p50_ms']:>8.3f} {r['p99_ms']:>8.3f} {lo:>7.3f}-{hi:<7.3f} "
-            f"{r['max_ms']:>8.3f} {r['pieces_mean']:>7.2f} {r['fallbacks']:>5} "
-            f"{r['truncated']:>5}  {r['target_stat']} <= {r['target_ms']:g} ms {verdict}"
+            f"{r['max_ms']:>8.3f} {r['solver_p50_ms']:>10.3f} {r['solver_p99_ms']:>7.3f} "
+            f"{ratio:>6} {r['cpu_p50_ms']:>8.3f} {r['cpu_p99_ms']:>7.3f} "
+            f"{r['pieces_mean']:>6.2f} {r['fallbacks']:>5} {r['truncated']:>5}  "
+            f"{targets or 'none'}"
         )
-    return 0
+    return _verdict(args.check, missed)
+
+
+def _verdict(check: bool, missed: list[str]) -> int:
+    """Return the exit status: 1 when ``check`` and a target was missed (named on stderr)."""
+    if not check or not missed:
+        return 0
+    print(f"mpc4wis bench --check: {len(missed)} target(s) missed:", file=sys.stderr)
+    for line in missed:
+        print(f"  {line}", file=sys.stderr)
+    return 1
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -101,6 +126,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         help="the trackers' time budget per tick (default: none)",
     )
     parser.add_argument("--list", action="store_true", help="list the cases and exit")
+    parser.add_argument(
+        "--check",
+        action="store_true",
+        help="exit with status 1 when a case misses a target (each named on stderr)",
+    )
     parser.add_argument(
         "--plot",
         type=Path,

@@ -395,7 +395,8 @@ def plot_bench(cases: list[dict[str, Any]], control_period_ms: float = 10.0) -> 
         ax.scatter(
             x + 0.2, [c["max_ms"] for c in cases], marker="x", s=14, color="0.3", label="max"
         )
-    ax.scatter(x, [c["target_ms"] for c in cases], marker="_", s=400, color="k", label="target")
+    targets = [np.nan if c.get("target_ms") is None else c["target_ms"] for c in cases]
+    ax.scatter(x, targets, marker="_", s=400, color="k", label="target")
     ax.axhline(
         control_period_ms, color="tab:red", ls="--", label=f"{control_period_ms:g} ms period"
     )

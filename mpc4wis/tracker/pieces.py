@@ -18,6 +18,7 @@ from scipy.optimize import nnls
 from mpc4wis.constraints import HalfSpaces, smooth_set
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
+from mpc4wis.tracker.kernels import piece_bounds
 from mpc4wis.tracker.problem import QpLayout
 
 __all__ = ["PieceSet", "max_piece_rows"]
@@ -179,6 +180,27 @@ class PieceSet:
         box = np.sum(self._weights * (np.clip(ref, lower, upper) - ref) ** 2, axis=-1)
         bound = np.sum(np.maximum(half, box[None, :]), axis=1)
         return depth, bound * (1.0 - 1e-9)
+
+    def compiled_reference_terms(
+        self, ref: FloatArray, v0: FloatArray, margin: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Return :meth:`reference_terms` from its compiled twin (equal to rounding)."""
+        n_p, m_p = self.real.shape
+        if m_p == 0 or n_p == 0:
+            return self.reference_terms(ref, v0, margin)
+        accel = np.broadcast_to(self._accel_step, (3,))
+        depth, bound = piece_bounds(
+            self.rows,
+            self.real,
+            self._inv_norm,
+            ref,
+            v0,
+            margin,
+            np.ascontiguousarray(accel, dtype=np.float64),
+            self._vmax,
+            self._weights,
+        )
+        return depth, bound
 
     def dominated(
         self, p: int, active: NDArray[np.bool_], margins: FloatArray

@@ -58,6 +58,7 @@ from mpc4wis.constraints import HalfSpaces
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.geometry import FloatArray, wrap_angles
 from mpc4wis.model import Robot
+from mpc4wis.tracker.kernels import steer_block
 from mpc4wis.tracker.settings import ProblemSettings
 
 __all__ = ["QpLayout", "QpProblem", "build_qp", "qp_layout"]
@@ -149,6 +150,8 @@ class QpLayout:
         contact = robot.contact_matrix
         self._mx = np.ascontiguousarray(contact[:, 0, :])
         self._my = np.ascontiguousarray(contact[:, 1, :])
+        self._mx.setflags(write=False)
+        self._my.setflags(write=False)
         self._singular2 = problem.steer_singular_speed_m_s**2
         self._steer_step = robot.max_steer_rate_rad_s * problem.dt_s
         self._wheel_rows = self._wheel_polygon_rows()  # (W, 3) per step, two-sided
@@ -223,6 +226,9 @@ class QpLayout:
         self._base_data = self._base_values[order]
         self._base_data.setflags(write=False)
         self._base_l, self._base_u = self._constant_bounds()
+        # scratch of the compiled steering rows (copied into the caller's data at once)
+        steer = self.blocks.get("steer")
+        self._steer_values = np.empty(0 if steer is None else steer.data_index.size)
 
     # -- structure ------------------------------------------------------------------------
     def base_data(self) -> FloatArray:
@@ -307,6 +313,26 @@ class QpLayout:
         lo.setflags(write=False)
         hi.setflags(write=False)
         return lo, hi
+
+    @property
+    def mx(self) -> FloatArray:
+        """(n_w, 3) read-only rows of the wheels' contact velocities: ``u_x = mx·v``."""
+        return self._mx
+
+    @property
+    def my(self) -> FloatArray:
+        """(n_w, 3) read-only rows of the wheels' contact velocities: ``u_y = my·v``."""
+        return self._my
+
+    @property
+    def singular2(self) -> float:
+        """Squared contact speed below which a wheel has no steering row in [(m/s)^2]."""
+        return float(self._singular2)
+
+    @property
+    def steer_step_rad(self) -> float:
+        """Largest steering change of one step in [rad] (``max_steer_rate·dt``)."""
+        return float(self._steer_step)
 
     @property
     def wheel_rows(self) -> FloatArray:
@@ -494,9 +520,30 @@ class QpLayout:
         hi: FloatArray,
         v0: FloatArray,
         linearisation: FloatArray,
+        compiled: bool = False,
     ) -> None:
-        """Write the steering block into ``data``, ``lo`` and ``hi`` in place."""
+        """Write the steering block into ``data``, ``lo`` and ``hi`` in place.
+
+        ``compiled`` computes the rows with :func:`mpc4wis.tracker.kernels.steer_block`
+        instead of :meth:`steer_rows` (its numpy reference).
+        """
         block = self.blocks["steer"]
+        if compiled:
+            values = self._steer_values
+            s_lo, s_hi = lo[block.start : block.stop], hi[block.start : block.stop]
+            steer_block(
+                v0,
+                linearisation,
+                self._mx,
+                self._my,
+                self._singular2,
+                self._steer_step,
+                values,
+                s_lo,
+                s_hi,
+            )
+            data[block.data_index] = values
+            return
         values, s_lo, s_hi = self.steer_rows(v0, linearisation)
         data[block.data_index] = values
         lo[block.start : block.stop] = s_lo
@@ -520,7 +567,7 @@ def qp_layout(robot: Robot, problem: ProblemSettings, piece_rows: int) -> QpLayo
 def check_velocity(v: ArrayLike, name: str) -> FloatArray:
     """Return ``v`` as a finite (3,) float array, or raise :class:`ConfigurationError`."""
     arr = np.array(v, dtype=np.float64)
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+    if arr.shape != (3,) or not np.isfinite(arr).all():
         raise ConfigurationError(f"{name}: expected a finite (3,) body velocity, got {arr!r}")
     return arr
 
@@ -530,7 +577,7 @@ def check_horizon(values: ArrayLike, horizon: int, name: str) -> FloatArray:
     arr = np.array(values, dtype=np.float64)
     if arr.shape == (3,):
         arr = np.tile(arr, (horizon, 1))
-    if arr.shape != (horizon, 3) or not np.all(np.isfinite(arr)):
+    if arr.shape != (horizon, 3) or not np.isfinite(arr).all():
         raise ConfigurationError(
             f"{name}: expected finite values of shape ({horizon}, 3) or (3,), got shape "
             f"{arr.shape}"

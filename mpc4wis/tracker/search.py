@@ -26,6 +26,7 @@ from mpc4wis.constraints import check_branches
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import BRANCH_FORWARD, BRANCH_REVERSED, Robot
+from mpc4wis.tracker import kernels
 from mpc4wis.tracker.pieces import PieceSet, max_piece_rows
 from mpc4wis.tracker.problem import QpLayout, check_horizon, check_velocity, qp_layout
 from mpc4wis.tracker.settings import SearchSettings, TrackerSettings
@@ -74,6 +75,10 @@ class TrackerSolution:
         The fraction of the solved first step that ``command`` takes: 1.0, or less when
         the step was shortened to keep the steering rate; the horizon is then moved
         toward ``v_0`` by the same fraction.
+    solver_time_s
+        The solver's own time in this tick in [s], summed over its QPs, as the solver
+        reports it (its set-up and solve; 0 for a solver that reports none): what is
+        left of ``solve_time_s`` is the tracker's own work.
     """
 
     command: FloatArray
@@ -88,6 +93,7 @@ class TrackerSolution:
     truncated: bool = False
     steer_corrected: bool = False
     steer_scale: float = 1.0
+    solver_time_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -104,12 +110,18 @@ class QpResult:
         True when ``x`` may be used (the tracker still checks its feasibility).
     dual
         The multipliers of the rows (m,), for warm starts, or None.
+    solver_time_s
+        The solver's own time for this QP in [s] (0 when it reports none).
+    ax
+        ``A x`` (m,) when the backend has it at hand (saves the tracker the product).
     """
 
     x: FloatArray | None
     status: str
     ok: bool
     dual: FloatArray | None = None
+    solver_time_s: float = 0.0
+    ax: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -141,13 +153,20 @@ class _Tick:
         s = search
         self.start, self.budget_start = start, budget_start
         self.key, self.v0, self.ref, self.pieces = key, v0, ref, pieces
-        self.depth0 = pieces.depth(v0)
+        compiled = s.compiled and pieces.real.size > 0
+        self.depth0 = (
+            kernels.piece_depths(pieces.rows, pieces.real, v0) if compiled else pieces.depth(v0)
+        )
         candidates = np.flatnonzero(self.depth0 >= -s.piece_tolerance_m_s)
         if candidates.size == 0:
             # v_0 is outside the smooth set: try the pieces it could enter in one step.
             candidates = np.flatnonzero(pieces.reachable(self.depth0) >= 0.0)
         # the depth asked of each piece's rows: never more than v_0 has (module notes)
-        target = layout.margin_targets(ref)
+        if s.compiled:
+            p = layout.problem
+            target = kernels.margin_targets(ref, p.margin_m_s, p.margin_ramp_m_s)
+        else:
+            target = layout.margin_targets(ref)
         self.margins = np.minimum(target[None, :], np.maximum(self.depth0, 0.0)[:, None])
         if candidates.size <= 1:
             # nothing to rank or prune (pruning compares a second piece with the first):
@@ -155,9 +174,14 @@ class _Tick:
             self.bound = np.zeros(len(pieces))
             self.order = candidates
         else:
-            ref_depth, self.bound = pieces.reference_terms(ref, v0, self.margins)
+            ref_depth, self.bound = (
+                pieces.compiled_reference_terms(ref, v0, self.margins)
+                if compiled
+                else pieces.reference_terms(ref, v0, self.margins)
+            )
             self.order = candidates[np.lexsort((-ref_depth[candidates], self.bound[candidates]))]
         self.solved = 0
+        self.solver_time_s = 0.0
         self.truncated = False
         self.reasons: list[str] = []
 
@@ -251,7 +275,10 @@ class Tracker(ABC):
         self._a_matrix = self.layout.matrix(np.zeros(self.layout.nnz))
         #: Rows of A whose violation is checked (a backend with exact rows narrows it).
         self._checked_rows = self.layout.n_rows
-        self._steer = SteerStep(robot, self.problem)
+        self._steer = SteerStep(robot, self.problem, self.search.compiled)
+        self._compiled = self.search.compiled
+        self._accel_step = robot.max_body_accel * self.problem.dt_s
+        self._r_diag = np.asarray(self.problem.smoothness_weight, dtype=np.float64)
         self.fallbacks = 0
         self.truncations = 0
         self.steer_corrections = 0
@@ -453,7 +480,10 @@ class Tracker(ABC):
         # The budget starts once the pieces exist: building a branch vector's pieces is a
         # one-off set-up that prepare() moves out of the loop.
         tick = _Tick(start, time.perf_counter(), key, v0_, ref, pieces, layout, s)
-        q, _ = layout.cost_vector(v0_, ref)
+        if self._compiled:
+            q = kernels.cost_vector(v0_, ref, layout.step_weights, self._r_diag)
+        else:
+            q, _ = layout.cost_vector(v0_, ref)
         base_data, base_lo, base_hi = self._base_problem(v0_, lin)
 
         best: _Best | None = None
@@ -485,7 +515,7 @@ class Tracker(ABC):
             else:
                 self._eval_warm[wkey] = (x, raw.dual)
             horizon = x.reshape(prob.horizon, 3)
-            cost = layout.cost(v0_, ref, horizon)
+            cost = self._cost(tick, horizon)
             # a tie (closer than solver accuracy at tight tolerances) keeps the piece tried
             # first, so that backends solved that accurately choose alike
             if best is None or cost < best.cost - (_TIE_REL * abs(best.cost) + _TIE_ABS):
@@ -494,7 +524,7 @@ class Tracker(ABC):
                 )
                 gap_floor = cost * (1.0 - s.piece_gap) - s.piece_gap_abs
             active = self._active_piece_rows(tick, p, ax, lo)
-            if s.early_exit and not np.any(active):
+            if s.early_exit and not active.any():
                 break  # optimal without the smooth set, so for every piece
             if s.prune_dominated and raw.status == "solved":
                 # only a converged optimum: an iterate cut off at max_iter or the time
@@ -559,7 +589,7 @@ class Tracker(ABC):
             if accepted is None:
                 return raw, None
             x, ax = accepted
-            if _within(ax, lo, hi, wheel, s.active_tolerance_m_s):
+            if self._within(ax, lo, hi, wheel, s.active_tolerance_m_s):
                 return raw, accepted
             left = self._time_left(tick)
             if left is not None and left <= 0.0:
@@ -583,7 +613,7 @@ class Tracker(ABC):
         lo, hi = layout.base_bounds(v0)
         data = layout.base_data()
         if self.problem.steer_rate_linearisation:
-            layout.set_steer(data, lo, hi, v0, linearisation)
+            layout.set_steer(data, lo, hi, v0, linearisation, self.search.compiled)
         return data, lo, hi
 
     def _piece_problem(
@@ -591,6 +621,17 @@ class Tracker(ABC):
     ) -> tuple[FloatArray, FloatArray]:
         """Return fresh A values and lower bounds with piece ``p``'s rows and margins."""
         block = self.layout.blocks["piece"]
+        if self._compiled:
+            data, lo = kernels.piece_problem(
+                base_data,
+                base_lo,
+                block.data_index,
+                tick.pieces.values[p],
+                tick.pieces.real[p],
+                tick.margins[p],
+                block.start,
+            )
+            return data, lo
         data = base_data.copy()
         data[block.data_index] = tick.pieces.values[p]
         lo = base_lo.copy()
@@ -603,15 +644,21 @@ class Tracker(ABC):
     ) -> tuple[FloatArray, FloatArray] | None:
         """Count a solve; return its ``(x, A x)`` if usable, else note why and return None."""
         tick.solved += 1
+        tick.solver_time_s += raw.solver_time_s
         tick.truncated |= raw.status == "time_limit"
         x = raw.x
-        if x is None or not raw.ok or not np.all(np.isfinite(x)):
+        if x is None or not raw.ok or not np.isfinite(x).all():
             tick.reasons.append(raw.status)
             return None
-        self._a_matrix.data[:] = data
-        ax: FloatArray = self._a_matrix @ x
+        ax = raw.ax
+        if ax is None:
+            self._a_matrix.data[:] = data
+            ax = self._a_matrix @ x
         n = self._checked_rows
-        viol = max(float(np.max(lo[:n] - ax[:n])), float(np.max(ax[:n] - hi[:n])), 0.0)
+        if self._compiled:
+            viol = float(kernels.max_violation(ax, lo, hi, n))
+        else:
+            viol = max(float(np.max(lo[:n] - ax[:n])), float(np.max(ax[:n] - hi[:n])), 0.0)
         if viol > self.search.feasibility_tolerance:
             tick.reasons.append(f"{raw.status} (violation {viol:.2g})")
             return None
@@ -623,13 +670,19 @@ class Tracker(ABC):
         if block is None:
             return True
         rows = slice(block.start, block.stop)
-        return _within(ax, lo, hi, rows, -self.search.active_tolerance_m_s)
+        return self._within(ax, lo, hi, rows, -self.search.active_tolerance_m_s)
 
     def _active_piece_rows(
         self, tick: _Tick, p: int, ax: FloatArray, lo: FloatArray
     ) -> NDArray[np.bool_]:
         """Return (N, m_p) True where a real row of piece ``p`` is active at ``ax``."""
         block = self.layout.blocks["piece"]
+        if self._compiled:
+            tol = self.search.active_tolerance_m_s
+            active: NDArray[np.bool_] = kernels.active_rows(
+                ax, lo, block.start, tick.pieces.real[p], self.problem.horizon, tol
+            )
+            return active
         slack = (ax[block.start : block.stop] - lo[block.start : block.stop]).reshape(
             self.problem.horizon, -1
         )
@@ -658,7 +711,7 @@ class Tracker(ABC):
                 int(pieces.indices[inside[np.argmax(tick.depth0[inside])]]) if inside.size else -1
             )
             command, status = horizon[0].copy(), f"fallback: {reason}"
-            cost = self.layout.cost(tick.v0, tick.ref, horizon)
+            cost = self._cost(tick, horizon)
         else:
             command = self._clipped(tick.v0, best.horizon[0])
             horizon, piece_index = best.horizon.copy(), int(pieces.indices[best.piece])
@@ -666,7 +719,7 @@ class Tracker(ABC):
             if scale < 1.0:
                 command = tick.v0 + scale * (command - tick.v0)
                 horizon = tick.v0 + scale * (horizon - tick.v0)
-                cost = self.layout.cost(tick.v0, tick.ref, horizon)
+                cost = self._cost(tick, horizon)
         return TrackerSolution(
             command=command,
             horizon=horizon,
@@ -680,14 +733,43 @@ class Tracker(ABC):
             truncated=tick.truncated,
             steer_corrected=corrected,
             steer_scale=scale,
+            solver_time_s=tick.solver_time_s,
         )
 
     def _clipped(self, v0: FloatArray, v1: FloatArray) -> FloatArray:
         """Return ``v1`` clipped to one accel step from ``v0`` and to the velocity box."""
-        step = self.robot.max_body_accel * self.problem.dt_s
-        vmax = self.robot.max_body_velocity
-        out: FloatArray = np.clip(np.clip(v1, v0 - step, v0 + step), -vmax, vmax)
+        step, vmax = self._accel_step, self.robot.max_body_velocity
+        if self._compiled:
+            out: FloatArray = kernels.clipped_step(v0, v1, step, vmax)
+            return out
+        out = np.clip(np.clip(v1, v0 - step, v0 + step), -vmax, vmax)
         return out
+
+    def _cost(self, tick: _Tick, horizon: FloatArray) -> float:
+        """Return the full cost J of a horizon (N, 3) from the tick's start and reference."""
+        if self._compiled:
+            weights = self.layout.step_weights
+            return float(kernels.horizon_cost(tick.v0, tick.ref, horizon, weights, self._r_diag))
+        return self.layout.cost(tick.v0, tick.ref, horizon)
+
+    def _within(
+        self, ax: FloatArray, lo: FloatArray, hi: FloatArray, rows: slice, tol: float
+    ) -> bool:
+        """Return True when ``lo - tol <= ax <= hi + tol`` on ``rows`` (see :func:`_within`)."""
+        if self._compiled:
+            return bool(kernels.rows_within(ax, lo, hi, rows.start, rows.stop, tol))
+        return _within(ax, lo, hi, rows, tol)
+
+    def _steps_within(self, v0: FloatArray, horizon: FloatArray) -> bool:
+        """Return True when no wheel turns by more than one steering step per step."""
+        layout = self.layout
+        if self._compiled:
+            return bool(
+                kernels.steps_within(
+                    v0, horizon, layout.mx, layout.my, layout.singular2, layout.steer_step_rad
+                )
+            )
+        return layout.steer_within_step(v0, horizon)
 
     def _steer_checked(self, tick: _Tick, best: _Best, q: FloatArray) -> tuple[_Best, float, bool]:
         """Check the first step's steering change exactly; correct it where it fails.
@@ -744,7 +826,7 @@ class Tracker(ABC):
             return None
         x, ax = accepted
         horizon = x.reshape(self.problem.horizon, 3)
-        cost = self.layout.cost(tick.v0, tick.ref, horizon)
+        cost = self._cost(tick, horizon)
         return _Best(cost, best.piece, horizon, raw.status, raw.dual, self._steer_free(ax, lo, hi))
 
     def _relinearise(self, tick: _Tick, best: _Best, q: FloatArray) -> _Best:
@@ -763,13 +845,13 @@ class Tracker(ABC):
         p, s, layout = self.problem, self.search, self.layout
         steer = slice(layout.blocks["steer"].start, layout.blocks["steer"].stop)
         for _ in range(s.steer_passes - 1):
-            if best.steer_free and layout.steer_within_step(tick.v0, best.horizon):
+            if best.steer_free and self._steps_within(tick.v0, best.horizon):
                 break  # the skip below, found without building the rows
             base_data, base_lo, hi = self._base_problem(tick.v0, best.horizon)
             data, lo = self._piece_problem(tick, best.piece, base_data, base_lo)
             x0 = best.horizon.reshape(-1)
             self._a_matrix.data[:] = data
-            if best.steer_free and _within(self._a_matrix @ x0, lo, hi, steer, 1e-9):
+            if best.steer_free and self._within(self._a_matrix @ x0, lo, hi, steer, 1e-9):
                 break
             left = self._time_left(tick)
             if left is not None and left <= 0.0:
@@ -784,7 +866,7 @@ class Tracker(ABC):
             moved = float(np.max(np.abs(x - x0)))
             horizon = x.reshape(p.horizon, 3)
             best = _Best(
-                layout.cost(tick.v0, tick.ref, horizon),
+                self._cost(tick, horizon),
                 best.piece,
                 horizon,
                 raw.status,

@@ -166,6 +166,10 @@ class SearchSettings:
         (:meth:`~mpc4wis.tracker.search.Tracker.prepare` does it up front). The budget
         bounds the tick time in a real-time loop, at the price of results that depend on
         the machine's speed: leave it None in simulations that must be reproducible.
+    compiled
+        Run the tick's hot path on the compiled kernels of
+        :mod:`mpc4wis.tracker.kernels` (numba); False runs their numpy references
+        (slower; the results agree to rounding).
     """
 
     lazy_wheel_rows: bool = True
@@ -182,6 +186,7 @@ class SearchSettings:
     active_tolerance_m_s: float = 1e-4
     feasibility_tolerance: float = 1e-3
     time_budget_s: float | None = None
+    compiled: bool = True
 
     def __post_init__(self) -> None:
         check_fields(
@@ -208,6 +213,7 @@ class SearchSettings:
                 "prune_contained",
                 "prune_bound",
                 "prune_dominated",
+                "compiled",
             ),
         )
 

@@ -44,6 +44,7 @@ import numpy as np
 
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import BRANCH_REVERSED, SINGULAR_SPEED_M_S, Robot
+from mpc4wis.tracker.kernels import short_turns_within
 from mpc4wis.tracker.settings import ProblemSettings
 
 __all__ = ["STEER_CHECK_TOLERANCE", "SteerStep"]
@@ -63,9 +64,12 @@ class SteerStep:
         The drive.
     problem
         The problem settings (``dt_s`` and ``steer_singular_speed_m_s``).
+    compiled
+        Run the cheap test of :meth:`within` on its compiled twin
+        (:func:`mpc4wis.tracker.kernels.short_turns_within`).
     """
 
-    def __init__(self, robot: Robot, problem: ProblemSettings) -> None:
+    def __init__(self, robot: Robot, problem: ProblemSettings, compiled: bool = False) -> None:
         n = robot.n_wheels
         self.n_wheels = n
         # one product gives (u_x; u_y) of every wheel for several velocities
@@ -92,6 +96,9 @@ class SteerStep:
         # the gap outside the range is narrower than it: then within() takes the exact path.
         gap = _TWO_PI - (hi - lo)
         self._short_way = bool(passing < 0.5 * math.pi and np.all(self._free | (gap > passing)))
+        self._compiled = compiled
+        self._mc_re = np.ascontiguousarray(robot.contact_matrix[:, 0])
+        self._mc_im = np.ascontiguousarray(robot.contact_matrix[:, 1])
 
     def _offset(self, branches: tuple[int, ...]) -> FloatArray:
         """Return the (N,) angle a branch adds to the contact direction (π when reversed)."""
@@ -138,7 +145,10 @@ class SteerStep:
         0``, passes). Only when it fails, or when a range is too wide for a short turn to
         be the shaft's turn, is :meth:`ratio` computed.
         """
-        if self._short_way:
+        if self._short_way and self._compiled:
+            if short_turns_within(self._mc_re, self._mc_im, v0, v1, self._tan_pass, self._start):
+                return True
+        elif self._short_way:
             z0 = self._mc @ v0
             w = (self._mc @ v1) * z0.conj()
             # (methods and operators, not np.any / np.abs: their wrappers cost more than

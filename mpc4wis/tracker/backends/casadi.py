@@ -175,13 +175,14 @@ class CasadiTracker(Tracker):
         stats = self._conic.stats()
         ok = bool(stats.get("success", False))
         status = str(stats.get("return_status", ""))
+        own = float(stats.get("t_wall_solver", 0.0))
         x = np.asarray(res["x"], dtype=np.float64).reshape(-1)
         if not ok:
             lowered = status.lower()
             name = "infeasible" if "infeas" in lowered else f"failed ({status})"
-            return QpResult(None, name, False)
+            return QpResult(None, name, False, solver_time_s=own)
         if self._nlp is None:
-            return QpResult(x, "solved", True)
+            return QpResult(x, "solved", True, solver_time_s=own)
         return self._solve_nlp(q, lo, hi, data, x)
 
     # -- exact steering-rate NLP -----------------------------------------------------------

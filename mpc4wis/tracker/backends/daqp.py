@@ -9,27 +9,35 @@ other backends (:mod:`mpc4wis.tracker.problem`): the velocity rows go in as simp
 rows without a finite bound (padding of the piece block, steering rows on the singular
 line) are dropped, and every solve starts cold.
 
+With ``SearchSettings.compiled`` (the default) the QP goes to DAQP as the least-distance
+problem DAQP would form from it, built by a compiled kernel from the sparse rows and a
+factor of the Hessian computed once (:mod:`mpc4wis.tracker.kernels`): DAQP's own set-up
+then skips the factorisation and the dense product that are most of its time on these
+QPs, the iterations are the same and the solution agrees to rounding. Without it the QP
+is handed over as it is (the reference).
+
 Uses the ``daqp`` package (a dependency of mpc4wis).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
 from mpc4wis.errors import ConfigurationError, check_integer
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
+from mpc4wis.tracker.kernels import DAQP_INF, ldp_problem, ldp_solution
+from mpc4wis.tracker.problem import IntArray, QpLayout
 from mpc4wis.tracker.search import QpResult, Tracker
 from mpc4wis.tracker.settings import TrackerSettings
 
 __all__ = ["DaqpOptions", "DaqpTracker"]
 
 
-#: DAQP's infinity: bounds beyond it are absent.
-_DAQP_INF = 1e30
+_DAQP_INF = DAQP_INF
 #: DAQP's exit flag for a solve stopped at its time limit.
 _TIME_LIMIT = -7
 
@@ -90,6 +98,8 @@ class DaqpTracker(Tracker):
         self._vel = np.arange(vel.start, vel.stop)
         self._general = np.setdiff1d(np.arange(layout.n_rows), self._vel)
         self._settings = {"iter_limit": self.options.max_iter}
+        if self.search.compiled:
+            self._ldp = _LeastDistance(layout)
 
     def _solve_qp(
         self,
@@ -100,6 +110,19 @@ class DaqpTracker(Tracker):
         warm: tuple[FloatArray, FloatArray | None] | None,
         time_limit_s: float | None = None,
     ) -> QpResult:
+        # No warm start: measured on the timing cases, DAQP started from the previous
+        # dual's active set took more iterations than from an empty one (the cold start
+        # of a dual active-set method is the unconstrained optimum, already close here).
+        del warm
+        limit = 0.0 if time_limit_s is None else time_limit_s
+        if self.search.compiled:
+            return self._ldp.solve(self._solve, q, lo, hi, data, limit, self._settings)
+        return self._solve_as_qp(q, lo, hi, data, limit)
+
+    def _solve_as_qp(
+        self, q: FloatArray, lo: FloatArray, hi: FloatArray, data: FloatArray, limit: float
+    ) -> QpResult:
+        """Hand DAQP the QP as it is: velocity rows as simple bounds, absent rows dropped."""
         self._a_matrix.data[:] = data
         a_full = self._a_matrix.toarray()
         rows = self._general[np.isfinite(lo[self._general]) | np.isfinite(hi[self._general])]
@@ -109,27 +132,119 @@ class DaqpTracker(Tracker):
         lower = np.maximum(lo[index], -_DAQP_INF)
         a = np.ascontiguousarray(a_full[rows])
         sense = np.zeros(index.size, dtype=np.intc)
-        # No warm start: measured on the timing cases, DAQP started from the previous
-        # dual's active set took more iterations than from an empty one (the cold start
-        # of a dual active-set method is the unconstrained optimum, already close here).
-        del warm
         try:
             x, _, flag, info = self._solve(
-                self._h,
-                q,
-                a,
-                upper,
-                lower,
-                sense,
-                time_limit=0.0 if time_limit_s is None else time_limit_s,
-                **self._settings,
+                self._h, q, a, upper, lower, sense, time_limit=limit, **self._settings
             )
         except (ValueError, RuntimeError) as exc:
             return QpResult(None, f"error: {exc}", False)
+        own = _own_time(info)
         if flag <= 0:
-            # a dual method's iterate is not primal feasible before the end: nothing to keep
-            names = {-1: "infeasible", _TIME_LIMIT: "time_limit"}
-            return QpResult(None, names.get(flag, f"failed (exitflag {flag})"), False)
+            return _failed(flag, own)
         full = np.zeros(self.layout.n_rows)
         full[index] = np.asarray(info["lam"], dtype=np.float64)
-        return QpResult(np.asarray(x, dtype=np.float64), "solved", True, full)
+        return QpResult(np.asarray(x, dtype=np.float64), "solved", True, full, own)
+
+
+class _LeastDistance:
+    """The layout's QPs as DAQP's least-distance problem (module notes), with its buffers.
+
+    ``H = R^T R`` is factored once; every row of the layout goes to DAQP as a general
+    row in layout order (rows with no finite bound become inactive unit rows), so that
+    the multipliers come back in layout order.
+    """
+
+    def __init__(self, layout: QpLayout) -> None:
+        n, m = layout.n_vars, layout.n_rows
+        upper_r = np.linalg.cholesky(layout.hessian.toarray()).T
+        self._rinv = np.ascontiguousarray(np.triu(np.linalg.inv(upper_r)))
+        indptr = layout.indptr
+        self._col = np.repeat(np.arange(n, dtype=np.int64), np.diff(indptr))
+        self._row = layout.indices.astype(np.int64)
+        self._m = np.zeros((m, n))
+        self._upper, self._lower = np.zeros(m), np.zeros(m)
+        self._x_free = np.zeros(n)
+        self._eye, self._zero = np.eye(n), np.zeros(n)
+        self._sense = np.zeros(m, dtype=np.intc)
+        self._n_rows = m
+        # only the piece and steering rows change between QPs: the other rows of M are
+        # formed once here (every row "changing" the first time)
+        blocks = [layout.blocks[b] for b in ("piece", "steer") if b in layout.blocks]
+        self._changing = np.sort(np.concatenate([b.data_index for b in blocks])).astype(np.int64)
+        self._changing_rows = np.concatenate(
+            [np.arange(b.start, b.stop, dtype=np.int64) for b in blocks]
+        )
+        lo, hi = layout.base_bounds(np.zeros(3))
+        every, rows = np.arange(layout.nnz, dtype=np.int64), np.arange(m, dtype=np.int64)
+        self._ldp(layout.base_data(), self._zero, lo, hi, every, rows)
+
+    def _ldp(
+        self,
+        data: FloatArray,
+        q: FloatArray,
+        lo: FloatArray,
+        hi: FloatArray,
+        changing: IntArray,
+        changing_rows: IntArray,
+    ) -> None:
+        """Form the least-distance problem of a QP in the buffers (the changing rows)."""
+        ldp_problem(
+            data,
+            q,
+            lo,
+            hi,
+            self._row,
+            self._col,
+            self._rinv,
+            changing,
+            changing_rows,
+            self._m,
+            self._upper,
+            self._lower,
+            self._x_free,
+        )
+
+    def solve(
+        self,
+        solver: Any,
+        q: FloatArray,
+        lo: FloatArray,
+        hi: FloatArray,
+        data: FloatArray,
+        limit: float,
+        settings: dict[str, Any],
+    ) -> QpResult:
+        """Solve one QP through ``solver`` (``daqp.solve``); ``limit`` in [s] (0: none)."""
+        row, col, rinv = self._row, self._col, self._rinv
+        self._ldp(data, q, lo, hi, self._changing, self._changing_rows)
+        try:
+            z, _, flag, info = solver(
+                self._eye,
+                self._zero,
+                self._m,
+                self._upper,
+                self._lower,
+                self._sense,
+                time_limit=limit,
+                **settings,
+            )
+        except (ValueError, RuntimeError) as exc:
+            return QpResult(None, f"error: {exc}", False)
+        own = _own_time(info)
+        if flag <= 0:
+            return _failed(flag, own)
+        x, ax = ldp_solution(
+            np.asarray(z, dtype=np.float64), self._x_free, rinv, data, row, col, self._n_rows
+        )
+        return QpResult(x, "solved", True, np.asarray(info["lam"], dtype=np.float64), own, ax)
+
+
+def _own_time(info: dict[str, Any]) -> float:
+    """Return DAQP's own time of one call (set-up and solve) in [s]."""
+    return float(info.get("setup_time", 0.0)) + float(info.get("solve_time", 0.0))
+
+
+def _failed(flag: int, own: float) -> QpResult:
+    # a dual method's iterate is not primal feasible before the end: nothing to keep
+    names = {-1: "infeasible", _TIME_LIMIT: "time_limit"}
+    return QpResult(None, names.get(flag, f"failed (exitflag {flag})"), False, solver_time_s=own)

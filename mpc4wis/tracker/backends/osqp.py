@@ -174,6 +174,17 @@ class OsqpTracker(Tracker):
                 self._inaccurate: "solved_inaccurate",
                 self._time_limit: "time_limit",
             }.get(status, "max_iter")
-            return QpResult(np.array(solution.x), name, True, np.array(solution.y))
+            return QpResult(
+                np.array(solution.x), name, True, np.array(solution.y), _own_time(info)
+            )
         name = "infeasible" if status in self._infeasible else str(info.status)
-        return QpResult(None, name, False)
+        return QpResult(None, name, False, solver_time_s=_own_time(info))
+
+
+def _own_time(info: Any) -> float:
+    """Return OSQP's own time of the last call in [s]: data update, solve and polish."""
+    return float(
+        getattr(info, "update_time", 0.0)
+        + getattr(info, "solve_time", 0.0)
+        + getattr(info, "polish_time", 0.0)
+    )

@@ -1,0 +1,489 @@
+r"""Compiled kernels of the tracker's tick (numba), each the twin of a numpy reference.
+
+A tracker tick is a few hundred small numpy calls; on four wheels and a horizon of ten
+each costs more in dispatch than in arithmetic. The kernels here do the per-tick work
+of the hot path in one compiled call each, writing into buffers their caller owns:
+
+:func:`steer_block`
+    the linearised steering-rate rows (values and bounds), the twin of
+    :meth:`mpc4wis.tracker.problem.QpLayout.steer_rows`;
+:func:`ldp_problem` and :func:`ldp_solution`
+    the tracker QP as the least-distance problem that DAQP solves internally (see
+    below), the twin of handing the QP to DAQP as it is;
+:func:`short_turns_within`
+    the cheap sufficient test of :meth:`mpc4wis.tracker.steering.SteerStep.within`.
+
+The numpy versions stay the reference: the tests compare every kernel with its twin on
+random inputs, and ``DaqpOptions(compiled=False)`` runs the tracker on the references.
+
+The least-distance problem
+    DAQP solves ``min 1/2 x^T H x + f^T x, l <= A x <= u`` by factoring ``H = R^T R``
+    and solving for ``z = R x + R^{-T} f``: ``min 1/2 |z|^2, l - A x_u <= M z <= u - A
+    x_u`` with ``M = A R^{-1}`` and ``x_u = -H^{-1} f``. Its set-up forms ``M`` densely
+    for every row (``n^2/2`` products per row), most of its time on the tracker's QPs.
+    ``H`` is the same in every tick, and each row of ``A`` has three or six entries, so
+    :func:`ldp_problem` forms ``M`` from the sparse rows and a ``R^{-1}`` computed once
+    (six rows of ``R^{-1}`` per row instead of a dense product) and hands DAQP the
+    least-distance problem itself (``H = I``, for which DAQP skips the factorisation and
+    the product). The iterations are those DAQP would make on the QP; the solution
+    agrees to rounding (``x = R^{-1} z + x_u``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from mpc4wis.geometry import FloatArray
+
+__all__ = [
+    "DAQP_INF",
+    "active_rows",
+    "clipped_step",
+    "cost_vector",
+    "horizon_cost",
+    "ldp_problem",
+    "ldp_solution",
+    "margin_targets",
+    "max_violation",
+    "piece_bounds",
+    "piece_depths",
+    "piece_problem",
+    "rows_within",
+    "short_turns_within",
+    "steer_block",
+    "steps_within",
+]
+
+#: DAQP's infinity: a bound at or beyond it is absent.
+DAQP_INF = 1e30
+_TWO_PI = 2.0 * math.pi
+
+
+@njit(cache=True, nogil=True)
+def _wrap(angle: float) -> float:  # pragma: no cover - compiled
+    # as mpc4wis.geometry.wrap_angles: pi - ((pi - a) mod 2 pi), Python's modulo
+    return math.pi - ((math.pi - angle) % _TWO_PI)
+
+
+@njit(cache=True, nogil=True)
+def steer_block(  # pragma: no cover - compiled
+    v0: FloatArray,
+    lin: FloatArray,
+    mx: FloatArray,
+    my: FloatArray,
+    singular2: float,
+    steer_step: float,
+    values: FloatArray,
+    lo: FloatArray,
+    hi: FloatArray,
+) -> None:
+    """Write the steering block's values and bounds into ``values``, ``lo``, ``hi``.
+
+    Parameters
+    ----------
+    v0
+        (3,) present velocity.
+    lin
+        (N, 3) linearisation horizon.
+    mx, my
+        (n_w, 3) rows giving each wheel's contact velocity ``u_x = mx·v``, ``u_y = my·v``.
+    singular2
+        Squared contact speed below which a wheel has no steering row in [(m/s)^2].
+    steer_step
+        Largest steering change of one step in [rad].
+    values
+        (3·N·n_w + 3·(N-1)·n_w,) out: the rows at ``v_k``, then those at ``v_{k-1}``.
+    lo, hi
+        (N·n_w,) out: the rows' bounds (``∓inf`` where a row is inactive).
+    """
+    n_h, n_w = lin.shape[0], mx.shape[0]
+    ux = np.empty((n_h + 1, n_w))
+    uy = np.empty((n_h + 1, n_w))
+    for k in range(n_h + 1):
+        p0, p1, p2 = (
+            (v0[0], v0[1], v0[2]) if k == 0 else (lin[k - 1, 0], lin[k - 1, 1], lin[k - 1, 2])
+        )
+        for i in range(n_w):
+            ux[k, i] = p0 * mx[i, 0] + p1 * mx[i, 1] + p2 * mx[i, 2]
+            uy[k, i] = p0 * my[i, 0] + p1 * my[i, 1] + p2 * my[i, 2]
+    grad = np.zeros((n_h + 1, n_w, 3))
+    ok = np.empty((n_h + 1, n_w), dtype=np.bool_)
+    theta = np.empty((n_h + 1, n_w))
+    g0 = np.empty((n_h + 1, n_w))
+    norm2 = np.empty((n_h + 1, n_w))
+    for k in range(n_h + 1):
+        for i in range(n_w):
+            x, y = ux[k, i], uy[k, i]
+            s2 = x * x + y * y
+            ok[k, i] = s2 > singular2
+            inv2 = 1.0 / s2 if ok[k, i] else 0.0
+            theta[k, i] = math.atan2(y, x)
+            for j in range(3):
+                grad[k, i, j] = (x * my[i, j] - y * mx[i, j]) * inv2
+            g = grad[k, i]
+            g0[k, i] = g[0] * v0[0] + g[1] * v0[1] + g[2] * v0[2]
+            norm2[k, i] = g[0] * g[0] + g[1] * g[1] + g[2] * g[2]
+    now = 3 * n_h * n_w
+    for k in range(n_h):
+        for i in range(n_w):
+            r = k * n_w + i
+            active = ok[k + 1, i] and ok[k, i]
+            offset = _wrap(theta[k + 1, i] - theta[k, i]) if active else 0.0
+            hold = offset + g0[k + 1, i]
+            scale2 = norm2[k + 1, i]
+            if k > 0:
+                hold -= g0[k, i]
+                scale2 = max(scale2, norm2[k, i])
+            limit = max(steer_step, abs(hold) + 0.1 * steer_step)
+            inv = 1.0 / math.sqrt(scale2) if active else 0.0
+            for j in range(3):
+                values[3 * r + j] = grad[k + 1, i, j] * inv
+                if k > 0:
+                    values[now + 3 * (r - n_w) + j] = -grad[k, i, j] * inv
+            lo[r] = (-limit - offset) * inv if active else -np.inf
+            hi[r] = (limit - offset) * inv if active else np.inf
+
+
+@njit(cache=True, nogil=True)
+def ldp_problem(  # pragma: no cover - compiled
+    data: FloatArray,
+    q: FloatArray,
+    lo: FloatArray,
+    hi: FloatArray,
+    entry_row: np.ndarray,
+    entry_col: np.ndarray,
+    rinv: FloatArray,
+    changing: np.ndarray,
+    changing_rows: np.ndarray,
+    m_out: FloatArray,
+    upper: FloatArray,
+    lower: FloatArray,
+    x_free: FloatArray,
+) -> None:
+    """Write the least-distance problem of a QP into ``m_out``, ``upper``, ``lower``.
+
+    Parameters
+    ----------
+    data
+        (nnz,) the values of A, in the order of ``entry_row`` / ``entry_col``.
+    q
+        (n,) linear cost term.
+    lo, hi
+        (m,) bounds of the rows (``±inf`` where absent).
+    entry_row, entry_col
+        (nnz,) row and column of every entry of ``data``.
+    rinv
+        (n, n) upper-triangular ``R^{-1}`` of ``H = R^T R``.
+    changing, changing_rows
+        The entries of ``data`` that change between QPs and their rows: only these rows
+        of ``m_out`` are formed; the others hold ``A R^{-1}`` from an earlier call
+        (formed once, with every row in ``changing_rows``).
+    m_out
+        (m, n) in/out: ``M = A R^{-1}``; a changing row with no entry becomes the unit
+        row ``e_0`` with both bounds at :data:`DAQP_INF` (never active), so that DAQP's
+        row normalisation never divides by zero.
+    upper, lower
+        (m,) out: the bounds less ``A x_u``, clipped to ``±DAQP_INF``.
+    x_free
+        (n,) out: the unconstrained optimum ``x_u = -H^{-1} q``.
+    """
+    n, m = rinv.shape[0], lo.shape[0]
+    w = np.empty(n)
+    for i in range(n):  # w = R^{-T} q (R^{-1} upper triangular)
+        s = 0.0
+        for j in range(i + 1):
+            s += rinv[j, i] * q[j]
+        w[i] = s
+    for i in range(n):  # x_u = -R^{-1} w
+        s = 0.0
+        for j in range(i, n):
+            s += rinv[i, j] * w[j]
+        x_free[i] = -s
+    shift = np.zeros(m)
+    for e in range(data.shape[0]):
+        shift[entry_row[e]] += data[e] * x_free[entry_col[e]]
+    empty = np.zeros(m, dtype=np.bool_)
+    for r in changing_rows:
+        m_out[r, :] = 0.0
+        empty[r] = True
+    for e in changing:
+        a = data[e]
+        if a != 0.0:
+            r, c = entry_row[e], entry_col[e]
+            empty[r] = False
+            for j in range(c, n):
+                m_out[r, j] += a * rinv[c, j]
+    for r in range(m):
+        if empty[r]:
+            m_out[r, 0] = 1.0
+            upper[r], lower[r] = DAQP_INF, -DAQP_INF
+        else:
+            upper[r] = min(hi[r] - shift[r], DAQP_INF)
+            lower[r] = max(lo[r] - shift[r], -DAQP_INF)
+
+
+@njit(cache=True, nogil=True)
+def ldp_solution(  # pragma: no cover - compiled
+    z: FloatArray,
+    x_free: FloatArray,
+    rinv: FloatArray,
+    data: FloatArray,
+    entry_row: np.ndarray,
+    entry_col: np.ndarray,
+    m: int,
+) -> tuple[FloatArray, FloatArray]:
+    """Return ``x = R^{-1} z + x_u`` and ``A x`` (m,) from the least-distance solution."""
+    n = z.shape[0]
+    x = np.empty(n)
+    for i in range(n):
+        s = x_free[i]
+        for j in range(i, n):
+            s += rinv[i, j] * z[j]
+        x[i] = s
+    ax = np.zeros(m)
+    for e in range(data.shape[0]):
+        ax[entry_row[e]] += data[e] * x[entry_col[e]]
+    return x, ax
+
+
+@njit(cache=True, nogil=True)
+def short_turns_within(  # pragma: no cover - compiled
+    mc_re: FloatArray,
+    mc_im: FloatArray,
+    v0: FloatArray,
+    v1: FloatArray,
+    tan_pass: float,
+    start: float,
+) -> bool:
+    """Return True when every wheel's short turn from ``v0`` to ``v1`` is within the limit.
+
+    The test of :meth:`~mpc4wis.tracker.steering.SteerStep.within`: with ``z = u_x +
+    i·u_y`` (rows ``mc_re + i·mc_im``), ``w = z_1·conj(z_0)`` fails where ``|Im w| >
+    tan_pass·Re w`` and ``|z_0| >= start``.
+    """
+    for i in range(mc_re.shape[0]):
+        x0 = mc_re[i, 0] * v0[0] + mc_re[i, 1] * v0[1] + mc_re[i, 2] * v0[2]
+        y0 = mc_im[i, 0] * v0[0] + mc_im[i, 1] * v0[1] + mc_im[i, 2] * v0[2]
+        x1 = mc_re[i, 0] * v1[0] + mc_re[i, 1] * v1[1] + mc_re[i, 2] * v1[2]
+        y1 = mc_im[i, 0] * v1[0] + mc_im[i, 1] * v1[1] + mc_im[i, 2] * v1[2]
+        re = x1 * x0 + y1 * y0
+        im = y1 * x0 - x1 * y0
+        if abs(im) > tan_pass * re and math.hypot(x0, y0) >= start:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def max_violation(  # pragma: no cover - compiled
+    ax: FloatArray, lo: FloatArray, hi: FloatArray, n: int
+) -> float:
+    """Return the largest violation of ``lo <= ax <= hi`` over the first ``n`` rows (>= 0)."""
+    worst = 0.0
+    for r in range(n):
+        worst = max(worst, lo[r] - ax[r], ax[r] - hi[r])
+    return worst
+
+
+@njit(cache=True, nogil=True)
+def rows_within(  # pragma: no cover - compiled
+    ax: FloatArray, lo: FloatArray, hi: FloatArray, start: int, stop: int, tol: float
+) -> bool:
+    """Return True when ``lo - tol <= ax <= hi + tol`` on rows ``[start, stop)``."""
+    for r in range(start, stop):  # noqa: SIM110 (a loop compiles; a generator does not)
+        if ax[r] < lo[r] - tol or ax[r] > hi[r] + tol:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def horizon_cost(  # pragma: no cover - compiled
+    v0: FloatArray,
+    ref: FloatArray,
+    horizon: FloatArray,
+    weights: FloatArray,
+    r_diag: FloatArray,
+) -> float:
+    """Return the tracking cost J of a horizon (N, 3), as ``QpLayout.cost``."""
+    track = 0.0
+    smooth = 0.0
+    for k in range(horizon.shape[0]):
+        for j in range(3):
+            e = horizon[k, j] - ref[k, j]
+            track += weights[k, j] * e * e
+            d = horizon[k, j] - (v0[j] if k == 0 else horizon[k - 1, j])
+            smooth += r_diag[j] * d * d
+    return track + smooth
+
+
+@njit(cache=True, nogil=True)
+def piece_depths(  # pragma: no cover - compiled
+    rows: FloatArray, real: np.ndarray, v: FloatArray
+) -> FloatArray:
+    """Return (P,) ``min_rows a·v`` of every piece (rows (P, m_p, 3); inf with no row)."""
+    n_p, m_p = real.shape
+    out = np.full(n_p, np.inf)
+    for p in range(n_p):
+        for i in range(m_p):
+            if real[p, i]:
+                a = rows[p, i]
+                out[p] = min(out[p], a[0] * v[0] + a[1] * v[1] + a[2] * v[2])
+    return out
+
+
+@njit(cache=True, nogil=True)
+def piece_bounds(  # pragma: no cover - compiled
+    rows: FloatArray,
+    real: np.ndarray,
+    inv_norm: FloatArray,
+    ref: FloatArray,
+    v0: FloatArray,
+    margin: FloatArray,
+    accel_step: FloatArray,
+    vmax: FloatArray,
+    weights: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """Return the reference's depth in each piece (P,) and a cost lower bound (P,).
+
+    The twin of :meth:`mpc4wis.tracker.pieces.PieceSet.reference_terms` (its notes).
+    """
+    n_p, m_p = real.shape
+    n_h = ref.shape[0]
+    box = np.empty(n_h)
+    for k in range(n_h):
+        s = 0.0
+        for j in range(3):
+            reach = (k + 1.0) * accel_step[j]
+            upper = min(v0[j] + reach, vmax[j])
+            lower = min(max(v0[j] - reach, -vmax[j]), upper)
+            d = min(max(ref[k, j], lower), upper) - ref[k, j]
+            s += weights[k, j] * d * d
+        box[k] = s
+    depth = np.full(n_p, np.inf)
+    bound = np.zeros(n_p)
+    for p in range(n_p):
+        total = 0.0
+        for k in range(n_h):
+            half = 0.0
+            for i in range(m_p):
+                if not real[p, i]:
+                    continue
+                a = rows[p, i]
+                proj = a[0] * ref[k, 0] + a[1] * ref[k, 1] + a[2] * ref[k, 2]
+                depth[p] = min(depth[p], proj)
+                out = min(proj - margin[p, k], 0.0)
+                half = max(half, out * out * inv_norm[p, i, k])
+            total += max(half, box[k])
+        bound[p] = total * (1.0 - 1e-9)
+    return depth, bound
+
+
+@njit(cache=True, nogil=True)
+def steps_within(  # pragma: no cover - compiled
+    v0: FloatArray,
+    horizon: FloatArray,
+    mx: FloatArray,
+    my: FloatArray,
+    singular2: float,
+    steer_step: float,
+) -> bool:
+    """Return True when no wheel turns by more than ``steer_step`` per step of a horizon.
+
+    The twin of :meth:`mpc4wis.tracker.problem.QpLayout.steer_within_step`.
+    """
+    n_h, n_w = horizon.shape[0], mx.shape[0]
+    for i in range(n_w):
+        px = mx[i, 0] * v0[0] + mx[i, 1] * v0[1] + mx[i, 2] * v0[2]
+        py = my[i, 0] * v0[0] + my[i, 1] * v0[1] + my[i, 2] * v0[2]
+        for k in range(n_h):
+            v = horizon[k]
+            x = mx[i, 0] * v[0] + mx[i, 1] * v[1] + mx[i, 2] * v[2]
+            y = my[i, 0] * v[0] + my[i, 1] * v[1] + my[i, 2] * v[2]
+            active = px * px + py * py > singular2 and x * x + y * y > singular2
+            if active and abs(_wrap(math.atan2(y, x) - math.atan2(py, px))) > steer_step:
+                return False
+            px, py = x, y
+    return True
+
+
+@njit(cache=True, nogil=True)
+def clipped_step(  # pragma: no cover - compiled
+    v0: FloatArray, v1: FloatArray, step: FloatArray, vmax: FloatArray
+) -> FloatArray:
+    """Return ``v1`` clipped to one accel step from ``v0`` and to the velocity box."""
+    out = np.empty(3)
+    for j in range(3):
+        c = min(max(v1[j], v0[j] - step[j]), v0[j] + step[j])
+        out[j] = min(max(c, -vmax[j]), vmax[j])
+    return out
+
+
+@njit(cache=True, nogil=True)
+def cost_vector(  # pragma: no cover - compiled
+    v0: FloatArray, ref: FloatArray, weights: FloatArray, r_diag: FloatArray
+) -> FloatArray:
+    """Return the linear cost term ``q`` (3N,), as ``QpLayout.cost_vector``."""
+    n_h = ref.shape[0]
+    q = np.empty(3 * n_h)
+    for k in range(n_h):
+        for j in range(3):
+            q[3 * k + j] = -2.0 * (weights[k, j] * ref[k, j])
+    for j in range(3):
+        q[j] -= 2.0 * r_diag[j] * v0[j]
+    return q
+
+
+@njit(cache=True, nogil=True)
+def margin_targets(  # pragma: no cover - compiled
+    ref: FloatArray, margin: float, ramp: float
+) -> FloatArray:
+    """Return the (N,) depth asked of each step, as ``QpLayout.margin_targets``."""
+    n_h = ref.shape[0]
+    out = np.empty(n_h)
+    for k in range(n_h):
+        speed = math.sqrt(ref[k, 0] ** 2 + ref[k, 1] ** 2 + ref[k, 2] ** 2)
+        out[k] = margin * min(1.0, speed / ramp)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def piece_problem(  # pragma: no cover - compiled
+    base_data: FloatArray,
+    base_lo: FloatArray,
+    data_index: np.ndarray,
+    values: FloatArray,
+    real: np.ndarray,
+    margins: FloatArray,
+    row0: int,
+) -> tuple[FloatArray, FloatArray]:
+    """Return fresh A values and lower bounds with a piece's rows and margins set.
+
+    ``values`` (nnz of the piece block,) go to ``data_index``; the block's lower bounds
+    from row ``row0`` on are ``margins[k]`` on the piece's real rows and ``-inf`` on its
+    padding, step by step.
+    """
+    data = base_data.copy()
+    for e in range(data_index.shape[0]):
+        data[data_index[e]] = values[e]
+    lo = base_lo.copy()
+    m_p = real.shape[0]
+    for k in range(margins.shape[0]):
+        for i in range(m_p):
+            lo[row0 + k * m_p + i] = margins[k] if real[i] else -np.inf
+    return data, lo
+
+
+@njit(cache=True, nogil=True)
+def active_rows(  # pragma: no cover - compiled
+    ax: FloatArray, lo: FloatArray, row0: int, real: np.ndarray, n_h: int, tol: float
+) -> np.ndarray:
+    """Return (N, m_p) True where a real row of a piece block is active (slack <= tol)."""
+    m_p = real.shape[0]
+    out = np.zeros((n_h, m_p), dtype=np.bool_)
+    for k in range(n_h):
+        for i in range(m_p):
+            r = row0 + k * m_p + i
+            out[k, i] = real[i] and ax[r] - lo[r] <= tol
+    return out
