@@ -125,6 +125,7 @@ class PieceSet:
         self._shared = np.any(same, axis=3)
         self._steps = np.arange(1, layout.problem.horizon + 1, dtype=np.float64)
         self._accel_step = robot.max_body_accel * layout.problem.dt_s
+        self._accel_steps = np.array(np.broadcast_to(self._accel_step, (3,)), dtype=np.float64)
         self._vmax = robot.max_body_velocity
         self._weights = layout.step_weights
 
@@ -188,7 +189,6 @@ class PieceSet:
         n_p, m_p = self.real.shape
         if m_p == 0 or n_p == 0:
             return self.reference_terms(ref, v0, margin)
-        accel = np.broadcast_to(self._accel_step, (3,))
         depth, bound = piece_bounds(
             self.rows,
             self.real,
@@ -196,7 +196,7 @@ class PieceSet:
             ref,
             v0,
             margin,
-            np.ascontiguousarray(accel, dtype=np.float64),
+            self._accel_steps,
             self._vmax,
             self._weights,
         )

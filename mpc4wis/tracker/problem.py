@@ -567,6 +567,8 @@ def qp_layout(robot: Robot, problem: ProblemSettings, piece_rows: int) -> QpLayo
 def check_velocity(v: ArrayLike, name: str) -> FloatArray:
     """Return ``v`` as a finite (3,) float array, or raise :class:`ConfigurationError`."""
     arr = np.array(v, dtype=np.float64)
+    if arr.shape == (3,) and math.isfinite(arr[0] + arr[1] + arr[2]):
+        return arr  # the common case, without numpy's reductions
     if arr.shape != (3,) or not np.isfinite(arr).all():
         raise ConfigurationError(f"{name}: expected a finite (3,) body velocity, got {arr!r}")
     return arr

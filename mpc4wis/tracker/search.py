@@ -277,6 +277,7 @@ class Tracker(ABC):
         self._checked_rows = self.layout.n_rows
         self._steer = SteerStep(robot, self.problem, self.search.compiled)
         self._compiled = self.search.compiled
+        self._shift_index: dict[int, NDArray[np.int64]] = {}
         self._accel_step = robot.max_body_accel * self.problem.dt_s
         self._r_diag = np.asarray(self.problem.smoothness_weight, dtype=np.float64)
         self.fallbacks = 0
@@ -319,7 +320,9 @@ class Tracker(ABC):
 
     def piece_set(self, branches: ArrayLike) -> PieceSet:
         """Return the (cached) :class:`PieceSet` of a branch vector."""
-        key = _branch_key(self.robot, branches)
+        return self._piece_set(_branch_key(self.robot, branches))
+
+    def _piece_set(self, key: tuple[int, ...]) -> PieceSet:
         found = self._piece_sets.get(key)
         if found is None:
             found = PieceSet(self.robot, key, self.layout, self.search.prune_contained)
@@ -388,7 +391,12 @@ class Tracker(ABC):
         last = self.last
         if last is None or not planned:
             return np.tile(v0, (n_h, 1))
-        out: FloatArray = last.horizon[np.minimum(np.arange(n_h) + shift_steps, n_h - 1)]
+        index = self._shift_index.get(shift_steps)
+        if index is None:
+            index = self._shift_index[shift_steps] = np.minimum(
+                np.arange(n_h) + shift_steps, n_h - 1
+            )
+        out: FloatArray = last.horizon[index]
         return out
 
     def on_plan(self, v0: FloatArray, branches: tuple[int, ...], shift_steps: int = 1) -> bool:
@@ -403,8 +411,7 @@ class Tracker(ABC):
             return False
         n_h = self.problem.horizon
         now = self._last_v0 if shift_steps == 0 else last.horizon[min(shift_steps, n_h) - 1]
-        step = self.robot.max_body_accel * self.problem.dt_s
-        return bool(np.all(np.abs(now - v0) <= 0.1 * step))
+        return bool((abs(now - v0) <= 0.1 * self._accel_step).all())
 
     # -- the tick -------------------------------------------------------------------------
     def solve(
@@ -476,7 +483,7 @@ class Tracker(ABC):
             else check_horizon(linearisation, prob.horizon, "linearisation")
         )
         running = update_state and planned
-        pieces = self.piece_set(key)
+        pieces = self._piece_set(key)
         # The budget starts once the pieces exist: building a branch vector's pieces is a
         # one-off set-up that prepare() moves out of the loop.
         tick = _Tick(start, time.perf_counter(), key, v0_, ref, pieces, layout, s)
