@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from mpc4wis.errors import ConfigurationError
 
 if TYPE_CHECKING:
+    from mpc4wis.can.loop import LoopSettings
     from mpc4wis.model import Robot
     from mpc4wis.planning.registry import PlannerParams
 
@@ -18,12 +20,14 @@ FIGURE_SUFFIXES = (".png", ".svg", ".pdf")
 
 __all__ = [
     "FIGURE_SUFFIXES",
+    "add_loop_arguments",
     "add_planner_arguments",
     "add_robot_arguments",
     "check_output",
     "check_output_dir",
     "check_port",
     "check_recording",
+    "loop_settings_from_args",
     "params_from_args",
     "robot_from_args",
     "robots_from_args",
@@ -100,13 +104,64 @@ def add_planner_arguments(parser: argparse.ArgumentParser, default: str = "follo
 
 
 def params_from_args(args: argparse.Namespace) -> PlannerParams:
-    """Return the parameters selected by :func:`add_planner_arguments`."""
+    """Return the planner parameters that ``--planner`` and ``--config`` select.
+
+    With ``--config`` the file's parameters (of the planner ``--planner`` names, when
+    given); without it the registry's parameters of ``--planner``, else of the parser's
+    ``default_planner`` (set by :func:`add_planner_arguments`; a command whose
+    ``--planner`` always has a value needs none).
+    """
     from mpc4wis.planning.params import load_params
     from mpc4wis.planning.registry import planner_params
 
     if args.config is not None:
         return load_params(args.config, args.planner)
     return planner_params(args.planner or args.default_planner)
+
+
+def add_loop_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the CAN loop's options: ``--rt-priority``, ``--clear-errors``, ``--allow-no-watchdog``.
+
+    :func:`loop_settings_from_args` makes the loop's settings of them.
+    """
+    parser.add_argument(
+        "--rt-priority",
+        type=int,
+        default=None,
+        metavar="PRIO",
+        help="request SCHED_FIFO at this priority (1..99)",
+    )
+    parser.add_argument(
+        "--clear-errors", action="store_true", help="send Clear_Errors before arming"
+    )
+    parser.add_argument(
+        "--allow-no-watchdog",
+        action="store_true",
+        help="arm even when the drives' watchdogs cannot be verified (off, longer than "
+        "[can].drive_watchdog_s, silent, or no [can].endpoints_file): a hung host then lets "
+        "the robot drive on; the report says so",
+    )
+
+
+def loop_settings_from_args(args: argparse.Namespace, command: str) -> LoopSettings:
+    """Return the CAN loop's settings of :func:`add_loop_arguments`' options.
+
+    With ``--allow-no-watchdog`` a warning goes to stderr, headed by ``command`` (the
+    subcommand's name, e.g. ``"robot"``).
+    """
+    from mpc4wis.can.loop import LoopSettings
+
+    if args.allow_no_watchdog:
+        print(
+            f"{command}: WARNING --allow-no-watchdog: the drives' watchdogs may be off; if "
+            "this process hangs, the robot drives on",
+            file=sys.stderr,
+        )
+    return LoopSettings(
+        realtime_priority=args.rt_priority,
+        clear_errors_on_arm=args.clear_errors,
+        allow_no_watchdog=args.allow_no_watchdog,
+    )
 
 
 def _one_of(words: tuple[str, ...]) -> str:

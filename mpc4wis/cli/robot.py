@@ -46,7 +46,13 @@ from mpc4wis.can.bus import (
     open_bus,
 )
 from mpc4wis.can.config import load_robot_file
-from mpc4wis.cli.common import check_output, check_port, check_recording
+from mpc4wis.cli.common import (
+    add_loop_arguments,
+    check_output,
+    check_port,
+    check_recording,
+    loop_settings_from_args,
+)
 from mpc4wis.cli.robot_mission import add_mission_arguments, check_mission_arguments
 from mpc4wis.errors import BusFaultError, ConfigurationError, check_positive
 from mpc4wis.model import POLICIES
@@ -176,23 +182,7 @@ def register(subparsers: Any) -> None:
         help="a parameter file: its policy and [flip_manager] settings (with --planner: "
         "the planner's parameters as well)",
     )
-    robot.add_argument(
-        "--rt-priority",
-        type=int,
-        default=None,
-        metavar="PRIO",
-        help="request SCHED_FIFO at this priority (1..99)",
-    )
-    robot.add_argument(
-        "--clear-errors", action="store_true", help="send Clear_Errors before arming"
-    )
-    robot.add_argument(
-        "--allow-no-watchdog",
-        action="store_true",
-        help="arm even when the drives' watchdogs cannot be verified (off, longer than "
-        "[can].drive_watchdog_s, silent, or no [can].endpoints_file): a hung host then lets "
-        "the robot drive on; the report says so",
-    )
+    add_loop_arguments(robot)
     _add_watchdog_argument(robot, "the simulated drives' (with --simulate)")
     robot.add_argument("--json", action="store_true", help="print the report as JSON")
     robot.set_defaults(func=_cmd_robot)
@@ -727,7 +717,7 @@ def _run_robot(args: argparse.Namespace, lifetime: _Lifetime) -> int:
 
     _check_robot_arguments(args)
     robot, settings = load_robot_file(args.robot)
-    loop_settings = _loop_settings(args)
+    loop_settings = loop_settings_from_args(args, "robot")
     if args.planner is not None:
         from mpc4wis.cli.robot_mission import run_goal_mission
 
@@ -766,7 +756,9 @@ def _run_robot(args: argparse.Namespace, lifetime: _Lifetime) -> int:
             report = result.report
             extra["true_pose"] = [float(v) for v in result.true_pose]
         else:
-            report = _run_on_bus(args, lifetime, robot, settings, stack, recorder, extra)
+            report = _run_on_bus(
+                args, lifetime, robot, settings, loop_settings, stack, recorder, extra
+            )
     finally:
         if udp is not None:
             udp.close()
@@ -779,27 +771,12 @@ def _run_robot(args: argparse.Namespace, lifetime: _Lifetime) -> int:
     return 1 if report.faults else 0
 
 
-def _loop_settings(args: argparse.Namespace) -> Any:
-    from mpc4wis.can.loop import LoopSettings
-
-    if args.allow_no_watchdog:
-        print(
-            "robot: WARNING --allow-no-watchdog: the drives' watchdogs may be off; if this "
-            "process hangs, the robot drives on",
-            file=sys.stderr,
-        )
-    return LoopSettings(
-        realtime_priority=args.rt_priority,
-        clear_errors_on_arm=args.clear_errors,
-        allow_no_watchdog=args.allow_no_watchdog,
-    )
-
-
 def _run_on_bus(
     args: argparse.Namespace,
     lifetime: _Lifetime,
     robot: Any,
     settings: Any,
+    loop_settings: Any,
     stack: Any,
     recorder: Any,
     extra: dict[str, Any],
@@ -807,6 +784,8 @@ def _run_on_bus(
 ) -> Any:
     """Run the loop on a real bus, with the drive simulator in a child when asked.
 
+    ``loop_settings`` are the loop's :class:`~mpc4wis.can.loop.LoopSettings`
+    (:func:`~mpc4wis.cli.common.loop_settings_from_args`).
     ``loop_options`` are further keyword arguments of :class:`~mpc4wis.can.loop.CanLoop`
     (a goal mission's pose source, start pose and status line).
     """
@@ -827,7 +806,7 @@ def _run_on_bus(
                 robot,
                 drives,
                 stack,
-                _loop_settings(args),
+                loop_settings,
                 cycle_hook=recorder,
                 endpoints=endpoints,
                 **(loop_options or {}),

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from mpc4wis.cli.common import check_port
+from mpc4wis.cli.common import check_port, params_from_args
 from mpc4wis.errors import ConfigurationError, check_positive
 
 __all__ = ["add_mission_arguments", "check_mission_arguments", "run_goal_mission"]
@@ -184,14 +184,9 @@ def run_goal_mission(
     the simulated drives' watchdog (None = off).
     """
     from mpc4wis.can.loop import goal_stack, run_virtual
-    from mpc4wis.planning.params import load_params
-    from mpc4wis.planning.registry import make_flip_manager, planner_params
+    from mpc4wis.planning.registry import make_flip_manager
 
-    params = (
-        load_params(args.config, args.planner)
-        if args.config is not None
-        else planner_params(args.planner)
-    )
+    params = params_from_args(args)
     mission = _mission(args)
     world = None
     if args.simulate:
@@ -246,7 +241,9 @@ def run_goal_mission(
         else:
             pose_source, options = _pose_options(args, mission)
             args.duration_s = duration
-            report = run_on_bus(args, lifetime, robot, settings, stack, recorder, extra, options)
+            report = run_on_bus(
+                args, lifetime, robot, settings, loop_settings, stack, recorder, extra, options
+            )
             sim = extra.get("sim") or {}
             if "world" in sim:
                 extra["world"] = sim["world"]

@@ -41,6 +41,7 @@ MODES = ("filter", "controller", "navigator")
 def register(subparsers: Any) -> None:
     """Add the ``ros2`` subcommand."""
     from mpc4wis.can.bus import INTERFACES
+    from mpc4wis.cli.common import add_loop_arguments
     from mpc4wis.cli.robot import _add_bus_arguments, _add_watchdog_argument
 
     p = subparsers.add_parser(
@@ -119,9 +120,7 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--plan-rate-hz", type=float, default=5.0)
     p.add_argument("--policy", default=None, help="the flip manager's policy")
-    p.add_argument("--allow-no-watchdog", action="store_true")
-    p.add_argument("--rt-priority", type=int, default=None)
-    p.add_argument("--clear-errors", action="store_true")
+    add_loop_arguments(p)
     p.add_argument("--log", type=Path, default=None, help="log every CAN frame (python-can)")
     p.add_argument(
         "--record",
@@ -222,9 +221,9 @@ class _Node:
 
     def _stack(self) -> Any:
         from mpc4wis.can.loop import goal_stack, velocity_stack
+        from mpc4wis.cli.common import params_from_args
         from mpc4wis.flip_manager import FlipManager
-        from mpc4wis.planning.params import load_params
-        from mpc4wis.planning.registry import make_flip_manager, planner_params
+        from mpc4wis.planning.registry import make_flip_manager
         from mpc4wis.ros2.bridge import CmdVelSource
 
         args, robot = self.args, self.robot
@@ -245,11 +244,7 @@ class _Node:
                 velocity_rate_hz=rate,
                 executor=args.executor,
             )
-        params = (
-            load_params(args.config, args.planner)
-            if args.config is not None
-            else planner_params(args.planner)
-        )
+        params = params_from_args(args)
         if self.mission is not None:
             costmap = self.mission.costmap
         else:
@@ -307,16 +302,13 @@ class _Node:
 
     def run(self, lifetime: Any) -> tuple[Any, dict[str, Any]]:
         """Run the loop; return its report and the run's extra fields."""
-        from mpc4wis.can.loop import LoopSettings, run_virtual
+        from mpc4wis.can.loop import run_virtual
+        from mpc4wis.cli.common import loop_settings_from_args
         from mpc4wis.cli.robot import _run_on_bus, _sim_watchdog_s
 
         args = self.args
         extra: dict[str, Any] = {"mode": args.mode}
-        loop_settings = LoopSettings(
-            realtime_priority=args.rt_priority,
-            clear_errors_on_arm=args.clear_errors,
-            allow_no_watchdog=args.allow_no_watchdog,
-        )
+        loop_settings = loop_settings_from_args(args, "ros2")
         pose_source, options = self._pose()
         watchdog = _sim_watchdog_s(args, self.can)
         if args.interface == "virtual":
@@ -343,7 +335,15 @@ class _Node:
         else:
             bus_args = argparse.Namespace(**{**vars(args), "record": None})
             report = _run_on_bus(
-                bus_args, lifetime, self.robot, self.can, self.stack, self.hook, extra, options
+                bus_args,
+                lifetime,
+                self.robot,
+                self.can,
+                loop_settings,
+                self.stack,
+                self.hook,
+                extra,
+                options,
             )
         if pose_source is not None:
             extra["pose_topics"] = {"received": pose_source.received}
