@@ -7,6 +7,8 @@ counter-clockwise); a pose is ``(x, y, yaw)`` in [m, m, rad] and a body velocity
 - :func:`wrap_angle` / :func:`wrap_angles`: one convention, (-π, π].
 - :class:`Polyline`: a path with arc length, vectorised projection of points and
   interpolation.
+- :func:`compose_pose` / :func:`invert_pose`: rigid planar transforms, ``a ∘ b`` and
+  ``a⁻¹`` (e.g. ``map → odom`` composed with ``odom → base_link``), vectorised.
 - :func:`rollout` (many constant velocities from one pose, the DWA's samples),
   :func:`rollout_steps` (piecewise-constant velocities, a planned horizon) and
   :func:`step_pose` (one step, odometry): poses integrated exactly, a constant twist
@@ -26,6 +28,8 @@ from mpc4wis.errors import ConfigurationError
 __all__ = [
     "FloatArray",
     "Polyline",
+    "compose_pose",
+    "invert_pose",
     "rollout",
     "rollout_steps",
     "step_pose",
@@ -49,6 +53,58 @@ def wrap_angle(angle: float) -> float:
 def wrap_angles(angles: ArrayLike) -> FloatArray:
     """Return ``angles`` (any shape) wrapped to (-π, π] [rad], as :func:`wrap_angle`."""
     out: FloatArray = np.pi - np.remainder(np.pi - np.asarray(angles, dtype=np.float64), _TWO_PI)
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# Planar poses as rigid transforms
+# ---------------------------------------------------------------------------------------
+def compose_pose(a: ArrayLike, b: ArrayLike) -> FloatArray:
+    """Return the planar pose(s) ``a ∘ b``: pose ``b``, given in ``a``'s frame, in ``a``'s parent.
+
+    A pose ``(x, y, yaw)`` [m, m, rad] is the rigid transform of a child frame in its
+    parent: with ``a`` the pose of ``odom`` in ``map`` and ``b`` the robot's pose in
+    ``odom``, ``compose_pose(a, b)`` is the robot's pose in ``map``.
+
+    Parameters
+    ----------
+    a, b
+        (..., 3) poses ``(x, y, yaw)`` [m, m, rad]; the leading shapes broadcast.
+
+    Returns
+    -------
+    numpy.ndarray
+        (..., 3) the composed poses, yaw wrapped to (-π, π] (:func:`wrap_angles`).
+    """
+    pa, pb = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    c, s = np.cos(pa[..., 2]), np.sin(pa[..., 2])
+    x = pa[..., 0] + c * pb[..., 0] - s * pb[..., 1]
+    y = pa[..., 1] + s * pb[..., 0] + c * pb[..., 1]
+    out: FloatArray = np.stack([x, y, wrap_angles(pa[..., 2] + pb[..., 2])], axis=-1)
+    return out
+
+
+def invert_pose(a: ArrayLike) -> FloatArray:
+    """Return the inverse transform(s) of the planar pose(s) ``a``.
+
+    ``compose_pose(a, invert_pose(a))`` and ``compose_pose(invert_pose(a), a)`` are the
+    identity ``(0, 0, 0)``: the parent's pose in the child's frame.
+
+    Parameters
+    ----------
+    a
+        (..., 3) poses ``(x, y, yaw)`` [m, m, rad].
+
+    Returns
+    -------
+    numpy.ndarray
+        (..., 3) the inverse poses, yaw wrapped to (-π, π] (:func:`wrap_angles`).
+    """
+    p = np.asarray(a, dtype=np.float64)
+    c, s = np.cos(p[..., 2]), np.sin(p[..., 2])
+    x = -(c * p[..., 0] + s * p[..., 1])
+    y = s * p[..., 0] - c * p[..., 1]
+    out: FloatArray = np.stack([x, y, wrap_angles(-p[..., 2])], axis=-1)
     return out
 
 

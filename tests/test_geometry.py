@@ -12,6 +12,8 @@ from hypothesis import strategies as st
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.geometry import (
     Polyline,
+    compose_pose,
+    invert_pose,
     rollout,
     rollout_steps,
     step_pose,
@@ -37,6 +39,50 @@ def test_wrap_keeps_pi_and_maps_minus_pi_to_it():
     np.testing.assert_array_equal(
         wrap_angles([-math.pi, 0.0, 3 * math.pi]), [math.pi, 0.0, math.pi]
     )
+
+
+poses = st.tuples(st.floats(-20.0, 20.0), st.floats(-20.0, 20.0), angles)
+
+
+def same_pose(a, b, atol=1e-9):
+    """Positions equal; yaws equal on the circle (a yaw near ±π may wrap either way)."""
+    a, b = np.asarray(a), np.asarray(b)
+    np.testing.assert_allclose(a[..., :2], b[..., :2], atol=atol)
+    np.testing.assert_allclose(wrap_angles(a[..., 2] - b[..., 2]), 0.0, atol=atol)
+
+
+@given(poses)
+def test_a_pose_composed_with_its_inverse_is_the_identity(a):
+    inverse = invert_pose(a)
+    assert -math.pi < inverse[2] <= math.pi
+    same_pose(compose_pose(a, inverse), np.zeros(3))
+    same_pose(compose_pose(inverse, a), np.zeros(3))
+    same_pose(invert_pose(inverse), [a[0], a[1], wrap_angle(a[2])])
+
+
+@given(poses, poses, poses)
+def test_pose_composition_is_associative(a, b, c):
+    left = compose_pose(compose_pose(a, b), c)
+    right = compose_pose(a, compose_pose(b, c))
+    assert -math.pi < left[2] <= math.pi and -math.pi < right[2] <= math.pi
+    same_pose(left, right, atol=1e-8)
+
+
+@given(poses, poses)
+def test_the_inverse_of_a_composition_reverses_it(a, b):
+    same_pose(invert_pose(compose_pose(a, b)), compose_pose(invert_pose(b), invert_pose(a)))
+
+
+def test_pose_composition_moves_a_child_frame_into_its_parent_and_broadcasts():
+    odom_in_map = np.array([1.0, 2.0, math.pi / 2])
+    np.testing.assert_allclose(compose_pose(odom_in_map, [1.0, 0.0, 0.0]), [1.0, 3.0, math.pi / 2])
+    np.testing.assert_allclose(compose_pose([0.0, 0.0, 3.0], [0.0, 0.0, 0.5])[2], wrap_angle(3.5))
+    many = np.array([[0.3, -0.2, 0.1], [2.0, 1.0, -2.5], [0.0, 0.0, math.pi]])
+    together = compose_pose(odom_in_map, many)
+    assert together.shape == (3, 3)
+    for k in range(3):
+        np.testing.assert_array_equal(together[k], compose_pose(odom_in_map, many[k]))
+    np.testing.assert_allclose(compose_pose(many, invert_pose(many)), 0.0, atol=1e-12)
 
 
 def test_pure_rotation_turns_in_place():

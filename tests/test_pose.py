@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mpc4wis.errors import ConfigurationError
-from mpc4wis.geometry import step_pose, wrap_angle
+from mpc4wis.geometry import compose_pose, step_pose, wrap_angle
 from mpc4wis.pose import (
     FixOutcome,
     FusionSettings,
@@ -387,13 +387,6 @@ def test_check_covariance_tolerates_rounding_only() -> None:
     check_covariance(np.diag([1.0, -1e-12, 1.0]), "c")
 
 
-def compose_poses(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array(
-        [a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap_angle(a[2] + b[2])]
-    )
-
-
 def test_the_estimate_is_the_map_to_odom_transform_of_the_odometry_frame() -> None:
     f = OdometryFusion()
     start = np.array([1.0, -2.0, 0.7])
@@ -402,9 +395,9 @@ def test_the_estimate_is_the_map_to_odom_transform_of_the_odometry_frame() -> No
     for k in range(1, 101):
         f.predict(0.01 * k, [0.4, 0.1, 0.8])
     odom_before = f.odom_pose
-    assert np.allclose(compose_poses(f.map_to_odom, odom_before), f.pose)
+    assert np.allclose(compose_pose(f.map_to_odom, odom_before), f.pose)
     f.correct(PoseFix(1.0, f.pose + np.array([0.05, -0.03, 0.02]), np.eye(3) * 1e-4))
     # a fix moves map -> odom, never the odometry frame's pose
     assert np.array_equal(f.odom_pose, odom_before)
     assert not np.allclose(f.map_to_odom, start)
-    assert np.allclose(compose_poses(f.map_to_odom, f.odom_pose), f.pose)
+    assert np.allclose(compose_pose(f.map_to_odom, f.odom_pose), f.pose)

@@ -85,7 +85,7 @@ import yaml
 from numpy.typing import NDArray
 
 from mpc4wis.errors import ConfigurationError
-from mpc4wis.geometry import rollout_steps, wrap_angles
+from mpc4wis.geometry import compose_pose, invert_pose, rollout_steps, wrap_angles
 
 __all__ = [
     "DISCONTINUITY_EVENT_MSG",
@@ -319,26 +319,6 @@ def _transform(parent: str, child: str, stamp_ns: int, pose: Vector) -> Any:
 # ---------------------------------------------------------------------------------------
 # Planar poses and integration over samples
 # ---------------------------------------------------------------------------------------
-def _compose(a: Vector, b: Vector) -> FloatArray:
-    """Return the planar pose(s) ``a ⊕ b`` (``b`` given in ``a``'s frame), broadcast (..., 3)."""
-    pa, pb = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    c, s = np.cos(pa[..., 2]), np.sin(pa[..., 2])
-    x = pa[..., 0] + c * pb[..., 0] - s * pb[..., 1]
-    y = pa[..., 1] + s * pb[..., 0] + c * pb[..., 1]
-    out: FloatArray = np.stack([x, y, wrap_angles(pa[..., 2] + pb[..., 2])], axis=-1)
-    return out
-
-
-def _invert(a: Vector) -> FloatArray:
-    """Return the inverse of the planar pose(s) ``a`` (..., 3): ``a ⊕ inverse = 0``."""
-    p = np.asarray(a, dtype=np.float64)
-    c, s = np.cos(p[..., 2]), np.sin(p[..., 2])
-    x = -(c * p[..., 0] + s * p[..., 1])
-    y = s * p[..., 0] - c * p[..., 1]
-    out: FloatArray = np.stack([x, y, -p[..., 2]], axis=-1)
-    return out
-
-
 def map_to_odom(pose_map: Vector, pose_odom: Vector) -> FloatArray:
     """Return the ``map → odom`` transform(s) that make ``map → odom → base_link`` the estimate.
 
@@ -352,9 +332,9 @@ def map_to_odom(pose_map: Vector, pose_odom: Vector) -> FloatArray:
     Returns
     -------
     numpy.ndarray
-        (..., 3) the pose of ``odom`` in ``map``: ``pose_map ⊕ pose_odom⁻¹``.
+        (..., 3) the pose of ``odom`` in ``map``: ``pose_map ∘ pose_odom⁻¹``.
     """
-    return _compose(pose_map, _invert(pose_odom))
+    return compose_pose(pose_map, invert_pose(pose_odom))
 
 
 def _integrate_rates(start: Vector, rate: NDArray[Any], dt_s: Vector) -> FloatArray:
