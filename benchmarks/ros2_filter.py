@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import platform
 import signal
@@ -41,14 +40,10 @@ SCENARIOS = ("rectangle", "figure-x", "figure-8", "maze")
 
 
 # -- the node ------------------------------------------------------------------------------
-def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Return the planar pose ``a ∘ b``."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2]])
-
-
 def run_node(scenario: str, seed: int, limit_s: float) -> dict[str, Any]:
     """Drive the scenario's goals with ``follow`` over ROS 2; return what happened."""
+    from _ros2_node import OdomTfTracker
+
     from mpc4wis.model import Robot
     from mpc4wis.navigator import Navigator, PlanRequest
     from mpc4wis.planning.registry import make_planner
@@ -63,29 +58,18 @@ def run_node(scenario: str, seed: int, limit_s: float) -> dict[str, Any]:
     nav = Navigator(robot, make_planner("follow", robot), mission.goals, mission.costmap)
     with Ros2Participant() as node:
         pub = node.publisher("/cmd_vel_in", m.TwistStamped)
-        odom_sub = node.subscriber("/odom", m.Odometry)
-        tf_sub = node.subscriber("/tf", m.TFMessage, "tf")
-        map_to_odom, odom, twist = None, None, np.zeros(3)
+        tracker = OdomTfTracker(node)
         velocity, t0, next_plan, plan = np.zeros(3), None, 0.0, None
         deadline = time.monotonic() + limit_s + 30.0
         while time.monotonic() < deadline:
-            for msg in odom_sub.take():
-                odom = np.array(convert.pose_from_msg(msg.pose.pose))
-                twist = np.array(convert.twist_from_msg(msg.twist.twist))
-            for msg in tf_sub.take():
-                for tf in msg.transforms:
-                    if tf.header.frame_id == "map" and tf.child_frame_id == "odom":
-                        q = tf.transform.rotation
-                        yaw = convert.yaw_from_quaternion(q)
-                        tr = tf.transform.translation
-                        map_to_odom = np.array([tr.x, tr.y, yaw])
+            tracker.poll()
             now = time.monotonic()
-            if odom is not None and map_to_odom is not None:
+            pose = tracker.pose
+            if pose is not None:
                 t0 = now if t0 is None else t0
                 if now >= next_plan:
-                    pose = compose(map_to_odom, odom)
                     ones = np.ones(robot.n_wheels, dtype=np.int8)
-                    plan = nav.plan(PlanRequest(now - t0, pose, twist, ones))
+                    plan = nav.plan(PlanRequest(now - t0, pose, tracker.twist, ones))
                     velocity = np.nan_to_num(plan.velocity) if not plan.finished else np.zeros(3)
                     next_plan = now + 0.2
                     if plan.finished or now - t0 > limit_s:

@@ -30,12 +30,6 @@ REPO = Path(__file__).resolve().parents[1]
 HOST_ROBOT = REPO / "examples" / "robot_sim_host.toml"
 
 
-def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Return the planar pose ``a ∘ b``."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2]])
-
-
 def headings(goals: Any, start: np.ndarray) -> list[float]:
     """Return each goal's heading: its own, or the direction from the previous one."""
     out, prev = [], start[:2]
@@ -52,6 +46,8 @@ def headings(goals: Any, start: np.ndarray) -> list[float]:
 
 def run_node(mode: str, scenario: str, seed: int, limit_s: float) -> dict[str, Any]:
     """Send the goals one by one; return the times at which the node saw each done."""
+    from _ros2_node import OdomTfTracker
+
     from mpc4wis.planning.global_planner import GlobalPlanner
     from mpc4wis.ros2 import convert
     from mpc4wis.ros2 import messages as m
@@ -70,29 +66,21 @@ def run_node(mode: str, scenario: str, seed: int, limit_s: float) -> dict[str, A
             if mode == "navigator"
             else node.publisher("/plan", m.Path)
         )
-        odom_sub = node.subscriber("/odom", m.Odometry)
-        tf_sub = node.subscriber("/tf", m.TFMessage, "tf")
+        tracker = OdomTfTracker(node)
         diag_sub = node.subscriber("/diagnostics", m.DiagnosticArray)
-        map_to_odom, odom, reached = None, None, 0
+        reached = 0
         i, sent, t0 = 0, False, time.monotonic()
         while i < len(goals) and time.monotonic() - t0 < limit_s:
-            for msg in odom_sub.take():
-                odom = np.array(convert.pose_from_msg(msg.pose.pose))
+            tracker.poll()
             for msg in diag_sub.take():
                 for status in msg.status:
                     for kv in status.values:
                         if kv.key == "goals_reached":
                             reached = max(reached, int(kv.value))
-            for msg in tf_sub.take():
-                for tf in msg.transforms:
-                    if tf.header.frame_id == "map" and tf.child_frame_id == "odom":
-                        tr = tf.transform.translation
-                        yaw = convert.yaw_from_quaternion(tf.transform.rotation)
-                        map_to_odom = np.array([tr.x, tr.y, yaw])
-            if odom is None or map_to_odom is None:
+            pose = tracker.pose
+            if pose is None:
                 time.sleep(0.05)
                 continue
-            pose = compose(map_to_odom, odom)
             goal = goals[i]
             if not sent and pub.matched_subscribers() > 0:
                 now = time.time()
