@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -142,3 +143,54 @@ def test_the_wall_clock_is_fixed_at_creation() -> None:
     wall = WallClock(clock)
     assert wall.wall_s(clock.t) == pytest.approx(time.time(), abs=1.0)
     assert wall.monotonic_s(wall.wall_s(42.0)) == pytest.approx(42.0)
+
+
+def test_under_recording_the_published_joints_and_odometry_are_the_recorded_ones(
+    tmp_path,
+) -> None:
+    from mpc4wis.can.loop import run_virtual
+    from mpc4wis.can.odometry import WheelOdometry
+    from mpc4wis.can.recording import LoopRecorder
+    from mpc4wis.can.sources import ScriptedSource, Segment
+    from mpc4wis.flip_manager import FlipManager
+    from mpc4wis.io.recording import read_mcap
+
+    robot = Robot.paper()
+    controller = FlipManager(robot)
+    p, wheels = FakeParticipant(), WheelOdometry(robot)
+    # every cycle published, as every cycle is recorded (at most the loop's rate)
+    settings = BridgeSettings(odom_rate_hz=1000.0, joint_rate_hz=1000.0)
+    pub = LoopPublisher(p, robot, settings=settings, wheels=wheels)  # type: ignore[arg-type]
+    path = tmp_path / "run.mcap"
+    recorder = LoopRecorder(path, robot, controller, wheels=wheels)
+
+    def hook(info: Any) -> None:  # as `mpc4wis ros2 --record` calls them
+        pub(info)
+        recorder(info)
+
+    source = ScriptedSource([Segment(0.4, vx=0.2, wz=0.4), Segment(0.4, vx=-0.1, vy=0.15)])
+    try:
+        run_virtual(robot, source, flip_manager=controller, cycle_hook=hook)
+    finally:
+        recorder.close()
+    assert pub.errors == 0
+    recorded: dict[str, list[Any]] = {"/joint_states": [], "/odom": []}
+    for r in read_mcap(path):
+        if r.topic in recorded:
+            recorded[r.topic].append(r.message)
+    published = p.endpoints["/joint_states"].sent
+    assert len(published) == len(recorded["/joint_states"]) > 20
+    for sent, kept in zip(published, recorded["/joint_states"], strict=True):
+        assert list(sent.name) == list(kept.name)
+        np.testing.assert_array_equal(sent.position, kept.position)
+        np.testing.assert_array_equal(sent.velocity, kept.velocity)
+    assert np.all(np.abs(np.asarray(published[-1].position)[4:]) > 0.1)  # the drives turned
+    odom = p.endpoints["/odom"].sent
+    assert len(odom) == len(recorded["/odom"])
+    for sent, kept in zip(odom, recorded["/odom"], strict=True):
+        a, b = sent.pose.pose, kept.pose.pose
+        assert (a.position.x, a.position.y) == (b.position.x, b.position.y)
+        assert convert.yaw_from_quaternion(a.orientation) == pytest.approx(
+            convert.yaw_from_quaternion(b.orientation), abs=1e-12
+        )
+    assert math.hypot(odom[-1].pose.pose.position.x, odom[-1].pose.pose.position.y) > 0.05

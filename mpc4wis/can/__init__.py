@@ -21,6 +21,9 @@ Modules
     :class:`~mpc4wis.can.loop.CanLoop`: the 100 Hz loop around the
     :class:`~mpc4wis.stack.NavigationStack`, with its safety reactions;
     ``python -m mpc4wis.can.loop --bench 60`` times it.
+``odometry``
+    :class:`~mpc4wis.can.odometry.WheelOdometry`: the joints and wheel odometry of each
+    cycle, integrated once for every hook that publishes or records them.
 ``recording``
     The loop's run as a ROS 2 recording (MCAP), with the topics of a simulated run and
     wall-clock stamps.

@@ -9,10 +9,12 @@ commanded body velocity (``/cmd_vel``) and any new discontinuity event
 (``/discontinuity_events``). See :mod:`mpc4wis.io.recording` for the topics and files.
 
 Stamps are wall-clock: UNIX epoch [ns] at the loop start plus the loop time, in the
-headers and as log times alike. The wheel odometry starts at the odom origin at the first
-cycle and integrates the forward kinematics of the drives' feedback over the cycles; the
-drive joints' angles integrate their speeds, the steering rates are differences between
-cycles (the feedback carries neither).
+headers and as log times alike. The wheel odometry and the joints are those of a
+:class:`~mpc4wis.can.odometry.WheelOdometry` (shared with a ROS 2 publisher of the same
+run, the recording and the topics carry the same numbers): the odometry starts at the odom
+origin at the first cycle and integrates the forward kinematics of the drives' feedback
+over the cycles; the drive joints' angles integrate their speeds, the steering rates are
+differences between cycles (the feedback carries neither).
 """
 
 from __future__ import annotations
@@ -23,14 +25,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mpc4wis.geometry import step_pose
+from mpc4wis.can.odometry import WheelOdometry
 from mpc4wis.io.recording import McapRecorder, map_to_odom
-from mpc4wis.model import forward_kinematics
 
 if TYPE_CHECKING:
     from mpc4wis.can.loop import CycleInfo
     from mpc4wis.flip_manager import FlipManager
-    from mpc4wis.geometry import FloatArray
     from mpc4wis.model import Robot
 
 __all__ = ["LoopRecorder"]
@@ -51,6 +51,9 @@ class LoopRecorder:
     start_time_ns
         Wall-clock time of the loop start, UNIX epoch in [ns]; None: taken at the first
         cycle (``time.time_ns()`` less the cycle's loop time).
+    wheels
+        The run's joints and wheel odometry, shared with the other hooks that publish
+        them (a :class:`~mpc4wis.ros2.bridge.LoopPublisher`); None: this recorder's own.
     """
 
     def __init__(
@@ -60,15 +63,16 @@ class LoopRecorder:
         controller: FlipManager | None = None,
         *,
         start_time_ns: int | None = None,
+        wheels: WheelOdometry | None = None,
     ) -> None:
         self.robot = robot
         self.controller = controller
+        self.wheels = WheelOdometry(robot) if wheels is None else wheels
         self._rec = McapRecorder(path, robot.wheel_names, start_time_ns or 0)
         self._rec.warm_up()  # before the loop runs: no cycle pays for a serializer
         self._anchor = start_time_ns is None
         self._events_seen = 0
-        self._odom: FloatArray = np.zeros(3)
-        self._last_t: float | None = None
+        self._started = False
 
     @property
     def start_time_ns(self) -> int:
@@ -77,26 +81,22 @@ class LoopRecorder:
 
     def __call__(self, info: CycleInfo) -> None:
         """Write the topics of one cycle (at the loop's time ``info.t_s`` [s])."""
-        snap = info.snapshot
-        t = float(info.t_s)
-        if self._last_t is None:
+        state = self.wheels.update(info)
+        t = state.t_s
+        if not self._started:
             self._begin(t)
-        v, _ = forward_kinematics(self.robot, snap.steer_rad, snap.speed_rad_s)
-        if self._last_t is not None and t > self._last_t:
-            # the velocity measured now is held since the last cycle (as the fusion's)
-            self._odom = step_pose(self._odom, v, t - self._last_t)
-        self._last_t = t
+        v, odom = state.velocity, state.odom_pose
         rec = self._rec
-        rec.odometry("/odom", t, self._odom, v)
+        rec.odometry("/odom", t, odom, v)
         rec.odometry("/localization/odom", t, info.pose, v, pose_covariance=info.pose_covariance)
         rec.transforms(
             t,
             [
-                ("map", "odom", map_to_odom(info.pose, self._odom)),
-                ("odom", "base_link", self._odom),
+                ("map", "odom", map_to_odom(info.pose, odom)),
+                ("odom", "base_link", odom),
             ],
         )
-        rec.joints(t, snap.steer_rad, None, snap.speed_rad_s)
+        rec.joints(t, state.steer_rad, state.steer_rate_rad_s, state.speed_rad_s, state.drive_rad)
         if self.controller is None:
             return
         rec.twist("/cmd_vel", t, np.asarray(self.controller.commanded_velocity, dtype=float))
@@ -110,6 +110,7 @@ class LoopRecorder:
         if self._anchor:
             self._rec.start_time_ns = time.time_ns() - round(t_s * 1e9)
         self._rec.static_wheel_frames(self.robot.wheel_positions_m, t_s)
+        self._started = True
 
     @property
     def counts(self) -> dict[str, int]:

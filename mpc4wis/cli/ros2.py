@@ -195,6 +195,7 @@ class _Node:
     """The parts of one ``ros2`` run: stack, sources, publisher, world."""
 
     def __init__(self, args: argparse.Namespace, participant: Any, robot: Any, can: Any):
+        from mpc4wis.can.odometry import WheelOdometry
         from mpc4wis.ros2.bridge import BridgeSettings, LoopPublisher, WallClock
 
         self.args, self.participant, self.robot, self.can = args, participant, robot, can
@@ -206,17 +207,22 @@ class _Node:
         self.world: Any = None
         self.mission: Any = None
         self.stack = self._stack()
+        # the topics and the recording read one integration of the joints and odometry
+        wheels = WheelOdometry(robot)
         self.recorder: Any = None
         if args.record is not None:
             from mpc4wis.can.recording import LoopRecorder
 
-            self.recorder = LoopRecorder(args.record, robot, self.stack.flip_manager)
+            self.recorder = LoopRecorder(
+                args.record, robot, self.stack.flip_manager, wheels=wheels
+            )
         self.publisher = LoopPublisher(
             participant,
             robot,
             settings=self.bridge,
             wall=self.wall,
             extra_diagnostics=self._diagnostics,
+            wheels=wheels,
         )
 
     def _stack(self) -> Any:

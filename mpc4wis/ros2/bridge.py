@@ -16,7 +16,9 @@ Three pieces, each usable alone with a :class:`~mpc4wis.ros2.participant.Ros2Par
     fused), ``/tf_static`` once (``base_link`` → each wheel's ``<wheel>_steer_link``),
     ``/joint_states`` (the 2N joints with positions and velocities), ``/cmd_vel`` (the
     command the wheels are asked to realise, TwistStamped), ``/diagnostics`` (loop
-    statistics and safety events) and ``/discontinuity_events``.
+    statistics and safety events) and ``/discontinuity_events``. The odometry and the
+    joints are a :class:`~mpc4wis.can.odometry.WheelOdometry`'s: shared with a
+    :class:`~mpc4wis.can.recording.LoopRecorder`, the topics and the recording agree.
 
 Stamps are wall-clock (ROS time): a header stamp is the UNIX time at which the loop's
 cycle ran. A fix's stamp is taken back onto the loop's monotonic clock by its age.
@@ -34,9 +36,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from mpc4wis.can.odometry import WheelOdometry, WheelState
 from mpc4wis.errors import ConfigurationError, check_fields, check_flags
-from mpc4wis.geometry import FloatArray
-from mpc4wis.model import Robot, forward_kinematics
+from mpc4wis.geometry import FloatArray, compose_pose, invert_pose
+from mpc4wis.model import Robot
 from mpc4wis.pose import PoseFix
 from mpc4wis.ros2 import convert
 from mpc4wis.ros2 import messages as msg
@@ -292,6 +295,9 @@ class LoopPublisher:
     extra_diagnostics
         Called at the diagnostics rate for further key-value pairs (e.g. the filter's
         counters).
+    wheels
+        The run's joints and wheel odometry, shared with the other hooks that write them
+        (a :class:`~mpc4wis.can.recording.LoopRecorder`); None: this publisher's own.
 
     Attributes
     ----------
@@ -311,8 +317,10 @@ class LoopPublisher:
         settings: BridgeSettings | None = None,
         wall: WallClock | None = None,
         extra_diagnostics: Callable[[], dict[str, Any]] | None = None,
+        wheels: WheelOdometry | None = None,
     ) -> None:
         self.robot = robot
+        self.wheels = WheelOdometry(robot) if wheels is None else wheels
         self.loop = loop
         self.settings = s = BridgeSettings() if settings is None else settings
         self.wall = WallClock() if wall is None else wall
@@ -333,8 +341,6 @@ class LoopPublisher:
         }
         names = robot.wheel_names
         self._joint_names = [f"{w}_steer" for w in names] + [f"{w}_drive" for w in names]
-        self._drive_rad = np.zeros(robot.n_wheels)
-        self._last: tuple[float, FloatArray] | None = None  # time and steering of the last cycle
         self._events_seen = 0
         self._safety_seen = 0
         self._goals_seen: int | None = None
@@ -361,18 +367,15 @@ class LoopPublisher:
             self.loop = info.loop
         now = time.perf_counter()
         stamp = self.wall.wall_s(now)  # the header stamps: wall-clock time [s]
-        snap = info.snapshot
-        steer = np.asarray(snap.steer_rad, dtype=np.float64)
-        speed = np.asarray(snap.speed_rad_s, dtype=np.float64)
-        steer_rate = self._integrate(info.t_s, steer, speed)
+        wheels = self.wheels.update(info)
         if not self._static_sent:
             self._send_static(stamp)
         self._send_command(stamp, now)
         if self._rates["odom"].due(info.t_s):
-            self._send_odometry(stamp, steer, speed)
+            self._send_odometry(stamp, wheels, info.pose)
         if self._rates["joints"].due(info.t_s):
-            positions = np.concatenate([steer, self._drive_rad])
-            velocities = np.concatenate([steer_rate, speed])
+            positions = np.concatenate([wheels.steer_rad, wheels.drive_rad])
+            velocities = np.concatenate([wheels.steer_rate_rad_s, wheels.speed_rad_s])
             m = convert.joint_state(stamp, self._joint_names, positions, velocities)
             self._write(self._joints, "joint_states", m)
         self._send_discontinuities(stamp)
@@ -381,16 +384,6 @@ class LoopPublisher:
         if self._rates["diagnostics"].due(info.t_s) or goals != self._goals_seen:
             self._goals_seen = goals
             self._send_diagnostics(stamp, info)
-
-    def _integrate(self, t_s: float, steer: FloatArray, speed: FloatArray) -> FloatArray:
-        """Integrate the drive joints' angles; return the steering rates [rad/s]."""
-        last, self._last = self._last, (t_s, steer)
-        if last is None or t_s <= last[0]:
-            return np.zeros_like(steer)
-        dt = t_s - last[0]
-        self._drive_rad = self._drive_rad + speed * dt
-        rate: FloatArray = (steer - last[1]) / dt
-        return rate
 
     def _write(self, pub: Any, key: str, message: Any) -> None:
         pub.write(message)
@@ -417,19 +410,18 @@ class LoopPublisher:
             m = m.twist
         self._write(self._cmd, "cmd_vel", m)
 
-    def _send_odometry(self, stamp: float, steer: FloatArray, speed: FloatArray) -> None:
+    def _send_odometry(self, stamp: float, wheels: WheelState, pose: FloatArray) -> None:
+        """Publish the wheel odometry and ``/tf`` (``map → odom``: ``pose ∘ odom⁻¹``)."""
         s = self.settings
         sensing = None if self.loop is None else self.loop.sensing
-        v, _ = forward_kinematics(self.robot, steer, speed)
         if sensing is None or not sensing.fusion.initialised:
             return
-        fusion = sensing.fusion
-        odom = fusion.odom_pose
+        odom, v = wheels.odom_pose, wheels.velocity
         m = convert.odometry(
             stamp,
             odom,
             v,
-            fusion.covariance,
+            sensing.fusion.covariance,
             _twist_covariance(v),
             frame_id=s.odom_frame,
             child_frame_id=s.base_frame,
@@ -437,7 +429,7 @@ class LoopPublisher:
         self._write(self._odom, "odom", m)
         transforms = [convert.transform_stamped(s.odom_frame, s.base_frame, stamp, *odom)]
         if sensing.source is not None:
-            mx, my, myaw = fusion.map_to_odom
+            mx, my, myaw = (float(c) for c in compose_pose(pose, invert_pose(odom)))
             transforms.append(
                 convert.transform_stamped(s.map_frame, s.odom_frame, stamp, mx, my, myaw)
             )
