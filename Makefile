@@ -36,13 +36,14 @@ notebooks: $(STAMP)
 bench: $(STAMP)
 	mkdir -p $(OUT)
 	$(BIN)/pytest benchmarks --benchmark-only --benchmark-json=$(OUT)/bench.json -p no:randomly
-	$(BIN)/mpc4wis bench --json > $(OUT)/timing.json
 	$(BIN)/python benchmarks/bench_budget.py --json $(OUT)/budget.json
 	$(BIN)/python benchmarks/fault_reactions.py --json $(OUT)/fault_reactions.json
 	$(BIN)/python benchmarks/bench_steer_rate.py --json $(OUT)/steer_rate.json
 	$(BIN)/python benchmarks/robot_autonomy.py --timing --scenario rectangle --robot examples/robot_sim_host.toml --json $(OUT)/robot_timing.json
 	$(BIN)/python benchmarks/autonomy_faults.py --scenario rectangle --at-s 3 --json $(OUT)/autonomy_faults.json
 	$(BIN)/python benchmarks/ros2_filter.py --tick 2000 > $(OUT)/filter_tick.json
+	# last: the tracker's timing targets (exits non-zero, naming each target missed)
+	$(BIN)/mpc4wis bench --json --check > $(OUT)/timing.json
 
 experiments: $(STAMP)
 	$(BIN)/pytest -m slow

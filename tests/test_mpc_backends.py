@@ -524,3 +524,78 @@ def test_a_shortened_step_stays_in_the_piece_and_the_limits():
     assert np.all(np.abs(np.diff(np.vstack([v0, sol.horizon]), axis=0)) <= step + 1e-6)
     assert sol.cost == pytest.approx(tracker.layout.cost(v0, np.tile(ref, (10, 1)), sol.horizon))
     assert sol.cost > raw.cost  # the price of the slower step
+
+
+def _record(case: str, **measured: float) -> dict:
+    """A ``run_cases`` record of one case with the given p50 / p99 / ratio."""
+    from mpc4wis.bench import BENCH_CASES, _summary
+
+    rounds = [
+        {
+            "ms": np.full(10, measured["p50"]),
+            "cpu_ms": np.full(10, measured["p50"]),
+            "solver_ms": np.full(10, measured["p50"] / measured["ratio"]),
+            "pieces": np.ones(10),
+            "fallbacks": 0,
+            "truncated": 0,
+        }
+    ]
+    return _summary(BENCH_CASES[case], rounds, None)
+
+
+def test_bench_targets_of_the_real_time_backend():
+    from mpc4wis.bench import BENCH_CASES
+
+    n10 = {t.stat: t.limit for t in BENCH_CASES["daqp-closed-loop-N10"].targets}
+    assert n10 == {"p50": 0.15, "p99": 0.5, "solver_ratio": 2.0}
+    n20 = {t.stat: t.limit for t in BENCH_CASES["daqp-closed-loop-N20"].targets}
+    assert n20 == {"p99": 1.0, "solver_ratio": 2.0}
+    assert BENCH_CASES["daqp-all-N10"].targets == ()  # informational
+    assert BENCH_CASES["osqp-closed-loop-N10"].target_ms == 10.0  # fits the period
+
+
+def test_bench_records_name_each_missed_target():
+    from mpc4wis.bench import missed_targets
+
+    good = _record("daqp-closed-loop-N10", p50=0.1, ratio=1.5)
+    assert good["meets_target"] and missed_targets([good]) == []
+    slow = _record("daqp-closed-loop-N10", p50=0.6, ratio=6.0)
+    assert not slow["meets_target"]
+    missed = missed_targets([slow])
+    assert len(missed) == 3
+    assert any("p50 <= 0.15 ms" in m and "0.6" in m for m in missed)
+    assert any("tick <= 2x solver at p50" in m and "6" in m for m in missed)
+
+
+@pytest.mark.parametrize(("ratio", "status"), [(1.5, 0), (6.0, 1)])
+def test_bench_check_exits_non_zero_on_a_missed_target(monkeypatch, capsys, ratio, status):
+    import mpc4wis.bench
+
+    record = _record("daqp-closed-loop-N10", p50=0.1, ratio=ratio)
+    monkeypatch.setattr(mpc4wis.bench, "run_cases", lambda *a, **k: [record])
+    args = _bench_parser().parse_args(["bench", "--check", "--cases", "daqp-closed-loop-N10"])
+    assert args.func(args) == status
+    err = capsys.readouterr().err
+    assert ("tick <= 2x solver at p50 missed" in err) == bool(status)
+    args = _bench_parser().parse_args(["bench", "--cases", "daqp-closed-loop-N10"])
+    assert args.func(args) == 0  # without --check a miss is reported, not an error
+
+
+def test_bench_reports_solver_and_cpu_time(capsys):
+    import json
+
+    args = _bench_parser().parse_args(
+        ["bench", "--json", "--ticks", "5", "--rounds", "1", "--cases", "daqp-track-N10"]
+    )
+    assert args.func(args) == 0
+    (case,) = json.loads(capsys.readouterr().out)["cases"]
+    assert 0 < case["solver_p50_ms"] < case["p50_ms"]
+    assert case["cpu_p50_ms"] > 0 and case["solver_ratio_p50"] > 1.0
+    assert {c["stat"] for c in case["targets"]} == {"p99"}
+
+
+def test_bench_target_names_are_checked():
+    from mpc4wis.bench import Target
+
+    with pytest.raises(ConfigurationError, match="solver_ratio"):
+        Target("p95", 1.0)

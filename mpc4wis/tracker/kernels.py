@@ -43,6 +43,7 @@ __all__ = [
     "active_rows",
     "clipped_step",
     "cost_vector",
+    "dominated",
     "horizon_cost",
     "ldp_problem",
     "ldp_solution",
@@ -486,4 +487,37 @@ def active_rows(  # pragma: no cover - compiled
         for i in range(m_p):
             r = row0 + k * m_p + i
             out[k, i] = real[i] and ax[r] - lo[r] <= tol
+    return out
+
+
+@njit(cache=True, nogil=True)
+def dominated(  # pragma: no cover - compiled
+    shared: np.ndarray, active: np.ndarray, margins: FloatArray, p: int
+) -> np.ndarray:
+    """Return (P,) True for the pieces piece ``p``'s solution dominates.
+
+    The twin of :meth:`mpc4wis.tracker.pieces.PieceSet.dominated`: ``shared`` (m_p, P)
+    says which pieces have each row of piece ``p``, ``active`` (N, m_p) which rows are
+    active at which steps, ``margins`` (P, N) the depth each piece asks.
+    """
+    n_h, m_p = active.shape
+    n_p = margins.shape[0]
+    rows = np.zeros(m_p, dtype=np.bool_)
+    steps = np.zeros(n_h, dtype=np.bool_)
+    for k in range(n_h):
+        for i in range(m_p):
+            if active[k, i]:
+                rows[i] = True
+                steps[k] = True
+    out = np.ones(n_p, dtype=np.bool_)
+    for q in range(n_p):
+        for i in range(m_p):
+            if rows[i] and not shared[i, q]:
+                out[q] = False
+                break
+        if out[q]:
+            for k in range(n_h):
+                if steps[k] and margins[q, k] < margins[p, k]:
+                    out[q] = False
+                    break
     return out

@@ -18,6 +18,7 @@ from scipy.optimize import nnls
 from mpc4wis.constraints import HalfSpaces, smooth_set
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
+from mpc4wis.tracker.kernels import dominated as kernels_dominated
 from mpc4wis.tracker.kernels import piece_bounds
 from mpc4wis.tracker.problem import QpLayout
 
@@ -203,7 +204,7 @@ class PieceSet:
         return depth, bound
 
     def dominated(
-        self, p: int, active: NDArray[np.bool_], margins: FloatArray
+        self, p: int, active: NDArray[np.bool_], margins: FloatArray, compiled: bool = False
     ) -> NDArray[np.bool_]:
         """Return (P,) True for the pieces that cannot cost less than piece ``p``'s optimum.
 
@@ -222,8 +223,12 @@ class PieceSet:
         Piece ``p``'s optimum is also optimal with only its active rows (its other
         multipliers are zero), a relaxation of every piece ``q`` that has each active
         row and asks at least the same depth at the active steps: no such ``q`` costs
-        less. With no active row every piece is dominated (the early exit).
+        less. With no active row every piece is dominated (the early exit). ``compiled``
+        computes it with :func:`mpc4wis.tracker.kernels.dominated`.
         """
+        if compiled:
+            found: NDArray[np.bool_] = kernels_dominated(self._shared[p], active, margins, p)
+            return found
         rows = np.any(active, axis=0)
         steps = np.any(active, axis=1)
         has_rows = np.all(self._shared[p][rows], axis=0)

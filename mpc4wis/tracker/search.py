@@ -238,6 +238,9 @@ class Tracker(ABC):
     backend: ClassVar[str] = "abstract"
     #: The backend's options class (a frozen dataclass; its defaults are the defaults).
     options_type: ClassVar[type] = type(None)
+    #: Whether leaving the wheel-speed rows out of a cold solve (``lazy_wheel_rows``) can
+    #: make it cheaper on this backend; an instance may set it False.
+    _lazy_rows_pay: bool = True
 
     def __init__(
         self, robot: Robot, settings: TrackerSettings | None = None, options: Any = None
@@ -536,7 +539,7 @@ class Tracker(ABC):
             if s.prune_dominated and raw.status == "solved":
                 # only a converged optimum: an iterate cut off at max_iter or the time
                 # limit may have the wrong active set
-                skip |= pieces.dominated(p, active, tick.margins)
+                skip |= pieces.dominated(p, active, tick.margins, self._compiled)
         if best is not None and prob.steer_rate_linearisation and s.steer_passes > 1:
             best = self._relinearise(tick, best, q)
             if update_state:
@@ -586,7 +589,9 @@ class Tracker(ABC):
         """
         s = self.search
         block = self.layout.blocks["wheel"]
-        lazy = s.lazy_wheel_rows and not running and block.stop > block.start
+        lazy = (
+            s.lazy_wheel_rows and self._lazy_rows_pay and not running and block.stop > block.start
+        )
         wheel = slice(block.start, block.stop)
         if lazy:
             lo_r, hi_r = lo.copy(), hi.copy()

@@ -100,6 +100,9 @@ class DaqpTracker(Tracker):
         self._settings = {"iter_limit": self.options.max_iter}
         if self.search.compiled:
             self._ldp = _LeastDistance(layout)
+            # every row stays in the least-distance problem (one without a finite bound
+            # is never active), so a solve without the wheel rows costs the same
+            self._lazy_rows_pay = False
 
     def _solve_qp(
         self,
