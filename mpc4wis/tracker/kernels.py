@@ -45,6 +45,8 @@ __all__ = [
     "cost_vector",
     "dominated",
     "horizon_cost",
+    "ldp_outcome",
+    "ldp_piece",
     "ldp_problem",
     "ldp_solution",
     "margin_targets",
@@ -56,6 +58,7 @@ __all__ = [
     "short_turns_within",
     "steer_block",
     "steps_within",
+    "tick_terms",
 ]
 
 #: DAQP's infinity: a bound at or beyond it is absent.
@@ -521,3 +524,151 @@ def dominated(  # pragma: no cover - compiled
                     out[q] = False
                     break
     return out
+
+
+@njit(cache=True, nogil=True)
+def ldp_piece(  # pragma: no cover - compiled
+    base_data: FloatArray,
+    base_lo: FloatArray,
+    hi: FloatArray,
+    data_index: np.ndarray,
+    values: FloatArray,
+    real: np.ndarray,
+    margins: FloatArray,
+    row0: int,
+    q: FloatArray,
+    entry_row: np.ndarray,
+    entry_col: np.ndarray,
+    rinv: FloatArray,
+    changing: np.ndarray,
+    changing_rows: np.ndarray,
+    m_out: FloatArray,
+    upper: FloatArray,
+    lower: FloatArray,
+    x_free: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """Return a piece's A values and lower bounds, its least-distance problem in the buffers.
+
+    :func:`piece_problem` then :func:`ldp_problem` in one call.
+    """
+    data, lo = piece_problem(base_data, base_lo, data_index, values, real, margins, row0)
+    ldp_problem(
+        data,
+        q,
+        lo,
+        hi,
+        entry_row,
+        entry_col,
+        rinv,
+        changing,
+        changing_rows,
+        m_out,
+        upper,
+        lower,
+        x_free,
+    )
+    return data, lo
+
+
+@njit(cache=True, nogil=True)
+def ldp_outcome(  # pragma: no cover - compiled
+    z: FloatArray,
+    x_free: FloatArray,
+    rinv: FloatArray,
+    data: FloatArray,
+    entry_row: np.ndarray,
+    entry_col: np.ndarray,
+    lo: FloatArray,
+    hi: FloatArray,
+    n_checked: int,
+    v0: FloatArray,
+    ref: FloatArray,
+    weights: FloatArray,
+    r_diag: FloatArray,
+    piece_row0: int,
+    real: np.ndarray,
+    active_tol: float,
+    steer_start: int,
+    steer_stop: int,
+) -> tuple[FloatArray, FloatArray, float, float, bool, np.ndarray]:
+    """Return what the tracker needs of a least-distance solution ``z``, in one call.
+
+    ``(x, A x, violation, cost, steer_free, active)``: the QP's solution
+    (:func:`ldp_solution`), its largest violation over the first ``n_checked`` rows
+    (infinite when ``x`` is not finite), its cost J (:func:`horizon_cost`), whether no
+    steering row is active (:func:`rows_within` with ``-active_tol``) and the (N, m_p)
+    active rows of the piece block (:func:`active_rows`).
+    """
+    x, ax = ldp_solution(z, x_free, rinv, data, entry_row, entry_col, lo.shape[0])
+    n_h = ref.shape[0]
+    finite = True
+    for i in range(x.shape[0]):
+        if not math.isfinite(x[i]):
+            finite = False
+    viol = max_violation(ax, lo, hi, n_checked) if finite else np.inf
+    cost = horizon_cost(v0, ref, x.reshape((n_h, 3)), weights, r_diag)
+    steer_free = rows_within(ax, lo, hi, steer_start, steer_stop, -active_tol)
+    active = active_rows(ax, lo, piece_row0, real, n_h, active_tol)
+    return x, ax, viol, cost, steer_free, active
+
+
+@njit(cache=True, nogil=True)
+def tick_terms(  # pragma: no cover - compiled
+    rows: FloatArray,
+    real: np.ndarray,
+    inv_norm: FloatArray,
+    reach: FloatArray,
+    ref: FloatArray,
+    v0: FloatArray,
+    margin_m_s: float,
+    ramp_m_s: float,
+    accel_step: FloatArray,
+    vmax: FloatArray,
+    weights: FloatArray,
+    tolerance: float,
+) -> tuple[FloatArray, np.ndarray, FloatArray, FloatArray]:
+    """Return what a tick knows of the pieces before it solves, in one call.
+
+    ``(depth0, order, margins, bound)``: the depth of ``v0`` in every piece
+    (:func:`piece_depths`); the candidates in the order to solve them (those containing
+    ``v0`` within ``tolerance``, else those it can enter in one step by ``reach``
+    (P, m_p); sorted by the cost bound, ties by the reference's depth, deeper first, as a
+    stable sort); the (P, N) depth each piece's rows ask (the margin targets of
+    :func:`margin_targets` capped by ``v0``'s depth); and the cost lower bound of
+    :func:`piece_bounds` (zeros when there is at most one candidate: nothing to rank).
+    The twin of the numpy steps of the search's tick set-up.
+    """
+    n_p, m_p = real.shape
+    n_h = ref.shape[0]
+    depth0 = piece_depths(rows, real, v0)
+    inside = depth0 >= -tolerance
+    if not inside.any():
+        for p in range(n_p):
+            extra = 0.0
+            for i in range(m_p):
+                extra = max(extra, reach[p, i])
+            inside[p] = depth0[p] + extra >= 0.0
+    candidates = np.flatnonzero(inside)
+    target = margin_targets(ref, margin_m_s, ramp_m_s)
+    margins = np.empty((n_p, n_h))
+    for p in range(n_p):
+        cap = max(depth0[p], 0.0)
+        for k in range(n_h):
+            margins[p, k] = min(target[k], cap)
+    if candidates.shape[0] <= 1:
+        return depth0, candidates, margins, np.zeros(n_p)
+    ref_depth, bound = piece_bounds(
+        rows, real, inv_norm, ref, v0, margins, accel_step, vmax, weights
+    )
+    order = candidates.copy()
+    for a in range(1, order.shape[0]):  # stable insertion sort by (bound, -ref_depth)
+        c = order[a]
+        b = a - 1
+        while b >= 0 and (
+            bound[order[b]] > bound[c]
+            or (bound[order[b]] == bound[c] and -ref_depth[order[b]] > -ref_depth[c])
+        ):
+            order[b + 1] = order[b]
+            b -= 1
+        order[b + 1] = c
+    return depth0, order, margins, bound

@@ -183,6 +183,20 @@ class PieceSet:
         bound = np.sum(np.maximum(half, box[None, :]), axis=1)
         return depth, bound * (1.0 - 1e-9)
 
+    @property
+    def compiled_terms(self) -> tuple[FloatArray, NDArray[np.bool_], FloatArray, FloatArray]:
+        """The pieces' arrays :func:`mpc4wis.tracker.kernels.tick_terms` takes first.
+
+        ``(rows, real, inv_norm, reach)``: (P, m_p, 3) rows, (P, m_p) real rows, (P, m_p,
+        N) inverse weighted row norms, (P, m_p) the most one accel step raises a row.
+        """
+        return self.rows, self.real, self._inv_norm, self._reach
+
+    @property
+    def compiled_limits(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``(accel_step, vmax, weights)`` of :func:`~mpc4wis.tracker.kernels.tick_terms`."""
+        return self._accel_steps, self._vmax, self._weights
+
     def compiled_reference_terms(
         self, ref: FloatArray, v0: FloatArray, margin: FloatArray
     ) -> tuple[FloatArray, FloatArray]:

@@ -32,7 +32,7 @@ from mpc4wis.tracker.problem import QpLayout, check_horizon, check_velocity, qp_
 from mpc4wis.tracker.settings import SearchSettings, TrackerSettings
 from mpc4wis.tracker.steering import SteerStep
 
-__all__ = ["QpResult", "Tracker", "TrackerSolution", "fallback_horizon"]
+__all__ = ["PieceOutcome", "QpResult", "Tracker", "TrackerSolution", "fallback_horizon"]
 
 _WarmKey = tuple[tuple[int, ...], int]
 
@@ -136,6 +136,23 @@ class _Best:
     steer_free: bool  # no steering row active at the solution
 
 
+@dataclass(frozen=True)
+class PieceOutcome:
+    """A usable solution of one piece's QP and what the search needs of it.
+
+    What :meth:`Tracker._piece_outcome` returns; a backend that builds, solves and checks
+    a piece in one go returns the same.
+    """
+
+    raw: QpResult
+    x: FloatArray
+    ax: FloatArray
+    lo: FloatArray  # the lower bounds of the piece's QP
+    cost: float
+    steer_free: bool  # no steering row active at the solution
+    active: NDArray[np.bool_]  # (N, m_p) active rows of the piece
+
+
 class _Tick:
     """What one tick knows before it solves: start, candidates in order, bounds, counters."""
 
@@ -153,20 +170,40 @@ class _Tick:
         s = search
         self.start, self.budget_start = start, budget_start
         self.key, self.v0, self.ref, self.pieces = key, v0, ref, pieces
-        compiled = s.compiled and pieces.real.size > 0
-        self.depth0 = (
-            kernels.piece_depths(pieces.rows, pieces.real, v0) if compiled else pieces.depth(v0)
-        )
+        if s.compiled and pieces.real.size > 0:
+            p = layout.problem
+            self.depth0, self.order, self.margins, self.bound = kernels.tick_terms(
+                *pieces.compiled_terms,
+                ref,
+                v0,
+                p.margin_m_s,
+                p.margin_ramp_m_s,
+                *pieces.compiled_limits,
+                s.piece_tolerance_m_s,
+            )
+        else:
+            self._numpy_terms(v0, ref, pieces, layout, s)
+        self.solved = 0
+        self.solver_time_s = 0.0
+        self.truncated = False
+        self.reasons: list[str] = []
+
+    def _numpy_terms(
+        self,
+        v0: FloatArray,
+        ref: FloatArray,
+        pieces: PieceSet,
+        layout: QpLayout,
+        s: SearchSettings,
+    ) -> None:
+        """Set ``depth0``, ``order``, ``margins`` and ``bound`` with numpy (the reference)."""
+        self.depth0 = pieces.depth(v0)
         candidates = np.flatnonzero(self.depth0 >= -s.piece_tolerance_m_s)
         if candidates.size == 0:
             # v_0 is outside the smooth set: try the pieces it could enter in one step.
             candidates = np.flatnonzero(pieces.reachable(self.depth0) >= 0.0)
         # the depth asked of each piece's rows: never more than v_0 has (module notes)
-        if s.compiled:
-            p = layout.problem
-            target = kernels.margin_targets(ref, p.margin_m_s, p.margin_ramp_m_s)
-        else:
-            target = layout.margin_targets(ref)
+        target = layout.margin_targets(ref)
         self.margins = np.minimum(target[None, :], np.maximum(self.depth0, 0.0)[:, None])
         if candidates.size <= 1:
             # nothing to rank or prune (pruning compares a second piece with the first):
@@ -174,16 +211,8 @@ class _Tick:
             self.bound = np.zeros(len(pieces))
             self.order = candidates
         else:
-            ref_depth, self.bound = (
-                pieces.compiled_reference_terms(ref, v0, self.margins)
-                if compiled
-                else pieces.reference_terms(ref, v0, self.margins)
-            )
+            ref_depth, self.bound = pieces.reference_terms(ref, v0, self.margins)
             self.order = candidates[np.lexsort((-ref_depth[candidates], self.bound[candidates]))]
-        self.solved = 0
-        self.solver_time_s = 0.0
-        self.truncated = False
-        self.reasons: list[str] = []
 
 
 def fallback_horizon(robot: Robot, v0: FloatArray, horizon: int, dt_s: float) -> FloatArray:
@@ -510,30 +539,25 @@ class Tracker(ABC):
             if tick.solved and left is not None and left <= 0.0:
                 tick.truncated = True  # with nothing usable yet, the tick decelerates
                 break
-            data, lo = self._piece_problem(tick, p, base_data, base_lo)
             wkey = (key, int(tick.pieces.indices[p]))
             donor = None if best is None else (best.horizon.reshape(-1), best.dual)
             warm = self._warm_start(wkey, donor, evaluation=not update_state)
-            raw, accepted = self._solve_piece(
-                tick, q, data, lo, base_hi, warm, running and self._is_running(wkey)
+            found = self._piece_outcome(
+                tick, p, q, base_data, base_lo, base_hi, warm, running and self._is_running(wkey)
             )
-            if accepted is None:
+            if found is None:
                 continue
-            x, ax = accepted
+            raw, cost, active = found.raw, found.cost, found.active
             if update_state:
-                self._warm[wkey] = (x, raw.dual, self.ticks)
+                self._warm[wkey] = (found.x, raw.dual, self.ticks)
             else:
-                self._eval_warm[wkey] = (x, raw.dual)
-            horizon = x.reshape(prob.horizon, 3)
-            cost = self._cost(tick, horizon)
+                self._eval_warm[wkey] = (found.x, raw.dual)
             # a tie (closer than solver accuracy at tight tolerances) keeps the piece tried
             # first, so that backends solved that accurately choose alike
             if best is None or cost < best.cost - (_TIE_REL * abs(best.cost) + _TIE_ABS):
-                best = _Best(
-                    cost, p, horizon, raw.status, raw.dual, self._steer_free(ax, lo, base_hi)
-                )
+                horizon = found.x.reshape(prob.horizon, 3)
+                best = _Best(cost, p, horizon, raw.status, raw.dual, found.steer_free)
                 gap_floor = cost * (1.0 - s.piece_gap) - s.piece_gap_abs
-            active = self._active_piece_rows(tick, p, ax, lo)
             if s.early_exit and not active.any():
                 break  # optimal without the smooth set, so for every piece
             if s.prune_dominated and raw.status == "solved":
@@ -566,6 +590,34 @@ class Tracker(ABC):
         return solution
 
     # -- the parts of a tick ---------------------------------------------------------------
+    def _piece_outcome(
+        self,
+        tick: _Tick,
+        p: int,
+        q: FloatArray,
+        base_data: FloatArray,
+        base_lo: FloatArray,
+        hi: FloatArray,
+        warm: tuple[FloatArray, FloatArray | None] | None,
+        running: bool,
+    ) -> PieceOutcome | None:
+        """Build, solve and check piece ``p``'s QP on a base problem; None if not usable.
+
+        The base problem (A's values and the bounds of every block but the piece) is that
+        of :meth:`_base_problem`; ``warm`` and ``running`` as for :meth:`_solve_piece`. A
+        backend may do it all at once, as long as it counts the solve (:meth:`_accept`).
+        """
+        data, lo = self._piece_problem(tick, p, base_data, base_lo)
+        raw, accepted = self._solve_piece(tick, q, data, lo, hi, warm, running)
+        if accepted is None:
+            return None
+        x, ax = accepted
+        cost = self._cost(tick, x.reshape(self.problem.horizon, 3))
+        steer_free = self._steer_free(ax, lo, hi)
+        return PieceOutcome(
+            raw, x, ax, lo, cost, steer_free, self._active_piece_rows(tick, p, ax, lo)
+        )
+
     def _solve_piece(
         self,
         tick: _Tick,
@@ -655,9 +707,7 @@ class Tracker(ABC):
         self, tick: _Tick, raw: QpResult, data: FloatArray, lo: FloatArray, hi: FloatArray
     ) -> tuple[FloatArray, FloatArray] | None:
         """Count a solve; return its ``(x, A x)`` if usable, else note why and return None."""
-        tick.solved += 1
-        tick.solver_time_s += raw.solver_time_s
-        tick.truncated |= raw.status == "time_limit"
+        self._count_solve(tick, raw)
         x = raw.x
         if x is None or not raw.ok or not np.isfinite(x).all():
             tick.reasons.append(raw.status)
@@ -675,6 +725,13 @@ class Tracker(ABC):
             tick.reasons.append(f"{raw.status} (violation {viol:.2g})")
             return None
         return x, ax
+
+    @staticmethod
+    def _count_solve(tick: _Tick, raw: QpResult) -> None:
+        """Count one solve of the tick: its number, the solver's time, a time limit hit."""
+        tick.solved += 1
+        tick.solver_time_s += raw.solver_time_s
+        tick.truncated |= raw.status == "time_limit"
 
     def _steer_free(self, ax: FloatArray, lo: FloatArray, hi: FloatArray) -> bool:
         """Return True when no steering row is active at ``ax`` (or there are none)."""
@@ -830,16 +887,15 @@ class Tracker(ABC):
             tick.truncated = True
             return None
         base_data, base_lo, hi = self._base_problem(tick.v0, linearisation)
-        data, lo = self._piece_problem(tick, best.piece, base_data, base_lo)
-        raw = self._solve_qp(q, lo, hi, data, (best.horizon.reshape(-1), best.dual), _limit(left))
-        accepted = self._accept(tick, raw, data, lo, hi)
-        if accepted is None:
+        warm = (best.horizon.reshape(-1), best.dual)
+        found = self._piece_outcome(tick, best.piece, q, base_data, base_lo, hi, warm, True)
+        if found is None:
             tick.reasons.pop()  # best stands
             return None
-        x, ax = accepted
-        horizon = x.reshape(self.problem.horizon, 3)
-        cost = self._cost(tick, horizon)
-        return _Best(cost, best.piece, horizon, raw.status, raw.dual, self._steer_free(ax, lo, hi))
+        horizon = found.x.reshape(self.problem.horizon, 3)
+        return _Best(
+            found.cost, best.piece, horizon, found.raw.status, found.raw.dual, found.steer_free
+        )
 
     def _relinearise(self, tick: _Tick, best: _Best, q: FloatArray) -> _Best:
         """Re-solve the chosen piece with the steering rows linearised about its solution.
@@ -869,21 +925,15 @@ class Tracker(ABC):
             if left is not None and left <= 0.0:
                 tick.truncated = True
                 break
-            raw = self._solve_qp(q, lo, hi, data, (x0, best.dual), _limit(left))
-            accepted = self._accept(tick, raw, data, lo, hi)
-            if accepted is None:
+            warm = (x0, best.dual)
+            found = self._piece_outcome(tick, best.piece, q, base_data, base_lo, hi, warm, True)
+            if found is None:
                 tick.reasons.pop()  # the last good horizon stands
                 break
-            x, ax = accepted
-            moved = float(np.max(np.abs(x - x0)))
-            horizon = x.reshape(p.horizon, 3)
+            moved = float(np.max(np.abs(found.x - x0)))
+            horizon = found.x.reshape(p.horizon, 3)
             best = _Best(
-                self._cost(tick, horizon),
-                best.piece,
-                horizon,
-                raw.status,
-                raw.dual,
-                self._steer_free(ax, lo, hi),
+                found.cost, best.piece, horizon, found.raw.status, found.raw.dual, found.steer_free
             )
             if moved < s.active_tolerance_m_s:
                 break

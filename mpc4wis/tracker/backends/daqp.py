@@ -21,6 +21,7 @@ Uses the ``daqp`` package (a dependency of mpc4wis).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -29,9 +30,10 @@ import numpy as np
 from mpc4wis.errors import ConfigurationError, check_integer
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
-from mpc4wis.tracker.kernels import DAQP_INF, ldp_problem, ldp_solution
-from mpc4wis.tracker.problem import IntArray, QpLayout
-from mpc4wis.tracker.search import QpResult, Tracker
+from mpc4wis.tracker.backends.daqp_c import CDaqp, c_daqp_available
+from mpc4wis.tracker.kernels import DAQP_INF, ldp_outcome, ldp_piece, ldp_problem, ldp_solution
+from mpc4wis.tracker.problem import IntArray, QpLayout, _Block
+from mpc4wis.tracker.search import PieceOutcome, QpResult, Tracker, _Tick
 from mpc4wis.tracker.settings import TrackerSettings
 
 __all__ = ["DaqpOptions", "DaqpTracker"]
@@ -99,10 +101,72 @@ class DaqpTracker(Tracker):
         self._general = np.setdiff1d(np.arange(layout.n_rows), self._vel)
         self._settings = {"iter_limit": self.options.max_iter}
         if self.search.compiled:
-            self._ldp = _LeastDistance(layout)
+            self._ldp = _LeastDistance(layout, self.options.max_iter)
             # every row stays in the least-distance problem (one without a finite bound
             # is never active), so a solve without the wheel rows costs the same
             self._lazy_rows_pay = False
+
+    def _piece_outcome(
+        self,
+        tick: _Tick,
+        p: int,
+        q: FloatArray,
+        base_data: FloatArray,
+        base_lo: FloatArray,
+        hi: FloatArray,
+        warm: tuple[FloatArray, FloatArray | None] | None,
+        running: bool,
+    ) -> PieceOutcome | None:
+        """Build, solve and check a piece in three calls (compiled, DAQP's C, compiled).
+
+        The same steps as the base class (piece rows, least-distance problem, solve,
+        recovery, feasibility check, cost, active rows), with DAQP called on the
+        buffers of :class:`_LeastDistance` through its C function; without that, the base
+        class's steps.
+        """
+        ldp = self._ldp if self.search.compiled else None
+        if ldp is None or ldp.c is None:
+            return super()._piece_outcome(tick, p, q, base_data, base_lo, hi, warm, running)
+        left = self._time_left(tick)
+        limit = 0.0 if left is None else max(left, 1e-5)
+        layout = self.layout
+        piece, steer = layout.blocks["piece"], layout.blocks.get("steer")
+        data, lo = ldp.piece(tick, p, q, base_data, base_lo, hi, piece)
+        flag, own = ldp.c.solve(limit)
+        if flag <= 0:
+            failed = _failed(flag, own)
+            self._count_solve(tick, failed)
+            tick.reasons.append(failed.status)
+            return None
+        x, ax, viol, cost, steer_free, active = ldp_outcome(
+            ldp.c.x,
+            ldp.x_free,
+            ldp.rinv,
+            data,
+            ldp.row,
+            ldp.col,
+            lo,
+            hi,
+            self._checked_rows,
+            tick.v0,
+            tick.ref,
+            layout.step_weights,
+            self._r_diag,
+            piece.start,
+            tick.pieces.real[p],
+            self.search.active_tolerance_m_s,
+            0 if steer is None else steer.start,
+            0 if steer is None else steer.stop,
+        )
+        raw = QpResult(x, "solved", True, ldp.c.lam.copy(), own, ax)
+        self._count_solve(tick, raw)
+        if not math.isfinite(viol):
+            tick.reasons.append(raw.status)
+            return None
+        if viol > self.search.feasibility_tolerance:
+            tick.reasons.append(f"{raw.status} (violation {viol:.2g})")
+            return None
+        return PieceOutcome(raw, x, ax, lo, float(cost), bool(steer_free), active)
 
     def _solve_qp(
         self,
@@ -157,7 +221,7 @@ class _LeastDistance:
     the multipliers come back in layout order.
     """
 
-    def __init__(self, layout: QpLayout) -> None:
+    def __init__(self, layout: QpLayout, iter_limit: int) -> None:
         n, m = layout.n_vars, layout.n_rows
         upper_r = np.linalg.cholesky(layout.hessian.toarray()).T
         self._rinv = np.ascontiguousarray(np.triu(np.linalg.inv(upper_r)))
@@ -180,6 +244,63 @@ class _LeastDistance:
         lo, hi = layout.base_bounds(np.zeros(3))
         every, rows = np.arange(layout.nnz, dtype=np.int64), np.arange(m, dtype=np.int64)
         self._ldp(layout.base_data(), self._zero, lo, hi, every, rows)
+        #: DAQP's C function on these buffers when this daqp install allows it (else None).
+        self.c = (
+            CDaqp(self._m, self._upper, self._lower, iter_limit) if c_daqp_available() else None
+        )
+
+    @property
+    def x_free(self) -> FloatArray:
+        """The last problem's unconstrained optimum ``x_u`` (a buffer)."""
+        return self._x_free
+
+    @property
+    def rinv(self) -> FloatArray:
+        """``R^{-1}`` of the Hessian's factor (read-only use)."""
+        return self._rinv
+
+    @property
+    def row(self) -> IntArray:
+        """The row of every entry of A's values."""
+        return self._row
+
+    @property
+    def col(self) -> IntArray:
+        """The column of every entry of A's values."""
+        return self._col
+
+    def piece(
+        self,
+        tick: _Tick,
+        p: int,
+        q: FloatArray,
+        base_data: FloatArray,
+        base_lo: FloatArray,
+        hi: FloatArray,
+        block: _Block,
+    ) -> tuple[FloatArray, FloatArray]:
+        """Write piece ``p``'s least-distance problem into the buffers; return its ``data, lo``."""
+        data, lo = ldp_piece(
+            base_data,
+            base_lo,
+            hi,
+            block.data_index,
+            tick.pieces.values[p],
+            tick.pieces.real[p],
+            tick.margins[p],
+            block.start,
+            q,
+            self._row,
+            self._col,
+            self._rinv,
+            self._changing,
+            self._changing_rows,
+            self._m,
+            self._upper,
+            self._lower,
+            self._x_free,
+        )
+        return data, lo
 
     def _ldp(
         self,
@@ -218,8 +339,24 @@ class _LeastDistance:
         settings: dict[str, Any],
     ) -> QpResult:
         """Solve one QP through ``solver`` (``daqp.solve``); ``limit`` in [s] (0: none)."""
-        row, col, rinv = self._row, self._col, self._rinv
         self._ldp(data, q, lo, hi, self._changing, self._changing_rows)
+        if self.c is not None:
+            flag, own = self.c.solve(limit)
+            if flag <= 0:
+                return _failed(flag, own)
+            z, lam = self.c.x, self.c.lam.copy()
+        else:
+            found = self._solve_wrapped(solver, limit, settings)
+            if isinstance(found, QpResult):
+                return found
+            z, lam, own = found
+        x, ax = ldp_solution(z, self._x_free, self._rinv, data, self._row, self._col, self._n_rows)
+        return QpResult(x, "solved", True, lam, own, ax)
+
+    def _solve_wrapped(
+        self, solver: Any, limit: float, settings: dict[str, Any]
+    ) -> QpResult | tuple[FloatArray, FloatArray, float]:
+        """Solve the buffers' problem through ``daqp.solve``: ``(z, lam, own)`` or a failure."""
         try:
             z, _, flag, info = solver(
                 self._eye,
@@ -236,10 +373,7 @@ class _LeastDistance:
         own = _own_time(info)
         if flag <= 0:
             return _failed(flag, own)
-        x, ax = ldp_solution(
-            np.asarray(z, dtype=np.float64), self._x_free, rinv, data, row, col, self._n_rows
-        )
-        return QpResult(x, "solved", True, np.asarray(info["lam"], dtype=np.float64), own, ax)
+        return np.asarray(z, dtype=np.float64), np.asarray(info["lam"], dtype=np.float64), own
 
 
 def _own_time(info: dict[str, Any]) -> float:
