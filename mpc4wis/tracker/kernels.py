@@ -41,6 +41,7 @@ from mpc4wis.geometry import FloatArray
 __all__ = [
     "DAQP_INF",
     "active_rows",
+    "base_problem",
     "clipped_step",
     "cost_vector",
     "dominated",
@@ -672,3 +673,41 @@ def tick_terms(  # pragma: no cover - compiled
             b -= 1
         order[b + 1] = c
     return depth0, order, margins, bound
+
+
+@njit(cache=True, nogil=True)
+def base_problem(  # pragma: no cover - compiled
+    base_data: FloatArray,
+    base_lo: FloatArray,
+    base_hi: FloatArray,
+    accel_row0: int,
+    v0: FloatArray,
+    lin: FloatArray,
+    steer_index: np.ndarray,
+    steer_row0: int,
+    mx: FloatArray,
+    my: FloatArray,
+    singular2: float,
+    steer_step: float,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Return A's values and ``l, u`` of every block but the piece, for ``v0``, in one call.
+
+    The constant blocks, the first accel rows moved by ``v0`` (``QpLayout.base_bounds``)
+    and, when ``steer_index`` is not empty, the steering block linearised about ``lin``
+    (:func:`steer_block`, written at ``steer_index`` and rows from ``steer_row0``).
+    """
+    data = base_data.copy()
+    lo = base_lo.copy()
+    hi = base_hi.copy()
+    for j in range(3):
+        lo[accel_row0 + j] += v0[j]
+        hi[accel_row0 + j] += v0[j]
+    if steer_index.shape[0] > 0:
+        n_rows = lin.shape[0] * mx.shape[0]
+        values = np.empty(steer_index.shape[0])
+        s_lo = lo[steer_row0 : steer_row0 + n_rows]
+        s_hi = hi[steer_row0 : steer_row0 + n_rows]
+        steer_block(v0, lin, mx, my, singular2, steer_step, values, s_lo, s_hi)
+        for e in range(steer_index.shape[0]):
+            data[steer_index[e]] = values[e]
+    return data, lo, hi

@@ -310,6 +310,17 @@ class Tracker(ABC):
         self._steer = SteerStep(robot, self.problem, self.search.compiled)
         self._compiled = self.search.compiled
         self._shift_index: dict[int, NDArray[np.int64]] = {}
+        # the constant arguments of kernels.base_problem
+        layout = self.layout
+        base_lo, base_hi = layout.base_bounds(np.zeros(3))
+        self._base_args = (layout.base_data(), base_lo, layout.blocks["accel"].start)
+        self._base_hi = base_hi
+        steer = layout.blocks.get("steer")
+        if steer is None or not self.problem.steer_rate_linearisation:
+            index, row0 = np.zeros(0, dtype=np.int64), 0
+        else:
+            index, row0 = steer.data_index.astype(np.int64), steer.start
+        self._steer_args = (index, row0)
         self._accel_step = robot.max_body_accel * self.problem.dt_s
         self._r_diag = np.asarray(self.problem.smoothness_weight, dtype=np.float64)
         self.fallbacks = 0
@@ -565,8 +576,9 @@ class Tracker(ABC):
                 # limit may have the wrong active set
                 skip |= pieces.dominated(p, active, tick.margins, self._compiled)
         if best is not None and prob.steer_rate_linearisation and s.steer_passes > 1:
+            first = best
             best = self._relinearise(tick, best, q)
-            if update_state:
+            if update_state and best is not first:  # (unchanged: its warm start is stored)
                 wkey = (key, int(tick.pieces.indices[best.piece]))
                 self._warm[wkey] = (best.horizon.reshape(-1).copy(), best.dual, self.ticks)
         scale, corrected = 1.0, False
@@ -577,9 +589,8 @@ class Tracker(ABC):
                 self._warm[wkey] = (best.horizon.reshape(-1).copy(), best.dual, self.ticks)
         solution = self._solution(tick, best, scale, corrected)
         if update_state:
-            self._last_raw = (
-                None if best is None else (best.horizon.reshape(-1).copy(), best.dual, key)
-            )
+            # (the tracker never writes into a solution's arrays; callers get copies)
+            self._last_raw = None if best is None else (best.horizon.reshape(-1), best.dual, key)
             self._last_v0 = v0_
             self.ticks += 1
             self.pieces_solved += tick.solved
@@ -674,6 +685,24 @@ class Tracker(ABC):
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Return A's values and ``l, u`` of every block but the piece, for ``v_0``."""
         layout = self.layout
+        if self._compiled:
+            data, lo, acc = self._base_args
+            index, row0 = self._steer_args
+            out: tuple[FloatArray, FloatArray, FloatArray] = kernels.base_problem(
+                data,
+                lo,
+                self._base_hi,
+                acc,
+                v0,
+                linearisation,
+                index,
+                row0,
+                layout.mx,
+                layout.my,
+                layout.singular2,
+                layout.steer_step_rad,
+            )
+            return out
         lo, hi = layout.base_bounds(v0)
         data = layout.base_data()
         if self.problem.steer_rate_linearisation:
