@@ -574,6 +574,7 @@ def ldp_piece(  # pragma: no cover - compiled
 @njit(cache=True, nogil=True)
 def ldp_outcome(  # pragma: no cover - compiled
     z: FloatArray,
+    lam: FloatArray,
     x_free: FloatArray,
     rinv: FloatArray,
     data: FloatArray,
@@ -598,7 +599,9 @@ def ldp_outcome(  # pragma: no cover - compiled
     (:func:`ldp_solution`), its largest violation over the first ``n_checked`` rows
     (infinite when ``x`` is not finite), its cost J (:func:`horizon_cost`), whether no
     steering row is active (:func:`rows_within` with ``-active_tol``) and the (N, m_p)
-    active rows of the piece block (:func:`active_rows`).
+    rows of the piece block that bind: active (:func:`active_rows`) with a nonzero
+    multiplier in ``lam`` (an active row whose multiplier is zero, e.g. ``a·v_k >= 0``
+    at a ``v_k = 0`` that the accel rows impose, does not shape the solution).
     """
     x, ax = ldp_solution(z, x_free, rinv, data, entry_row, entry_col, lo.shape[0])
     n_h = ref.shape[0]
@@ -610,6 +613,11 @@ def ldp_outcome(  # pragma: no cover - compiled
     cost = horizon_cost(v0, ref, x.reshape((n_h, 3)), weights, r_diag)
     steer_free = rows_within(ax, lo, hi, steer_start, steer_stop, -active_tol)
     active = active_rows(ax, lo, piece_row0, real, n_h, active_tol)
+    m_p = real.shape[0]
+    for k in range(n_h):
+        for i in range(m_p):
+            if active[k, i] and lam[piece_row0 + k * m_p + i] == 0.0:
+                active[k, i] = False
     return x, ax, viol, cost, steer_free, active
 
 

@@ -122,7 +122,12 @@ class DaqpTracker(Tracker):
         The same steps as the base class (piece rows, least-distance problem, solve,
         recovery, feasibility check, cost, active rows), with DAQP called on the
         buffers of :class:`_LeastDistance` through its C function; without that, the base
-        class's steps.
+        class's steps. DAQP's multipliers are exact (zero off its active set), so a piece
+        row counts as active only where its multiplier is nonzero: the early exit and the
+        pruning of dominated pieces rest on the rows that bind (an optimum whose piece
+        rows all have zero multipliers is optimal without them), and from a stop every
+        row ``a·v_k >= 0`` is met with equality at the ``v_k = 0`` the accel rows impose,
+        binding or not.
         """
         ldp = self._ldp if self.search.compiled else None
         if ldp is None or ldp.c is None:
@@ -138,8 +143,10 @@ class DaqpTracker(Tracker):
             self._count_solve(tick, failed)
             tick.reasons.append(failed.status)
             return None
+        lam = ldp.c.lam.copy()
         x, ax, viol, cost, steer_free, active = ldp_outcome(
             ldp.c.x,
+            lam,
             ldp.x_free,
             ldp.rinv,
             data,
@@ -158,7 +165,7 @@ class DaqpTracker(Tracker):
             0 if steer is None else steer.start,
             0 if steer is None else steer.stop,
         )
-        raw = QpResult(x, "solved", True, ldp.c.lam.copy(), own, ax)
+        raw = QpResult(x, "solved", True, lam, own, ax)
         self._count_solve(tick, raw)
         if not math.isfinite(viol):
             tick.reasons.append(raw.status)
