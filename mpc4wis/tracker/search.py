@@ -267,6 +267,12 @@ class Tracker(ABC):
     backend: ClassVar[str] = "abstract"
     #: The backend's options class (a frozen dataclass; its defaults are the defaults).
     options_type: ClassVar[type] = type(None)
+    #: Whether the backend's multipliers are exact (zero off the active set): then a piece
+    #: row counts as active only where its multiplier is nonzero, so that the early exit
+    #: and the pruning of dominated pieces rest on the rows that bind (an optimum whose
+    #: piece rows all have zero multipliers is optimal without them). From a stop every
+    #: row ``a·v_k >= 0`` is met with equality at the ``v_k = 0`` the accel rows impose.
+    exact_duals: ClassVar[bool] = False
     #: Whether leaving the wheel-speed rows out of a cold solve (``lazy_wheel_rows``) can
     #: make it cheaper on this backend; an instance may set it False.
     _lazy_rows_pay: bool = True
@@ -625,9 +631,12 @@ class Tracker(ABC):
         x, ax = accepted
         cost = self._cost(tick, x.reshape(self.problem.horizon, 3))
         steer_free = self._steer_free(ax, lo, hi)
-        return PieceOutcome(
-            raw, x, ax, lo, cost, steer_free, self._active_piece_rows(tick, p, ax, lo)
-        )
+        active = self._active_piece_rows(tick, p, ax, lo)
+        if self.exact_duals and raw.dual is not None:
+            # with exact multipliers only the rows that bind count (see exact_duals)
+            block = self.layout.blocks["piece"]
+            active &= (raw.dual[block.start : block.stop] != 0.0).reshape(active.shape)
+        return PieceOutcome(raw, x, ax, lo, cost, steer_free, active)
 
     def _solve_piece(
         self,
