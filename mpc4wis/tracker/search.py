@@ -356,16 +356,31 @@ class Tracker(ABC):
         (tens of ms); :meth:`solve` does it on first use. A real-time loop calls this
         before it starts so that no tick pays for it (the first pricing of an alternative
         branch vector would). ``None`` prepares every vector: 2^N, at most 256 for the
-        eight wheels a robot may have.
+        eight wheels a robot may have. With ``compiled`` it also runs two evaluation
+        ticks, so that the kernels are compiled (or loaded from numba's cache) here and
+        not in the first tick of a loop; the tracking state is left as it was.
         """
         if branch_vectors is None:
             n_w = self.robot.n_wheels
             branch_vectors = itertools.product((BRANCH_FORWARD, BRANCH_REVERSED), repeat=n_w)
         count = 0
+        first: tuple[int, ...] | None = None
         for branches in branch_vectors:
-            self.piece_set(branches)
+            pieces = self.piece_set(branches)
+            first = pieces.branches if first is None else first
             count += 1
+        if self._compiled and first is not None:
+            self._warm_up(first)
         return count
+
+    def _warm_up(self, branches: tuple[int, ...]) -> None:
+        """Run a tick from rest and one on the move as evaluations; forget what they left."""
+        kept = dict(self._eval_warm)
+        vmax = np.asarray(self.robot.max_body_velocity, dtype=np.float64)
+        ref = np.tile(0.5 * vmax * np.array([1.0, 0.3, 0.2]), (self.problem.horizon, 1))
+        moving = self.solve(np.zeros(3), ref, branches, update_state=False).command
+        self.solve(moving, ref[::-1] * -0.5, branches, update_state=False)
+        self._eval_warm = kept
 
     def piece_set(self, branches: ArrayLike) -> PieceSet:
         """Return the (cached) :class:`PieceSet` of a branch vector."""
