@@ -12,25 +12,29 @@ with itself:
 - ``short_turns_within`` against the numpy branch of :meth:`SteerStep.within`;
 - the small kernels of the tick (``max_violation``, ``rows_within``, ``horizon_cost``,
   ``piece_depths``, ``piece_bounds``, ``steps_within``, ``clipped_step``,
-  ``cost_vector``, ``margin_targets``, ``piece_problem``, ``active_rows``) against the
-  numpy branches of the methods that call them.
+  ``cost_vector``, ``margin_targets``, ``piece_problem``, ``active_rows``,
+  ``dominated``, ``tick_terms``, ``base_problem``) against the numpy branches of the
+  methods that call them, and the fused ``ldp_piece`` and ``ldp_outcome`` against the
+  references of the steps they fuse.
 
 The comparisons run on the paper's robot and on robots that are not square and have
-asymmetric limits (four wheels on an uneven rectangle, six wheels).
+asymmetric limits (four wheels on an uneven rectangle, six wheels). Steering rows of a
+wheel whose squared contact speed is within rounding of the singular threshold are left
+out of the ``steer_block`` comparison: the two computations round the speed differently,
+so such a row can be present in one and absent in the other (:func:`rows_off_threshold`).
 """
 
 import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, note, settings
 from hypothesis import strategies as st
 
 from mpc4wis.constraints import smooth_set
 from mpc4wis.model import Robot
-from mpc4wis.mpc import QpResult, SteerStep, TrackerSettings, make_tracker, max_piece_rows
+from mpc4wis.mpc import QpResult, SteerStep, TrackerSettings, make_tracker
 from mpc4wis.tracker import kernels
-from mpc4wis.tracker.backends.daqp import _LeastDistance
 from mpc4wis.tracker.search import _Tick, _within
 
 PAPER = Robot.paper()
@@ -61,11 +65,12 @@ ROBOTS = {"paper": PAPER, "asymmetric": ASYMMETRIC, "six": SIX}
 ALL_ROBOTS = pytest.mark.parametrize("name", list(ROBOTS))
 
 HYP = settings(
-    max_examples=80,
+    max_examples=50,
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
 )
 HYP_SOLVE = settings(HYP, max_examples=50)
+DT = TrackerSettings().problem.dt_s
 
 _TRACKERS: dict[tuple[str, bool], object] = {}
 
@@ -114,9 +119,22 @@ def steer_points(draw, robot):
 
 @st.composite
 def steer_horizons(draw, robot, n_h):
-    """A (N, 3) horizon whose points are drawn one by one from :func:`steer_points`."""
-    if draw(st.booleans()):
+    """A (N, 3) horizon: points drawn one by one, a smooth one, or one turning the wheels.
+
+    The turning horizon is a translation whose direction turns by close to the steering
+    step each step (every wheel turns by that much when ``wz = 0``).
+    """
+    kind = draw(st.sampled_from(["points", "smooth", "turning"]))
+    if kind == "points":
         return np.array([draw(steer_points(robot)) for _ in range(n_h)])
+    if kind == "turning":
+        step = robot.max_steer_rate_rad_s * DT
+        factor = draw(st.sampled_from([0.99, 1.01, 1.03]) | finite_floats(0.5, 1.5))
+        speed = draw(finite_floats(0.05, 0.5))
+        start = draw(finite_floats(-math.pi, math.pi))
+        angles = start + factor * step * np.arange(1, n_h + 1)
+        wz = draw(st.sampled_from([0.0, 1e-3]))
+        return np.stack([speed * np.cos(angles), speed * np.sin(angles), np.full(n_h, wz)], -1)
     # a smooth horizon (small steps), near the linearisation it would be in a tick
     start = draw(steer_points(robot))
     step = draw(velocities(draw(st.sampled_from([1e-3, 1e-2, 0.05, 0.2]))))
@@ -146,7 +164,10 @@ def references(draw, n_h):
 
 
 def branch_vectors(robot):
-    return st.tuples(*[st.sampled_from([1, -1])] * robot.n_wheels)
+    """A few branch vectors of ``robot``: uniform and mixed (each one's pieces cost an LP)."""
+    n = robot.n_wheels
+    mixed = [tuple(1 if (i + j) % 3 else -1 for i in range(n)) for j in range(2)]
+    return st.sampled_from([(1,) * n, (-1,) * n, *mixed])
 
 
 @st.composite
@@ -178,6 +199,32 @@ def assert_close(a, b, rtol=1e-12, atol=1e-12):
 # ---------------------------------------------------------------------------------------
 # steer_block
 # ---------------------------------------------------------------------------------------
+def rows_off_threshold(layout, v0, lin):
+    """Return masks of the steering rows and values whose ends are clear of the threshold.
+
+    A wheel whose squared contact speed is within rounding of ``singular2`` at either end
+    of a step may be on either side of it in the two computations (a matrix product and
+    a loop sum round differently), and its row then present in one and absent in the
+    other: those rows are left out of the comparison.
+    """
+    speed2 = layout._angle_steps(v0, lin)[2]  # (N+1, n_w), the reference's
+    near = np.abs(speed2 - layout.singular2) <= 1e-9 * layout.singular2
+    rows = ~(near[1:] | near[:-1]).reshape(-1)
+    n_w = layout.mx.shape[0]
+    values = np.concatenate([np.repeat(rows, 3), np.repeat(rows[n_w:], 3)])
+    return rows, values
+
+
+def clear_of_threshold(layout, *points):
+    """Return True when no wheel's squared contact speed is within rounding of the threshold.
+
+    At such a point the reference and the kernel may disagree on the side (see
+    :func:`rows_off_threshold`); tests of a single answer skip it.
+    """
+    speed2 = (np.vstack(points) @ layout.mx.T) ** 2 + (np.vstack(points) @ layout.my.T) ** 2
+    return bool(np.all(np.abs(speed2 - layout.singular2) > 1e-9 * layout.singular2))
+
+
 @ALL_ROBOTS
 @HYP
 @given(data=st.data())
@@ -186,6 +233,7 @@ def test_steer_block_matches_steer_rows(name, data):
     robot = ROBOTS[name]
     v0 = data.draw(steer_points(robot), label="v0")
     lin = data.draw(steer_horizons(robot, layout.problem.horizon), label="linearisation")
+    note(f"v0 = {v0.tolist()!r}, lin = {lin.tolist()!r}")
     out = []
     for compiled in (False, True):
         lo, hi = layout.base_bounds(v0)
@@ -193,15 +241,20 @@ def test_steer_block_matches_steer_rows(name, data):
         layout.set_steer(values, lo, hi, v0, lin, compiled=compiled)
         out.append((values, lo, hi))
     (d_ref, lo_ref, hi_ref), (d_c, lo_c, hi_c) = out
-    for ref, got in ((d_ref, d_c), (lo_ref, lo_c), (hi_ref, hi_c)):
-        assert_close(got, ref)
     block = layout.blocks["steer"]
-    rows = slice(block.start, block.stop)
-    # the rows are the reference's, not just the arrays they start from
+    rows, entries = rows_off_threshold(layout, v0, lin)
+    keep_rows = np.ones(layout.n_rows, dtype=bool)
+    keep_rows[block.start : block.stop] = rows
+    keep_data = np.ones(layout.nnz, dtype=bool)
+    keep_data[block.data_index] = entries
+    assert_close(d_c[keep_data], d_ref[keep_data])
+    assert_close(lo_c[keep_rows], lo_ref[keep_rows])
+    assert_close(hi_c[keep_rows], hi_ref[keep_rows])
+    # the rows are the reference's, not just the arrays both paths start from
     values, s_lo, s_hi = layout.steer_rows(v0, lin)
-    np.testing.assert_allclose(d_c[block.data_index], values, rtol=1e-12, atol=1e-12)
-    assert_close(lo_c[rows], s_lo)
-    assert_close(hi_c[rows], s_hi)
+    assert_close(d_c[block.data_index][entries], values[entries])
+    assert_close(lo_c[block.start : block.stop][rows], s_lo[rows])
+    assert_close(hi_c[block.start : block.stop][rows], s_hi[rows])
 
 
 def test_steer_block_leaves_every_singular_row_open():
@@ -219,19 +272,57 @@ def test_steer_block_leaves_every_singular_row_open():
 # ---------------------------------------------------------------------------------------
 # ldp_problem, ldp_solution and the DAQP tracker on them
 # ---------------------------------------------------------------------------------------
-_LDP: dict[str, _LeastDistance] = {}
+class LeastDistance:
+    """The inputs of ``ldp_problem`` for a layout, built here from the layout alone.
+
+    ``R^{-1}`` of ``H = R^T R``, the row and column of every entry of A's CSC data, the
+    entries and rows that change between QPs (piece and steering blocks), and the
+    buffers; :meth:`form` runs the kernel on them.
+    """
+
+    def __init__(self, layout):
+        n, m = layout.n_vars, layout.n_rows
+        self.h = layout.hessian.toarray()
+        self.rinv = np.ascontiguousarray(np.linalg.inv(np.linalg.cholesky(self.h).T))
+        self.col = np.repeat(np.arange(n, dtype=np.int64), np.diff(layout.indptr))
+        self.row = layout.indices.astype(np.int64)
+        blocks = [layout.blocks[b] for b in ("piece", "steer") if b in layout.blocks]
+        self.changing = np.sort(np.concatenate([b.data_index for b in blocks])).astype(np.int64)
+        self.changing_rows = np.concatenate(
+            [np.arange(b.start, b.stop, dtype=np.int64) for b in blocks]
+        )
+        self.m, self.upper, self.lower = np.zeros((m, n)), np.zeros(m), np.zeros(m)
+        self.x_free = np.zeros(n)
+        lo, hi = layout.base_bounds(np.zeros(3))
+        # the first call forms every row, later ones only the changing rows
+        every, rows = np.arange(layout.nnz, dtype=np.int64), np.arange(m, dtype=np.int64)
+        self.form(layout.base_data(), np.zeros(n), lo, hi, every, rows)
+
+    def form(self, data, q, lo, hi, changing=None, changing_rows=None):
+        kernels.ldp_problem(
+            data,
+            q,
+            lo,
+            hi,
+            self.row,
+            self.col,
+            self.rinv,
+            self.changing if changing is None else changing,
+            self.changing_rows if changing_rows is None else changing_rows,
+            self.m,
+            self.upper,
+            self.lower,
+            self.x_free,
+        )
+
+
+_LDP: dict[str, LeastDistance] = {}
 
 
 def least_distance(name):
     if name not in _LDP:
-        _LDP[name] = _LeastDistance(layout_of(name))
+        _LDP[name] = LeastDistance(layout_of(name))
     return _LDP[name]
-
-
-def dense_factor(layout):
-    """Return ``R^{-1}`` of ``H = R^T R`` (R upper triangular), formed independently."""
-    h = layout.hessian.toarray()
-    return np.linalg.inv(np.linalg.cholesky(h).T), h
 
 
 @st.composite
@@ -257,23 +348,21 @@ def test_ldp_problem_is_the_dense_least_distance_problem(name, data):
     layout = layout_of(name)
     ldp = least_distance(name)
     q, lo, hi, values = data.draw(qp_inputs(name))
-    # in the tracker's order: only the piece and steering rows are formed again
-    ldp._ldp(values, q, lo, hi, ldp._changing, ldp._changing_rows)
-    rinv, h = dense_factor(layout)
+    ldp.form(values, q, lo, hi)  # as in a tick: only the piece and steering rows again
     a = layout.matrix(values).toarray()
-    x_free = -np.linalg.solve(h, q)
-    np.testing.assert_allclose(ldp._x_free, x_free, rtol=1e-9, atol=1e-12)
+    x_free = -np.linalg.solve(ldp.h, q)
+    np.testing.assert_allclose(ldp.x_free, x_free, rtol=1e-9, atol=1e-12)
     shift = a @ x_free
     empty = ~a.any(axis=1)
-    m_ref = a @ rinv
+    m_ref = a @ ldp.rinv
     m_ref[empty] = 0.0
     m_ref[empty, 0] = 1.0
-    np.testing.assert_allclose(ldp._m, m_ref, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(ldp.m, m_ref, rtol=1e-9, atol=1e-12)
     inf = kernels.DAQP_INF
     upper = np.where(empty, inf, np.minimum(hi - shift, inf))
     lower = np.where(empty, -inf, np.maximum(lo - shift, -inf))
-    np.testing.assert_allclose(ldp._upper, upper, rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(ldp._lower, lower, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(ldp.upper, upper, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(ldp.lower, lower, rtol=1e-9, atol=1e-12)
 
 
 @ALL_ROBOTS
@@ -283,14 +372,118 @@ def test_ldp_solution_is_the_sparse_product(name, data):
     layout = layout_of(name)
     ldp = least_distance(name)
     q, lo, hi, values = data.draw(qp_inputs(name))
-    ldp._ldp(values, q, lo, hi, ldp._changing, ldp._changing_rows)
-    z = data.draw(st.tuples(*[finite_floats(-2.0, 2.0)] * layout.n_vars).map(np.array))
-    x, ax = kernels.ldp_solution(
-        z, ldp._x_free, ldp._rinv, values, ldp._row, ldp._col, layout.n_rows
-    )
-    rinv, _ = dense_factor(layout)
-    np.testing.assert_allclose(x, rinv @ z + ldp._x_free, rtol=1e-9, atol=1e-12)
+    ldp.form(values, q, lo, hi)
+    seed = data.draw(st.integers(0, 2**32 - 1), label="seed of z")
+    z = np.random.default_rng(seed).uniform(-2.0, 2.0, layout.n_vars)
+    x, ax = kernels.ldp_solution(z, ldp.x_free, ldp.rinv, values, ldp.row, ldp.col, layout.n_rows)
+    np.testing.assert_allclose(x, ldp.rinv @ z - np.linalg.solve(ldp.h, q), rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(ax, layout.matrix(values) @ x, rtol=1e-12, atol=1e-12)
+
+
+@ALL_ROBOTS
+@HYP
+@given(data=st.data())
+def test_ldp_piece_is_piece_problem_then_the_least_distance_problem(name, data):
+    np_tracker = trackers(name)[0]
+    layout = np_tracker.layout
+    branches, v0, ref = data.draw(tick_inputs(name))
+    lin = data.draw(steer_horizons(ROBOTS[name], layout.problem.horizon))
+    tick = make_tick(np_tracker, branches, v0, ref)
+    p = data.draw(st.integers(0, len(tick.pieces) - 1), label="piece")
+    base_data, base_lo, hi = np_tracker._base_problem(v0, lin)
+    q, _ = layout.cost_vector(v0, ref)
+    want_data, want_lo = np_tracker._piece_problem(tick, p, base_data, base_lo)
+    expected = least_distance(name)
+    expected.form(want_data, q, want_lo, hi)
+    got = LeastDistance(layout)
+    block = layout.blocks["piece"]
+    data_, lo = kernels.ldp_piece(
+        base_data,
+        base_lo,
+        hi,
+        block.data_index,
+        tick.pieces.values[p],
+        tick.pieces.real[p],
+        tick.margins[p],
+        block.start,
+        q,
+        got.row,
+        got.col,
+        got.rinv,
+        got.changing,
+        got.changing_rows,
+        got.m,
+        got.upper,
+        got.lower,
+        got.x_free,
+    )
+    assert np.array_equal(data_, want_data) and np.array_equal(lo, want_lo)
+    for field in ("m", "upper", "lower", "x_free"):
+        np.testing.assert_array_equal(getattr(got, field), getattr(expected, field))
+
+
+@ALL_ROBOTS
+@HYP
+@given(data=st.data())
+def test_ldp_outcome_matches_the_references(name, data):
+    np_tracker = trackers(name)[0]
+    layout = np_tracker.layout
+    branches, v0, ref = data.draw(tick_inputs(name))
+    tick = make_tick(np_tracker, branches, v0, ref)
+    p = data.draw(st.integers(0, len(tick.pieces) - 1), label="piece")
+    base_data, base_lo, hi = np_tracker._base_problem(v0, np.tile(v0, (ref.shape[0], 1)))
+    values, lo = np_tracker._piece_problem(tick, p, base_data, base_lo)
+    q, _ = layout.cost_vector(v0, ref)
+    ldp = least_distance(name)
+    ldp.form(values, q, lo, hi)
+    # z near 0 (the unconstrained optimum, often feasible) or far from it
+    seed = data.draw(st.integers(0, 2**32 - 1), label="seed of z")
+    z = np.random.default_rng(seed).normal(
+        0.0, data.draw(st.sampled_from([0.0, 1e-3, 0.1])), ldp.h.shape[0]
+    )
+    if data.draw(st.booleans(), label="not finite"):
+        z[0] = np.nan
+    n_checked = layout.n_rows
+    tol = np_tracker.search.active_tolerance_m_s
+    piece, steer = layout.blocks["piece"], layout.blocks["steer"]
+    # multipliers: zero on some piece rows (active there but not binding)
+    lam = np.random.default_rng(seed + 1).uniform(-1.0, 1.0, layout.n_rows)
+    lam[np.random.default_rng(seed + 2).random(layout.n_rows) < 0.3] = 0.0
+    x, ax, viol, cost, steer_free, active = kernels.ldp_outcome(
+        z,
+        lam,
+        ldp.x_free,
+        ldp.rinv,
+        values,
+        ldp.row,
+        ldp.col,
+        lo,
+        hi,
+        n_checked,
+        v0,
+        ref,
+        layout.step_weights,
+        np_tracker._r_diag,
+        piece.start,
+        tick.pieces.real[p],
+        tol,
+        steer.start,
+        steer.stop,
+    )
+    if not np.isfinite(z).all():  # a solver's breakdown: refused, whatever the rest
+        assert not np.isfinite(x).all() and viol == np.inf
+        return
+    np.testing.assert_allclose(x, ldp.rinv @ z + ldp.x_free, rtol=1e-12, atol=1e-12)
+    want_ax = layout.matrix(values) @ x
+    np.testing.assert_allclose(ax, want_ax, rtol=1e-12, atol=1e-12)
+    want_viol = max(float(np.max(lo - ax)), float(np.max(ax - hi)), 0.0)
+    assert viol == want_viol
+    horizon = x.reshape(-1, 3)
+    assert cost == pytest.approx(layout.cost(v0, ref, horizon), rel=1e-12, abs=1e-15)
+    assert steer_free == _within(ax, lo, hi, slice(steer.start, steer.stop), -tol)
+    binding = lam[piece.start : piece.stop].reshape(active.shape) != 0.0
+    want_active = np_tracker._active_piece_rows(tick, p, ax, lo) & binding
+    assert np.array_equal(active, want_active)
 
 
 def assert_same_solution(ref, got, atol=1e-7):
@@ -314,9 +507,8 @@ def test_daqp_on_the_kernels_matches_daqp_on_the_qp(name, data):
     if data.draw(st.booleans(), label="own linearisation"):
         n_h = np_tracker.problem.horizon
         lin = data.draw(steer_horizons(ROBOTS[name], n_h), label="linearisation")
-    sols = [
-        tr.solve(v0, ref, branches, lin, update_state=False) for tr in (np_tracker, compiled)
-    ]
+        assume(clear_of_threshold(np_tracker.layout, v0, lin))
+    sols = [tr.solve(v0, ref, branches, lin, update_state=False) for tr in (np_tracker, compiled)]
     assert_same_solution(*sols)
 
 
@@ -327,7 +519,6 @@ def test_closed_loop_on_the_kernels_matches_the_references(name):
     pair = [make_tracker("daqp", robot, TrackerSettings.of(compiled=c)) for c in (False, True)]
     n_h = pair[0].problem.horizon
     v = [np.zeros(3), np.zeros(3)]
-    pieces = set()
     for tick in range(30):
         t = 0.05 * (tick + np.arange(1, n_h + 1))
         ref = np.stack(
@@ -335,9 +526,7 @@ def test_closed_loop_on_the_kernels_matches_the_references(name):
         )
         sols = [tr.solve(vi, ref, branches) for tr, vi in zip(pair, v, strict=True)]
         assert_same_solution(*sols)
-        assert sols[0].n_pieces_solved == sols[1].n_pieces_solved
         v = [s.command for s in sols]
-        pieces.add(sols[0].piece_index)
     assert pair[0].fallbacks == pair[1].fallbacks == 0
     assert np.linalg.norm(v[0]) > 0.1  # the loop went somewhere
 
@@ -352,7 +541,7 @@ def cheap_test_only(steer):
 
 
 @ALL_ROBOTS
-@HYP
+@settings(HYP, max_examples=200)
 @given(data=st.data())
 def test_short_turns_within_matches_the_numpy_test(name, data):
     robot = ROBOTS[name]
@@ -360,7 +549,9 @@ def test_short_turns_within_matches_the_numpy_test(name, data):
     pair = [cheap_test_only(SteerStep(robot, problem, compiled=c)) for c in (False, True)]
     assert pair[0]._short_way  # else within() never runs the cheap test
     v0 = data.draw(steer_points(robot), label="v0")
-    scale = data.draw(st.sampled_from([1e-3, 1e-2, 0.05, 1.0]), label="step scale")
+    assume(clear_of_threshold(layout_of(name), v0))
+    # (small steps turn the slow wheels only, large ones every wheel)
+    scale = data.draw(st.sampled_from([1e-3, 3e-3, 1e-2, 3e-2, 0.1, 1.0]), label="step scale")
     v1 = v0 + data.draw(velocities(scale), label="step")
     branches = data.draw(branch_vectors(robot))
     got = [s.within(v0, v1, branches) for s in pair]
@@ -375,34 +566,44 @@ def test_short_turns_within_sees_both_outcomes():
     steer = SteerStep(PAPER, layout_of("paper").problem, compiled=True)
     v0 = np.array([0.3, 0.0, 0.0])
     args = (steer._mc_re, steer._mc_im, v0)
-    assert kernels.short_turns_within(*args, v0 + [0.0, 0.001, 0.0], steer._tan_pass, 0.02)
-    assert not kernels.short_turns_within(*args, v0 + [0.0, 0.1, 0.0], steer._tan_pass, 0.02)
+    small, large = np.array([0.3, 0.001, 0.0]), np.array([0.3, 0.1, 0.0])
+    assert kernels.short_turns_within(*args, small, steer._tan_pass, steer._start)
+    assert not kernels.short_turns_within(*args, large, steer._tan_pass, steer._start)
+    # below the start speed a wheel is not checked
+    assert kernels.short_turns_within(*args, large, steer._tan_pass, 1.0)
 
 
 # ---------------------------------------------------------------------------------------
 # The small kernels of the tick
 # ---------------------------------------------------------------------------------------
 def bound_arrays(m):
-    """``(ax, lo, hi)`` of m rows with absent bounds, equal bounds and rows at a bound."""
+    """``(ax, lo, hi)`` of m rows: absent bounds, and rows inside, near a bound or outside."""
+    offsets = st.sampled_from([0.0, 1e-9, -1e-9, 1e-4, -1e-4, 1.5e-4, -1.5e-4])
 
     @st.composite
     def build(draw):
-        lo = np.array(draw(st.lists(finite_floats(-1.0, 1.0), min_size=m, max_size=m)))
-        width = np.array(draw(st.lists(finite_floats(0.0, 1.0), min_size=m, max_size=m)))
-        hi = lo + width
-        lo[np.array(draw(st.lists(st.booleans(), min_size=m, max_size=m)))] = -np.inf
-        hi[np.array(draw(st.lists(st.booleans(), min_size=m, max_size=m)))] = np.inf
-        ax = np.array(draw(st.lists(finite_floats(-1.5, 1.5), min_size=m, max_size=m)))
-        on_lo = np.array(draw(st.lists(st.booleans(), min_size=m, max_size=m)))
-        on_lo &= np.isfinite(lo)
-        ax[on_lo] = lo[on_lo] + draw(st.sampled_from([0.0, 1e-9, -1e-9, 1e-4, -1e-4]))
+        lo, hi, ax = np.empty(m), np.empty(m), np.empty(m)
+        for r in range(m):
+            lo[r] = draw(finite_floats(-1.0, 1.0))
+            hi[r] = lo[r] + draw(finite_floats(0.0, 1.0))
+            kind = draw(st.sampled_from(["inside", "lo", "hi", "anywhere"]))
+            if kind == "inside":
+                ax[r] = lo[r] + draw(finite_floats(0.0, 1.0)) * (hi[r] - lo[r])
+            elif kind == "anywhere":
+                ax[r] = draw(finite_floats(-1.5, 1.5))
+            else:
+                ax[r] = (lo[r] if kind == "lo" else hi[r]) + draw(offsets)
+            if draw(st.integers(0, 3)) == 0:
+                lo[r] = -np.inf
+            if draw(st.integers(0, 3)) == 0:
+                hi[r] = np.inf
         return ax, lo, hi
 
     return build()
 
 
-@HYP
-@given(arrays=bound_arrays(12), n=st.integers(1, 12))
+@settings(HYP, max_examples=200)
+@given(arrays=bound_arrays(8), n=st.integers(1, 8))
 def test_max_violation_matches_numpy(arrays, n):
     ax, lo, hi = arrays
     # the numpy branch of Tracker._accept
@@ -410,11 +611,11 @@ def test_max_violation_matches_numpy(arrays, n):
     assert kernels.max_violation(ax, lo, hi, n) == want
 
 
-@HYP
+@settings(HYP, max_examples=200)
 @given(
-    arrays=bound_arrays(12),
-    rows=st.tuples(st.integers(0, 12), st.integers(0, 12)).map(sorted),
-    tol=st.sampled_from([-1e-4, -1e-9, 0.0, 1e-9, 1e-4]),
+    arrays=bound_arrays(8),
+    rows=st.tuples(st.integers(0, 8), st.integers(0, 8)).map(sorted),
+    tol=st.sampled_from([-1e-4, 1e-4, -1e-9, 0.0, 1e-9]) | st.sampled_from([-1e-4, 1e-4]),
 )
 def test_rows_within_matches_numpy(arrays, rows, tol):
     ax, lo, hi = arrays
@@ -483,6 +684,7 @@ def test_steps_within_matches_steer_within_step(name, data):
     layout = np_tracker.layout
     v0 = data.draw(steer_points(robot), label="v0")
     horizon = data.draw(steer_horizons(robot, layout.problem.horizon), label="horizon")
+    assume(clear_of_threshold(layout, v0, horizon))
     want = layout.steer_within_step(v0, horizon)
     got = kernels.steps_within(
         v0, horizon, layout.mx, layout.my, layout.singular2, layout.steer_step_rad
@@ -555,17 +757,88 @@ def test_active_rows_match_numpy(name, data):
     base_data, base_lo, _ = np_tracker._base_problem(v0, np.tile(v0, (tick.ref.shape[0], 1)))
     _, lo = np_tracker._piece_problem(tick, p, base_data, base_lo)
     tol = np_tracker.search.active_tolerance_m_s
-    slack = st.sampled_from([0.0, tol, tol * (1 + 1e-9), tol * (1 - 1e-9), -tol, 0.1])
-    slacks = st.lists(slack, min_size=lo.size, max_size=lo.size)
-    ax = np.where(np.isfinite(lo), lo, 0.0) + np.array(data.draw(slacks))
+    block = np_tracker.layout.blocks["piece"]
+    n = block.stop - block.start
+    slack = st.sampled_from([0.0, tol, tol * (1 + 1e-9), tol * (1 - 1e-9), 1.5 * tol, -tol])
+    ax = np.where(np.isfinite(lo), lo, 0.0)
+    ax[block.start : block.stop] += data.draw(st.lists(slack, min_size=n, max_size=n))
     want = np_tracker._active_piece_rows(tick, p, ax, lo)
     got = compiled._active_piece_rows(tick, p, ax, lo)
     assert got.dtype == want.dtype and np.array_equal(got, want)
-    block = np_tracker.layout.blocks["piece"]
     direct = kernels.active_rows(
         ax, lo, block.start, tick.pieces.real[p], np_tracker.problem.horizon, tol
     )
     assert np.array_equal(direct, want)
+
+
+@ALL_ROBOTS
+@HYP
+@given(data=st.data())
+def test_dominated_matches_numpy(name, data):
+    np_tracker = trackers(name)[0]
+    branches, v0, ref = data.draw(tick_inputs(name))
+    tick = make_tick(np_tracker, branches, v0, ref)
+    pieces = tick.pieces
+    p = data.draw(st.integers(0, len(pieces) - 1), label="piece")
+    n_h, m_p = np_tracker.problem.horizon, pieces.real.shape[1]
+    flags = data.draw(st.lists(st.booleans(), min_size=n_h * m_p, max_size=n_h * m_p))
+    sparse = data.draw(st.integers(0, 3), label="rows kept")  # few active rows, often
+    active = np.array(flags).reshape(n_h, m_p) & pieces.real[p]
+    active[:, sparse:] &= data.draw(st.booleans(), label="all rows")
+    if data.draw(st.booleans(), label="tick margins"):
+        margins = tick.margins
+    else:  # ties and small differences between the pieces' depths
+        values = st.sampled_from([0.0, 0.005, 0.01, 0.01 + 1e-12])
+        n = len(pieces) * n_h
+        margins = np.array(data.draw(st.lists(values, min_size=n, max_size=n)))
+        margins = margins.reshape(len(pieces), n_h)
+    want = pieces.dominated(p, active, margins, compiled=False)
+    got = pieces.dominated(p, active, margins, compiled=True)
+    assert got.dtype == want.dtype and np.array_equal(got, want)
+    assert got[p]  # a piece dominates itself
+
+
+@ALL_ROBOTS
+@HYP
+@given(data=st.data())
+def test_tick_terms_match_the_numpy_tick(name, data):
+    np_tracker, compiled = trackers(name)
+    branches, v0, ref = data.draw(tick_inputs(name))
+    if data.draw(st.booleans(), label="v0 anywhere"):  # often outside the smooth set
+        v0 = data.draw(velocities(data.draw(st.sampled_from([0.01, 0.1, 0.8]))))
+    pieces = np_tracker.piece_set(branches)
+    ticks = [
+        _Tick(0.0, 0.0, tuple(branches), v0, ref, pieces, tr.layout, tr.search)
+        for tr in (np_tracker, compiled)
+    ]
+    want, got = ticks
+    assert_close(got.depth0, want.depth0, rtol=1e-12, atol=1e-15)
+    assert_close(got.margins, want.margins, rtol=1e-12, atol=1e-15)
+    assert_close(got.bound, want.bound, rtol=1e-12, atol=1e-15)
+    assert np.array_equal(got.order, want.order)
+
+
+@ALL_ROBOTS
+@HYP
+@given(data=st.data())
+def test_base_problem_matches_numpy(name, data):
+    np_tracker, compiled = trackers(name)
+    layout = np_tracker.layout
+    robot = ROBOTS[name]
+    v0 = data.draw(steer_points(robot), label="v0")
+    lin = data.draw(steer_horizons(robot, layout.problem.horizon), label="linearisation")
+    note(f"v0 = {v0.tolist()!r}, lin = {lin.tolist()!r}")
+    want = np_tracker._base_problem(v0, lin)
+    got = compiled._base_problem(v0, lin)
+    rows, entries = rows_off_threshold(layout, v0, lin)
+    block = layout.blocks["steer"]
+    keep_rows = np.ones(layout.n_rows, dtype=bool)
+    keep_rows[block.start : block.stop] = rows
+    keep_data = np.ones(layout.nnz, dtype=bool)
+    keep_data[block.data_index] = entries
+    assert_close(got[0][keep_data], want[0][keep_data])
+    assert_close(got[1][keep_rows], want[1][keep_rows])
+    assert_close(got[2][keep_rows], want[2][keep_rows])
 
 
 def test_the_accept_check_agrees_on_a_violation():

@@ -14,7 +14,10 @@ of the hot path in one compiled call each, writing into buffers their caller own
     the cheap sufficient test of :meth:`mpc4wis.tracker.steering.SteerStep.within`.
 
 The numpy versions stay the reference: the tests compare every kernel with its twin on
-random inputs, and ``DaqpOptions(compiled=False)`` runs the tracker on the references.
+random inputs, and ``TrackerSettings.of(compiled=False)`` (``SearchSettings.compiled``)
+runs the tracker on the references. The two agree to rounding; a wheel whose contact
+speed is within rounding of ``steer_singular_speed_m_s`` can have its steering row on
+one side and not on the other (a product and a loop sum round differently).
 
 The least-distance problem
     DAQP solves ``min 1/2 x^T H x + f^T x, l <= A x <= u`` by factoring ``H = R^T R``

@@ -327,6 +327,7 @@ class Tracker(ABC):
         else:
             index, row0 = steer.data_index.astype(np.int64), steer.start
         self._steer_args = (index, row0)
+        self._steer_geometry = (layout.mx, layout.my, layout.singular2, layout.steer_step_rad)
         self._accel_step = robot.max_body_accel * self.problem.dt_s
         self._r_diag = np.asarray(self.problem.smoothness_weight, dtype=np.float64)
         self.fallbacks = 0
@@ -602,13 +603,13 @@ class Tracker(ABC):
             if update_state and best is not first:  # (unchanged: its warm start is stored)
                 wkey = (key, int(tick.pieces.indices[best.piece]))
                 self._warm[wkey] = (best.horizon.reshape(-1).copy(), best.dual, self.ticks)
-        scale, corrected = 1.0, False
+        scale, corrected, command = 1.0, False, None
         if best is not None and s.steer_rate_check:
-            best, scale, corrected = self._steer_checked(tick, best, q)
+            best, scale, corrected, command = self._steer_checked(tick, best, q)
             if corrected and update_state:
                 wkey = (key, int(tick.pieces.indices[best.piece]))
                 self._warm[wkey] = (best.horizon.reshape(-1).copy(), best.dual, self.ticks)
-        solution = self._solution(tick, best, scale, corrected)
+        solution = self._solution(tick, best, scale, corrected, command)
         if update_state:
             # (the tracker never writes into a solution's arrays; callers get copies)
             self._last_raw = None if best is None else (best.horizon.reshape(-1), best.dual, key)
@@ -712,6 +713,7 @@ class Tracker(ABC):
         if self._compiled:
             data, lo, acc = self._base_args
             index, row0 = self._steer_args
+            mx, my, singular2, step = self._steer_geometry
             out: tuple[FloatArray, FloatArray, FloatArray] = kernels.base_problem(
                 data,
                 lo,
@@ -721,10 +723,10 @@ class Tracker(ABC):
                 linearisation,
                 index,
                 row0,
-                layout.mx,
-                layout.my,
-                layout.singular2,
-                layout.steer_step_rad,
+                mx,
+                my,
+                singular2,
+                step,
             )
             return out
         lo, hi = layout.base_bounds(v0)
@@ -812,12 +814,18 @@ class Tracker(ABC):
         return out
 
     def _solution(
-        self, tick: _Tick, best: _Best | None, scale: float = 1.0, corrected: bool = False
+        self,
+        tick: _Tick,
+        best: _Best | None,
+        scale: float = 1.0,
+        corrected: bool = False,
+        command: FloatArray | None = None,
     ) -> TrackerSolution:
         """Return the tick's solution: the best horizon, or the safe deceleration.
 
         ``scale`` < 1 moves the best horizon toward ``v_0`` by that fraction (the step
-        shortened by the steering check, :meth:`_steer_checked`).
+        shortened by the steering check, :meth:`_steer_checked`); ``command`` is the best
+        horizon's first step clipped, when the check computed it already.
         """
         p, s, pieces = self.problem, self.search, tick.pieces
         if best is None:
@@ -835,7 +843,8 @@ class Tracker(ABC):
             command, status = horizon[0].copy(), f"fallback: {reason}"
             cost = self._cost(tick, horizon)
         else:
-            command = self._clipped(tick.v0, best.horizon[0])
+            if command is None:
+                command = self._clipped(tick.v0, best.horizon[0])
             horizon, piece_index = best.horizon.copy(), int(pieces.indices[best.piece])
             status, cost = best.status, best.cost
             if scale < 1.0:
@@ -884,21 +893,19 @@ class Tracker(ABC):
 
     def _steps_within(self, v0: FloatArray, horizon: FloatArray) -> bool:
         """Return True when no wheel turns by more than one steering step per step."""
-        layout = self.layout
         if self._compiled:
-            return bool(
-                kernels.steps_within(
-                    v0, horizon, layout.mx, layout.my, layout.singular2, layout.steer_step_rad
-                )
-            )
-        return layout.steer_within_step(v0, horizon)
+            return bool(kernels.steps_within(v0, horizon, *self._steer_geometry))
+        return self.layout.steer_within_step(v0, horizon)
 
-    def _steer_checked(self, tick: _Tick, best: _Best, q: FloatArray) -> tuple[_Best, float, bool]:
+    def _steer_checked(
+        self, tick: _Tick, best: _Best, q: FloatArray
+    ) -> tuple[_Best, float, bool, FloatArray]:
         """Check the first step's steering change exactly; correct it where it fails.
 
-        Returns the best solution, the fraction of its first step to take, and whether
-        the check failed. The check (:meth:`SteerStep.within`) costs a few numpy calls and
-        passes in most ticks. Where it fails, the linearised rows broke down over the
+        Returns the best solution, the fraction of its first step to take, whether the
+        check failed, and that solution's first step clipped to the limits. The check
+        (:meth:`SteerStep.within`) costs a few numpy calls and passes in most ticks.
+        Where it fails, the linearised rows broke down over the
         step: the step is shortened to the longest that keeps the rate
         (:meth:`SteerStep.longest_step`), and one more steering pass linearises the rows
         about that shortened horizon and re-solves the chosen piece, so that the steps
@@ -913,7 +920,7 @@ class Tracker(ABC):
         v0, key, steer = tick.v0, tick.key, self._steer
         command = self._clipped(v0, best.horizon[0])
         if steer.within(v0, command, key):
-            return best, 1.0, False
+            return best, 1.0, False, command
         t = steer.longest_step(v0, command)
         if self.problem.steer_rate_linearisation:
             again = self._steer_pass(tick, best, q, v0 + t * (best.horizon - v0))
@@ -921,11 +928,11 @@ class Tracker(ABC):
                 best = again
                 command = self._clipped(v0, best.horizon[0])
                 if steer.within(v0, command, key):
-                    return best, 1.0, True
+                    return best, 1.0, True, command
                 t = steer.longest_step(v0, command)
         if not steer.within(v0, v0 + t * (command - v0), key):
             t = 0.0
-        return best, t, True
+        return best, t, True, command
 
     def _steer_pass(
         self, tick: _Tick, best: _Best, q: FloatArray, linearisation: FloatArray
@@ -1033,12 +1040,14 @@ def _within(ax: FloatArray, lo: FloatArray, hi: FloatArray, rows: slice, tol: fl
     return bool(np.all(ax[rows] >= lo[rows] - tol) and np.all(ax[rows] <= hi[rows] + tol))
 
 
+_BRANCH_VALUES = frozenset((BRANCH_FORWARD, BRANCH_REVERSED))
+
+
 def _branch_key(robot: Robot, branches: ArrayLike) -> tuple[int, ...]:
-    # every tick passes its branch vector: a valid tuple skips the numpy check
-    if (
-        isinstance(branches, tuple)
-        and len(branches) == robot.n_wheels
-        and all(b in (BRANCH_FORWARD, BRANCH_REVERSED) for b in branches)
-    ):
-        return tuple(int(b) for b in branches)
+    # every tick passes its branch vector: a valid tuple of ints is the key as it is
+    if isinstance(branches, tuple) and len(branches) == robot.n_wheels:
+        if all(type(b) is int for b in branches) and _BRANCH_VALUES.issuperset(branches):
+            return branches
+        if _BRANCH_VALUES.issuperset(branches):
+            return tuple(int(b) for b in branches)
     return check_branches(robot, branches)

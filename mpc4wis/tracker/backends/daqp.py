@@ -148,11 +148,11 @@ class DaqpTracker(Tracker):
         x, ax, viol, cost, steer_free, active = ldp_outcome(
             ldp.c.x,
             lam,
-            ldp.x_free,
-            ldp.rinv,
+            ldp._x_free,
+            ldp._rinv,
             data,
-            ldp.row,
-            ldp.col,
+            ldp._row,
+            ldp._col,
             lo,
             hi,
             self._checked_rows,
@@ -256,26 +256,6 @@ class _LeastDistance:
         self.c = (
             CDaqp(self._m, self._upper, self._lower, iter_limit) if c_daqp_available() else None
         )
-
-    @property
-    def x_free(self) -> FloatArray:
-        """The last problem's unconstrained optimum ``x_u`` (a buffer)."""
-        return self._x_free
-
-    @property
-    def rinv(self) -> FloatArray:
-        """``R^{-1}`` of the Hessian's factor (read-only use)."""
-        return self._rinv
-
-    @property
-    def row(self) -> IntArray:
-        """The row of every entry of A's values."""
-        return self._row
-
-    @property
-    def col(self) -> IntArray:
-        """The column of every entry of A's values."""
-        return self._col
 
     def piece(
         self,
