@@ -1,6 +1,7 @@
 import os
 
 import matplotlib
+import pytest
 from hypothesis import settings
 
 # Tests never open a window.
@@ -10,3 +11,14 @@ matplotlib.use("Agg")
 settings.register_profile("ci", derandomize=True, print_blob=True)
 if os.environ.get("CI"):
     settings.load_profile("ci")
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _codegen_cache(tmp_path_factory):
+    """Compiled tracker NLPs go to a folder of the session, not the user's cache."""
+    if os.environ.get("MPC4WIS_CACHE_DIR"):
+        yield
+        return
+    os.environ["MPC4WIS_CACHE_DIR"] = str(tmp_path_factory.mktemp("mpc4wis-cache"))
+    yield
+    os.environ.pop("MPC4WIS_CACHE_DIR", None)

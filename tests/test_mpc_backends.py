@@ -188,7 +188,7 @@ def _exact_steps(v0, horizon, robot=PAPER):
 
 
 def test_nlp_keeps_the_exact_steering_rate():
-    tr = CasadiTracker(PAPER, options=CasadiOptions(method="nlp"))
+    tr = CasadiTracker(PAPER, options=CasadiOptions(method="nlp", codegen=False))
     v0 = np.array([0.3, 0.0, 0.0])
     ref = np.tile([0.0, 0.3, 0.8], (10, 1))  # wheels must turn by up to 140 deg
     sol = tr.solve(v0, ref, (1, 1, 1, 1))

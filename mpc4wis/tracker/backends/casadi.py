@@ -2,19 +2,20 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 
-from mpc4wis.errors import ConfigurationError, check_fields, check_integer
+from mpc4wis.errors import ConfigurationError, check_fields, check_flags, check_integer
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
+from mpc4wis.tracker import exact
+from mpc4wis.tracker.backends.casadi_nlp import NLP_SOLVERS, exact_nlp_solver, structure
 from mpc4wis.tracker.search import QpResult, Tracker
 from mpc4wis.tracker.settings import TrackerSettings
 
-__all__ = ["CASADI_CONIC_SOLVERS", "CasadiOptions", "CasadiTracker"]
+__all__ = ["CASADI_CONIC_SOLVERS", "CASADI_METHODS", "CasadiOptions", "CasadiTracker"]
 
 
 #: CasADi ``conic`` plugins that :class:`CasadiTracker` accepts.
@@ -34,13 +35,31 @@ class CasadiOptions:
     method
         ``"conic"``: the QP of :mod:`mpc4wis.tracker.problem`, for parity with the other
         backends. ``"nlp"``: the same cost and linear rows, but the steering-rate limit
-        exact (see :class:`CasadiTracker`).
+        exact (see :class:`CasadiTracker`); the registry's ``mpc-casadi`` runs it.
     eps_abs, eps_rel
-        Tolerances of the plugins that take them (OSQP, ProxQP) and of IPOPT.
+        Tolerances of the plugins that take them (OSQP, ProxQP).
     max_iter
         Iteration limit of the iterative plugins.
     polish, check_termination
         OSQP plugin options (see :class:`~mpc4wis.tracker.backends.osqp.OsqpOptions`).
+    nlp_solver
+        ``method="nlp"``: the ``nlpsol`` plugin, ``"ipopt"`` (interior point, exact
+        Hessian; the default) or ``"sqpmethod"`` (SQP with a limited-memory Hessian, its
+        QPs solved by ``qp_solver``). Measured on twelve tracker NLPs warm-started from
+        their QPs: IPOPT converged on all twelve; sqpmethod on 9 (qpoases), 7 (daqp) or 1
+        (qrqp, seconds per solve), ending on a too-small search direction or the
+        iteration limit (the exact rows are indefinite quadratic forms).
+    qp_solver
+        ``nlp_solver="sqpmethod"``: the ``conic`` plugin of its QPs (one of
+        :data:`CASADI_CONIC_SOLVERS`).
+    codegen
+        ``method="nlp"``: generate the NLP's functions as C, compile them once with the
+        system C compiler and load the cached library
+        (:mod:`mpc4wis.tracker.backends.casadi_nlp`); False evaluates them uncompiled.
+    nlp_tol
+        Tolerance of the NLP solver (IPOPT's ``tol``, SQP's primal and dual tolerances).
+    nlp_max_iter
+        Iteration limit of the NLP solver.
     """
 
     solver: str = "daqp"
@@ -50,6 +69,11 @@ class CasadiOptions:
     max_iter: int = 1000
     polish: bool = False
     check_termination: int = 5
+    nlp_solver: str = "ipopt"
+    qp_solver: str = "qpoases"
+    codegen: bool = True
+    nlp_tol: float = 1e-6
+    nlp_max_iter: int = 50
 
     def __post_init__(self) -> None:
         if self.solver not in CASADI_CONIC_SOLVERS:
@@ -61,9 +85,21 @@ class CasadiOptions:
             raise ConfigurationError(
                 f"method: unknown method {self.method!r}; choose one of {CASADI_METHODS}"
             )
-        check_fields(self, positive=("eps_abs", "eps_rel"))
+        if self.nlp_solver not in NLP_SOLVERS:
+            raise ConfigurationError(
+                f"nlp_solver: unknown nlpsol plugin {self.nlp_solver!r}; choose one of "
+                f"{NLP_SOLVERS}"
+            )
+        if self.qp_solver not in CASADI_CONIC_SOLVERS:
+            raise ConfigurationError(
+                f"qp_solver: unknown conic plugin {self.qp_solver!r} for sqpmethod's QPs; "
+                f"choose one of {CASADI_CONIC_SOLVERS}"
+            )
+        check_fields(self, positive=("eps_abs", "eps_rel", "nlp_tol"))
         check_integer(self.max_iter, "max_iter")
         check_integer(self.check_termination, "check_termination")
+        check_integer(self.nlp_max_iter, "nlp_max_iter")
+        check_flags(self, ("polish", "codegen"))
 
 
 _CONIC_OPTIONS: dict[str, Any] = {
@@ -97,11 +133,23 @@ class CasadiTracker(Tracker):
         CasADi's options (None: the defaults); ``options.solver`` names the conic plugin.
         With ``options.method`` ``"conic"`` (default) the QP of
         :mod:`mpc4wis.tracker.problem` is solved, for parity with the other backends;
-        ``"nlp"`` keeps the same cost and linear rows, but the steering-rate limit exact:
-        ``|cross(u_{k-1}, u_k)| <= tan(ω_max·dt)·dot(u_{k-1}, u_k)`` per wheel, i.e. the
-        wheel angle turns by at most ``ω_max·dt`` per step; a wheel at rest at either end
-        (its singular line) is unconstrained. Solved by IPOPT, warm-started from the QP
-        solution of the piece (slower: not for the 100 Hz loop).
+        ``"nlp"`` keeps the same cost and linear rows, but the steering-rate limit exact
+        (:mod:`mpc4wis.tracker.exact`): ``|u_{k-1} × u_k| <= tan(ω_max·dt)·(u_{k-1} · u_k)``
+        per wheel and step, i.e. each wheel turns by at most ``ω_max·dt`` per step; a
+        wheel that stops at either end meets it. Each piece is solved by the conic QP
+        (the linearised problem) and then by ``nlpsol`` warm-started from that QP's
+        solution; with ``codegen`` the NLP's functions are compiled C, built on the first
+        construction and loaded from the cache afterwards
+        (:mod:`mpc4wis.tracker.backends.casadi_nlp`). The tracker's second steering pass
+        is skipped (the exact rows need no re-linearisation). Should the NLP solver fail
+        on a piece, the QP's solution stands for it (the exact check of the first step
+        then still applies).
+
+    Raises
+    ------
+    ConfigurationError
+        When the conic plugin is missing from this CasADi build, or with ``codegen``, when
+        no C compiler is found (``codegen=False`` evaluates the NLP uncompiled).
     """
 
     backend: ClassVar[str] = "casadi"
@@ -142,8 +190,21 @@ class CasadiTracker(Tracker):
         )
         self._inf = np.full(layout.n_vars, np.inf)
         self._nlp: Any = None
+        #: NLP solves that failed on a piece, the QP's solution then standing for it
+        #: (counted over the tracker's life: :meth:`reset` keeps it).
+        self.nlp_failures = 0
         if o.method == "nlp":
-            self._nlp = self._build_nlp()
+            if o.nlp_solver == "sqpmethod" and not casadi.has_conic(o.qp_solver):
+                raise ConfigurationError(
+                    f"qp_solver: this CasADi build has no {o.qp_solver!r} conic plugin; "
+                    "choose another of "
+                    + ", ".join(p for p in _CONIC_OPTIONS if casadi.has_conic(p))
+                )
+            shape = structure(robot, layout)
+            self._n_lin, self._n_exact = shape.n_linear, shape.n_exact
+            self._checked_rows = shape.n_linear  # the steering block is not solved for
+            self._slope = exact.tan_step(robot, self.problem.dt_s)
+            self._nlp = exact_nlp_solver(robot, layout, o)
 
     def _solve_qp(
         self,
@@ -185,44 +246,17 @@ class CasadiTracker(Tracker):
         return self._solve_nlp(q, lo, hi, data, x)
 
     # -- exact steering-rate NLP -----------------------------------------------------------
-    def _build_nlp(self) -> Any:
-        ca = self._ca
-        s, layout, robot = self.problem, self.layout, self.robot
-        n_h, n_w = s.horizon, robot.n_wheels
-        x = ca.SX.sym("x", layout.n_vars)
-        v0 = ca.SX.sym("v0", 3)
-        g_lin = ca.SX.sym("q", layout.n_vars)
-        a_data = ca.SX.sym("a", layout.nnz)
-        a_mat = ca.SX(self._a_sparsity, a_data)
-        h_np = layout.hessian.toarray()
-        cost = 0.5 * ca.dot(x, ca.mtimes(ca.DM(h_np), x)) + ca.dot(g_lin, x)
-        steer_start = layout.blocks["steer"].start if "steer" in layout.blocks else layout.n_rows
-        rows = [ca.mtimes(a_mat, x)[:steer_start]]
-        m = robot.contact_matrix
-        tan_step = math.tan(min(robot.max_steer_rate_rad_s * s.dt_s, 0.5 * math.pi - 1e-6))
-        prev = v0
-        for k in range(n_h):
-            vk = x[3 * k : 3 * k + 3]
-            for i in range(n_w):
-                mi = ca.DM(m[i])
-                u_prev, u_now = ca.mtimes(mi, prev), ca.mtimes(mi, vk)
-                cross = u_prev[0] * u_now[1] - u_prev[1] * u_now[0]
-                dot = u_prev[0] * u_now[0] + u_prev[1] * u_now[1]
-                rows.append(ca.vertcat(cross - tan_step * dot, -cross - tan_step * dot))
-            prev = vk
-        self._n_lin = steer_start
-        self._checked_rows = steer_start
-        self._n_exact = 2 * n_h * n_w
-        nlp = {"x": x, "p": ca.vertcat(v0, g_lin, a_data), "f": cost, "g": ca.vertcat(*rows)}
-        opts = {
-            "ipopt.print_level": 0,
-            "ipopt.sb": "yes",
-            "print_time": False,
-            "ipopt.tol": min(self.options.eps_abs, 1e-6),
-            "ipopt.max_iter": 200,
-            "error_on_fail": False,
-        }
-        return ca.nlpsol("mpc4wis_tracker_nlp", "ipopt", nlp, opts)
+    @property
+    def method(self) -> str:
+        """``"conic"`` or ``"nlp"`` (:attr:`CasadiOptions.method`)."""
+        return str(self.options.method)
+
+    def _relinearise(self, tick: Any, best: Any, q: FloatArray) -> Any:
+        # The exact rows do not depend on a linearisation: a second pass would only solve
+        # the same NLP from a different QP start.
+        if self._nlp is not None:
+            return best
+        return super()._relinearise(tick, best, q)
 
     def _solve_nlp(
         self, q: FloatArray, lo: FloatArray, hi: FloatArray, data: FloatArray, x0: FloatArray
@@ -231,8 +265,13 @@ class CasadiTracker(Tracker):
         v0 = lo[:3] + self.robot.max_body_accel * self.problem.dt_s
         lbg = np.concatenate([lo[: self._n_lin], np.full(self._n_exact, -np.inf)])
         ubg = np.concatenate([hi[: self._n_lin], np.zeros(self._n_exact)])
-        res = self._nlp(x0=x0, p=np.concatenate([v0, q, data]), lbg=lbg, ubg=ubg)
+        try:
+            res = self._nlp(x0=x0, p=np.concatenate([v0, q, data]), lbg=lbg, ubg=ubg)
+        except RuntimeError as exc:
+            self.nlp_failures += 1
+            return QpResult(x0, f"solved (nlp error: {exc})", True)
         stats = self._nlp.stats()
         if not stats.get("success", False):
-            return QpResult(None, f"failed ({stats.get('return_status', '')})", False)
+            self.nlp_failures += 1
+            return QpResult(x0, f"solved (nlp {stats.get('return_status', 'failed')})", True)
         return QpResult(np.asarray(res["x"], dtype=np.float64).reshape(-1), "solved", True)
