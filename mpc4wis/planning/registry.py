@@ -7,7 +7,7 @@ follow         follow    pure pursuit on the global path (knows nothing of steer
 baseline-1..2  dwa       the paper's stock DWA (Table I), basic / shortest transition
 aug-DWA-1..4   dwa       the paper's DWA with the swerve-constraint and smoothness critics
 mpc-osqp       mpc       the velocity tracker in the smooth set, on OSQP
-mpc-casadi     mpc       ... on CasADi (daqp conic plugin)
+mpc-casadi     mpc       ... on CasADi: the exact steering-rate NLP (IPOPT, compiled C)
 mpc-daqp       mpc       ... on DAQP
 dwa-mpc        dwa-mpc   the tracker with baseline-1's DWA choice as its reference
 =============  ========  =====================================================================
@@ -31,7 +31,7 @@ from typing import Any
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.flip_manager import FlipManager, FlipSettings
 from mpc4wis.model import POLICIES, Robot
-from mpc4wis.mpc import BACKENDS, backend_class
+from mpc4wis.mpc import BACKENDS, CasadiOptions, backend_class
 from mpc4wis.planning.dwa.core import DwaSettings
 from mpc4wis.planning.dwa.planner import DwaPlanner
 from mpc4wis.planning.dwa.presets import (
@@ -315,13 +315,22 @@ for _name in PAPER_CONFIGS:
             ),
         )
     )
+#: mpc-casadi solves what only CasADi offers here: the steering rates exact (``nlp``);
+#: ``CasadiOptions(method="conic")`` is the same QP as the other backends.
+_SOLVERS: dict[str, Any] = {"casadi": CasadiOptions(method="nlp")}
+_SUMMARIES = {
+    "casadi": "the velocity tracker in the smooth set, exact steering rates (CasADi NLP)",
+}
 for _backend in BACKENDS:
     _add(
         PlannerEntry(
             f"mpc-{_backend}",
-            f"the velocity tracker in the smooth set, on {_backend}",
+            _SUMMARIES.get(_backend, f"the velocity tracker in the smooth set, on {_backend}"),
             PlannerParams(
-                f"mpc-{_backend}", "mpc", planner=MpcPlannerSettings(), backend=_backend
+                f"mpc-{_backend}",
+                "mpc",
+                planner=MpcPlannerSettings(solver=_SOLVERS.get(_backend)),
+                backend=_backend,
             ),
         )
     )
