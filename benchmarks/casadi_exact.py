@@ -70,11 +70,14 @@ def turn_ratio(
 
 
 def planner_of(name: str) -> Any:
-    """Return the parameters of ``name``, or of ``mpc-casadi/<nlp_solver>``."""
-    base, _, nlp_solver = name.partition("/")
+    """Return the parameters of ``name``, or of ``mpc-casadi/<nlp_solver>[:<qp_solver>]``."""
+    base, _, variant = name.partition("/")
     params = planner_params(base)
-    if nlp_solver:
+    if variant:
+        nlp_solver, _, qp_solver = variant.partition(":")
         solver = dataclasses.replace(params.planner.solver, nlp_solver=nlp_solver)
+        if qp_solver:
+            solver = dataclasses.replace(solver, qp_solver=qp_solver)
         params = dataclasses.replace(
             params, planner=dataclasses.replace(params.planner, solver=solver), label=name
         )
@@ -196,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
         "--planners",
         nargs="+",
         default=list(PLANNERS),
-        help="tracker configurations; mpc-casadi/sqpmethod runs mpc-casadi on sqpmethod",
+        help="tracker configurations; mpc-casadi/sqpmethod:daqp runs mpc-casadi on "
+        "sqpmethod with daqp for its QPs",
     )
     parser.add_argument("--seeds", type=int, default=1, help="seeds 0..N-1 (default 1)")
     parser.add_argument("--json", type=Path, default=None, help="write the results here")

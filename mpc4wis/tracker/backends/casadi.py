@@ -45,10 +45,11 @@ class CasadiOptions:
     nlp_solver
         ``method="nlp"``: the ``nlpsol`` plugin, ``"ipopt"`` (interior point, exact
         Hessian; the default) or ``"sqpmethod"`` (SQP with a limited-memory Hessian, its
-        QPs solved by ``qp_solver``). Measured on twelve tracker NLPs warm-started from
-        their QPs: IPOPT converged on all twelve; sqpmethod on 9 (qpoases), 7 (daqp) or 1
-        (qrqp, seconds per solve), ending on a too-small search direction or the
-        iteration limit (the exact rows are indefinite quadratic forms).
+        QPs solved by ``qp_solver``). Measured in closed loop (``benchmarks/casadi_exact.py``,
+        README): sqpmethod's ticks are several times faster, but it fails on a share of
+        the NLPs (a too-small search direction or the iteration limit: the exact rows are
+        indefinite quadratic forms), where the linearised QP's solution then stands;
+        IPOPT solved every one.
     qp_solver
         ``nlp_solver="sqpmethod"``: the ``conic`` plugin of its QPs (one of
         :data:`CASADI_CONIC_SOLVERS`).
@@ -70,10 +71,10 @@ class CasadiOptions:
     polish: bool = False
     check_termination: int = 5
     nlp_solver: str = "ipopt"
-    qp_solver: str = "qpoases"
+    qp_solver: str = "daqp"
     codegen: bool = True
     nlp_tol: float = 1e-6
-    nlp_max_iter: int = 50
+    nlp_max_iter: int = 200
 
     def __post_init__(self) -> None:
         if self.solver not in CASADI_CONIC_SOLVERS:
