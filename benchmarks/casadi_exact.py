@@ -17,7 +17,10 @@ per run:
 discontinuities, wheel flips, travel time, reached, collisions
     the run's metrics (:class:`~mpc4wis.sim.result.RunResult`);
 tick p50 / p99
-    the tracker's solve time of the tracking ticks in [ms] (pricing calls excluded).
+    the tracker's solve time of the tracking ticks in [ms] (pricing calls excluded);
+NLPs, failed
+    ``mpc-casadi``: the NLPs its tracking tracker solved (a piece whose QP solution is
+    already exact needs none) and those that failed (the QP's solution then stood).
 
 The steering changes are computed independently of the trackers, from the angles the
 model commands on the tick's branch vector (:func:`mpc4wis.model.steer_for_branches`),
@@ -133,6 +136,7 @@ def one_run(name: str, scenario: str, seed: int) -> dict[str, Any]:
     wall = time.perf_counter() - wall
     # counted over the tracker's life (the tracker is rebuilt only for a new robot)
     failures = int(getattr(planner.tracker, "nlp_failures", 0))
+    solves = int(getattr(planner.tracker, "nlp_solves", 0))
     steps, cmds, t_ms = np.asarray(step_ratios), np.asarray(cmd_ratios), np.asarray(times) * 1e3
     return {
         "planner": name,
@@ -142,6 +146,7 @@ def one_run(name: str, scenario: str, seed: int) -> dict[str, Any]:
         "step_ratio_max": float(np.max(steps, initial=0.0)),
         "step_over_1pct": int(np.sum(steps > 1.01)),
         "cmd_ratio_max": float(np.max(cmds, initial=0.0)),
+        "nlp_solves": solves,
         "nlp_failures": failures,
         "discontinuities": int(result.discontinuities),
         "wheel_flips": int(result.wheel_flips),
@@ -169,6 +174,7 @@ def summary(runs: list[dict[str, Any]], name: str) -> dict[str, Any]:
         "travel_time_s": sum(r["travel_time_s"] for r in mine),
         "tick_ms_p50_median": float(np.median([r["tick_ms_p50"] for r in mine])),
         "tick_ms_p99_max": max(r["tick_ms_p99"] for r in mine),
+        "nlp_solves": sum(r["nlp_solves"] for r in mine),
         "nlp_failures": sum(r["nlp_failures"] for r in mine),
     }
 
@@ -176,7 +182,7 @@ def summary(runs: list[dict[str, Any]], name: str) -> dict[str, Any]:
 HEADER = (
     f"{'planner':<20} {'scenario':<10} {'seed':>4} {'ticks':>5} {'step max':>8} "
     f"{'>1.01':>5} {'cmd max':>7} {'disc':>4} {'flips':>5} {'travel s':>8} {'reached':>7} "
-    f"{'p50 ms':>7} {'p99 ms':>7} {'nlp fail':>8}"
+    f"{'p50 ms':>7} {'p99 ms':>7} {'NLPs':>5} {'failed':>6}"
 )
 
 
@@ -187,7 +193,7 @@ def row(r: dict[str, Any]) -> str:
         f"{r['step_ratio_max']:>8.3f} {r['step_over_1pct']:>5} {r['cmd_ratio_max']:>7.3f} "
         f"{r['discontinuities']:>4} {r['wheel_flips']:>5} {r['travel_time_s']:>8.1f} "
         f"{r['reached']!s:>7} {r['tick_ms_p50']:>7.2f} {r['tick_ms_p99']:>7.2f} "
-        f"{r['nlp_failures']:>8}"
+        f"{r['nlp_solves']:>5} {r['nlp_failures']:>6}"
     )
 
 
@@ -223,14 +229,14 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"{'planner':<20} {'runs':>4} {'reached':>7} {'step max':>8} {'>1.01':>5} "
         f"{'cmd max':>7} {'disc':>4} {'flips':>5} {'travel s':>8} {'p50 ms':>7} {'p99 ms':>7} "
-        f"{'nlp fail':>8}"
+        f"{'NLPs':>5} {'failed':>6}"
     )
     for t in totals:
         print(
             f"{t['planner']:<20} {t['runs']:>4} {t['reached']:>7} {t['step_ratio_max']:>8.3f} "
             f"{t['step_over_1pct']:>5} {t['cmd_ratio_max']:>7.3f} {t['discontinuities']:>4} "
             f"{t['wheel_flips']:>5} {t['travel_time_s']:>8.1f} {t['tick_ms_p50_median']:>7.2f} "
-            f"{t['tick_ms_p99_max']:>7.2f} {t['nlp_failures']:>8}"
+            f"{t['tick_ms_p99_max']:>7.2f} {t['nlp_solves']:>5} {t['nlp_failures']:>6}"
         )
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -141,6 +141,18 @@ def test_the_exact_solution_keeps_the_exact_rows_the_linearised_one_breaks():
     assert exact.cost >= qp.cost - 1e-9  # the exact rows cut the QP's optimum off
 
 
+def test_an_exact_qp_solution_needs_no_nlp():
+    tracker = nlp(codegen=False)
+    conic = CasadiTracker(PAPER, SHORT.replace(steer_passes=1))
+    straight = np.array([0.35, 0.02, 0.0])  # hardly a turn: no steering row binds
+    sol = tracker.solve(V0, straight, FORWARD)
+    assert tracker.nlp_skipped >= 1 and tracker.nlp_solves == 0
+    assert np.array_equal(sol.horizon, conic.solve(V0, straight, FORWARD).horizon)
+    turning = tracker.solve(V0, REF, FORWARD, update_state=False)
+    assert tracker.nlp_solves >= 1  # the QP breaks the exact rows there
+    assert np.max(exact_rows(PAPER, 0.05, V0, turning.horizon)) <= 1e-7
+
+
 def test_a_failed_nlp_leaves_the_qp_solution(cache):
     conic = CasadiTracker(PAPER, SHORT.replace(steer_passes=1))
     tracker = nlp(codegen=False, nlp_max_iter=1)

@@ -138,9 +138,10 @@ class CasadiTracker(Tracker):
         (:mod:`mpc4wis.tracker.exact`): ``|u_{k-1} × u_k| <= tan(ω_max·dt)·(u_{k-1} · u_k)``
         per wheel and step, i.e. each wheel turns by at most ``ω_max·dt`` per step; a
         wheel that stops at either end meets it. Each piece is solved by the conic QP
-        (the linearised problem) and then by ``nlpsol`` warm-started from that QP's
-        solution; with ``codegen`` the NLP's functions are compiled C, built on the first
-        construction and loaded from the cache afterwards
+        (the linearised problem) and then, unless that QP's solution is already the NLP's
+        optimum (no linearised steering row active and the exact rows met), by ``nlpsol``
+        warm-started from that solution; with ``codegen`` the NLP's functions are compiled
+        C, built on the first construction and loaded from the cache afterwards
         (:mod:`mpc4wis.tracker.backends.casadi_nlp`). The tracker's second steering pass
         is skipped (the exact rows need no re-linearisation). Should the NLP solver fail
         on a piece, the QP's solution stands for it (the exact check of the first step
@@ -194,6 +195,10 @@ class CasadiTracker(Tracker):
         #: NLP solves that failed on a piece, the QP's solution then standing for it
         #: (counted over the tracker's life: :meth:`reset` keeps it).
         self.nlp_failures = 0
+        #: NLPs solved, and pieces whose QP solution was already the NLP's optimum (no
+        #: NLP solved: :meth:`_qp_is_exact`), over the tracker's life.
+        self.nlp_solves = 0
+        self.nlp_skipped = 0
         if o.method == "nlp":
             if o.nlp_solver == "sqpmethod" and not casadi.has_conic(o.qp_solver):
                 raise ConfigurationError(
@@ -264,6 +269,10 @@ class CasadiTracker(Tracker):
     ) -> QpResult:
         # v_0 is recovered from the first accel rows' bounds (l = v_0 - a·dt).
         v0 = lo[:3] + self.robot.max_body_accel * self.problem.dt_s
+        if self._qp_is_exact(x0, lo, hi, data, v0):
+            self.nlp_skipped += 1
+            return QpResult(x0, "solved", True)
+        self.nlp_solves += 1
         lbg = np.concatenate([lo[: self._n_lin], np.full(self._n_exact, -np.inf)])
         ubg = np.concatenate([hi[: self._n_lin], np.zeros(self._n_exact)])
         try:
@@ -276,3 +285,24 @@ class CasadiTracker(Tracker):
             self.nlp_failures += 1
             return QpResult(x0, f"solved (nlp {stats.get('return_status', 'failed')})", True)
         return QpResult(np.asarray(res["x"], dtype=np.float64).reshape(-1), "solved", True)
+
+    def _qp_is_exact(
+        self, x: FloatArray, lo: FloatArray, hi: FloatArray, data: FloatArray, v0: FloatArray
+    ) -> bool:
+        """Return True when the QP's solution ``x`` is already the NLP's optimum.
+
+        So it is, exactly, when no linearised steering row is active at ``x`` and ``x``
+        meets the exact rows: the QP is convex, so ``x`` is then also the optimum of the
+        QP without its steering rows, a relaxation of the NLP (same cost, same linear
+        rows, no steering limit) whose optimum the NLP admits.
+        """
+        block = self.layout.blocks.get("steer")
+        if block is not None and block.stop > block.start:
+            rows = slice(block.start, block.stop)
+            self._a_matrix.data[:] = data
+            ax = self._a_matrix @ x
+            tol = self.search.active_tolerance_m_s
+            if not (np.all(ax[rows] > lo[rows] + tol) and np.all(ax[rows] < hi[rows] - tol)):
+                return False
+        horizon = x.reshape(self.problem.horizon, 3)
+        return bool(np.max(exact.exact_rows(self.robot, self.problem.dt_s, v0, horizon)) <= 0.0)
