@@ -52,8 +52,10 @@ __all__ = [
 CACHE_ENV = "MPC4WIS_CACHE_DIR"
 #: The ``nlpsol`` plugins of the exact problem.
 NLP_SOLVERS: tuple[str, ...] = ("ipopt", "sqpmethod")
-#: Flags of the compiler call (``-O1``: measured, as fast as ``-O2`` at a third of the
-#: compile time on this problem).
+#: Flags of the compiler call. Measured on the paper robot at N = 10 (gcc 12, a shared
+#: two-core machine): -O1 and -O2 compile in about 11 s, -O0 in 2 s; IPOPT's solves took
+#: the same time with any of them and uncompiled, within the noise (its own work
+#: dominates a solve of this size).
 COMPILER_FLAGS: tuple[str, ...] = ("-O1", "-fPIC", "-shared")
 _FORMAT = 1  # bump when the generated functions change meaning
 _SOURCES = (Path(__file__), Path(exact.__file__))
