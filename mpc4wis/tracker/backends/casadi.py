@@ -209,7 +209,6 @@ class CasadiTracker(Tracker):
             shape = structure(robot, layout)
             self._n_lin, self._n_exact = shape.n_linear, shape.n_exact
             self._checked_rows = shape.n_linear  # the steering block is not solved for
-            self._slope = exact.tan_step(robot, self.problem.dt_s)
             self._nlp = exact_nlp_solver(robot, layout, o)
 
     def _solve_qp(

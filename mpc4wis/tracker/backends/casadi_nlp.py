@@ -46,6 +46,7 @@ __all__ = [
     "exact_nlp_solver",
     "find_compiler",
     "problem_key",
+    "structure",
 ]
 
 #: The environment variable that overrides the cache folder.
@@ -207,6 +208,9 @@ def _solver_options(plugin: str, options: Any) -> dict[str, Any]:
             "ipopt.sb": "yes",
             "ipopt.tol": tol,
             "ipopt.max_iter": options.nlp_max_iter,
+            # (the adaptive barrier strategy took a quarter fewer iterations on 15
+            # tracker NLPs, but in closed loop its figure-8 p99 ticks were 0.34-0.35 s
+            # against the monotone one's 0.05 s, and it failed on 2 maze NLPs)
         }
     qp_options: dict[str, Any] = {"error_on_fail": False}
     if options.qp_solver == "qrqp":
