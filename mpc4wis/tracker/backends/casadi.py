@@ -46,10 +46,10 @@ class CasadiOptions:
         ``method="nlp"``: the ``nlpsol`` plugin, ``"ipopt"`` (interior point, exact
         Hessian; the default) or ``"sqpmethod"`` (SQP with a limited-memory Hessian, its
         QPs solved by ``qp_solver``). Measured in closed loop (``benchmarks/casadi_exact.py``,
-        README: four scenarios × two seeds): IPOPT solved all 263 NLPs; sqpmethod had the
-        lower p99 tick but failed on 37 of 371 (a too-small search direction or the
-        iteration limit: the exact rows are indefinite quadratic forms), where the
-        linearised QP's solution then stood.
+        README: four scenarios × two seeds): IPOPT solved all 263 NLPs; sqpmethod was not
+        reliably faster (p99 37-63 ms against IPOPT's 62-104 ms over two runs) and failed
+        on 37 of 371 (a too-small search direction or the iteration limit: the exact rows
+        are indefinite quadratic forms), where the linearised QP's solution then stood.
     qp_solver
         ``nlp_solver="sqpmethod"``: the ``conic`` plugin of its QPs (one of
         :data:`CASADI_CONIC_SOLVERS`).
