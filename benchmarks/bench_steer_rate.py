@@ -38,16 +38,16 @@ import itertools
 import json
 import time
 import timeit
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mpc4wis.bench import machine_info, record_tracker_calls
+from mpc4wis.bench import machine_info, record_tracker_calls, watched_mpc_planner
 from mpc4wis.constraints import in_smooth_set
 from mpc4wis.model import Robot, contact_velocities, steer_for_branches
 from mpc4wis.mpc import TrackerSettings, make_tracker
-from mpc4wis.planning.mpc_planner import MpcPlanner
 from mpc4wis.planning.registry import planner_params
 from mpc4wis.sim.runner import run_closed_loop
 
@@ -149,29 +149,17 @@ def closed_loop(backend: str, scenario: str, check: bool, seed: int = 0) -> dict
     scales: list[float] = []
     corrected: list[bool] = []
 
-    class _Watched(MpcPlanner):
-        def reset(self, robot: Robot) -> None:
-            super().reset(robot)
-            tracker = self.tracker
-            assert tracker is not None
-            if getattr(tracker, "_watched", False):
-                return
-            solve = tracker.solve
+    dt = settings.tracker.problem.dt_s
 
-            def watched(v0: Any, reference: Any, branches: Any, *args: Any, **kw: Any) -> Any:
-                sol = solve(v0, reference, branches, *args, **kw)
-                if kw.get("update_state", True) and not sol.fallback:
-                    dt = tracker.problem.dt_s
-                    ratios.append(step_ratio(robot, np.asarray(v0), sol.command, branches, dt))
-                    times.append(sol.solve_time_s)
-                    scales.append(sol.steer_scale)
-                    corrected.append(sol.steer_corrected)
-                return sol
+    def watched(call: Mapping[str, Any], sol: Any) -> None:
+        if call["update_state"] and not sol.fallback:
+            v0, robot = np.asarray(call["v0"]), planner.tracker.robot
+            ratios.append(step_ratio(robot, v0, sol.command, call["branches"], dt))
+            times.append(sol.solve_time_s)
+            scales.append(sol.steer_scale)
+            corrected.append(sol.steer_corrected)
 
-            tracker.solve = watched  # type: ignore[method-assign]
-            tracker._watched = True  # type: ignore[attr-defined]
-
-    planner = _Watched(None, backend, settings, params.run_label)
+    planner = watched_mpc_planner(watched, None, None, backend, settings, params.run_label)
     result = run_closed_loop(scenario, planner, seed=seed)
     return {
         **summary(ratios, times),

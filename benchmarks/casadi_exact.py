@@ -40,14 +40,14 @@ import dataclasses
 import itertools
 import json
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mpc4wis.bench import machine_info
+from mpc4wis.bench import machine_info, watched_mpc_planner
 from mpc4wis.model import Robot, contact_velocities, steer_for_branches
-from mpc4wis.planning.mpc_planner import MpcPlanner
 from mpc4wis.planning.registry import planner_params
 from mpc4wis.sim.runner import run_closed_loop
 
@@ -96,41 +96,25 @@ def one_run(name: str, scenario: str, seed: int) -> dict[str, Any]:
     cmd_ratios: list[float] = []
     times: list[float] = []
 
-    class _Watched(MpcPlanner):
-        def reset(self, robot: Robot) -> None:
-            super().reset(robot)
-            tracker = self.tracker
-            assert tracker is not None
-            if getattr(tracker, "_watched", False):
-                return
-            solve = tracker.solve
-            problem = tracker.problem
+    problem = params.planner.tracker.problem
 
-            def watched(v0: Any, reference: Any, branches: Any, *args: Any, **kw: Any) -> Any:
-                sol = solve(v0, reference, branches, *args, **kw)
-                if kw.get("update_state", True):
-                    key = tuple(int(b) for b in branches)
-                    steps = int(kw.get("shift_steps", 1))
-                    start = np.asarray(v0, dtype=np.float64)
-                    path = np.vstack([start, sol.horizon[:steps]])
-                    dt, singular = problem.dt_s, problem.steer_singular_speed_m_s
-                    step_ratios.append(
-                        max(
-                            turn_ratio(robot, a, b, key, dt, singular)
-                            for a, b in itertools.pairwise(path)
-                        )
-                    )
-                    sent = sol.command if sol.fallback else sol.horizon[steps - 1]
-                    cmd_ratios.append(
-                        turn_ratio(robot, start, sent, key, 1.0 / PLAN_RATE_HZ, singular)
-                    )
-                    times.append(sol.solve_time_s)
-                return sol
+    def watched(call: Mapping[str, Any], sol: Any) -> None:
+        if not call["update_state"]:
+            return
+        key, steps = call["branches"], int(call["shift_steps"])
+        start = np.asarray(call["v0"], dtype=np.float64)
+        path = np.vstack([start, sol.horizon[:steps]])
+        dt, singular = problem.dt_s, problem.steer_singular_speed_m_s
+        step_ratios.append(
+            max(turn_ratio(robot, a, b, key, dt, singular) for a, b in itertools.pairwise(path))
+        )
+        sent = sol.command if sol.fallback else sol.horizon[steps - 1]
+        cmd_ratios.append(turn_ratio(robot, start, sent, key, 1.0 / PLAN_RATE_HZ, singular))
+        times.append(sol.solve_time_s)
 
-            tracker.solve = watched  # type: ignore[method-assign]
-            tracker._watched = True  # type: ignore[attr-defined]
-
-    planner = _Watched(None, params.backend, params.planner, params.run_label)
+    planner = watched_mpc_planner(
+        watched, None, None, params.backend, params.planner, params.run_label
+    )
     wall = time.perf_counter()
     result = run_closed_loop(scenario, planner, seed=seed, robot=robot, plan_rate_hz=PLAN_RATE_HZ)
     wall = time.perf_counter() - wall

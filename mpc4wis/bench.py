@@ -78,6 +78,7 @@ __all__ = [
     "record_tracker_calls",
     "run_case",
     "run_cases",
+    "watched_mpc_planner",
 ]
 
 
@@ -313,24 +314,66 @@ def record_tracker_calls(
     of it), not the one that prices branch vectors. Cached per arguments; the result is
     read-only.
     """
-    from mpc4wis.model import Robot
     from mpc4wis.mpc import TrackerSettings
-    from mpc4wis.planning.mpc_planner import MpcPlanner, MpcPlannerSettings
+    from mpc4wis.planning.mpc_planner import MpcPlannerSettings
     from mpc4wis.sim.runner import run_closed_loop
 
     calls: list[Mapping[str, Any] | None] = []
     costs: list[float | None] = []
 
-    class _Recording(MpcPlanner):
-        def reset(self, robot: Robot) -> None:
+    def recorded(call: Mapping[str, Any], sol: Any) -> None:
+        calls.append(types.MappingProxyType(call))
+        costs.append(float(sol.cost))
+
+    def reset() -> None:
+        calls.append(None)
+        costs.append(None)
+
+    settings = MpcPlannerSettings(tracker=TrackerSettings.of(horizon=horizon))
+    planner = watched_mpc_planner(recorded, reset, freeze=True, backend=backend, settings=settings)
+    run_closed_loop(scenario, planner, seed=seed)
+    if not any(c is not None for c in calls):
+        raise ConfigurationError(f"{scenario}: the run made no tracker call to replay")
+    return RecordedRun(tuple(calls), tuple(costs))
+
+
+def watched_mpc_planner(
+    on_solve: Callable[[Mapping[str, Any], Any], None],
+    on_reset: Callable[[], None] | None = None,
+    *args: Any,
+    freeze: bool = False,
+    **kwargs: Any,
+) -> Any:
+    """Return an MPC planner whose tracking tracker reports every call it answers.
+
+    Parameters
+    ----------
+    on_solve
+        Called after each :meth:`~mpc4wis.mpc.Tracker.solve` of the tracking tracker (not
+        the one that prices branch vectors) with the call's keyword arguments (``v0``,
+        ``reference``, ``branches`` as a tuple, ``linearisation``, ``update_state``,
+        ``shift_steps``) and the solution.
+    on_reset
+        Called where the planner resets its tracker (after a flip).
+    *args, **kwargs
+        The arguments of :class:`~mpc4wis.planning.mpc_planner.MpcPlanner`.
+    freeze
+        Hand the tracker and ``on_solve`` read-only copies of the arrays (a recording
+        that must not change under a later call).
+    """
+    from mpc4wis.planning.mpc_planner import MpcPlanner
+
+    class _Watched(MpcPlanner):
+        def reset(self, robot: Any) -> None:
             super().reset(robot)
             tracker = self.tracker
             assert tracker is not None
-            if getattr(tracker, "_recorded", False):
+            if getattr(tracker, "_watched", False):
                 return  # already wrapped (a reset with the same robot keeps the tracker)
             solve, reset = tracker.solve, tracker.reset
+            keep = _frozen if freeze else (lambda a: a)
 
-            def recorded_solve(
+            def watched_solve(
                 v0: Any,
                 reference: Any,
                 branches: Any,
@@ -340,32 +383,27 @@ def record_tracker_calls(
                 shift_steps: int = 1,
             ) -> Any:
                 call: dict[str, Any] = {
-                    "v0": _frozen(v0),
-                    "reference": _frozen(reference),
+                    "v0": keep(v0),
+                    "reference": keep(reference),
                     "branches": tuple(int(b) for b in np.asarray(branches).ravel()),
-                    "linearisation": _frozen(linearisation),
+                    "linearisation": keep(linearisation),
                     "update_state": update_state,
                     "shift_steps": shift_steps,
                 }
                 sol = solve(**call)
-                calls.append(types.MappingProxyType(call))
-                costs.append(float(sol.cost))
+                on_solve(call, sol)
                 return sol
 
-            def recorded_reset() -> None:
-                calls.append(None)
-                costs.append(None)
+            def watched_reset() -> None:
+                if on_reset is not None:
+                    on_reset()
                 reset()
 
-            tracker.solve = recorded_solve  # type: ignore[method-assign]
-            tracker.reset = recorded_reset  # type: ignore[method-assign]
-            tracker._recorded = True  # type: ignore[attr-defined]
+            tracker.solve = watched_solve  # type: ignore[method-assign]
+            tracker.reset = watched_reset  # type: ignore[method-assign]
+            tracker._watched = True  # type: ignore[attr-defined]
 
-    settings = MpcPlannerSettings(tracker=TrackerSettings.of(horizon=horizon))
-    run_closed_loop(scenario, _Recording(backend=backend, settings=settings), seed=seed)
-    if not any(c is not None for c in calls):
-        raise ConfigurationError(f"{scenario}: the run made no tracker call to replay")
-    return RecordedRun(tuple(calls), tuple(costs))
+    return _Watched(*args, **kwargs)
 
 
 def _replay_ticker(case: BenchCase, robot: Any, settings: Any) -> Callable[[], dict[str, Any]]:
