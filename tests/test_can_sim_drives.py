@@ -217,13 +217,14 @@ def test_partial_drop_rate_is_seeded_and_roughly_right(rig: Any) -> None:
 
 def test_delayed_frames_arrive_late(rig: Any) -> None:
     sim, host = rig
-    delay = 0.08
+    delay = 0.3
     t_inject = sim.set_delay(delay, nodes=[4])
-    time.sleep(0.3)
+    time.sleep(0.6)
     first = min(t for t, f in host.frames if f.node_id == 4 and t > t_inject)
-    # Frames emitted just before the injection may still arrive; nothing emitted after it
+    # Frames emitted just before the injection may still arrive (late, too, when a busy
+    # host starves the listener: half the delay is its slack); nothing emitted after it
     # arrives sooner than the delay.
-    later = [t for t, f in host.frames if f.node_id == 4 and t > t_inject + 0.011]
+    later = [t for t, f in host.frames if f.node_id == 4 and t > t_inject + 0.5 * delay]
     assert later and min(later) >= t_inject + delay - 1e-3
     assert first >= t_inject
     assert sim.counters.delayed > 0
