@@ -506,9 +506,7 @@ def _argument_cases() -> dict[str, Case]:
     exp_out = ("--jobs", "1", "--quiet", "--no-figures", "-o", "{tmp}/out")
     gen = ("experiment", "--configs", "follow", "--runs", "1", *exp_out)
     cases = {
-        "udp-commands-99999": Case((*rob[:-2], "--udp-commands", "99999"), "0 and 65535"),
-        "udp-commands-65536": Case((*rob[:-2], "--udp-commands", "65536"), "0 and 65535"),
-        "udp-commands-negative": Case((*rob[:-2], "--udp-commands", "-1"), "0 and 65535"),
+        "udp-commands-gone": Case((*rob[:-2], "--udp-commands", "5600"), "ros2 --mode filter"),
         "robot-port-0": Case((*rob, "--port", "0"), "--port 0: a port is between 1 and 65535"),
         "robot-port-70000": Case((*rob, "--port", "70000"), "between 1 and 65535"),
         "drives-sim-port": Case(

@@ -38,7 +38,7 @@ from mpc4wis.can.loop import (
 )
 from mpc4wis.can.protocol import HOST_TO_DRIVE, AxisState, Cmd, Codec
 from mpc4wis.can.sim_drives import SimulatedDrives
-from mpc4wis.can.sources import ScriptedSource, Segment, UdpJsonSource
+from mpc4wis.can.sources import ScriptedSource, Segment
 from mpc4wis.cli import main as cli_main
 from mpc4wis.cli import robot as robot_cli
 from mpc4wis.constraints import in_smooth_set
@@ -313,32 +313,6 @@ def test_bad_command_files(tmp_path: Path, text: str, match: str) -> None:
     path.write_text(text, encoding="utf-8")
     with pytest.raises(ConfigurationError, match=match):
         ScriptedSource.from_toml(path)
-
-
-def test_udp_json_source() -> None:
-    src = UdpJsonSource("127.0.0.1", 0, timeout_s=0.2)
-    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        np.testing.assert_allclose(src(0.0, np.zeros(3), np.zeros(3)), 0.0)
-        tx.sendto(json.dumps({"vx": 0.2, "wz": 0.1}).encode(), src.address)
-        tx.sendto(b"not json", src.address)
-        tx.sendto(json.dumps({"v": [1.0, float("nan"), 0.0]}).encode(), src.address)
-        time.sleep(0.05)
-        np.testing.assert_allclose(src(0.1, np.zeros(3), np.zeros(3)), [0.2, 0.0, 0.1])
-        assert (src.received, src.malformed) == (1, 2)
-        np.testing.assert_allclose(src(0.5, np.zeros(3), np.zeros(3)), 0.0)  # dead man
-        assert src.timeouts == 1
-        tx.sendto(json.dumps({"v": [0.0, 0.3, 0.0]}).encode(), src.address)
-        time.sleep(0.05)
-        np.testing.assert_allclose(src(0.6, np.zeros(3), np.zeros(3)), [0.0, 0.3, 0.0])
-        tx.sendto(json.dumps({"stop": True}).encode(), src.address)
-        time.sleep(0.05)
-        assert src(0.7, np.zeros(3), np.zeros(3)) is None
-    finally:
-        tx.close()
-        src.close()
-    with pytest.raises(ConfigurationError, match="loopback"):
-        UdpJsonSource("10.1.2.3", 0)
 
 
 def test_cycle_stats_and_priority_message() -> None:

@@ -273,14 +273,18 @@ def test_spawn_sets_the_death_signal_and_a_session_before_exec() -> None:
     assert proc.stdout.closed  # the lifetime closed what it started
 
 
-def test_udp_host_only_with_udp_commands(tmp_path: Path, capsys) -> None:
+@pytest.mark.parametrize("option", [("--udp-host", "0.0.0.0"), ("--udp-commands", "5600")])
+def test_the_udp_command_socket_is_gone(tmp_path: Path, capsys, option: tuple[str, str]) -> None:
     from mpc4wis.cli import main
 
     commands = tmp_path / "c.toml"
     commands.write_text("[[segments]]\nduration_s = 0.1\n", encoding="utf-8")
-    args = ["robot", "--interface", "virtual", "--simulate", "--commands", str(commands)]
-    assert main([*args, "--udp-host", "0.0.0.0"]) == 2
-    assert "--udp-host: only with --udp-commands" in capsys.readouterr().err
+    args = ["robot", "--interface", "virtual", "--simulate"]
+    if option[0] == "--udp-host":
+        args += ["--commands", str(commands)]
+    assert main([*args, *option]) == 2
+    err = capsys.readouterr().err
+    assert "the UDP/JSON command socket is gone" in err and "mpc4wis ros2 --mode filter" in err
 
 
 def test_drives_sim_in_a_scenario_world_publishes_fixes(port: int, capsys) -> None:

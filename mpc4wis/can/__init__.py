@@ -13,7 +13,7 @@ Modules
     :class:`~mpc4wis.can.sim_drives.SimulatedDrives`: eight controllers on a python-can bus,
     backed by the simulator's plant, with injectable faults.
 ``sources``
-    Velocity sources for a velocity mission of the stack: a scripted TOML file, UDP/JSON.
+    The velocity source of a velocity mission of the stack: a scripted TOML file.
 ``bus``
     :func:`~mpc4wis.can.bus.open_bus`: a python-can bus by interface name (virtual,
     loopback-scoped UDP multicast, SocketCAN).

@@ -129,20 +129,10 @@ def register(subparsers: Any) -> None:
         "with --scenario, --map with --goals or --goal, or --goal alone",
     )
     src.add_argument("--commands", type=Path, help="scripted commands TOML ([[segments]])")
-    src.add_argument(
-        "--udp-commands",
-        type=int,
-        metavar="PORT",
-        help="take JSON velocity commands from UDP port PORT (on --udp-host)",
-    )
+    # Live commands come over ROS 2 now; the old UDP/JSON option says where they went.
+    src.add_argument("--udp-commands", type=int, metavar="PORT", help=argparse.SUPPRESS)
     add_mission_arguments(robot)
-    robot.add_argument(
-        "--udp-host",
-        default=None,
-        metavar="ADDR",
-        help="address the --udp-commands socket binds (default 127.0.0.1; naming another, "
-        "e.g. 0.0.0.0, lets other machines command the robot)",
-    )
+    robot.add_argument("--udp-host", default=None, metavar="ADDR", help=argparse.SUPPRESS)
     robot.add_argument(
         "--repeat",
         action="store_true",
@@ -666,8 +656,12 @@ _LOG_SUFFIXES = (".asc", ".blf", ".csv", ".log", ".trc")
 def _check_robot_arguments(args: argparse.Namespace) -> None:
     """Refuse bad ports and output paths before a bus opens or a drive arms."""
     check_port(args.port, "--port")
-    if args.udp_commands is not None:
-        check_port(args.udp_commands, "--udp-commands", minimum=0)
+    if args.udp_commands is not None or args.udp_host is not None:
+        raise ConfigurationError(
+            "--udp-commands / --udp-host: the UDP/JSON command socket is gone; live velocity "
+            "commands come over ROS 2: `mpc4wis ros2 --mode filter` (TwistStamped on "
+            "/cmd_vel_in; --no-filter passes them through, --unstamped takes Twist)"
+        )
     if args.duration_s is not None:
         check_positive(args.duration_s, "--duration-s")
     check_output(args.log, _LOG_SUFFIXES, "--log")
@@ -693,22 +687,6 @@ def _cmd_robot(args: argparse.Namespace) -> int:
         return 128 + exc.signum
 
 
-def _command_source(args: argparse.Namespace) -> tuple[Any, Any]:
-    """Return ``(source, udp)``: the velocity source and its UDP socket (or None)."""
-    from mpc4wis.can.sources import ScriptedSource, UdpJsonSource
-
-    if args.commands is not None:
-        if args.udp_host is not None:
-            raise ConfigurationError("--udp-host: only with --udp-commands")
-        return ScriptedSource.from_toml(args.commands, repeat=args.repeat), None
-    # Naming --udp-host is the explicit consent to listen beyond this machine.
-    host = args.udp_host or "127.0.0.1"
-    udp = UdpJsonSource(host, args.udp_commands, allow_remote=args.udp_host is not None)
-    host, port = udp.address
-    print(f"robot: listening for JSON commands on udp://{host}:{port}", file=sys.stderr)
-    return udp, udp
-
-
 def _run_robot(args: argparse.Namespace, lifetime: _Lifetime) -> int:
     from mpc4wis.can.loop import run_virtual, velocity_stack
     from mpc4wis.flip_manager import FlipManager
@@ -725,7 +703,9 @@ def _run_robot(args: argparse.Namespace, lifetime: _Lifetime) -> int:
         return run_goal_mission(
             args, lifetime, robot, settings, loop_settings, _run_on_bus, watchdog
         )
-    source, udp = _command_source(args)
+    from mpc4wis.can.sources import ScriptedSource
+
+    source = ScriptedSource.from_toml(args.commands, repeat=args.repeat)
     extra: dict[str, Any] = {}
     recorder = None
     try:
@@ -760,9 +740,6 @@ def _run_robot(args: argparse.Namespace, lifetime: _Lifetime) -> int:
                 args, lifetime, robot, settings, loop_settings, stack, recorder, extra
             )
     finally:
-        if udp is not None:
-            udp.close()
-            extra["udp_commands"] = udp.stats()
         if recorder is not None:
             recorder.close()
             extra["recording"] = str(args.record)
@@ -848,5 +825,3 @@ def _print_report(
     if "true_pose" in extra:
         x, y, yaw = extra["true_pose"]
         print(f"simulated true pose x {x:.3f} m, y {y:.3f} m, yaw {math.degrees(yaw):.1f} deg")
-    if "udp_commands" in extra:
-        print(f"udp commands {extra['udp_commands']}")
