@@ -852,3 +852,52 @@ def test_the_accept_check_agrees_on_a_violation():
         raw = QpResult(x.copy(), "solved", True)
         got = [tr._accept(tick, raw, data, lo, hi) for tr in (np_tracker, compiled)]
         assert (got[0] is None) == (got[1] is None) == (excess > 0.01)
+
+
+# ---------------------------------------------------------------------------------------
+# The exact steering check's change and longest step, and the sparse product
+# ---------------------------------------------------------------------------------------
+@ALL_ROBOTS
+@HYP
+@given(data=st.data())
+def test_steer_change_and_longest_step_match_numpy(name, data):
+    robot = ROBOTS[name]
+    problem = layout_of(name).problem
+    numpy_step, compiled_step = (SteerStep(robot, problem, compiled=c) for c in (False, True))
+    v0 = data.draw(steer_points(robot), label="v0")
+    assume(clear_of_threshold(layout_of(name), v0))
+    scale = data.draw(st.sampled_from([1e-3, 1e-2, 0.1, 1.0]), label="step scale")
+    v1 = v0 + data.draw(velocities(scale), label="step")
+    assume(clear_of_threshold(layout_of(name), v1))
+    branches = data.draw(branch_vectors(robot))
+    want = numpy_step.change(v0, v1, branches)
+    got = compiled_step.change(v0, v1, branches)
+    # equal, or one whole turn apart where an angle sits on a range's wrap (rounding)
+    diff = np.abs(got - want)
+    assert np.all((diff <= 1e-9) | (np.abs(diff - 2 * math.pi) <= 1e-9)), (got, want)
+    t_want = numpy_step.longest_step(v0, v1)
+    t_got = compiled_step.longest_step(v0, v1)
+    assert t_got == pytest.approx(t_want, rel=1e-9, abs=1e-12)
+    assert 0.0 <= t_got <= 1.0
+
+
+def test_longest_step_shortens_a_fast_turn_to_the_limit():
+    steer = SteerStep(PAPER, layout_of("paper").problem, compiled=True)
+    v0, v1 = np.array([0.3, 0.0, 0.0]), np.array([0.0, 0.3, 0.0])  # a 90 deg turn
+    t = steer.longest_step(v0, v1)
+    assert 0.0 < t < 1.0
+    assert steer.ratio(v0, v0 + t * (v1 - v0), (1,) * 4) == pytest.approx(1.0, rel=1e-6)
+    assert steer.longest_step(v0, v0) == 1.0  # no turn, the whole step
+
+
+@ALL_ROBOTS
+@HYP
+@given(data=st.data())
+def test_csc_product_is_the_sparse_product(name, data):
+    layout = layout_of(name)
+    values = data.draw(qp_inputs(name))[3]
+    seed = data.draw(st.integers(0, 2**32 - 1), label="seed of x")
+    x = np.random.default_rng(seed).uniform(-2.0, 2.0, layout.n_vars)
+    matrix = layout.matrix(values)
+    got = kernels.csc_product(values, matrix.indptr, matrix.indices, x, layout.n_rows)
+    np.testing.assert_allclose(got, matrix @ x, rtol=1e-12, atol=1e-12)

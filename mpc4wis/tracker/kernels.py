@@ -47,12 +47,14 @@ __all__ = [
     "base_problem",
     "clipped_step",
     "cost_vector",
+    "csc_product",
     "dominated",
     "horizon_cost",
     "ldp_outcome",
     "ldp_piece",
     "ldp_problem",
     "ldp_solution",
+    "longest_step",
     "margin_targets",
     "max_violation",
     "piece_bounds",
@@ -61,6 +63,7 @@ __all__ = [
     "rows_within",
     "short_turns_within",
     "steer_block",
+    "steer_change",
     "steps_within",
     "tick_terms",
 ]
@@ -722,3 +725,88 @@ def base_problem(  # pragma: no cover - compiled
         for e in range(steer_index.shape[0]):
             data[steer_index[e]] = values[e]
     return data, lo, hi
+
+
+@njit(cache=True, nogil=True)
+def steer_change(  # pragma: no cover - compiled
+    m: FloatArray,
+    v0: FloatArray,
+    v1: FloatArray,
+    offset: FloatArray,
+    free: np.ndarray,
+    centre: FloatArray,
+    lo: FloatArray,
+    hi: FloatArray,
+    start2: float,
+    end2: float,
+) -> FloatArray:
+    """Return each wheel's steering change from ``v0`` to ``v1`` in [rad] (0: unchecked).
+
+    The twin of :meth:`mpc4wis.tracker.steering.SteerStep.change`: ``m`` (2N, 3) gives
+    the contact velocities (rows ``u_x`` then ``u_y``), ``offset`` the branch's angle,
+    ``free`` the wheels with no limit, ``centre``, ``lo``, ``hi`` the ranges.
+    """
+    n = offset.shape[0]
+    out = np.zeros(n)
+    for i in range(n):
+        mx, my = m[i], m[n + i]
+        x0 = mx[0] * v0[0] + mx[1] * v0[1] + mx[2] * v0[2]
+        y0 = my[0] * v0[0] + my[1] * v0[1] + my[2] * v0[2]
+        x1 = mx[0] * v1[0] + mx[1] * v1[1] + mx[2] * v1[2]
+        y1 = my[0] * v1[0] + my[1] * v1[1] + my[2] * v1[2]
+        if not (x0 * x0 + y0 * y0 >= start2 and x1 * x1 + y1 * y1 >= end2):
+            continue
+        a0 = math.atan2(y0, x0) + offset[i]
+        a1 = math.atan2(y1, x1) + offset[i]
+        c = a0 if free[i] else centre[i]
+        s0 = min(max(a0 - _TWO_PI * np.rint((a0 - c) / _TWO_PI), lo[i]), hi[i])
+        s1 = min(max(a1 - _TWO_PI * np.rint((a1 - c) / _TWO_PI), lo[i]), hi[i])
+        out[i] = s1 - s0
+    return out
+
+
+@njit(cache=True, nogil=True)
+def longest_step(  # pragma: no cover - compiled
+    m: FloatArray, v0: FloatArray, v1: FloatArray, tan_limit: float, start2: float
+) -> float:
+    """Return the largest ``t`` in [0, 1] whose step ``v0 + t·(v1 - v0)`` keeps the limit.
+
+    The twin of :meth:`mpc4wis.tracker.steering.SteerStep.longest_step` (its notes).
+    """
+    n = m.shape[0] // 2
+    best = 1.0
+    for i in range(n):
+        mx, my = m[i], m[n + i]
+        ux = mx[0] * v0[0] + mx[1] * v0[1] + mx[2] * v0[2]
+        uy = my[0] * v0[0] + my[1] * v0[1] + my[2] * v0[2]
+        d0, d1, d2 = v1[0] - v0[0], v1[1] - v0[1], v1[2] - v0[2]
+        dx = mx[0] * d0 + mx[1] * d1 + mx[2] * d2
+        dy = my[0] * d0 + my[1] * d1 + my[2] * d2
+        speed = np.hypot(ux, uy)
+        if not speed * speed >= start2:
+            continue
+        inv = 1.0 / speed
+        along = (ux * dx + uy * dy) * inv
+        across = (ux * dy - uy * dx) * inv
+        tp = tan_limit * speed
+        for sign in (1.0, -1.0):
+            denom = across - sign * along * tan_limit
+            if denom == 0.0:
+                continue
+            t = sign * tp / denom
+            if t > 0.0 and speed + t * along > 0.0:
+                best = min(best, t)
+    return best
+
+
+@njit(cache=True, nogil=True)
+def csc_product(  # pragma: no cover - compiled
+    data: FloatArray, indptr: np.ndarray, indices: np.ndarray, x: FloatArray, m: int
+) -> FloatArray:
+    """Return ``A x`` (m,) for A in CSC form (``data``, ``indptr``, ``indices``)."""
+    out = np.zeros(m)
+    for c in range(x.shape[0]):
+        xc = x[c]
+        for e in range(indptr[c], indptr[c + 1]):
+            out[indices[e]] += data[e] * xc
+    return out

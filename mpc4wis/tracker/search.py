@@ -769,8 +769,7 @@ class Tracker(ABC):
             return None
         ax = raw.ax
         if ax is None:
-            self._a_matrix.data[:] = data
-            ax = self._a_matrix @ x
+            ax = self._product(data, x)
         n = self._checked_rows
         if self._compiled:
             viol = float(kernels.max_violation(ax, lo, hi, n))
@@ -891,6 +890,16 @@ class Tracker(ABC):
             return bool(kernels.rows_within(ax, lo, hi, rows.start, rows.stop, tol))
         return _within(ax, lo, hi, rows, tol)
 
+    def _product(self, data: FloatArray, x: FloatArray) -> FloatArray:
+        """Return ``A x`` for A with the layout's structure and values ``data``."""
+        if self._compiled:
+            a = self._a_matrix
+            out: FloatArray = kernels.csc_product(data, a.indptr, a.indices, x, a.shape[0])
+            return out
+        self._a_matrix.data[:] = data
+        product: FloatArray = self._a_matrix @ x
+        return product
+
     def _steps_within(self, v0: FloatArray, horizon: FloatArray) -> bool:
         """Return True when no wheel turns by more than one steering step per step."""
         if self._compiled:
@@ -978,8 +987,7 @@ class Tracker(ABC):
             base_data, base_lo, hi = self._base_problem(tick.v0, best.horizon)
             data, lo = self._piece_problem(tick, best.piece, base_data, base_lo)
             x0 = best.horizon.reshape(-1)
-            self._a_matrix.data[:] = data
-            if best.steer_free and self._within(self._a_matrix @ x0, lo, hi, steer, 1e-9):
+            if best.steer_free and self._within(self._product(data, x0), lo, hi, steer, 1e-9):
                 break
             left = self._time_left(tick)
             if left is not None and left <= 0.0:

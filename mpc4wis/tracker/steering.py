@@ -44,6 +44,7 @@ import numpy as np
 
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import BRANCH_REVERSED, SINGULAR_SPEED_M_S, Robot
+from mpc4wis.tracker import kernels
 from mpc4wis.tracker.kernels import short_turns_within
 from mpc4wis.tracker.settings import ProblemSettings
 
@@ -114,6 +115,20 @@ class SteerStep:
         ``v0`` and ``v1`` are (3,) body velocities; the angles are taken on ``branches``
         (module notes). Wheels below ``steer_singular_speed_m_s`` at ``v0`` give 0.
         """
+        if self._compiled:
+            changed: FloatArray = kernels.steer_change(
+                self._m,
+                v0,
+                v1,
+                self._offset(branches),
+                self._free,
+                self._centre,
+                self._lo,
+                self._hi,
+                self._start2,
+                self._end2,
+            )
+            return changed
         n = self.n_wheels
         u = self._m @ np.stack([v0, v1], axis=1)  # (2N, 2): rows u_x then u_y
         ux, uy = u[:n], u[n:]
@@ -163,6 +178,8 @@ class SteerStep:
         The first crossing of ``±limit_rad`` by any checked wheel along the segment (the
         closed form of the module notes); 1.0 when no wheel reaches it.
         """
+        if self._compiled:
+            return float(kernels.longest_step(self._m, v0, v1, self._tan, self._start2))
         n = self.n_wheels
         u = self._m @ np.stack([v0, v1 - v0], axis=1)
         ux, uy, dx, dy = u[:n, 0], u[n:, 0], u[:n, 1], u[n:, 1]
@@ -174,7 +191,7 @@ class SteerStep:
         tp = self._tan * speed
         sign = np.array([[1.0], [-1.0]])
         denom = across[None, :] - sign * along[None, :] * self._tan  # (2, N)
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # no crossing
             t = sign * tp[None, :] / denom
-        ok = checked[None, :] & (denom != 0.0) & (t > 0.0) & (speed[None, :] + t * along > 0.0)
+            ok = checked[None, :] & (denom != 0.0) & (t > 0.0) & (speed[None, :] + t * along > 0.0)
         return float(min(1.0, np.min(np.where(ok, t, np.inf), initial=np.inf)))
