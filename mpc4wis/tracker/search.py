@@ -775,10 +775,14 @@ class Tracker(ABC):
             viol = float(kernels.max_violation(ax, lo, hi, n))
         else:
             viol = max(float(np.max(lo[:n] - ax[:n])), float(np.max(ax[:n] - hi[:n])), 0.0)
+        return None if self._refused(tick, raw, viol) else (x, ax)
+
+    def _refused(self, tick: _Tick, raw: QpResult, viol: float) -> bool:
+        """Return True, noting why, when a solution breaks a row beyond the tolerance."""
         if viol > self.search.feasibility_tolerance:
             tick.reasons.append(f"{raw.status} (violation {viol:.2g})")
-            return None
-        return x, ax
+            return True
+        return False
 
     @staticmethod
     def _count_solve(tick: _Tick, raw: QpResult) -> None:

@@ -26,20 +26,20 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
+from numpy.typing import NDArray
 
 from mpc4wis.errors import ConfigurationError, check_integer
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
 from mpc4wis.tracker.backends.daqp_c import CDaqp, c_daqp_available
 from mpc4wis.tracker.kernels import DAQP_INF, ldp_outcome, ldp_piece, ldp_problem, ldp_solution
-from mpc4wis.tracker.problem import IntArray, QpLayout, _Block
+from mpc4wis.tracker.problem import IntArray, QpLayout
 from mpc4wis.tracker.search import PieceOutcome, QpResult, Tracker, _Tick
-from mpc4wis.tracker.settings import TrackerSettings
+from mpc4wis.tracker.settings import SearchSettings, TrackerSettings
 
 __all__ = ["DaqpOptions", "DaqpTracker"]
 
 
-_DAQP_INF = DAQP_INF
 #: DAQP's exit flag for a solve stopped at its time limit.
 _TIME_LIMIT = -7
 
@@ -122,57 +122,34 @@ class DaqpTracker(Tracker):
 
         The same steps as the base class (piece rows, least-distance problem, solve,
         recovery, feasibility check, cost, active rows), with DAQP called on the
-        buffers of :class:`_LeastDistance` through its C function; without that, the base
-        class's steps. DAQP's multipliers are exact (zero off its active set), so a piece
-        row counts as active only where its multiplier is nonzero: the early exit and the
-        pruning of dominated pieces rest on the rows that bind (an optimum whose piece
-        rows all have zero multipliers is optimal without them), and from a stop every
-        row ``a·v_k >= 0`` is met with equality at the ``v_k = 0`` the accel rows impose,
-        binding or not.
+        buffers of :class:`_LeastDistance` (through its C function where this install has
+        it); without ``compiled``, the base class's steps. DAQP's multipliers are exact
+        (zero off its active set), so a piece row counts as active only where its
+        multiplier is nonzero: the early exit and the pruning of dominated pieces rest on
+        the rows that bind (an optimum whose piece rows all have zero multipliers is
+        optimal without them), and from a stop every row ``a·v_k >= 0`` is met with
+        equality at the ``v_k = 0`` the accel rows impose, binding or not.
         """
-        ldp = self._ldp if self.search.compiled else None
-        if ldp is None or ldp.c is None:
+        if not self.search.compiled:
             return super()._piece_outcome(tick, p, q, base_data, base_lo, hi, warm, running)
-        left = self._time_left(tick)
-        limit = 0.0 if left is None else max(left, 1e-5)
-        layout = self.layout
-        piece, steer = layout.blocks["piece"], layout.blocks.get("steer")
-        data, lo = ldp.piece(tick, p, q, base_data, base_lo, hi, piece)
-        flag, own = ldp.c.solve(limit)
-        if flag <= 0:
-            failed = _failed(flag, own)
-            self._count_solve(tick, failed)
-            tick.reasons.append(failed.status)
+        ldp, left = self._ldp, self._time_left(tick)
+        data, lo = ldp.piece(tick, p, q, base_data, base_lo, hi)
+        found = ldp.solve_formed(
+            self._solve, 0.0 if left is None else max(left, 1e-5), self._settings
+        )
+        if isinstance(found, QpResult):
+            self._accept(tick, found, data, lo, hi)  # counts the failed solve, notes why
             return None
-        lam = ldp.c.lam.copy()
-        x, ax, viol, cost, steer_free, active = ldp_outcome(
-            ldp.c.x,
-            lam,
-            ldp._x_free,
-            ldp._rinv,
-            data,
-            ldp._row,
-            ldp._col,
-            lo,
-            hi,
-            self._checked_rows,
-            tick.v0,
-            tick.ref,
-            layout.step_weights,
-            self._r_diag,
-            piece.start,
-            tick.pieces.real[p],
-            self.search.active_tolerance_m_s,
-            0 if steer is None else steer.start,
-            0 if steer is None else steer.stop,
+        z, lam, own = found
+        x, ax, viol, cost, steer_free, active = ldp.outcome(
+            z, lam, data, lo, hi, tick, p, self._checked_rows, self._r_diag, self.search
         )
         raw = QpResult(x, "solved", True, lam, own, ax)
         self._count_solve(tick, raw)
-        if not math.isfinite(viol):
+        if not math.isfinite(viol):  # (the kernel's mark of a solution that is not finite)
             tick.reasons.append(raw.status)
             return None
-        if viol > self.search.feasibility_tolerance:
-            tick.reasons.append(f"{raw.status} (violation {viol:.2g})")
+        if self._refused(tick, raw, viol):
             return None
         return PieceOutcome(raw, x, ax, lo, float(cost), bool(steer_free), active)
 
@@ -203,8 +180,8 @@ class DaqpTracker(Tracker):
         rows = self._general[np.isfinite(lo[self._general]) | np.isfinite(hi[self._general])]
         # simple bounds first, then the general rows (DAQP's convention)
         index = np.concatenate([self._vel, rows])
-        upper = np.minimum(hi[index], _DAQP_INF)
-        lower = np.maximum(lo[index], -_DAQP_INF)
+        upper = np.minimum(hi[index], DAQP_INF)
+        lower = np.maximum(lo[index], -DAQP_INF)
         a = np.ascontiguousarray(a_full[rows])
         sense = np.zeros(index.size, dtype=np.intc)
         try:
@@ -252,6 +229,8 @@ class _LeastDistance:
         lo, hi = layout.base_bounds(np.zeros(3))
         every, rows = np.arange(layout.nnz, dtype=np.int64), np.arange(m, dtype=np.int64)
         self._ldp(layout.base_data(), self._zero, lo, hi, every, rows)
+        self._piece_block, self._steer_block = layout.blocks["piece"], layout.blocks.get("steer")
+        self._weights = layout.step_weights
         #: DAQP's C function on these buffers when this daqp install allows it (else None).
         self.c = (
             CDaqp(self._m, self._upper, self._lower, iter_limit) if c_daqp_available() else None
@@ -265,9 +244,9 @@ class _LeastDistance:
         base_data: FloatArray,
         base_lo: FloatArray,
         hi: FloatArray,
-        block: _Block,
     ) -> tuple[FloatArray, FloatArray]:
         """Write piece ``p``'s least-distance problem into the buffers; return its ``data, lo``."""
+        block = self._piece_block
         data, lo = ldp_piece(
             base_data,
             base_lo,
@@ -326,25 +305,72 @@ class _LeastDistance:
         limit: float,
         settings: dict[str, Any],
     ) -> QpResult:
-        """Solve one QP through ``solver`` (``daqp.solve``); ``limit`` in [s] (0: none)."""
+        """Solve one QP (its least-distance problem); ``limit`` in [s] (0: none)."""
         self._ldp(data, q, lo, hi, self._changing, self._changing_rows)
-        if self.c is not None:
-            flag, own = self.c.solve(limit)
-            if flag <= 0:
-                return _failed(flag, own)
-            z, lam = self.c.x, self.c.lam.copy()
-        else:
-            found = self._solve_wrapped(solver, limit, settings)
-            if isinstance(found, QpResult):
-                return found
-            z, lam, own = found
+        found = self.solve_formed(solver, limit, settings)
+        if isinstance(found, QpResult):
+            return found
+        z, lam, own = found
         x, ax = ldp_solution(z, self._x_free, self._rinv, data, self._row, self._col, self._n_rows)
         return QpResult(x, "solved", True, lam, own, ax)
+
+    def solve_formed(
+        self, solver: Any, limit: float, settings: dict[str, Any]
+    ) -> QpResult | tuple[FloatArray, FloatArray, float]:
+        """Solve the problem in the buffers: ``(z, lam, own time)``, or the failure.
+
+        Through DAQP's C function where this install has it, else ``solver``
+        (``daqp.solve``); ``limit`` in [s] (0: none).
+        """
+        if self.c is None:
+            return self._solve_wrapped(solver, limit, settings)
+        flag, own = self.c.solve(limit)
+        if flag <= 0:
+            return _failed(flag, own)
+        return self.c.x, self.c.lam.copy(), own
+
+    def outcome(
+        self,
+        z: FloatArray,
+        lam: FloatArray,
+        data: FloatArray,
+        lo: FloatArray,
+        hi: FloatArray,
+        tick: _Tick,
+        p: int,
+        n_checked: int,
+        r_diag: FloatArray,
+        search: SearchSettings,
+    ) -> tuple[FloatArray, FloatArray, float, float, bool, NDArray[np.bool_]]:
+        """Return :func:`~mpc4wis.tracker.kernels.ldp_outcome` of piece ``p``'s solution ``z``."""
+        steer = self._steer_block
+        out: tuple[FloatArray, FloatArray, float, float, bool, NDArray[np.bool_]] = ldp_outcome(
+            z,
+            lam,
+            self._x_free,
+            self._rinv,
+            data,
+            self._row,
+            self._col,
+            lo,
+            hi,
+            n_checked,
+            tick.v0,
+            tick.ref,
+            self._weights,
+            r_diag,
+            self._piece_block.start,
+            tick.pieces.real[p],
+            search.active_tolerance_m_s,
+            0 if steer is None else steer.start,
+            0 if steer is None else steer.stop,
+        )
+        return out
 
     def _solve_wrapped(
         self, solver: Any, limit: float, settings: dict[str, Any]
     ) -> QpResult | tuple[FloatArray, FloatArray, float]:
-        """Solve the buffers' problem through ``daqp.solve``: ``(z, lam, own)`` or a failure."""
+        """Solve the buffers' problem through ``daqp.solve`` (see :meth:`solve_formed`)."""
         try:
             z, _, flag, info = solver(
                 self._eye,
