@@ -870,6 +870,7 @@ def test_steer_change_and_longest_step_match_numpy(name, data):
     v1 = v0 + data.draw(velocities(scale), label="step")
     assume(clear_of_threshold(layout_of(name), v1))
     branches = data.draw(branch_vectors(robot))
+    assume(clear_of_wrap(numpy_step, v0, branches) and clear_of_wrap(numpy_step, v1, branches))
     want = numpy_step.change(v0, v1, branches)
     got = compiled_step.change(v0, v1, branches)
     # equal, or one whole turn apart where an angle sits on a range's wrap (rounding)
@@ -879,6 +880,20 @@ def test_steer_change_and_longest_step_match_numpy(name, data):
     t_got = compiled_step.longest_step(v0, v1)
     assert t_got == pytest.approx(t_want, rel=1e-9, abs=1e-12)
     assert 0.0 <= t_got <= 1.0
+
+
+def clear_of_wrap(steer, v, branches):
+    """Return True when no wheel's angle at ``v`` is within rounding of its range's wrap.
+
+    The wrap is the angle opposite the range's centre, where ``-0.0`` and ``+0.0`` of a
+    contact velocity (a product and a loop sum round differently) put the representative
+    on the two ends of the range.
+    """
+    u = steer._m @ v
+    n = steer.n_wheels
+    angle = np.arctan2(u[n:], u[:n]) + steer._offset(tuple(branches))
+    away = np.abs(np.remainder(angle - steer._centre, 2 * math.pi) - math.pi)
+    return bool(np.all(steer._free | (away > 1e-9)))
 
 
 def test_longest_step_shortens_a_fast_turn_to_the_limit():

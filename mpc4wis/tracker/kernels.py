@@ -17,7 +17,9 @@ The numpy versions stay the reference: the tests compare every kernel with its t
 random inputs, and ``TrackerSettings.of(compiled=False)`` (``SearchSettings.compiled``)
 runs the tracker on the references. The two agree to rounding; a wheel whose contact
 speed is within rounding of ``steer_singular_speed_m_s`` can have its steering row on
-one side and not on the other (a product and a loop sum round differently).
+one side and not on the other (a product and a loop sum round differently), and a
+contact direction exactly opposite a range's centre (a zero component whose sign the two
+round differently) is taken to either end of the range.
 
 The least-distance problem
     DAQP solves ``min 1/2 x^T H x + f^T x, l <= A x <= u`` by factoring ``H = R^T R``
