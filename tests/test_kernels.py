@@ -4,8 +4,8 @@ Every kernel of :mod:`mpc4wis.tracker.kernels` is the twin of a numpy reference 
 package; these tests compare each pair on random inputs (hypothesis) and never a kernel
 with itself:
 
-- ``steer_block`` against :meth:`QpLayout.steer_rows` (through ``set_steer`` with
-  ``compiled`` True and False), with zero velocities and wheels near the singular line;
+- ``steer_block`` against :meth:`QpLayout.steer_rows` (through ``set_steer`` and the
+  kernel writing the same block), with zero velocities and wheels near the singular line;
 - ``ldp_problem`` and ``ldp_solution`` against the dense least-distance problem formed
   from the QP, and the DAQP tracker on the least-distance problem against DAQP handed
   the QP as it is (``compiled=False``), on single ticks and on a closed loop;
@@ -225,6 +225,19 @@ def clear_of_threshold(layout, *points):
     return bool(np.all(np.abs(speed2 - layout.singular2) > 1e-9 * layout.singular2))
 
 
+def set_steer(layout, values, lo, hi, v0, lin, compiled):
+    """Write the steering block as ``QpLayout.set_steer`` does, or through ``steer_block``."""
+    if not compiled:
+        layout.set_steer(values, lo, hi, v0, lin)
+        return
+    block = layout.blocks["steer"]
+    rows = np.empty(block.data_index.size)
+    s_lo, s_hi = lo[block.start : block.stop], hi[block.start : block.stop]
+    singular = (layout.singular2, layout.steer_step_rad)
+    kernels.steer_block(v0, lin, layout.mx, layout.my, *singular, rows, s_lo, s_hi)
+    values[block.data_index] = rows
+
+
 @ALL_ROBOTS
 @HYP
 @given(data=st.data())
@@ -238,7 +251,7 @@ def test_steer_block_matches_steer_rows(name, data):
     for compiled in (False, True):
         lo, hi = layout.base_bounds(v0)
         values = layout.base_data()
-        layout.set_steer(values, lo, hi, v0, lin, compiled=compiled)
+        set_steer(layout, values, lo, hi, v0, lin, compiled)
         out.append((values, lo, hi))
     (d_ref, lo_ref, hi_ref), (d_c, lo_c, hi_c) = out
     block = layout.blocks["steer"]
@@ -262,7 +275,7 @@ def test_steer_block_leaves_every_singular_row_open():
     n_h = layout.problem.horizon
     lo, hi = layout.base_bounds(np.zeros(3))
     values = layout.base_data()
-    layout.set_steer(values, lo, hi, np.zeros(3), np.zeros((n_h, 3)), compiled=True)
+    set_steer(layout, values, lo, hi, np.zeros(3), np.zeros((n_h, 3)), compiled=True)
     block = layout.blocks["steer"]
     assert np.all(np.isneginf(lo[block.start : block.stop]))
     assert np.all(np.isposinf(hi[block.start : block.stop]))
@@ -670,7 +683,10 @@ def test_piece_bounds_match_reference_terms(name, data):
         flat = st.lists(finite_floats(0.0, 0.05), min_size=n_p * n_h, max_size=n_p * n_h)
         margin = np.array(data.draw(flat)).reshape(n_p, n_h)
     depth_ref, bound_ref = pieces.reference_terms(ref, v0, margin)
-    depth, bound = pieces.compiled_reference_terms(ref, v0, margin)
+    rows, real, inv_norm, _ = pieces.compiled_terms
+    depth, bound = kernels.piece_bounds(
+        rows, real, inv_norm, ref, v0, margin, *pieces.compiled_limits
+    )
     assert_close(depth, depth_ref, rtol=1e-12, atol=1e-15)
     assert_close(bound, bound_ref, rtol=1e-12, atol=1e-15)
 

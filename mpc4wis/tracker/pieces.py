@@ -19,7 +19,6 @@ from mpc4wis.constraints import HalfSpaces, smooth_set
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
 from mpc4wis.tracker.kernels import dominated as kernels_dominated
-from mpc4wis.tracker.kernels import piece_bounds
 from mpc4wis.tracker.problem import QpLayout
 
 __all__ = ["PieceSet", "max_piece_rows"]
@@ -196,26 +195,6 @@ class PieceSet:
     def compiled_limits(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """``(accel_step, vmax, weights)`` of :func:`~mpc4wis.tracker.kernels.tick_terms`."""
         return self._accel_steps, self._vmax, self._weights
-
-    def compiled_reference_terms(
-        self, ref: FloatArray, v0: FloatArray, margin: FloatArray
-    ) -> tuple[FloatArray, FloatArray]:
-        """Return :meth:`reference_terms` from its compiled twin (equal to rounding)."""
-        n_p, m_p = self.real.shape
-        if m_p == 0 or n_p == 0:
-            return self.reference_terms(ref, v0, margin)
-        depth, bound = piece_bounds(
-            self.rows,
-            self.real,
-            self._inv_norm,
-            ref,
-            v0,
-            margin,
-            self._accel_steps,
-            self._vmax,
-            self._weights,
-        )
-        return depth, bound
 
     def dominated(
         self, p: int, active: NDArray[np.bool_], margins: FloatArray, compiled: bool = False

@@ -58,7 +58,6 @@ from mpc4wis.constraints import HalfSpaces
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.geometry import FloatArray, wrap_angles
 from mpc4wis.model import Robot
-from mpc4wis.tracker.kernels import steer_block
 from mpc4wis.tracker.settings import ProblemSettings
 
 __all__ = ["QpLayout", "QpProblem", "build_qp", "qp_layout"]
@@ -226,9 +225,6 @@ class QpLayout:
         self._base_data = self._base_values[order]
         self._base_data.setflags(write=False)
         self._base_l, self._base_u = self._constant_bounds()
-        # scratch of the compiled steering rows (copied into the caller's data at once)
-        steer = self.blocks.get("steer")
-        self._steer_values = np.empty(0 if steer is None else steer.data_index.size)
 
     # -- structure ------------------------------------------------------------------------
     def base_data(self) -> FloatArray:
@@ -520,30 +516,9 @@ class QpLayout:
         hi: FloatArray,
         v0: FloatArray,
         linearisation: FloatArray,
-        compiled: bool = False,
     ) -> None:
-        """Write the steering block into ``data``, ``lo`` and ``hi`` in place.
-
-        ``compiled`` computes the rows with :func:`mpc4wis.tracker.kernels.steer_block`
-        instead of :meth:`steer_rows` (its numpy reference).
-        """
+        """Write the steering block into ``data``, ``lo`` and ``hi`` in place."""
         block = self.blocks["steer"]
-        if compiled:
-            values = self._steer_values
-            s_lo, s_hi = lo[block.start : block.stop], hi[block.start : block.stop]
-            steer_block(
-                v0,
-                linearisation,
-                self._mx,
-                self._my,
-                self._singular2,
-                self._steer_step,
-                values,
-                s_lo,
-                s_hi,
-            )
-            data[block.data_index] = values
-            return
         values, s_lo, s_hi = self.steer_rows(v0, linearisation)
         data[block.data_index] = values
         lo[block.start : block.stop] = s_lo

@@ -732,7 +732,7 @@ class Tracker(ABC):
         lo, hi = layout.base_bounds(v0)
         data = layout.base_data()
         if self.problem.steer_rate_linearisation:
-            layout.set_steer(data, lo, hi, v0, linearisation, self.search.compiled)
+            layout.set_steer(data, lo, hi, v0, linearisation)
         return data, lo, hi
 
     def _piece_problem(
