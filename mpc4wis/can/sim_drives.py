@@ -558,7 +558,11 @@ class SimulatedDrives:
                 self._counts["dropped"] += 1
                 return
             if axis.delay_s > 0.0:
-                heapq.heappush(self._heap, (now + axis.delay_s, next(self._seq), frame))
+                # From the moment the frame leaves, not from its tick's scheduled time: a
+                # physics thread catching up runs ticks stamped before the wall clock, and
+                # their frames would otherwise come out sooner than the delay.
+                sent = max(now, self._clock())
+                heapq.heappush(self._heap, (sent + axis.delay_s, next(self._seq), frame))
                 self._counts["delayed"] += 1
                 self._wake.set()
                 return
