@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 import traceback
 from collections.abc import Iterable, Iterator, Sequence
@@ -84,6 +85,8 @@ RECORD_FIELDS: tuple[str, ...] = (
     "robot",
     "robot_sha256",
     "scenario_file",
+    "plant",
+    "profile",
     "policy",
     "status",
     "error",
@@ -197,6 +200,9 @@ class RunSpec:
         The drive; None = ``Robot.paper()``.
     params
         The configuration's parameters; None = the registry's for ``config``.
+    plant, profile
+        The physics (``kinematic``, ``mujoco``) and the world's profile (``simulation``,
+        ``physical``).
     """
 
     scenario: str
@@ -206,6 +212,8 @@ class RunSpec:
     keep_result: bool = False
     robot: Robot | None = None
     params: PlannerParams | None = None
+    plant: str = "kinematic"
+    profile: str = "simulation"
 
 
 def scenario_label(scenario: str) -> str:
@@ -236,6 +244,8 @@ def _empty_record(spec: RunSpec) -> dict[str, Any]:
         robot=robot.name,
         robot_sha256=robot.digest,
         scenario_file=spec.scenario if spec.scenario.endswith(".toml") else None,
+        plant=spec.plant,
+        profile=spec.profile,
     )
     record["events"] = []
     return record
@@ -251,6 +261,8 @@ def _execute(spec: RunSpec) -> RunResult:
         seed=spec.seed,
         robot=spec.robot,
         time_limit_s=spec.time_limit_s,
+        plant=spec.plant,
+        profile=spec.profile,
     )
 
 
@@ -306,12 +318,17 @@ def _inline(specs: Sequence[RunSpec]) -> Iterator[Outcome]:
         yield _run_indexed(item)
 
 
-def _die_with_parent() -> None:
-    """Exit a worker when the sweep's process is gone (killed: no orphan keeps running)."""
-    import os
+def _die_with_parent(parent: int) -> None:
+    """Exit a worker when the sweep's process ``parent`` is gone (no orphan keeps running).
+
+    The sweep passes its pid: a worker that asked for its parent itself would, if the
+    sweep died while the worker was still importing, take the reaper for its parent and
+    never exit.
+    """
     import threading
 
-    parent = os.getppid()
+    if os.getppid() != parent:
+        os._exit(1)
 
     def watch() -> None:
         while os.getppid() == parent:
@@ -326,7 +343,10 @@ def _processes(specs: Sequence[RunSpec], jobs: int) -> Iterator[Outcome]:
 
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(
-        max_workers=jobs, mp_context=context, initializer=_die_with_parent
+        max_workers=jobs,
+        mp_context=context,
+        initializer=_die_with_parent,
+        initargs=(os.getpid(),),
     ) as pool:
         futures: dict[Future[Outcome], int] = {
             pool.submit(_run_indexed, item): item[0] for item in enumerate(specs)
@@ -647,6 +667,8 @@ def run_sweep(
     progress: bool = False,
     robot: Robot | Sequence[Robot] | None = None,
     params: Sequence[PlannerParams] = (),
+    plant: str = "kinematic",
+    profile: str = "simulation",
 ) -> SweepResult:
     """Run every scenario × configuration × seed and write the results.
 
@@ -682,7 +704,20 @@ def run_sweep(
         Parameters of configurations (e.g. from parameter files): each runs under its
         label (else its registry name) with these parameters, and is added to
         ``configs`` when it is not there.
+    plant
+        The physics of every run: ``"kinematic"`` or ``"mujoco"``.
+    profile
+        The world's profile of every run: ``"simulation"`` or ``"physical"``.
     """
+    from mpc4wis.sim.plants import check_plant
+    from mpc4wis.sim.profiles import get_profile
+
+    check_plant(plant)
+    profile = get_profile(profile).name
+    if plant == "mujoco":
+        from mpc4wis.sim.mujoco_plant import require_mujoco
+
+        require_mujoco()  # one clear error before the runs, not one failed record per run
     scenario_names = resolve_scenarios(scenarios)
     by_label = {p.run_label: p for p in params}
     if len(by_label) != len(params):
@@ -710,6 +745,8 @@ def run_sweep(
             keep_result=keep and k == 0 and j == 0,
             robot=r,
             params=by_label.get(c),
+            plant=plant,
+            profile=profile,
         )
         for s in scenario_names
         for j, r in enumerate(robots)
@@ -811,6 +848,8 @@ def _write(
         "configs": list(dict.fromkeys(s.config for s in specs)),
         "seeds": sorted({s.seed for s in specs}),
         "time_limit_s": specs[0].time_limit_s if specs else None,
+        "plant": specs[0].plant if specs else None,
+        "profile": specs[0].profile if specs else None,
         "executor": executor,
         "jobs": jobs,
         "wall_time_s": wall_s,

@@ -454,6 +454,8 @@ def run_generated_sweep(
     worst_figures: int = 4,
     first_seed: int = 0,
     params: Sequence[PlannerParams] = (),
+    plant: str = "kinematic",
+    profile: str = "simulation",
 ) -> tuple[SweepResult, RobustnessReport]:
     """Generate courses and robots, run the sweep and write the robustness report.
 
@@ -474,6 +476,8 @@ def run_generated_sweep(
         The first run seed.
     params
         Parameters of configurations, as for :func:`mpc4wis.experiments.run_sweep`.
+    plant, profile
+        The physics and the world's profile, as for :func:`mpc4wis.experiments.run_sweep`.
     """
     from mpc4wis.experiments import run_sweep
 
@@ -493,6 +497,8 @@ def run_generated_sweep(
         progress=progress,
         robot=chosen,
         params=params,
+        plant=plant,
+        profile=profile,
     )
     report = _write_report(out, sweep.records)
     if report.checks:

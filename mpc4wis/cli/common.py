@@ -6,7 +6,7 @@ import argparse
 import os
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from mpc4wis.errors import ConfigurationError
 
@@ -20,17 +20,22 @@ FIGURE_SUFFIXES = (".png", ".svg", ".pdf")
 
 __all__ = [
     "FIGURE_SUFFIXES",
+    "PLANT_CHOICES",
+    "PROFILE_CHOICES",
     "add_loop_arguments",
     "add_planner_arguments",
     "add_robot_arguments",
+    "add_world_arguments",
     "check_output",
     "check_output_dir",
     "check_port",
     "check_recording",
     "loop_settings_from_args",
     "params_from_args",
+    "physics_from_args",
     "robot_from_args",
     "robots_from_args",
+    "world_options",
 ]
 
 
@@ -54,6 +59,60 @@ def add_robot_arguments(parser: argparse.ArgumentParser, multiple: bool = False)
         "--steer-limit-deg",
         type=float,
         help="the paper robot with symmetric limits ±DEG instead of ±130",
+    )
+
+
+#: The plants and profiles the commands offer: the names of ``mpc4wis.sim.plants`` and
+#: ``mpc4wis.sim.profiles``, spelled here so that building the parser imports no physics
+#: (a test keeps them equal).
+PLANT_CHOICES: tuple[str, ...] = ("kinematic", "mujoco")
+PROFILE_CHOICES: tuple[str, ...] = ("simulation", "physical")
+
+
+def add_world_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--plant`` and ``--profile``: the physics and the world's profile of a run."""
+    parser.add_argument(
+        "--plant",
+        choices=PLANT_CHOICES,
+        default="kinematic",
+        help="the physics: the kinematic plant (default) or MuJoCo (pip install '.[mujoco]')",
+    )
+    parser.add_argument(
+        "--profile",
+        choices=PROFILE_CHOICES,
+        default="simulation",
+        help="the world: simulation (default) or physical (the paper's physical robot: slower "
+        "steering, a less predictable floor, localisation disturbed by clutter)",
+    )
+
+
+def world_options(args: argparse.Namespace) -> dict[str, Any]:
+    """Return ``plant`` and ``profile`` from :func:`add_world_arguments`'s options."""
+    return {
+        "plant": getattr(args, "plant", "kinematic"),
+        "profile": getattr(args, "profile", "simulation"),
+    }
+
+
+def physics_from_args(args: argparse.Namespace, robot: Robot, world: Any = None) -> Any:
+    """Return the simulated drives' physics: the world's plant, else one at the origin.
+
+    None when the options ask for the default (the kinematic plant of the ``simulation``
+    profile), which the simulated drives build themselves.
+    """
+    if world is not None:
+        return world.physics
+    options = world_options(args)
+    if options == {"plant": "kinematic", "profile": "simulation"}:
+        return None
+    from mpc4wis.sim.plants import make_plant
+
+    return make_plant(
+        options["plant"],
+        robot,
+        seed=int(getattr(args, "seed", 0)),
+        initial_pose=(0.0, 0.0, 0.0),
+        profile=options["profile"],
     )
 
 

@@ -7,6 +7,8 @@ Example::
     mpc4wis experiment ... --executor dask --scheduler tcp://10.0.0.5:8786
     mpc4wis experiment --generate 40 --generate-seed 0 --configs aug-DWA-1,mpc-daqp -o rob/
     mpc4wis experiment --merge rob-dwa/ rob-mpc/ -o rob/
+    mpc4wis experiment --scenarios all --configs paper,mpc-daqp --plant mujoco \
+        --profile physical -o p/
 """
 
 from __future__ import annotations
@@ -16,7 +18,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from mpc4wis.cli.common import add_robot_arguments, check_output_dir, robots_from_args
+from mpc4wis.cli.common import (
+    add_robot_arguments,
+    add_world_arguments,
+    check_output_dir,
+    robots_from_args,
+)
 from mpc4wis.errors import check_integer
 
 __all__ = ["register"]
@@ -108,6 +115,7 @@ def register(subparsers: Any) -> None:
         "different --configs, or on other machines) into OUTPUT, with the report",
     )
     add_robot_arguments(parser, multiple=True)
+    add_world_arguments(parser)
     parser.set_defaults(func=_cmd_experiment)
 
 
@@ -162,6 +170,8 @@ def _sweep_options(args: argparse.Namespace, params: list[Any]) -> dict[str, Any
         "time_limit_s": args.time_limit_s,
         "progress": not args.quiet,
         "params": params,
+        "plant": args.plant,
+        "profile": args.profile,
     }
 
 

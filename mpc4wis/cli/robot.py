@@ -48,10 +48,13 @@ from mpc4wis.can.bus import (
 from mpc4wis.can.config import load_robot_file
 from mpc4wis.cli.common import (
     add_loop_arguments,
+    add_world_arguments,
     check_output,
     check_port,
     check_recording,
     loop_settings_from_args,
+    physics_from_args,
+    world_options,
 )
 from mpc4wis.cli.robot_mission import add_mission_arguments, check_mission_arguments
 from mpc4wis.errors import BusFaultError, ConfigurationError, check_positive
@@ -104,6 +107,7 @@ def _add_bus_arguments(parser: argparse.ArgumentParser, interfaces: Sequence[str
         help="robot TOML with an optional [can] table (default: paper robot)",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the simulated plant")
+    add_world_arguments(parser)
 
 
 def register(subparsers: Any) -> None:
@@ -309,7 +313,7 @@ def _world(args: argparse.Namespace, robot: Any) -> Any:
             goal=pieces["goal"],
             start=pieces["start"],
         )
-        return SimWorld(mission, robot, args.seed)
+        return SimWorld(mission, robot, args.seed, **world_options(args))
     if args.scenario is None:
         if args.pose_port is not None:
             raise ConfigurationError(
@@ -318,7 +322,7 @@ def _world(args: argparse.Namespace, robot: Any) -> Any:
         return None
     from mpc4wis.sim.robot_world import SimWorld
 
-    return SimWorld(args.scenario, robot, args.seed)
+    return SimWorld(args.scenario, robot, args.seed, **world_options(args))
 
 
 def _publish_poses(world: Any, port: int, done: threading.Event) -> threading.Thread:
@@ -370,7 +374,7 @@ def _cmd_drives_sim(args: argparse.Namespace) -> int:
             bus,
             robot,
             settings,
-            physics=None if world is None else world.physics,
+            physics=physics_from_args(args, robot, world),
             seed=args.seed,
             own_bus=True,
             watchdog_s=_sim_watchdog_s(args, settings),
@@ -593,6 +597,10 @@ def _spawn_drives(args: argparse.Namespace, lifetime: _Lifetime) -> subprocess.P
         args.multicast_interface,
         "--seed",
         str(args.seed),
+        "--plant",
+        args.plant,
+        "--profile",
+        args.profile,
         "--parent-pid",
         str(os.getpid()),
         "--json",
@@ -731,6 +739,7 @@ def _run_robot(args: argparse.Namespace, lifetime: _Lifetime) -> int:
                     frame_log=args.log,
                     seed=args.seed,
                     channel=args.channel,
+                    physics=physics_from_args(args, robot),
                     drive_watchdog_s=_sim_watchdog_s(args, settings),
                 )
             report = result.report

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from mpc4wis.cli.common import check_port, params_from_args
+from mpc4wis.cli.common import check_port, params_from_args, world_options
 from mpc4wis.errors import ConfigurationError, check_positive
 
 __all__ = ["add_mission_arguments", "check_mission_arguments", "run_goal_mission"]
@@ -193,7 +193,7 @@ def run_goal_mission(
         from mpc4wis.sim.robot_world import SimWorld, jittered_scenario
 
         if args.interface == "virtual":
-            world = SimWorld(mission, robot, args.seed)
+            world = SimWorld(mission, robot, args.seed, **world_options(args))
             goals_map = world.world
         else:
             goals_map = jittered_scenario(mission, args.seed)

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from mpc4wis.cli.common import physics_from_args, world_options
 from mpc4wis.errors import ConfigurationError
 
 __all__ = ["register"]
@@ -286,7 +287,7 @@ class _Node:
         if args.simulate and args.interface == "virtual":
             from mpc4wis.sim.robot_world import SimWorld
 
-            self.world = SimWorld(self.mission, self.robot, args.seed)
+            self.world = SimWorld(self.mission, self.robot, args.seed, **world_options(args))
 
     def _diagnostics(self) -> dict[str, Any]:
         out: dict[str, Any] = {"mode": self.args.mode}
@@ -331,7 +332,7 @@ class _Node:
                     frame_log=args.log,
                     seed=args.seed,
                     channel=args.channel,
-                    physics=None if self.world is None else self.world.physics,
+                    physics=physics_from_args(self.args, self.robot, self.world),
                     drive_watchdog_s=watchdog,
                     **options,
                 )

@@ -1,6 +1,7 @@
 """The ``simulate`` subcommand: one closed-loop run from the command line.
 
-``mpc4wis simulate --scenario maze --planner follow --seed 0 [-o run.png] [--json]``
+``mpc4wis simulate --scenario maze --planner follow --seed 0 [--plant mujoco] [--profile
+physical] [-o run.png] [--json]``
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from mpc4wis.cli.common import (
     FIGURE_SUFFIXES,
     add_planner_arguments,
     add_robot_arguments,
+    add_world_arguments,
     check_output,
     check_recording,
     params_from_args,
@@ -71,6 +73,7 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     add_robot_arguments(parser)
+    add_world_arguments(parser)
     parser.set_defaults(func=simulate_command)
 
 
@@ -92,6 +95,8 @@ def simulate_command(args: argparse.Namespace) -> int:
         progress=progress,
         time_limit_s=args.time_limit_s,
         robot=robot,
+        plant=args.plant,
+        profile=args.profile,
     )
     if args.output is not None:
         import matplotlib

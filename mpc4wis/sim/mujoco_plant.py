@@ -62,6 +62,7 @@ __all__ = [
     "build_mjcf",
     "mujoco_available",
     "obstacle_boxes",
+    "require_mujoco",
 ]
 
 
@@ -78,7 +79,8 @@ def mujoco_available() -> bool:
     return True
 
 
-def _mujoco() -> Any:
+def require_mujoco() -> Any:
+    """Return the ``mujoco`` module, or raise :class:`MujocoUnavailableError` saying how."""
     try:
         import mujoco
     except ImportError as exc:
@@ -442,7 +444,7 @@ class MujocoPlant:
         initial_steer_rad: ArrayLike | None = None,
         grid: OccupancyGrid | None = None,
     ) -> None:
-        mujoco = _mujoco()
+        mujoco = require_mujoco()
         if not isinstance(robot, Robot):
             raise ConfigurationError(f"robot: expected a Robot, got {type(robot)!r}")
         settings = MujocoPlantSettings() if settings is None else settings

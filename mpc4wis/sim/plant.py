@@ -85,6 +85,9 @@ class PlantSettings:
         Standard deviation of the lateral slip of each contact velocity, relative to its speed.
     slip_floor_m_s
         Absolute slip-noise floor in [m/s] per axis (creep while the wheels barely turn).
+    steer_rate_scale
+        The steering actuator's rate limit as a multiple of ``Robot.max_steer_rate_rad_s``
+        (below 1: a drive slower than the planners believe, as on a loaded physical robot).
     linear_fast_path
         While no saturation, clamp or hard stop acts during a control period the steering
         loop is linear and :meth:`Plant.step` solves it in closed form (the same numbers as
@@ -107,6 +110,7 @@ class PlantSettings:
     slip_longitudinal_std: float = 0.01
     slip_lateral_std: float = 0.005
     slip_floor_m_s: float = 0.0005
+    steer_rate_scale: float = 1.0
     linear_fast_path: bool = True
 
     def __post_init__(self) -> None:
@@ -120,6 +124,7 @@ class PlantSettings:
                 "steer_kp_1_s",
                 "steer_derivative_filter_s",
                 "drive_time_constant_s",
+                "steer_rate_scale",
             ),
         )
         if self.physics_dt_s > 0.01:
@@ -288,7 +293,7 @@ class Plant:
                 )
             steer0 = np.clip(steer0, self._lo, self._hi)
         # Limits and constants used in the loop.
-        self._max_rate = float(robot.max_steer_rate_rad_s)
+        self._max_rate = float(robot.max_steer_rate_rad_s) * settings.steer_rate_scale
         self._no_load_rad_s = self._max_rate * settings.steer_no_load_speed_factor
         self._max_speed = float(robot.max_wheel_speed_rad_s)
         self._radius = float(robot.wheel_radius_m)

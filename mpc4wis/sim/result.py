@@ -178,6 +178,9 @@ class RunResult:
         Why the run stopped at a goal it could not reach, or None.
     yaw_per_m
         Total heading change driven per metre travelled in [rad/m] (true pose).
+    plant, profile
+        The physics the run was made on (``kinematic``, ``mujoco``) and the world's
+        profile (``simulation``, ``physical``).
     """
 
     scenario: str
@@ -214,6 +217,8 @@ class RunResult:
     guard_stops: int = 0
     goal_failure: str | None = None
     yaw_per_m: float = 0.0
+    plant: str = "kinematic"
+    profile: str = "simulation"
 
     @property
     def real_time_factor(self) -> float:
@@ -253,6 +258,8 @@ class RunResult:
             "policy": self.policy,
             "robot": None if self.robot is None else self.robot.name,
             "robot_sha256": None if self.robot is None else self.robot.digest,
+            "plant": self.plant,
+            "profile": self.profile,
         }
         if timings:
             stats = timing_stats(self.planner_times_s)

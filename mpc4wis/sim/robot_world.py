@@ -31,7 +31,10 @@ from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot, WheelCommand
 from mpc4wis.sim.localisation import SimulatedPoseSource
 from mpc4wis.sim.metrics import count_entries
-from mpc4wis.sim.plant import Plant, PlantSettings, PlantState
+from mpc4wis.sim.mujoco_plant import MujocoPlantSettings
+from mpc4wis.sim.plant import PlantSettings, PlantState
+from mpc4wis.sim.plants import PlantLike, check_plant, make_plant
+from mpc4wis.sim.profiles import SimProfile, get_profile
 from mpc4wis.sim.runner import _scenario
 from mpc4wis.sim.scenarios import Scenario
 from mpc4wis.sim.world import LocalisationNoise, Localiser
@@ -54,7 +57,7 @@ class RecordingPlant:
         The plant to step (owned by the wrapper from now on: step it only through here).
     """
 
-    def __init__(self, plant: Plant) -> None:
+    def __init__(self, plant: PlantLike) -> None:
         self._plant = plant
         self._lock = threading.Lock()
         self._t = np.zeros(_INITIAL_ROWS)
@@ -123,9 +126,9 @@ class SimWorld:
         goal jitter, plant noise, localisation (the odometry's share is not used here: the
         loop computes odometry from the drives' encoders).
     plant_settings
-        Actuator and noise parameters of the plant (None = defaults).
+        Actuator and noise parameters of the plant, of its kind (None = the profile's).
     localisation
-        Localisation-noise model (None = the simulator's default).
+        Localisation-noise model (None = the profile's, else the simulator's default).
     pose_rate_hz
         Rate of the localisation's fixes in [Hz].
     pose_latency_s
@@ -133,6 +136,10 @@ class SimWorld:
     footprint_radius_m
         None: the robot's footprint measures the clearance; a radius in [m]: a circle
         (as ``RunSettings.footprint_radius_m``).
+    plant
+        The physics, ``"kinematic"`` or ``"mujoco"`` (:mod:`mpc4wis.sim.plants`).
+    profile
+        The world's profile (:mod:`mpc4wis.sim.profiles`; None = ``simulation``).
 
     Attributes
     ----------
@@ -155,21 +162,21 @@ class SimWorld:
         robot: Robot,
         seed: int = 0,
         *,
-        plant_settings: PlantSettings | None = None,
+        plant_settings: PlantSettings | MujocoPlantSettings | None = None,
         localisation: LocalisationNoise | None = None,
         pose_rate_hz: float = 10.0,
         pose_latency_s: float = 0.05,
         footprint_radius_m: float | None = None,
+        plant: str = "kinematic",
+        profile: SimProfile | str | None = None,
     ) -> None:
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
             raise ConfigurationError(f"seed: expected an integer >= 0, got {seed!r}")
         if not isinstance(robot, Robot):
             raise ConfigurationError(f"robot: expected a Robot, got {type(robot)!r}")
-        if plant_settings is not None and not isinstance(plant_settings, PlantSettings):
-            raise ConfigurationError(
-                f"plant_settings: expected PlantSettings or None, got {type(plant_settings)!r}"
-            )
-        noise = LocalisationNoise() if localisation is None else localisation
+        check_plant(plant)
+        chosen = get_profile(profile)
+        noise = chosen.localisation if localisation is None else localisation
         if not isinstance(noise, LocalisationNoise):
             raise ConfigurationError(
                 f"localisation: expected a LocalisationNoise or None, got {type(noise)!r}"
@@ -188,12 +195,17 @@ class SimWorld:
         self.seed = int(seed)
         self.world: Scenario = base.jittered(np.random.default_rng(seq_jitter))
         self.robot = robot
+        self.plant = plant
+        self.profile = chosen.name
         self.physics = RecordingPlant(
-            Plant(
+            make_plant(
+                plant,
                 robot,
-                PlantSettings() if plant_settings is None else plant_settings,
                 seed=int(seq_plant.generate_state(1)[0]),
                 initial_pose=self.world.start_pose,
+                profile=chosen,
+                settings=plant_settings,
+                grid=self.world.costmap.grid,
             )
         )
         self.localiser: Localiser = noise.localiser(np.random.default_rng(seq_loc))

@@ -23,7 +23,7 @@ import math
 import sys
 import time
 import weakref
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +45,10 @@ from mpc4wis.planning.registry import (
 )
 from mpc4wis.schema import MAX_TIME_LIMIT_S
 from mpc4wis.sim.metrics import count_entries
-from mpc4wis.sim.plant import Plant, PlantSettings, PlantState
+from mpc4wis.sim.mujoco_plant import MujocoPlantSettings
+from mpc4wis.sim.plant import PlantSettings, PlantState
+from mpc4wis.sim.plants import check_plant, make_plant
+from mpc4wis.sim.profiles import SimProfile, get_profile
 from mpc4wis.sim.result import RunLog, RunResult
 from mpc4wis.sim.scenarios import Scenario, load_scenario
 from mpc4wis.sim.world import LocalisationNoise, Localiser
@@ -243,12 +246,14 @@ def run_closed_loop(
     plan_rate_hz: float = 5.0,
     control_rate_hz: float = 100.0,
     global_rate_hz: float = 1.0,
-    plant_settings: PlantSettings | None = None,
+    plant_settings: PlantSettings | MujocoPlantSettings | None = None,
     progress: bool = False,
     time_limit_s: float | None = None,
     robot: Robot | None = None,
     flip_settings: FlipSettings | None = None,
     settings: RunSettings | None = None,
+    plant: str = "kinematic",
+    profile: SimProfile | str | None = None,
 ) -> RunResult:
     """Run one scenario in closed loop and return its :class:`RunResult`.
 
@@ -270,7 +275,9 @@ def run_closed_loop(
         Rates of the local planner, the flip manager and the global planner in [Hz];
         the planner rates must divide the control rate.
     plant_settings
-        Actuator and noise parameters of the plant (None = defaults).
+        Actuator and noise parameters of the plant, of its kind (:class:`PlantSettings`
+        for ``kinematic``, :class:`MujocoPlantSettings` for ``mujoco``); None = the
+        profile's.
     progress
         Show a tqdm progress bar on stderr.
     time_limit_s
@@ -282,16 +289,30 @@ def run_closed_loop(
         configuration's, else defaults).
     settings
         Sensing and bookkeeping parameters (None = defaults).
+    plant
+        The physics: ``"kinematic"`` (:class:`~mpc4wis.sim.plant.Plant`) or ``"mujoco"``
+        (:class:`~mpc4wis.sim.mujoco_plant.MujocoPlant`, the map's obstacles solid).
+    profile
+        The world's profile (:mod:`mpc4wis.sim.profiles`): ``"simulation"`` or
+        ``"physical"``; it sets the plant's settings and the localisation noise (replacing
+        ``settings.localisation``). None = ``simulation`` with ``settings`` as given.
 
     Raises
     ------
     ConfigurationError
-        Unknown scenario / planner / policy, a malformed scenario file, bad rates.
+        Unknown scenario / planner / policy / plant / profile, a malformed scenario file,
+        bad rates.
+    MujocoUnavailableError
+        ``plant="mujoco"`` without the ``mujoco`` package.
     """
     t_wall0 = time.perf_counter()
     settings = RunSettings() if settings is None else settings
     if not isinstance(settings, RunSettings):
         raise ConfigurationError(f"settings: expected RunSettings, got {type(settings)!r}")
+    check_plant(plant)
+    world_profile = get_profile(profile)
+    if profile is not None:
+        settings = replace(settings, localisation=world_profile.localisation)
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ConfigurationError(f"seed: expected an integer >= 0, got {seed!r}")
     base = _scenario(scenario)
@@ -310,13 +331,16 @@ def run_closed_loop(
     # -- seeding: one SeedSequence for every random source ----------------------------------
     seq_jitter, seq_plant, seq_loc, seq_odom = np.random.SeedSequence(int(seed)).spawn(4)
     world = base.jittered(np.random.default_rng(seq_jitter))
-    plant = Plant(
+    physics = make_plant(
+        plant,
         robot,
-        PlantSettings() if plant_settings is None else plant_settings,
         seed=int(seq_plant.generate_state(1)[0]),
         initial_pose=world.start_pose,
+        profile=world_profile,
+        settings=plant_settings,
+        grid=world.costmap.grid,
     )
-    state = plant.state
+    state = physics.state
     sensing = _SimSensing(
         robot,
         state,
@@ -353,7 +377,7 @@ def run_closed_loop(
             cmd = stack.step(k / control_rate_hz, state.steer_rad, state.speed_rad_s, sensing)
             if cmd is None:
                 break  # every goal reached
-            state = plant.step(cmd, dt)
+            state = physics.step(cmd, dt)
             sensing.state = state
             log.record(k, (k + 1) / control_rate_hz, state, stack, cmd)
             k_done = k + 1
@@ -362,7 +386,8 @@ def run_closed_loop(
     finally:
         if bar is not None:
             bar.close()
-    return _result(world, robot, local, stack, state, log, k_done, seed, settings, t_wall0)
+    result = _result(world, robot, local, stack, state, log, k_done, seed, settings, t_wall0)
+    return replace(result, plant=plant, profile=world_profile.name)
 
 
 class _Log:
