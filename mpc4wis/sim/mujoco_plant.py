@@ -613,15 +613,18 @@ class MujocoPlant:
             -k * self._max_wheel_accel * h,
             k * self._max_wheel_accel * h,
         )
-        noise = self._noise(n_sub)
+        # Every sub-step's controls and disturbance torques as whole rows: one assignment
+        # per sub-step (MuJoCo's step itself is ~20 µs; per-index writes would double it).
+        ctrl = np.empty((n_sub, m.nu))
+        ctrl[:, self._steer_act] = steer_sp
+        ctrl[:, self._drive_act] = speed_sp
+        forces = self._noise(n_sub, m.nv)
         qpos = np.empty((n_sub, m.nq))
         qvel = np.empty((n_sub, m.nv))
         for j in range(n_sub):
-            d.ctrl[self._steer_act] = steer_sp[j]
-            d.ctrl[self._drive_act] = speed_sp[j]
-            if noise is not None:
-                d.qfrc_applied[self._steer_v] = noise[0, j]
-                d.qfrc_applied[self._drive_v] = noise[1, j]
+            d.ctrl[:] = ctrl[j]
+            if forces is not None:
+                d.qfrc_applied[:] = forces[j]
             mj.mj_step(m, d)
             qpos[j] = d.qpos
             qvel[j] = d.qvel
@@ -633,14 +636,16 @@ class MujocoPlant:
         self._state = None
         return self.state
 
-    def _noise(self, n_sub: int) -> FloatArray | None:
+    def _noise(self, n_sub: int, nv: int) -> FloatArray | None:
+        """Return the sub-steps' disturbance torques (n_sub, nv) on the hinges, or None."""
         s = self.settings
         if s.steer_torque_noise_std_nm == 0.0 and s.drive_torque_noise_std_nm == 0.0:
             return None
         draw = self._rng.standard_normal((2, n_sub, self._n))
-        draw[0] *= s.steer_torque_noise_std_nm
-        draw[1] *= s.drive_torque_noise_std_nm
-        return draw
+        forces = np.zeros((n_sub, nv))
+        forces[:, self._steer_v] = s.steer_torque_noise_std_nm * draw[0]
+        forces[:, self._drive_v] = s.drive_torque_noise_std_nm * draw[1]
+        return forces
 
     def _slip(self, qpos: FloatArray, qvel: FloatArray) -> FloatArray:
         """Return each wheel's contact-point slip velocity (K, N, 2) in the world frame [m/s].
