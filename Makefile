@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: demo test lint bench experiments figures robustness robot-runs ros2-runs notebooks clean
+.PHONY: demo test lint bench experiments figures robustness mujoco-runs robot-runs ros2-runs notebooks clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || python3 -m venv $(VENV)
@@ -42,6 +42,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/robot_autonomy.py --timing --scenario rectangle --robot examples/robot_sim_host.toml --json $(OUT)/robot_timing.json
 	$(BIN)/python benchmarks/autonomy_faults.py --scenario rectangle --at-s 3 --json $(OUT)/autonomy_faults.json
 	$(BIN)/python benchmarks/ros2_filter.py --tick 2000 > $(OUT)/filter_tick.json
+	$(BIN)/python benchmarks/mujoco_speed.py --rounds 3 --json $(OUT)/mujoco_speed.json --check
 	# last: the tracker's timing targets (exits non-zero, naming each target missed)
 	$(BIN)/mpc4wis bench --json --check > $(OUT)/timing.json
 
@@ -56,6 +57,19 @@ figures: $(STAMP)
 		--configs paper,mpc-osqp,mpc-casadi,mpc-daqp,dwa-mpc --runs 10 --jobs 2 -o docs/sweep
 	$(BIN)/mpc4wis bench --ticks 300 --rounds 5 --plot docs/timing.png | tee docs/timing.txt
 	$(BIN)/python benchmarks/bench_budget.py --ticks 300 | tee docs/budget.txt
+
+# The MuJoCo tables of README: the plants compared on scripted commands, Table II on
+# MuJoCo (the paper's six configurations and the trackers, 10 runs per scenario), and
+# Table III with the physical profile on MuJoCo (about an hour on two cores).
+mujoco-runs: $(STAMP)
+	$(BIN)/python benchmarks/mujoco_validation.py
+	$(BIN)/mpc4wis experiment --scenarios all --configs paper,mpc-osqp,mpc-daqp --runs 10 \
+		--jobs 2 --plant mujoco -o docs/mujoco/table2
+	$(BIN)/mpc4wis experiment --scenarios all --configs paper,mpc-osqp,mpc-daqp --runs 10 \
+		--jobs 2 --plant mujoco --profile physical -o docs/mujoco/table3
+	$(BIN)/python -m mpc4wis.table_iii docs/mujoco/table2 docs/mujoco/table3 \
+		-o docs/mujoco/table3/table_iii.md
+	$(BIN)/python benchmarks/mujoco_speed.py --rounds 3 --json docs/mujoco/speed.json
 
 # The robot tables of README: autonomous runs on the CAN loop (simulated drives in the
 # scenario's world) against simulate, the loop's timing with the planner beside it, and

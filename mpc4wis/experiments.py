@@ -51,7 +51,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from mpc4wis.errors import ConfigurationError, check_integer
-from mpc4wis.paper import SIM_TABLE_II
+from mpc4wis.paper import SIM_TABLE_II, paper_row
 
 if TYPE_CHECKING:
     from mpc4wis.model import Robot
@@ -507,12 +507,14 @@ def format_table(summary: dict[str, dict[str, dict[str, Any]]], title: str = "")
     return "\n".join(lines) + "\n"
 
 
-def format_comparison(summary: dict[str, dict[str, dict[str, Any]]]) -> str:
-    """Return the medians beside the paper's Table II as Markdown, one row per configuration.
+def format_comparison(summary: dict[str, dict[str, dict[str, Any]]], table: str = "sim") -> str:
+    """Return the medians beside the paper's as Markdown, one row per configuration.
 
     Each cell is ``count / time [s]`` of our medians, then the paper's in parentheses
-    (Gazebo, :data:`mpc4wis.paper.SIM_TABLE_II`) where the paper has that scenario and
-    configuration. Empty when the summary has no scenario of the paper.
+    where the paper has that scenario and configuration: its Gazebo runs
+    (:data:`mpc4wis.paper.SIM_TABLE_II`, ``table="sim"``) or its physical robot
+    (:data:`mpc4wis.paper.ROBOT_TABLE_III`, ``table="robot"``). Empty when the summary
+    has no scenario of the paper.
     """
     scenarios = [s for s in summary if s in SIM_TABLE_II]
     if not scenarios:
@@ -533,7 +535,7 @@ def format_comparison(summary: dict[str, dict[str, dict[str, Any]]]) -> str:
                 f"{_fmt(stats['discontinuities']['median'])} / "
                 f"{_fmt(stats['travel_time_s']['median'])}"
             )
-            paper = SIM_TABLE_II[scenario].get(config)
+            paper = paper_row(scenario, config, table)
             if paper is not None:
                 text += f" ({_fmt(paper[1])} / {_fmt(paper[4])})"
             cells.append(text)
@@ -774,13 +776,19 @@ def run_sweep(
         for i, r in enumerate(records)
     ]
     summary = summarise(done)
-    table = format_table(summary, "Discontinuity count and travel time")
-    comparison = format_comparison(summary)
+    title = "Discontinuity count and travel time"
+    if (plant, profile) != ("kinematic", "simulation"):
+        title += f" ({plant} plant, {profile} profile)"
+    table = format_table(summary, title)
+    physical = profile == "physical"
+    comparison = format_comparison(summary, "robot" if physical else "sim")
     if comparison:
-        table += "\n## Medians beside the paper's\n\n" + comparison
+        which = "physical robot's (Table III)" if physical else "Gazebo runs' (Table II)"
+        table += f"\n## Medians beside the paper's {which}\n\n" + comparison
     trends = paper_trends(summary)
     if trends:
-        table += "\nTrends of the paper's Table II (medians):\n\n" + format_trends(trends)
+        which = "III" if physical else "II"
+        table += f"\nTrends of the paper's Table {which} (medians):\n\n" + format_trends(trends)
     sweep = SweepResult(records=done, summary=summary, table=table, results=kept)
     if out is not None:
         _write(out, sweep, specs, jobs, executor, time.perf_counter() - t0, figures)
