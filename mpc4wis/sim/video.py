@@ -45,12 +45,17 @@ from mpc4wis.errors import (
 )
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
-from mpc4wis.sim.mujoco_plant import MujocoPlantSettings, build_mjcf
-from mpc4wis.sim.result import RunLog, RunResult
 
 if TYPE_CHECKING:
     from mpc4wis.planning.costmap import OccupancyGrid
     from mpc4wis.planning.interfaces import Goal
+    from mpc4wis.sim.mujoco_plant import MujocoPlantSettings
+    from mpc4wis.sim.result import RunLog, RunResult
+
+# The MuJoCo plant and the run's result (and what they import: the kinematic plant, the
+# flip manager, scipy) are imported where they are used: this module stays cheap to
+# import, so that a command line or a test session can call prefer_offscreen_gl before
+# anything imports mujoco.
 
 __all__ = [
     "CameraMode",
@@ -73,7 +78,7 @@ _CODECS = ("libx264", "libopenh264", "mpeg4")
 _INSTALL_GL = (
     "offscreen rendering needs EGL or OSMesa: set MUJOCO_GL=egl (a GPU driver or Mesa's "
     "libEGL, e.g. apt install libegl1) or MUJOCO_GL=osmesa (apt install libosmesa6) "
-    "before Python starts"
+    "before mujoco is first imported"
 )
 
 
@@ -212,19 +217,16 @@ def _open_renderer(mujoco: Any, model: Any, height: int, width: int) -> Any:
         except Exception as exc:
             if renderer is not None:
                 renderer.close()
-            notes = [str(w.message) for w in caught] + [f"{type(exc).__name__}: {exc}"]
-            detail = " ".join(" | ".join(notes).split())
+            notes = [*dict.fromkeys(str(w.message) for w in caught)]
+            detail = " ".join(" | ".join([*notes, f"{type(exc).__name__}: {exc}"]).split())
             if len(detail) > 240:
                 detail = detail[:237] + "..."
             backend = os.environ.get("MUJOCO_GL")
             if backend:
                 why = f"MUJOCO_GL is {backend}"
             else:
-                why = (
-                    "MUJOCO_GL was unset when mujoco was imported: its default, GLFW, needs "
-                    "a display; set the variable before mujoco is first imported"
-                )
-            raise VideoUnavailableError(f"{_INSTALL_GL} ({why}; {detail})") from exc
+                why = "MUJOCO_GL was unset when mujoco was imported (GLFW, which needs a display)"
+            raise VideoUnavailableError(f"{_INSTALL_GL}; here {why}: {detail}") from exc
     return renderer
 
 
@@ -306,6 +308,8 @@ def video_mjcf(
     high_quality
         Shadows and 4× multisampling (else neither).
     """
+    from mpc4wis.sim.mujoco_plant import MujocoPlantSettings, build_mjcf
+
     s = MujocoPlantSettings() if plant_settings is None else plant_settings
     root = ET.fromstring(build_mjcf(robot, s, grid))
     visual = ET.SubElement(root, "visual")
@@ -573,6 +577,8 @@ def _inputs(
     goals: Sequence[Goal] | None,
 ) -> tuple[RunLog, Robot, OccupancyGrid | None, tuple[Goal, ...]]:
     """Return the log, the robot, the grid and the goals of a run (arguments first)."""
+    from mpc4wis.sim.result import RunLog, RunResult
+
     if isinstance(run, RunResult):
         log = run.log
         if log is None:
