@@ -4,8 +4,13 @@ import matplotlib
 import pytest
 from hypothesis import settings
 
+from mpc4wis.sim.video import prefer_offscreen_gl
+
 # Tests never open a window.
 matplotlib.use("Agg")
+# MuJoCo renders offscreen: it reads MUJOCO_GL once, at its first import, so EGL is chosen
+# on a headless machine before any test imports mujoco.
+prefer_offscreen_gl()
 
 # CI replays a fixed set of examples (reproducible builds); local runs explore new ones.
 settings.register_profile("ci", derandomize=True, print_blob=True)
