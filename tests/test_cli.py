@@ -93,3 +93,52 @@ def test_a_reader_that_leaves_early_gets_no_traceback() -> None:
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 141
     assert b"Traceback" not in err and b"BrokenPipe" not in err, err.decode()
+
+
+def test_simulate_on_mujoco_with_the_physical_profile(tmp_path, capsys) -> None:
+    video = tmp_path / "run.mp4"
+    args = ["simulate", "--scenario", "rectangle", "--planner", "follow", "--time-limit-s", "2"]
+    code = main(
+        [*args, "--plant", "mujoco", "--profile", "physical", "--json", "--video", str(video)]
+    )
+    summary = json.loads(capsys.readouterr().out)
+    assert code == 1  # two seconds reach no goal
+    assert (summary["plant"], summary["profile"]) == ("mujoco", "physical")
+    assert video.stat().st_size > 1000
+
+
+def test_simulate_without_offscreen_rendering_writes_the_figure(
+    tmp_path, capsys, monkeypatch
+) -> None:
+    import mpc4wis.sim.video as video_module
+
+    monkeypatch.setattr(video_module, "video_unavailable_reason", lambda: "no GL here")
+    video = tmp_path / "run.mp4"
+    args = ["simulate", "--scenario", "rectangle", "--planner", "follow", "--time-limit-s", "1"]
+    main([*args, "--video", str(video)])
+    err = capsys.readouterr().err
+    assert "no video: no GL here" in err
+    assert not video.exists() and (tmp_path / "run.png").stat().st_size > 1000
+
+
+def test_an_unknown_plant_is_refused(capsys) -> None:
+    with pytest.raises(SystemExit):
+        main(["simulate", "--scenario", "rectangle", "--plant", "gazebo"])
+    assert "invalid choice: 'gazebo'" in capsys.readouterr().err
+
+
+def test_a_video_that_is_not_mp4_is_refused_before_the_run(capsys) -> None:
+    assert main(["simulate", "--scenario", "rectangle", "--video", "run.avi"]) == 2
+    assert "give a file ending in .mp4" in capsys.readouterr().err
+
+
+def test_experiment_records_plant_and_profile(tmp_path, capsys) -> None:
+    args = ["experiment", "--scenarios", "rectangle", "--configs", "follow", "--runs", "1"]
+    out = tmp_path / "sweep"
+    options = ["--jobs", "1", "--time-limit-s", "2", "--no-figures", "--quiet", "-o", str(out)]
+    code = main([*args, *options, "--plant", "mujoco", "--profile", "physical"])
+    data = json.loads((out / "results.json").read_text())
+    assert code == 0
+    assert (data["meta"]["plant"], data["meta"]["profile"]) == ("mujoco", "physical")
+    assert {(r["plant"], r["profile"]) for r in data["runs"]} == {("mujoco", "physical")}
+    assert "mujoco plant, physical profile" in (out / "table.md").read_text()

@@ -70,6 +70,20 @@ def register(subparsers: Any) -> None:
         help="write the run as ROS 2 MCAP (a .mcap file, or a rosbag2 bag directory when the "
         "path has no suffix; Foxglove, PlotJuggler, ros2 bag)",
     )
+    parser.add_argument(
+        "--video",
+        type=Path,
+        default=None,
+        metavar="RUN.mp4",
+        help="render the run offscreen with MuJoCo to an MP4 file (EGL or OSMesa; where "
+        "neither works, a message and the run's figure beside it instead)",
+    )
+    parser.add_argument(
+        "--video-camera",
+        choices=("follow", "overview"),
+        default="follow",
+        help="a camera following the robot (default) or the whole map from above",
+    )
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     add_robot_arguments(parser)
@@ -83,6 +97,8 @@ def simulate_command(args: argparse.Namespace) -> int:
 
     check_output(args.output, FIGURE_SUFFIXES, "-o")
     check_recording(args.record, "--record")
+    check_output(args.video, (".mp4",), "--video")
+    video_problem = _video_problem(args.video)
     robot = robot_from_args(args)
     params = params_from_args(args)
     progress = not (args.json or args.no_progress) and sys.stderr.isatty()
@@ -99,16 +115,10 @@ def simulate_command(args: argparse.Namespace) -> int:
         profile=args.profile,
     )
     if args.output is not None:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(8.0, 6.5))
-        result.plot(ax)
-        fig.tight_layout()
-        fig.savefig(args.output, dpi=150)
-        plt.close(fig)
+        _figure(result, args.output)
+    video = None
+    if args.video is not None:
+        video = _video(result, args, video_problem, progress)
     if args.record is not None:
         result.save_mcap(args.record)
     if args.json:
@@ -121,4 +131,53 @@ def simulate_command(args: argparse.Namespace) -> int:
             print(f"{'plot':>24}: {args.output}")
         if args.record is not None:
             print(f"{'recording':>24}: {args.record}")
+        if video is not None:
+            print(f"{'video' if video.suffix == '.mp4' else 'figure':>24}: {video}")
     return 0 if result.reached else 1
+
+
+def _figure(result: Any, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8.0, 6.5))
+    result.plot(ax)
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+
+
+def _video_problem(path: Path | None) -> str | None:
+    """Return why no video can be rendered here (None: it can), asked before the run.
+
+    Before the run because MuJoCo chooses its OpenGL backend once, at its first import:
+    asking first picks EGL on a headless machine, and a missing backend is said at once.
+    """
+    if path is None:
+        return None
+    from mpc4wis.sim.video import prefer_offscreen_gl, video_unavailable_reason
+
+    prefer_offscreen_gl()
+    return video_unavailable_reason()
+
+
+def _video(result: Any, args: argparse.Namespace, problem: str | None, progress: bool) -> Path:
+    """Render the run to ``args.video``; where that cannot be, its figure beside it."""
+    from mpc4wis.sim.video import VideoSettings, VideoUnavailableError, render_video
+
+    if problem is None:
+        try:
+            return render_video(
+                result,
+                args.video,
+                VideoSettings(camera=args.video_camera),
+                progress=progress,
+            )
+        except VideoUnavailableError as exc:
+            problem = str(exc)
+    figure = args.video.with_suffix(".png")
+    print(f"mpc4wis simulate: no video: {problem}; the run's figure: {figure}", file=sys.stderr)
+    _figure(result, figure)
+    return figure

@@ -41,6 +41,7 @@ MuJoCo itself is deterministic: the same seed gives the same run.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -73,8 +74,8 @@ class MujocoUnavailableError(Mpc4wisError, ImportError):
 def mujoco_available() -> bool:
     """Return True when the ``mujoco`` package imports."""
     try:
-        import mujoco  # noqa: F401
-    except ImportError:
+        require_mujoco()
+    except MujocoUnavailableError:
         return False
     return True
 
@@ -87,6 +88,11 @@ def require_mujoco() -> Any:
         raise MujocoUnavailableError(
             "plant 'mujoco' needs the mujoco package: pip install '.[mujoco]' (or "
             "pip install 'mujoco>=3.2'); the kinematic plant (--plant kinematic) needs nothing"
+        ) from exc
+    except RuntimeError as exc:  # mujoco refuses an unknown MUJOCO_GL at import
+        raise MujocoUnavailableError(
+            f"mujoco did not start: {exc} (MUJOCO_GL is "
+            f"{os.environ.get('MUJOCO_GL')!r}; unset it, or set egl, osmesa or glfw)"
         ) from exc
     return mujoco
 
