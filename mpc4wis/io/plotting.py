@@ -28,6 +28,7 @@ __all__ = [
     "plot_bench",
     "plot_discontinuity_planes",
     "plot_planes_figure",
+    "plot_plant_comparison",
     "plot_region_map",
     "plot_run",
     "plot_scenario_runs",
@@ -405,6 +406,133 @@ def plot_bench(cases: list[dict[str, Any]], control_period_ms: float = 10.0) -> 
     ax.set_ylabel("time per tick [ms]")
     ax.legend(fontsize="small")
     fig.tight_layout()
+    return fig
+
+
+# -- plant validation -------------------------------------------------------------------
+def plot_plant_comparison(comparison: Any, axes: Any = None) -> Figure:
+    """Draw a kinematic-against-MuJoCo plant comparison in four panels.
+
+    The xy paths of both plants (and of the commanded velocity); the position and yaw
+    divergence against time with the segments' boundaries; both plants' scrub against
+    time; the steering step response of both against the command (every wheel).
+
+    Parameters
+    ----------
+    comparison
+        A :class:`mpc4wis.sim.validation.PlantComparison`.
+    axes
+        Four axes (paths, divergence, scrub, step); None = a new figure, made without
+        pyplot (no window, no figure registry: safe on any backend, Agg included).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure of the axes.
+    """
+    c = comparison
+    if axes is None:
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=(12.0, 8.5), layout="constrained")
+        axes = fig.subplots(2, 2).ravel()
+    else:
+        axes = list(np.ravel(np.asarray(axes, dtype=object)))
+        if len(axes) != 4:
+            raise ConfigurationError(f"axes: expected 4 axes, got {len(axes)}")
+        fig = axes[0].figure
+    ax_xy, ax_div, ax_scrub, ax_step = axes
+    kin, mj = "tab:blue", "tab:orange"
+    ref = np.asarray(c.reference_pose)
+    ax_xy.plot(ref[:, 0], ref[:, 1], color="0.6", lw=0.8, ls="--", label="commanded")
+    ax_xy.plot(
+        c.kinematic_pose[:, 0], c.kinematic_pose[:, 1], color=kin, lw=1.2, label="kinematic"
+    )
+    ax_xy.plot(c.mujoco_pose[:, 0], c.mujoco_pose[:, 1], color=mj, lw=1.0, label="MuJoCo")
+    edges = np.searchsorted(c.t_s, np.asarray(c.commands.boundaries_s[1:-1]) - 1e-9)
+    ax_xy.scatter(c.kinematic_pose[edges, 0], c.kinematic_pose[edges, 1], s=10, color=kin)
+    ax_xy.scatter(c.mujoco_pose[edges, 0], c.mujoco_pose[edges, 1], s=10, color=mj, marker="x")
+    ax_xy.set_aspect("equal", adjustable="datalim")
+    ax_xy.set_xlabel("x [m]")
+    ax_xy.set_ylabel("y [m]")
+    ax_xy.set_title(f"paths ({c.robot.name}, seed {c.seed}; dots: segment ends)", fontsize=9)
+    ax_xy.legend(fontsize=7)
+
+    ax_div.plot(c.t_s, c.divergence_m, color="k", lw=1.0, label="|Δxy| [m]")
+    ax_yaw = ax_div.twinx()
+    ax_yaw.plot(c.t_s, np.degrees(c.yaw_divergence_rad), color="tab:red", lw=0.9)
+    ax_yaw.set_ylabel("yaw divergence [deg]", color="tab:red")
+    ax_div.set_xlabel("t [s]")
+    ax_div.set_ylabel("position divergence [m]")
+    ax_div.set_title(f"MuJoCo − kinematic (max {c.max_divergence_m:.3f} m)", fontsize=9)
+    ax_scrub.plot(c.t_s, c.kinematic_scrub_m, color=kin, label="kinematic")
+    ax_scrub.plot(c.t_s, c.mujoco_scrub_m, color=mj, label="MuJoCo")
+    ax_scrub.set_xlabel("t [s]")
+    ax_scrub.set_ylabel("integrated scrub [m]")
+    ax_scrub.set_title("scrub (sum over wheels)", fontsize=9)
+    ax_scrub.legend(fontsize=7)
+    bounds = np.asarray(c.commands.boundaries_s)
+    for ax in (ax_div, ax_scrub):
+        for b in bounds[1:-1]:
+            ax.axvline(b, color="0.75", lw=0.7)
+    for name, a, b in zip(c.commands.names, bounds[:-1], bounds[1:], strict=True):
+        ax_div.text(
+            0.5 * (a + b),
+            0.98,
+            name,
+            ha="center",
+            va="top",
+            fontsize=7,
+            rotation=90,
+            transform=ax_div.get_xaxis_transform(),
+        )
+
+    if len(c.step_t_s):
+        t = c.step_t_s
+        # The set-point in force before the step, then the step's.
+        ax_step.plot(
+            np.concatenate([t[:1], t]),
+            np.degrees(np.concatenate([c.step_kinematic_rad[:1, 0], c.step_command_rad[:, 0]])),
+            color="k",
+            lw=1.0,
+            ls=":",
+            drawstyle="steps-post",
+            label="command",
+        )
+        for i in range(c.step_kinematic_rad.shape[1]):
+            first = i == 0
+            ax_step.plot(
+                t,
+                np.degrees(c.step_kinematic_rad[:, i]),
+                color=kin,
+                lw=1.0,
+                label="kinematic" if first else None,
+            )
+            ax_step.plot(
+                t,
+                np.degrees(c.step_mujoco_rad[:, i]),
+                color=mj,
+                lw=0.9,
+                label="MuJoCo" if first else None,
+            )
+
+        def describe(m: Any) -> str:
+            rise = "-" if m.rise_time_s is None else f"{m.rise_time_s:.3f}"
+            settle = "-" if m.settling_time_s is None else f"{m.settling_time_s:.3f}"
+            return f"rise {rise} s, settle {settle} s, overshoot {100 * m.overshoot:.1f} %"
+
+        ax_step.set_title(
+            f"steering step: kinematic {describe(c.step_kinematic)}\n"
+            f"MuJoCo {describe(c.step_mujoco)}",
+            fontsize=8,
+        )
+        ax_step.legend(fontsize=7, loc="lower right")
+    else:
+        ax_step.set_title("no steering step in the script", fontsize=9)
+    ax_step.set_xlabel("t from the step [s]")
+    ax_step.set_ylabel("steering angle [deg]")
+    for ax in (ax_div, ax_scrub, ax_step):
+        ax.grid(alpha=0.3)
     return fig
 
 
