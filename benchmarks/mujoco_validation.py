@@ -57,7 +57,8 @@ from mpc4wis.sim.validation import (
 ROOT = Path(__file__).resolve().parents[1]
 SENSITIVITY: tuple[tuple[str, dict[str, Any]], ...] = (
     ("wheel_width_m=0.005", {"wheel_width_m": 0.005}),
-    ("drive_kv_nms_rad=15", {"drive_kv_nms_rad": 15.0}),
+    # Ten times the gain needs a tenth of the step (build_mjcf's stability bound).
+    ("drive_kv_nms_rad=15, timestep_s=2e-4", {"drive_kv_nms_rad": 15.0, "timestep_s": 2e-4}),
     ("friction_torsion_m=0", {"friction_torsion_m": 0.0}),
     ("condim=3", {"condim": 3}),
 )
@@ -368,7 +369,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     for row in sensitivity:
         print(
-            f"  sensitivity {row['variant']:<22} rotation {_fmt(row['rotation_yaw_error_deg'], 2)}"
+            f"  sensitivity {row['variant']:<38} rotation {_fmt(row['rotation_yaw_error_deg'], 2)}"
             f" deg, arc {_fmt(row['arc_yaw_error_deg'], 2)} deg, max divergence "
             f"{row['max_divergence_m']:.3f} m, scrub {row['scrub_mujoco_m']:.4f} m"
         )

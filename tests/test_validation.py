@@ -7,8 +7,13 @@ import numpy as np
 import pytest
 
 from mpc4wis.errors import ConfigurationError
-from mpc4wis.model import Robot
-from mpc4wis.sim.mujoco_plant import MujocoPlantSettings, mujoco_available
+from mpc4wis.model import Robot, WheelCommand
+from mpc4wis.sim.mujoco_plant import (
+    MujocoPlant,
+    MujocoPlantSettings,
+    build_mjcf,
+    mujoco_available,
+)
 from mpc4wis.sim.plant import PlantSettings
 from mpc4wis.sim.validation import (
     PlantComparison,
@@ -240,6 +245,10 @@ def test_straight_segment_stays_within_tolerance() -> None:
         ROBOT, script, PlantSettings.noiseless(), MujocoPlantSettings.noiseless(), seed=0
     )
     forward = c.segment("forward")
+    # MuJoCo's contact creeps while the drives accelerate (0.003 m of slip over the four
+    # wheels, converged in the timestep); an integrator letting the chassis outrun its
+    # wheels made it 0.02 m.
+    assert forward.scrub_mujoco_m < 0.01
     assert forward.divergence_m < STRAIGHT_TOLERANCE_M
     assert forward.max_divergence_m < STRAIGHT_TOLERANCE_M
     delta = c.mujoco_pose - c.kinematic_pose
@@ -294,3 +303,20 @@ def test_plot_draws_the_four_panels(comparison: PlantComparison) -> None:
     assert comparison.plot(axes) is other
     with pytest.raises(ConfigurationError, match="4 axes"):
         comparison.plot(axes[0])
+
+
+# -- what the comparison found in the MuJoCo plant ----------------------------------------------
+@needs_mujoco
+def test_mujoco_chassis_never_outruns_its_wheels() -> None:
+    plant = MujocoPlant(ROBOT, MujocoPlantSettings.noiseless())
+    for k in range(40):  # ramping to 0.3 m/s at 1 m/s²
+        v = min(0.3, 0.01 * (k + 1))
+        state = plant.step(WheelCommand(np.zeros(4), np.full(4, v / 0.08)), 0.01)
+        rolling = float(np.mean(state.speed_rad_s)) * ROBOT.wheel_radius_m
+        assert state.body_velocity[0] <= rolling + 1e-3
+
+
+def test_mujoco_drive_gain_beyond_the_integrator_is_refused() -> None:
+    with pytest.raises(ConfigurationError, match="drive_kv_nms_rad"):
+        build_mjcf(ROBOT, MujocoPlantSettings(drive_kv_nms_rad=15.0))
+    build_mjcf(ROBOT, MujocoPlantSettings(drive_kv_nms_rad=15.0, timestep_s=2e-4))

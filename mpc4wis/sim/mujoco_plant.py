@@ -96,8 +96,15 @@ class MujocoPlantSettings:
     Parameters
     ----------
     timestep_s
-        MuJoCo's physics step in [s] (``implicitfast`` integrator); :meth:`MujocoPlant.step`
-        splits its period into steps of at most this length.
+        MuJoCo's physics step in [s] (semi-implicit ``Euler`` integrator);
+        :meth:`MujocoPlant.step` splits its period into steps of at most this length. Not
+        ``implicitfast``: MuJoCo's implicit integrators size the contact impulses for the
+        inertia without the servos' ``timestep · kv``, so a driven wheel lags its contact
+        and the chassis outruns its wheels (by 15 % while accelerating, at 2 ms and the
+        default gains). Euler treats the servo gains explicitly: a wheel off the floor
+        stays stable while ``timestep_s · drive_kv_nms_rad`` is under twice its axle
+        inertia, ``wheel_mass_kg · r²`` (3.8e-3 kg m² for the paper's wheels: a gain under
+        1.9 N m s/rad at 2 ms).
     chassis_mass_kg
         Mass of the chassis in [kg] (without the wheels).
     chassis_height_m
@@ -294,6 +301,12 @@ def build_mjcf(
         Walls along the grid's border (everything outside the grid is occupied, as in the
         costmap).
 
+    Raises
+    ------
+    ConfigurationError
+        ``timestep_s · drive_kv_nms_rad`` reaches twice the wheel's axle inertia: the
+        Euler step would make a lifted or sliding wheel's speed servo oscillate.
+
     Notes
     -----
     Names: the chassis body ``chassis``; per wheel ``i`` the joints ``steer{i}`` and
@@ -303,13 +316,23 @@ def build_mjcf(
     """
     s = MujocoPlantSettings() if settings is None else settings
     radius = float(robot.wheel_radius_m)
+    twice_inertia = s.wheel_mass_kg * radius * radius  # 2 × (m r² / 2) about the axle
+    if s.timestep_s * s.drive_kv_nms_rad >= twice_inertia:
+        raise ConfigurationError(
+            f"drive_kv_nms_rad: {s.drive_kv_nms_rad:g} N m s/rad at timestep_s "
+            f"{s.timestep_s:g} s is more than the Euler step keeps stable for a "
+            f"{s.wheel_mass_kg:g} kg wheel of radius {radius:g} m (timestep_s · "
+            f"drive_kv_nms_rad must stay under {twice_inertia:.3g} kg m²); lower the gain "
+            f"below {twice_inertia / s.timestep_s:.3g} or timestep_s below "
+            f"{twice_inertia / s.drive_kv_nms_rad:.3g} s"
+        )
     half_width = 0.5 * s.wheel_width_m
     verts = _chassis_vertices(robot, s.chassis_height_m)
     span = 50.0
     lines = [
         f'<mujoco model="{_xml_name(robot.name)}">',
         '  <compiler angle="radian" autolimits="true"/>',
-        f'  <option timestep="{s.timestep_s:.6g}" integrator="implicitfast" cone="elliptic"/>',
+        f'  <option timestep="{s.timestep_s:.6g}" integrator="Euler" cone="elliptic"/>',
         "  <asset>",
         f'    <mesh name="chassis" vertex="{_fmt(verts)}"/>',
         "  </asset>",
