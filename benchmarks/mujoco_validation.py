@@ -18,7 +18,7 @@ step at rest) drives a :class:`~mpc4wis.sim.plant.Plant` and a
     rounds; the medians over the rounds of each round's p50 and p99 (wall and thread CPU);
 ``sensitivity``
     the noiseless comparison with one MuJoCo setting changed at a time (wheel width,
-    drive gain, torsional friction, contact dimension): which part of the model makes
+    drive gain, torsional friction, contact dimension, timestep): which part of the model makes
     the difference.
 
 Writes the numbers as JSON, the noiseless comparison's figure and a markdown summary::
@@ -61,6 +61,7 @@ SENSITIVITY: tuple[tuple[str, dict[str, Any]], ...] = (
     ("drive_kv_nms_rad=15, timestep_s=2e-4", {"drive_kv_nms_rad": 15.0, "timestep_s": 2e-4}),
     ("friction_torsion_m=0", {"friction_torsion_m": 0.0}),
     ("condim=3", {"condim": 3}),
+    ("timestep_s=5e-4", {"timestep_s": 5e-4}),
 )
 #: The numbers of a segment summary whose median over seeds is reported.
 SEGMENT_KEYS = (
@@ -233,23 +234,22 @@ def markdown(report: dict[str, Any]) -> str:
             "",
             "## Sensitivity: one MuJoCo setting changed (noiseless)",
             "",
-            "| MuJoCo setting | rotation: own yaw error [deg] | arc: own yaw error [deg] | "
-            "max divergence [m] | scrub MuJoCo [m] |",
-            "|---|---|---|---|---|",
+            "| MuJoCo setting | forward: own error [m] | rotation: own yaw error [deg] | "
+            "arc: own yaw error [deg] | max divergence [m] | scrub MuJoCo [m] |",
+            "|---|---|---|---|---|---|",
         ]
         for row in report["sensitivity"]:
             lines.append(
-                f"| {row['variant']} | {_fmt(row['rotation_yaw_error_deg'], 2)} | "
+                f"| {row['variant']} | {_fmt(row['forward_error_m'], 4)} | "
+                f"{_fmt(row['rotation_yaw_error_deg'], 2)} | "
                 f"{_fmt(row['arc_yaw_error_deg'], 2)} | {_fmt(row['max_divergence_m'])} | "
                 f"{_fmt(row['scrub_mujoco_m'], 4)} |"
             )
     return "\n".join(lines) + "\n"
 
 
-def _own_yaw(summary: dict[str, Any], name: str) -> float | None:
-    return next(
-        (s["relative_yaw_error_deg"] for s in summary["segments"] if s["name"] == name), None
-    )
+def _own(summary: dict[str, Any], name: str, key: str) -> float | None:
+    return next((s[key] for s in summary["segments"] if s["name"] == name), None)
 
 
 def _print_table(title: str, summary: dict[str, Any]) -> None:
@@ -314,8 +314,9 @@ def main(argv: list[str] | None = None) -> int:
                 {
                     "variant": label,
                     "change": change,
-                    "rotation_yaw_error_deg": _own_yaw(s, "rotation"),
-                    "arc_yaw_error_deg": _own_yaw(s, "arc"),
+                    "forward_error_m": _own(s, "forward", "relative_error_m"),
+                    "rotation_yaw_error_deg": _own(s, "rotation", "relative_yaw_error_deg"),
+                    "arc_yaw_error_deg": _own(s, "arc", "relative_yaw_error_deg"),
                     "max_divergence_m": s["max_divergence_m"],
                     "scrub_mujoco_m": s["scrub_mujoco_m"],
                 }
@@ -369,7 +370,8 @@ def main(argv: list[str] | None = None) -> int:
         )
     for row in sensitivity:
         print(
-            f"  sensitivity {row['variant']:<38} rotation {_fmt(row['rotation_yaw_error_deg'], 2)}"
+            f"  sensitivity {row['variant']:<38} forward {_fmt(row['forward_error_m'], 4)} m, "
+            f"rotation {_fmt(row['rotation_yaw_error_deg'], 2)}"
             f" deg, arc {_fmt(row['arc_yaw_error_deg'], 2)} deg, max divergence "
             f"{row['max_divergence_m']:.3f} m, scrub {row['scrub_mujoco_m']:.4f} m"
         )
