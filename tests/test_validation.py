@@ -34,12 +34,13 @@ needs_mujoco = pytest.mark.skipif(not mujoco_available(), reason="needs the mujo
 #: plants reach the commanded speed and hold it; what separates them is how far each
 #: drive lags its ramped set-point: the kinematic drive is a first-order lag of
 #: tau = 0.05 s (PlantSettings.drive_time_constant_s), tau * 0.3 m/s = 15 mm behind the
-#: commanded path, MuJoCo's velocity servo 2-6 mm (measured: 9-13 mm between the plants,
-#: independent of the hold). 20 mm leaves room for that and none for a broken plant: a 5 %
-#: error in a wheel's speed alone adds 30 mm over the segment, a wrong sign or axis metres.
+#: commanded path, MuJoCo's velocity servo 5.5 mm (measured: 9.5 mm between the plants,
+#: 13 mm with MuJoCo's implicitfast integrator; the same for any hold). 20 mm leaves room
+#: for that and none for a broken plant: a 5 % error in the wheel speeds adds 30 mm over
+#: the segment, a wrong sign or axis metres.
 STRAIGHT_TOLERANCE_M = 0.02
 #: Lateral divergence [m] and yaw divergence [rad] allowed on the same segment: by
-#: symmetry zero in both plants (measured: below 1e-6 m and 1e-6 rad).
+#: symmetry zero in both plants (measured: 1e-6 m and 3e-7 rad).
 STRAIGHT_LATERAL_TOLERANCE_M = 1e-4
 STRAIGHT_YAW_TOLERANCE_RAD = 1e-4
 
