@@ -4,7 +4,8 @@ A :class:`ValidationScript` is a list of :class:`Segment` s, each a body-velocit
 held for a while (straight, sideways, diagonal, rotation, arc, reversal, stop) or a
 steering step at rest. :func:`script_commands` turns it into the wheel commands a policy
 sends at the control rate: the body velocity ramps from one target to the next along a
-straight line in velocity space at the robot's ``max_body_accel``, and eq. (5)
+straight line in velocity space at the robot's ``max_body_accel`` (a realigning segment
+first stops, turns the wheels at rest and only then accelerates), and eq. (5)
 (:func:`mpc4wis.model.inverse_kinematics`, policy ``"basic"``) gives every tick's steering
 angles and drive speeds; a wheel whose contact velocity vanishes keeps its last angle.
 
