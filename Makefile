@@ -62,10 +62,10 @@ figures: $(STAMP)
 # MuJoCo (the paper's six configurations and the trackers, 10 runs per scenario), and
 # Table III with the physical profile on MuJoCo (about an hour on two cores).
 mujoco-runs: $(STAMP)
-	$(BIN)/python benchmarks/mujoco_validation.py
-	$(BIN)/mpc4wis experiment --scenarios all --configs paper,mpc-osqp,mpc-daqp --runs 10 \
+	$(BIN)/python benchmarks/mujoco_validation.py --hold 3 --seeds 5 --rounds 5
+	$(BIN)/mpc4wis experiment --scenarios all --configs paper,mpc-osqp,mpc-casadi,mpc-daqp --runs 10 \
 		--jobs 2 --plant mujoco -o docs/mujoco/table2
-	$(BIN)/mpc4wis experiment --scenarios all --configs paper,mpc-osqp,mpc-daqp --runs 10 \
+	$(BIN)/mpc4wis experiment --scenarios all --configs paper,mpc-osqp,mpc-casadi,mpc-daqp --runs 10 \
 		--jobs 2 --plant mujoco --profile physical -o docs/mujoco/table3
 	$(BIN)/python -m mpc4wis.table_iii docs/mujoco/table2 docs/mujoco/table3 \
 		-o docs/mujoco/table3/table_iii.md
