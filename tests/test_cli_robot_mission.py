@@ -122,3 +122,17 @@ def test_mission_options_are_checked_before_anything_arms(
 ) -> None:
     assert main(["robot", "--interface", "virtual", "--simulate", *extra]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_a_goal_on_simulated_drives_over_mujoco(capsys: pytest.CaptureFixture[str]) -> None:
+    args = ["robot", "--interface", "virtual", "--simulate", "--planner", "follow", *SHORT, *HOST]
+    world = ["--plant", "mujoco", "--profile", "physical"]
+    code, report = run_json([*args, *world, "--executor", "thread", "--quiet", "--json"], capsys)
+    assert (report["plant"], report["profile"]) == ("mujoco", "physical")
+    assert report["world"]["steps"] > 100  # the MuJoCo plant stepped by the drives
+    assert report["collisions"] == 0 and report["counters"]["blocked_after_disarm"] == 0
+    if code == 0:
+        assert report["reached"] and report["goals_reached"] == 1
+    else:  # two busy cores can starve the simulated drives: that must be all, and safe
+        starved = {"stale_feedback", "late_feedback", "missing_heartbeat", "estop"}
+        assert set(report["faults"]) <= starved, report["events"]

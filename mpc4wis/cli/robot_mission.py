@@ -320,6 +320,9 @@ def _summary(
         "seed": int(args.seed),
         "scenario": mission.name,
         "planner": params.name,
+        # the simulated drives' physics (what a real bus has is not ours to name)
+        "plant": args.plant if args.simulate else None,
+        "profile": args.profile if args.simulate else None,
         "executor": m.get("executor"),
         "plan_rate_hz": float(args.plan_rate_hz),
         "planner_latency_p50_s": m.get("planner_latency_p50_s"),
