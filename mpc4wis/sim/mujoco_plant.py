@@ -526,6 +526,16 @@ class MujocoPlant:
         self._t_s = 0.0
         self._scrub_m = 0.0
         self._state: PlantState | None = None
+        self._steps_cache: dict[tuple[int, float], FloatArray] = {}
+        self._check_actuators()
+
+    def _check_actuators(self) -> None:
+        """Check the actuators' order that :meth:`step` writes its rows in."""
+        if not (
+            np.array_equal(self._steer_act, np.arange(self._n))
+            and np.array_equal(self._drive_act, np.arange(self._n, 2 * self._n))
+        ):
+            raise RuntimeError("build_mjcf: the actuators are not steering, then drives")
 
     def _initial_steer(self, initial_steer_rad: ArrayLike | None) -> FloatArray:
         if initial_steer_rad is None:
@@ -626,27 +636,49 @@ class MujocoPlant:
         if not (isinstance(dt_s, int | float) and math.isfinite(dt_s) and dt_s > 0):
             raise ConfigurationError(f"dt_s: must be a positive finite duration, got {dt_s!r}")
         steer_ref, speed_ref = self._command(command)
-        steer_ref = np.clip(steer_ref, self._lo, self._hi)
-        speed_ref = np.clip(speed_ref, -self._max_speed, self._max_speed)
         n_sub = max(1, math.ceil(dt_s / self.settings.timestep_s - 1e-9))
         h = dt_s / n_sub
-        m, d, mj = self.model, self.data, self._mj
-        m.opt.timestep = h
-        # The set-points' ramps over the sub-steps (vectorised: k = 1..n_sub).
-        k = np.arange(1, n_sub + 1, dtype=np.float64)[:, None]
-        steer_sp = self._steer_set + np.clip(
-            steer_ref - self._steer_set, -k * self._max_rate * h, k * self._max_rate * h
+        self.model.opt.timestep = h
+        # The set-points' ramps over the sub-steps (vectorised over k = 1..n_sub), clipped
+        # into the ranges: np.minimum/np.maximum, np.clip's wrapper costs more than the
+        # arithmetic on these few numbers.
+        steps = self._steps(n_sub, h)
+        target = np.minimum(np.maximum(steer_ref, self._lo), self._hi)
+        reach = steps * self._max_rate
+        steer_sp = self._steer_set + np.minimum(
+            np.maximum(target - self._steer_set, -reach), reach
         )
-        speed_sp = self._speed_set + np.clip(
-            speed_ref - self._speed_set,
-            -k * self._max_wheel_accel * h,
-            k * self._max_wheel_accel * h,
+        target = np.minimum(np.maximum(speed_ref, -self._max_speed), self._max_speed)
+        reach = steps * self._max_wheel_accel
+        speed_sp = self._speed_set + np.minimum(
+            np.maximum(target - self._speed_set, -reach), reach
         )
-        # Every sub-step's controls and disturbance torques as whole rows: one assignment
-        # per sub-step (MuJoCo's step itself is ~20 µs; per-index writes would double it).
-        ctrl = np.empty((n_sub, m.nu))
-        ctrl[:, self._steer_act] = steer_sp
-        ctrl[:, self._drive_act] = speed_sp
+        self._steer_set = steer_sp[-1].copy()
+        self._speed_set = speed_sp[-1].copy()
+        qpos, qvel = self._advance(np.hstack([steer_sp, speed_sp]), n_sub)
+        slip = self._slip(qpos, qvel)
+        self._scrub_m += float(np.sqrt((slip * slip).sum(axis=2)).sum()) * h
+        self._t_s += dt_s
+        self._state = None
+        return self.state
+
+    def _steps(self, n_sub: int, h: float) -> FloatArray:
+        """Return (and cache) the times ``k h``, k = 1..n_sub, as a column (n_sub, 1) [s]."""
+        key = (n_sub, h)
+        cached = self._steps_cache.get(key)
+        if cached is None:
+            cached = np.arange(1, n_sub + 1, dtype=np.float64)[:, None] * h
+            self._steps_cache[key] = cached
+        return cached
+
+    def _advance(self, ctrl: FloatArray, n_sub: int) -> tuple[FloatArray, FloatArray]:
+        """Step MuJoCo ``n_sub`` times under the rows of ``ctrl`` (the actuators' order).
+
+        Returns ``qpos`` (n_sub, nq) and ``qvel`` (n_sub, nv) after every step. Whole rows
+        are written per step (per-index writes would double the Python cost; MuJoCo's
+        rollout, measured, costs more than this loop at five steps).
+        """
+        mj, m, d = self._mj, self.model, self.data
         forces = self._noise(n_sub, m.nv)
         qpos = np.empty((n_sub, m.nq))
         qvel = np.empty((n_sub, m.nv))
@@ -657,13 +689,7 @@ class MujocoPlant:
             mj.mj_step(m, d)
             qpos[j] = d.qpos
             qvel[j] = d.qvel
-        self._steer_set = steer_sp[-1].copy()
-        self._speed_set = speed_sp[-1].copy()
-        slip = self._slip(qpos, qvel)
-        self._scrub_m += float(np.sqrt((slip * slip).sum(axis=2)).sum()) * h
-        self._t_s += dt_s
-        self._state = None
-        return self.state
+        return qpos, qvel
 
     def _noise(self, n_sub: int, nv: int) -> FloatArray | None:
         """Return the sub-steps' disturbance torques (n_sub, nv) on the hinges, or None."""
