@@ -298,8 +298,8 @@ def build_mjcf(
     -----
     Names: the chassis body ``chassis``; per wheel ``i`` the joints ``steer{i}`` and
     ``drive{i}``, the actuators ``steer{i}`` (position) and ``drive{i}`` (velocity) and the
-    geom ``wheel{i}``. The wheel geoms have contact type 1 (the floor), the chassis 2 (the
-    obstacles), so wheels never touch the chassis or the walls.
+    geom ``wheel{i}``. The wheel geoms have contact type 1 (the floor) and no affinity, the
+    chassis 2 (the obstacles), so wheels never touch the chassis, the walls or each other.
     """
     s = MujocoPlantSettings() if settings is None else settings
     radius = float(robot.wheel_radius_m)
@@ -340,7 +340,9 @@ def build_mjcf(
             f'          <geom name="wheel{i}" type="cylinder" '
             f'size="{radius:.6g} {half_width:.6g}" '
             f'euler="{math.pi / 2:.9g} 0 0" mass="{s.wheel_mass_kg:.6g}" condim="{s.condim}" '
-            f'friction="{friction}" contype="1" conaffinity="1" rgba="0.1 0.1 0.1 1"/>',
+            # conaffinity 0: a wheel is collided by the floor (its conaffinity 1) only; with 1
+            # the wheels of a close pair (0.15 m apart, radius 0.09 m) collided.
+            f'friction="{friction}" contype="1" conaffinity="0" rgba="0.1 0.1 0.1 1"/>',
             "        </body>",
             "      </body>",
         ]
