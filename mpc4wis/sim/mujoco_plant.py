@@ -191,7 +191,8 @@ class MujocoPlantSettings:
                 f"timestep_s: {self.timestep_s} s is too coarse for stiff wheel contact; "
                 "use 0.001-0.002 s"
             )
-        if self.condim not in (3, 4, 6):
+        # An integer: the MJCF attribute refuses 4.0, which `in (3, 4, 6)` lets through.
+        if not isinstance(self.condim, int | np.integer) or self.condim not in (3, 4, 6):
             raise ConfigurationError(f"condim: expected 3, 4 or 6, got {self.condim!r}")
         accel = self.drive_max_accel_m_s2
         if accel is not None and not (math.isfinite(accel) and accel > 0):
