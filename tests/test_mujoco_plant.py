@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import math
 import sys
 from typing import Any
 
@@ -10,7 +11,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from mpc4wis.errors import ConfigurationError
-from mpc4wis.model import Robot, WheelCommand
+from mpc4wis.model import Robot, WheelCommand, inverse_kinematics
 from mpc4wis.planning.costmap import OccupancyGrid
 from mpc4wis.sim.generator import ROBOT_KINDS, generate_robot
 from mpc4wis.sim.mujoco_plant import (
@@ -21,7 +22,7 @@ from mpc4wis.sim.mujoco_plant import (
     mujoco_available,
     obstacle_boxes,
 )
-from mpc4wis.sim.plant import PlantState
+from mpc4wis.sim.plant import Plant, PlantSettings, PlantState
 from mpc4wis.sim.scenarios import load_scenario
 
 mujoco = pytest.importorskip("mujoco")
@@ -327,6 +328,439 @@ def test_wheels_on_a_line_need_a_footprint_margin(positions: list[list[float]]) 
     assert model.nu == 2 * n
 
 
+# -- MujocoPlant: steering -----------------------------------------------------------------
+# MuJoCo's joint limits are soft constraints. At rest the servo's set-point is clipped into
+# the range, and a wheel arriving at its stop overshoots it by at most 0.35 mrad (measured);
+# under way the wheel-floor contact twists a wheel held at its stop up to 5 mrad past it
+# (measured over 180 hard random sequences on 3- to 6-wheel robots). Without the set-point's
+# clip a command of 4 rad drives the servo (6 N m) 11 mrad past the stop even at rest.
+REST_LIMIT_TOL_RAD = 1e-3
+LIMIT_TOL_RAD = 0.01
+
+
+@pytest.mark.parametrize("robot", STANDING, ids=lambda r: r.name)
+def test_at_rest_a_target_beyond_the_limit_stops_at_the_hard_stop(robot: Robot) -> None:
+    n = robot.n_wheels
+    lo, hi = robot.steer_min_rad, robot.steer_max_rad
+    plant = MujocoPlant(robot, MujocoPlantSettings())
+    for target, stop in ((4.0, hi), (-4.0, lo), (0.0, np.zeros(n))):
+        for _ in range(250):
+            state = plant.step(WheelCommand(np.full(n, target), np.zeros(n)), CONTROL_DT_S)
+            assert np.all(state.steer_rad >= lo - REST_LIMIT_TOL_RAD)
+            assert np.all(state.steer_rad <= hi + REST_LIMIT_TOL_RAD)
+        # ... and gets there: the proportional servo stops where its torque no longer beats
+        # the floor's torsional friction, up to 8 mrad short (measured).
+        np.testing.assert_allclose(state.steer_rad, stop, atol=0.012)
+
+
+command_steps = st.lists(
+    st.tuples(
+        st.lists(st.floats(-4.0, 4.0), min_size=6, max_size=6),
+        st.floats(-15.0, 15.0),
+        st.sampled_from([0.005, 0.01, 0.013, 0.02]),
+    ),
+    min_size=1,
+    max_size=6,
+)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.sampled_from(STANDING),
+    st.lists(st.floats(0.0, 1.0), min_size=6, max_size=6),
+    command_steps,
+    st.booleans(),
+)
+def test_steering_never_leaves_its_hard_range(
+    robot: Robot, start: list[float], steps: list[tuple[list[float], float, float]], noisy: bool
+) -> None:
+    s = MujocoPlantSettings(friction_std=0.1) if noisy else MujocoPlantSettings.noiseless()
+    n = robot.n_wheels
+    lo, hi = robot.steer_min_rad, robot.steer_max_rad
+    steer0 = lo + np.array(start[:n]) * (hi - lo)  # anywhere in the range, limits included
+    plant = MujocoPlant(robot, s, seed=len(steps), initial_steer_rad=steer0)
+    for steer, speed, dt_s in steps:
+        command = WheelCommand(np.array(steer[:n]), np.full(n, speed))
+        for _ in range(25):  # long enough to reach targets beyond the limits
+            state = plant.step(command, dt_s)
+            assert np.all(state.steer_rad >= lo - LIMIT_TOL_RAD)
+            assert np.all(state.steer_rad <= hi + LIMIT_TOL_RAD)
+            assert np.all(np.isfinite(state.pose)) and np.isfinite(state.scrub_m)
+
+
+@pytest.mark.parametrize(
+    "robot, scale, target_rad",
+    [
+        (PAPER, 1.0, 1.2),
+        (PAPER, 1.0, -3.0),  # beyond the limit: slews to the stop
+        (PAPER, 0.5, 2.0),
+        (ASYM, 1.0, 2.5),
+        (ASYM, 0.5, -1.5),
+        (SIX_WHEELS, 1.0, -2.0),
+    ],
+    ids=lambda value: getattr(value, "name", str(value)),
+)
+def test_a_steering_step_is_rate_limited_and_settles(
+    robot: Robot, scale: float, target_rad: float
+) -> None:
+    n = robot.n_wheels
+    plant = MujocoPlant(robot, MujocoPlantSettings.noiseless(steer_rate_scale=scale))
+    goal = np.clip(target_rad, robot.steer_min_rad, robot.steer_max_rad)
+    rate = robot.max_steer_rate_rad_s * scale
+    slew_s = float(np.abs(goal).max()) / rate
+    command = WheelCommand(np.full(n, target_rad), np.zeros(n))
+    angles = np.array(
+        [plant.step(command, CONTROL_DT_S).steer_rad for _ in range(round((slew_s + 1.0) / 0.01))]
+    )
+    # The mean rate from 20 % to 80 % of the move is the ramp's (measured within 9 %: the
+    # 10 ms sampling of a short move) ...
+    fraction = angles / goal
+    t20 = np.argmax(fraction >= 0.2, axis=0)
+    t80 = np.argmax(fraction >= 0.8, axis=0)
+    mean_rate = 0.6 * np.abs(goal) / ((t80 - t20) * CONTROL_DT_S)
+    np.testing.assert_allclose(mean_rate, rate, rtol=0.12)
+    # ... and no 10 ms step is much faster (measured up to 1.40 times the ramp: the stick and
+    # slip of the wheel's torsional friction on the floor around the servo's lag).
+    assert np.abs(np.diff(angles, axis=0)).max() <= 1.5 * rate * CONTROL_DT_S
+    # It settles within 0.01 rad at most 0.5 s after the ramp ends (measured up to 0.39 s),
+    # without overshoot, and ends within 2 mrad (measured up to 1.1 mrad).
+    error = np.abs(angles - goal)
+    settle_s = (np.flatnonzero(error.max(axis=1) > 0.01).max() + 1) * CONTROL_DT_S
+    assert settle_s <= slew_s + 0.5
+    assert np.max(np.sign(goal) * (angles - goal)) <= 2e-3
+    assert error[-1].max() <= 2e-3
+
+
+# -- MujocoPlant: driving ------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "robot, speed_m_s, yaw",
+    [(PAPER, 0.3, 0.0), (PAPER, -0.2, 0.0), (PAPER, 0.3, 2.0), (ASYM, 0.25, -1.0)],
+    ids=lambda value: getattr(value, "name", str(value)),
+)
+def test_driving_straight_moves_the_body_by_speed_times_time(
+    robot: Robot, speed_m_s: float, yaw: float
+) -> None:
+    accel = 2.0
+    s = MujocoPlantSettings.noiseless(drive_max_accel_m_s2=accel)
+    plant = MujocoPlant(robot, s, initial_pose=(1.0, -1.0, yaw))
+    n = robot.n_wheels
+    t_s = 3.0
+    state = run(
+        plant, WheelCommand(np.zeros(n), np.full(n, speed_m_s / robot.wheel_radius_m)), t_s
+    )
+    heading = np.array([math.cos(yaw), math.sin(yaw)])
+    moved = state.pose[:2] - (1.0, -1.0)
+    # v t less the speed ramp's lag v^2 / (2 a). Measured 0.15 % short: the wheels sink
+    # 0.1 mm into the floor (a smaller rolling radius) and MuJoCo's soft friction creeps
+    # while the body accelerates. 1 % leaves margin and still catches a wrong radius or
+    # sign.
+    expected = speed_m_s * t_s - math.copysign(speed_m_s**2 / (2 * accel), speed_m_s)
+    assert moved @ heading == pytest.approx(expected, rel=0.01)
+    assert abs(moved @ [-heading[1], heading[0]]) < 1e-3  # measured 1.5 um
+    assert state.pose[2] == pytest.approx(yaw, abs=1e-3)  # measured under 1 urad
+    np.testing.assert_allclose(state.body_velocity, [speed_m_s, 0, 0], atol=2e-3)
+    np.testing.assert_allclose(state.speed_rad_s, speed_m_s / robot.wheel_radius_m, rtol=2e-3)
+
+
+@pytest.mark.parametrize("wz", [0.8, -0.5])
+def test_a_pure_rotation_turns_the_body_on_the_spot(wz: float) -> None:
+    command = inverse_kinematics(PAPER, [0.0, 0.0, wz])
+    plant = MujocoPlant(
+        PAPER, MujocoPlantSettings.noiseless(), initial_steer_rad=command.steer_rad
+    )
+    yaws = []
+    for _ in range(500):
+        state = plant.step(command, CONTROL_DT_S)
+        assert -math.pi < state.pose[2] <= math.pi
+        yaws.append(state.pose[2])
+    yaw = np.unwrap(yaws)
+    rate = (yaw[-1] - yaw[99]) / 4.0  # after a second of spin-up
+    wrapped = bool(np.any(np.abs(np.diff(yaws)) > math.pi))
+    assert wrapped == (abs(yaw[-1]) > math.pi)  # the fast turn wraps, the slow one not
+    # Measured 0.89 and 0.86 of the command: each cylinder touches the floor at two rim
+    # points 40 mm apart that fight each other along a curved path, and the proportional
+    # wheel servos droop under that load. The band still fails a wrong sign, a wrong lever
+    # arm or a wheel that does not drive.
+    assert 0.75 <= rate / wz <= 1.01
+    np.testing.assert_allclose(state.pose[:2], 0.0, atol=1e-3)  # it turns on the spot
+    np.testing.assert_allclose(state.body_velocity[:2], 0.0, atol=1e-3)
+
+
+def test_the_pose_starts_where_asked_and_moves_in_the_world_frame() -> None:
+    command = inverse_kinematics(PAPER, [0.0, 0.3, 0.0])  # sideways left in the body frame
+    plant = MujocoPlant(
+        PAPER, MujocoPlantSettings.noiseless(), 0, (1.0, 2.0, math.pi / 2), command.steer_rad
+    )
+    state = plant.state
+    assert state.t_s == 0.0 and state.scrub_m == 0.0
+    np.testing.assert_allclose(state.pose, [1.0, 2.0, math.pi / 2], atol=1e-9)
+    np.testing.assert_allclose(state.steer_rad, command.steer_rad, atol=1e-9)
+    state = run(plant, command, 2.0)
+    x, y, yaw = state.pose
+    assert x == pytest.approx(1.0 - 0.6, abs=0.03)  # facing north, left is west
+    assert y == pytest.approx(2.0, abs=1e-3)
+    assert yaw == pytest.approx(math.pi / 2, abs=1e-3)
+    np.testing.assert_allclose(state.body_velocity, [0.0, 0.3, 0.0], atol=2e-3)
+
+
+def test_drive_speed_is_clipped_at_the_wheel_limit() -> None:
+    plant = MujocoPlant(PAPER, MujocoPlantSettings.noiseless())
+    state = run(plant, WheelCommand(np.zeros(4), np.full(4, 100.0)), 2.0)
+    np.testing.assert_allclose(state.speed_rad_s, PAPER.max_wheel_speed_rad_s, rtol=2e-3)
+
+
+def test_periods_that_are_not_multiples_of_the_physics_step() -> None:
+    plant = MujocoPlant(PAPER, MujocoPlantSettings.noiseless(drive_max_accel_m_s2=2.0))
+    command = WheelCommand(np.zeros(4), np.full(4, 0.2 / PAPER.wheel_radius_m))
+    for _ in range(100):
+        state = plant.step(command, 0.0073)
+    assert state.t_s == pytest.approx(0.73)
+    assert plant.model.opt.timestep <= plant.settings.timestep_s
+    assert state.pose[0] == pytest.approx(0.2 * 0.73 - 0.2**2 / 4.0, rel=0.01)
+
+
+# -- MujocoPlant: scrub --------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "steer",
+    [
+        np.array([-0.1, -0.1, 0.1, 0.1]),  # toe-in on both axles
+        np.array([-0.3, -0.3, 0.3, 0.3]),
+        np.array([0.6, 0.0, 0.0, 0.6]),  # front and rear disagree on the direction
+    ],
+    ids=["toe-in-0.1", "toe-in-0.3", "front-steered"],
+)
+def test_wheels_that_fight_each_other_scrub(steer: np.ndarray) -> None:
+    speed = np.full(4, 3.0)
+    travelled_m = 2.0 * float(speed.sum()) * PAPER.wheel_radius_m  # 2 s, all wheels
+    straight = MujocoPlant(PAPER, MujocoPlantSettings.noiseless())
+    straight_scrub = run(straight, WheelCommand(np.zeros(4), speed), 2.0).scrub_m
+    fighting = MujocoPlant(PAPER, MujocoPlantSettings.noiseless(), initial_steer_rad=steer)
+    scrub = run(fighting, WheelCommand(steer, speed), 2.0).scrub_m
+    # Straight: measured 0.7 % of the distance (MuJoCo's soft friction creeps while the
+    # body accelerates); the weakest fight, 0.1 rad of toe-in, 13 %.
+    assert straight_scrub <= 0.01 * travelled_m
+    assert scrub >= 0.05 * travelled_m
+    assert scrub >= 10 * straight_scrub
+
+
+@pytest.mark.parametrize("robot", [PAPER, ASYM], ids=lambda r: r.name)
+@pytest.mark.parametrize(
+    "v", [[0.3, 0.0, 0.0], [0.2, 0.2, 0.0], [0.0, -0.3, 0.0], [-0.25, 0.1, 0.0], [0.3, 0.0, 0.3]]
+)
+def test_a_consistent_wheel_set_barely_scrubs(robot: Robot, v: list[float]) -> None:
+    command = inverse_kinematics(robot, v)
+    plant = MujocoPlant(
+        robot, MujocoPlantSettings.noiseless(), initial_steer_rad=command.steer_rad
+    )
+    for k in range(200):  # ramp up within the body limits, then hold
+        state = plant.step(inverse_kinematics(robot, np.array(v) * min(1.0, (k + 1) / 50)), 0.01)
+    travelled_m = 2.0 * float(np.abs(command.speed_rad_s).sum()) * robot.wheel_radius_m
+    # Measured 0.8 % of the distance (1.1 % on the arc); a steered wheel that scrubs, or a
+    # slip computed with the wrong heading, is far above 2 %.
+    assert state.scrub_m <= 0.02 * travelled_m
+    # Measured within 1 mm/s (9 mm/s and 6 mrad/s on the arc, which turns a little short).
+    np.testing.assert_allclose(state.body_velocity, v, atol=0.015)
+
+
+def test_scrub_never_decreases_and_a_robot_at_rest_does_not_scrub() -> None:
+    steer = np.array([0.4, -0.2, 0.1, 0.5])
+    plant = MujocoPlant(ASYM, MujocoPlantSettings(), initial_steer_rad=steer)
+    previous = 0.0
+    for _ in range(100):
+        scrub = plant.step(WheelCommand(steer, np.array([3.0, -1.0, 2.0, 4.0])), 0.01).scrub_m
+        assert scrub >= previous
+        previous = scrub
+    assert previous > 0.01
+    resting = MujocoPlant(PAPER, MujocoPlantSettings.noiseless())
+    assert run(resting, WheelCommand(np.zeros(4), np.zeros(4)), 1.0).scrub_m < 1e-4
+
+
+# -- MujocoPlant: randomness ---------------------------------------------------------------
+def scripted_run(seed: int, s: MujocoPlantSettings) -> np.ndarray:
+    plant = MujocoPlant(ASYM, s, seed)
+    rows = []
+    for k in range(120):
+        v = np.array([0.3 * math.cos(0.05 * k), 0.2 * math.sin(0.03 * k), 0.3])
+        command = inverse_kinematics(ASYM, v)
+        state = plant.step(command, CONTROL_DT_S)
+        rows.append(
+            np.concatenate(
+                [
+                    state.pose,
+                    state.body_velocity,
+                    state.steer_rad,
+                    state.speed_rad_s,
+                    [state.scrub_m],
+                ]
+            )
+        )
+    return np.array(rows)
+
+
+NOISY = MujocoPlantSettings(friction_std=0.1)
+
+
+def test_same_seed_same_run_and_different_seeds_differ() -> None:
+    a = scripted_run(3, NOISY)
+    np.testing.assert_array_equal(a, scripted_run(3, NOISY))  # bit for bit
+    assert not np.allclose(a, scripted_run(4, NOISY))
+    # Torque noise alone (no friction draw) also depends on the seed.
+    default = MujocoPlantSettings()
+    assert default.friction_std == 0.0
+    assert not np.allclose(scripted_run(3, default), scripted_run(4, default))
+
+
+def test_without_noise_the_seed_does_not_matter() -> None:
+    quiet = MujocoPlantSettings.noiseless()
+    np.testing.assert_array_equal(scripted_run(1, quiet), scripted_run(2, quiet))
+
+
+def dof(plant: MujocoPlant, joint: str) -> int:
+    return int(plant.model.jnt_dofadr[name_id(plant.model, "JOINT", joint)])
+
+
+def test_noiseless_settings_apply_no_torque_noise() -> None:
+    quiet = MujocoPlantSettings.noiseless(timestep_s=0.001)
+    assert quiet.timestep_s == 0.001  # overrides pass through ...
+    assert quiet.friction_std == 0.0  # ... and the noise stays off
+    assert quiet.steer_torque_noise_std_nm == 0.0 and quiet.drive_torque_noise_std_nm == 0.0
+    command = inverse_kinematics(PAPER, [0.2, 0.1, 0.3])
+    plant = MujocoPlant(PAPER, quiet)
+    for _ in range(20):
+        plant.step(command, CONTROL_DT_S)
+        np.testing.assert_array_equal(plant.data.qfrc_applied, 0.0)
+    noisy = MujocoPlant(PAPER, MujocoPlantSettings())
+    samples = []
+    for _ in range(20):
+        noisy.step(command, CONTROL_DT_S)
+        samples.append(noisy.data.qfrc_applied.copy())
+    forces = np.array(samples)
+    np.testing.assert_array_equal(forces[:, :6], 0.0)  # nothing on the free body
+    s = noisy.settings
+    for i in range(4):
+        steer, drive = forces[:, dof(noisy, f"steer{i}")], forces[:, dof(noisy, f"drive{i}")]
+        assert np.std(steer) == pytest.approx(s.steer_torque_noise_std_nm, rel=0.5)
+        assert np.std(drive) == pytest.approx(s.drive_torque_noise_std_nm, rel=0.5)
+
+
+def test_wheel_friction_is_drawn_once_per_run_from_the_seed() -> None:
+    def friction(seed: int, s: MujocoPlantSettings) -> np.ndarray:
+        plant = MujocoPlant(SIX_WHEELS, s, seed)
+        wheels = [name_id(plant.model, "GEOM", f"wheel{i}") for i in range(6)]
+        return np.array(plant.model.geom_friction[wheels])
+
+    quiet = friction(0, MujocoPlantSettings())
+    np.testing.assert_allclose(quiet[:, 0], 0.8)
+    varied = friction(5, MujocoPlantSettings(friction_std=0.1))
+    assert np.all(varied[:, 0] != 0.8) and np.all(np.abs(varied[:, 0] / 0.8 - 1) < 0.5)
+    np.testing.assert_array_equal(varied[:, 1:], quiet[:, 1:])  # only the sliding friction
+    np.testing.assert_array_equal(varied, friction(5, MujocoPlantSettings(friction_std=0.1)))
+    assert not np.allclose(varied, friction(6, MujocoPlantSettings(friction_std=0.1)))
+
+
+# -- MujocoPlant: the state ----------------------------------------------------------------
+def test_state_arrays_are_read_only_snapshots() -> None:
+    plant = MujocoPlant(PAPER)
+    state = plant.state
+    for name in ("pose", "body_velocity", "steer_rad", "steer_rate_rad_s", "speed_rad_s"):
+        with pytest.raises(ValueError, match="read-only"):
+            getattr(state, name)[0] = 1.0
+    steer = np.full(4, 0.3)
+    speed = np.full(4, 2.0)
+    new = plant.step(WheelCommand(steer, speed), CONTROL_DT_S)
+    np.testing.assert_array_equal(steer, 0.3)  # the caller's arrays are untouched
+    np.testing.assert_array_equal(speed, 2.0)
+    assert new.t_s == pytest.approx(CONTROL_DT_S) and state.t_s == 0.0
+    assert plant.state is new  # the same snapshot until the next step
+    np.testing.assert_array_equal(state.steer_rad, 0.0)  # the old snapshot did not move
+    assert not np.array_equal(new.steer_rad, state.steer_rad)
+
+
+# -- MujocoPlant: bad input ----------------------------------------------------------------
+@pytest.mark.parametrize(
+    "command, match",
+    [
+        (WheelCommand(np.full(4, np.nan), np.zeros(4)), "NaN"),
+        (WheelCommand(np.zeros(4), np.array([0, 0, np.inf, 0])), "NaN or infinite"),
+        (WheelCommand(np.zeros(3), np.zeros(4)), "4 values"),
+        (WheelCommand(np.zeros(4), np.zeros((2, 4))), "4 values"),
+        (WheelCommand(np.zeros(4), np.array(["a", "b", "c", "d"])), "command"),
+        (3.0, "WheelCommand"),
+    ],
+)
+def test_bad_commands_are_refused(command: Any, match: str) -> None:
+    plant = MujocoPlant(PAPER)
+    with pytest.raises(ConfigurationError, match=match):
+        plant.step(command, CONTROL_DT_S)
+    assert plant.state.t_s == 0.0
+
+
+@pytest.mark.parametrize("dt_s", [0.0, -0.01, float("nan"), float("inf"), "0.01", None])
+def test_bad_periods_are_refused(dt_s: Any) -> None:
+    with pytest.raises(ConfigurationError, match="dt_s"):
+        MujocoPlant(PAPER).step(WheelCommand(np.zeros(4), np.zeros(4)), dt_s)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"settings": PlantSettings()}, "settings"),
+        ({"robot": "paper"}, "robot"),
+        ({"initial_steer_rad": np.full(4, 3.0)}, "initial_steer_rad"),
+        ({"initial_steer_rad": [0.0, 0.0, 0.0, -2.3]}, "initial_steer_rad"),
+        ({"initial_steer_rad": np.zeros(3)}, "initial_steer_rad"),
+        ({"initial_steer_rad": [0.0, np.nan, 0.0, 0.0]}, "initial_steer_rad"),
+        ({"initial_pose": (0.0, np.nan, 0.0)}, "initial_pose"),
+        ({"initial_pose": (0.0, 0.0)}, "initial_pose"),
+    ],
+    ids=str,
+)
+def test_bad_construction_is_refused(kwargs: dict[str, Any], match: str) -> None:
+    args = {"robot": PAPER, **kwargs}
+    with pytest.raises(ConfigurationError, match=match):
+        MujocoPlant(**args)
+
+
+def test_an_initial_steering_angle_at_the_limit_is_accepted() -> None:
+    plant = MujocoPlant(
+        ASYM, MujocoPlantSettings.noiseless(), initial_steer_rad=ASYM.steer_min_rad
+    )
+    np.testing.assert_allclose(plant.state.steer_rad, ASYM.steer_min_rad, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"timestep_s": 0.0}, "timestep_s"),
+        ({"timestep_s": 0.01}, "timestep_s"),  # too coarse
+        ({"chassis_mass_kg": -1.0}, "chassis_mass_kg"),
+        ({"wheel_width_m": 0.0}, "wheel_width_m"),
+        ({"steer_kp_nm_rad": float("nan")}, "steer_kp_nm_rad"),
+        ({"steer_kv_nms_rad": -0.1}, "steer_kv_nms_rad"),
+        ({"steer_rate_scale": 0.0}, "steer_rate_scale"),
+        ({"friction_torsion_m": -0.001}, "friction_torsion_m"),
+        ({"friction_std": -0.1}, "friction_std"),
+        ({"drive_torque_noise_std_nm": -1.0}, "drive_torque_noise_std_nm"),
+        ({"drive_max_accel_m_s2": 0.0}, "drive_max_accel_m_s2"),
+        ({"drive_max_accel_m_s2": float("inf")}, "drive_max_accel_m_s2"),
+        ({"condim": 5}, "condim"),
+        ({"condim": 1}, "condim"),
+        ({"condim": 4.0}, "condim"),  # MJCF wants an integer
+    ],
+    ids=str,
+)
+def test_bad_settings_name_the_field(kwargs: dict[str, Any], match: str) -> None:
+    with pytest.raises(ConfigurationError, match=match):
+        MujocoPlantSettings(**kwargs)
+
+
+def test_good_settings_are_kept() -> None:
+    assert MujocoPlantSettings().drive_max_accel_m_s2 is None  # derived from the robot
+    assert MujocoPlantSettings(drive_max_accel_m_s2=1.5).drive_max_accel_m_s2 == 1.5
+    assert MujocoPlantSettings(condim=np.int64(6)).condim == 6
+    assert MujocoPlantSettings(steer_kv_nms_rad=0.0, friction_std=0.0).steer_kv_nms_rad == 0.0
+
+
 # -- mujoco missing ------------------------------------------------------------------------
 def test_mujoco_is_available_here() -> None:
     assert mujoco_available()
@@ -342,3 +776,63 @@ def test_without_mujoco_the_plant_says_how_to_install_it(
     assert isinstance(info.value, ImportError)
     assert "kinematic" in str(info.value)  # ... and names the plant that needs nothing
     assert "<mujoco" in build_mjcf(PAPER)  # writing the model needs no mujoco
+
+
+# -- MujocoPlant: obstacles ----------------------------------------------------------------
+WALL_X_M = 1.5
+WALL_GRID = OccupancyGrid.empty((-1.0, -1.5, 3.0, 1.5), 0.05).with_rectangles(
+    [(WALL_X_M, -1.5, WALL_X_M + 0.2, 1.5)]
+)
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.3])
+def test_a_chassis_driven_into_a_wall_stops_at_it(yaw: float) -> None:
+    plant = MujocoPlant(
+        PAPER, MujocoPlantSettings.noiseless(), initial_pose=(0.0, 0.0, yaw), grid=WALL_GRID
+    )
+    assert plant.chassis_contacts == 0
+    command = WheelCommand(np.zeros(4), np.full(4, 0.3 / PAPER.wheel_radius_m))
+    outline = PAPER.footprint.outline_m()
+    touched = 0
+    for _ in range(600):  # 6 s at 0.3 m/s: 1.8 m, well past the wall
+        x, _, th = plant.step(command, CONTROL_DT_S).pose
+        c, s = math.cos(th), math.sin(th)
+        front = float(np.max(x + c * outline[:, 0] - s * outline[:, 1]))
+        assert front <= WALL_X_M + 5e-3  # the chassis never passes through the wall
+        touched = max(touched, plant.chassis_contacts)
+    assert touched > 0 and plant.chassis_contacts > 0
+    assert front >= WALL_X_M - 5e-3  # it got there and pushes against it
+    assert abs(plant.state.body_velocity[0]) < 0.05
+
+
+def test_an_open_floor_has_no_chassis_contacts() -> None:
+    plant = MujocoPlant(PAPER, MujocoPlantSettings.noiseless())
+    run(plant, inverse_kinematics(PAPER, [0.3, 0.1, 0.2]), 1.0)
+    assert plant.chassis_contacts == 0
+
+
+# -- against the kinematic plant -----------------------------------------------------------
+def test_the_kinematic_plant_and_mujoco_end_near_each_other() -> None:
+    kinematic = Plant(PAPER, PlantSettings.noiseless())
+    dynamic = MujocoPlant(PAPER, MujocoPlantSettings.noiseless())
+    previous = None
+    for k in range(400):
+        ramp = min(1.0, (k + 1) / 50)
+        if k < 150:
+            v = [0.3, 0.0, 0.0]
+        elif k < 300:
+            v = [0.2, 0.15, 0.0]  # the wheels steer while rolling
+        else:
+            v = [0.25, 0.0, 0.2]
+        command = inverse_kinematics(PAPER, np.array(v) * ramp, "shortest", previous)
+        previous = command.steer_rad
+        a = kinematic.step(command, CONTROL_DT_S)
+        b = dynamic.step(command, CONTROL_DT_S)
+    # 0.95 m in 4 s; measured 19 mm and 0.024 rad apart (the contact slips while the
+    # wheels steer under way, and turns about 14 % short, see the rotation test). 50 mm and
+    # 0.05 rad leave margin; a body-frame or sign error would be off by decimetres.
+    assert math.hypot(*a.pose[:2]) > 0.9
+    assert math.hypot(*(a.pose[:2] - b.pose[:2])) < 0.05
+    assert abs(math.remainder(a.pose[2] - b.pose[2], 2 * math.pi)) < 0.05
+    np.testing.assert_allclose(b.steer_rad, a.steer_rad, atol=0.03)
+    np.testing.assert_allclose(b.body_velocity, a.body_velocity, atol=0.05)
