@@ -19,6 +19,7 @@ from mpc4wis.sim.mujoco_plant import (
     MujocoPlantSettings,
     MujocoUnavailableError,
     build_mjcf,
+    drive_gain,
     mujoco_available,
     obstacle_boxes,
 )
@@ -184,8 +185,9 @@ def check_robot_model(model: Any, robot: Robot, s: MujocoPlantSettings) -> None:
         act = name_id(model, "ACTUATOR", f"drive{i}")
         assert model.actuator_trnid[act, 0] == drive
         np.testing.assert_allclose(model.actuator_ctrlrange[act], [-w_max, w_max], rtol=1e-6)
-        assert model.actuator_gainprm[act, 0] == pytest.approx(s.drive_kv_nms_rad)
-        np.testing.assert_allclose(model.actuator_biasprm[act, 1:3], [0.0, -s.drive_kv_nms_rad])
+        kv = drive_gain(robot, s)
+        assert model.actuator_gainprm[act, 0] == pytest.approx(kv)
+        np.testing.assert_allclose(model.actuator_biasprm[act, 1:3], [0.0, -kv])
         wheel = name_id(model, "GEOM", f"wheel{i}")
         assert model.geom_type[wheel] == mujoco.mjtGeom.mjGEOM_CYLINDER
         np.testing.assert_allclose(
@@ -516,7 +518,9 @@ def test_periods_that_are_not_multiples_of_the_physics_step() -> None:
         state = plant.step(command, 0.0073)
     assert state.t_s == pytest.approx(0.73)
     assert plant.model.opt.timestep <= plant.settings.timestep_s
-    assert state.pose[0] == pytest.approx(0.2 * 0.73 - 0.2**2 / 4.0, rel=0.01)
+    # the ramp's distance less the drive servo's lag: ~17 ms (wheel and a quarter of the
+    # chassis on a 1.5 N m s/rad servo) at 0.2 m/s, 3.4 mm (measured 3.0 mm)
+    assert state.pose[0] == pytest.approx(0.2 * 0.73 - 0.2**2 / 4.0 - 0.0034, abs=0.0015)
 
 
 # -- MujocoPlant: scrub --------------------------------------------------------------------

@@ -57,10 +57,12 @@ if TYPE_CHECKING:
     from mpc4wis.planning.costmap import OccupancyGrid
 
 __all__ = [
+    "DEFAULT_DRIVE_KV_NMS_RAD",
     "MujocoPlant",
     "MujocoPlantSettings",
     "MujocoUnavailableError",
     "build_mjcf",
+    "drive_gain",
     "mujoco_available",
     "obstacle_boxes",
     "require_mujoco",
@@ -134,7 +136,9 @@ class MujocoPlantSettings:
         The steering set-point's ramp as a multiple of ``Robot.max_steer_rate_rad_s``
         (below 1: a drive slower than the planner believes).
     drive_kv_nms_rad
-        Velocity servo of a wheel hinge: torque per speed error in [N m s/rad].
+        Velocity servo of a wheel hinge: torque per speed error in [N m s/rad]. None = 1.5,
+        capped at 80 % of what the Euler step keeps stable for the robot's wheel
+        (:func:`drive_gain`: a lighter or smaller wheel than the paper's gets a lower gain).
     drive_torque_limit_nm
         Largest wheel torque in [N m].
     drive_max_accel_m_s2
@@ -163,7 +167,7 @@ class MujocoPlantSettings:
     steer_armature_kgm2: float = 0.01
     steer_damping_nms_rad: float = 0.05
     steer_rate_scale: float = 1.0
-    drive_kv_nms_rad: float = 1.5
+    drive_kv_nms_rad: float | None = None
     drive_torque_limit_nm: float = 3.0
     drive_max_accel_m_s2: float | None = None
     friction_slide: float = 0.8
@@ -187,7 +191,6 @@ class MujocoPlantSettings:
                 "steer_torque_limit_nm",
                 "steer_armature_kgm2",
                 "steer_rate_scale",
-                "drive_kv_nms_rad",
                 "drive_torque_limit_nm",
                 "friction_slide",
             ),
@@ -209,6 +212,11 @@ class MujocoPlantSettings:
         # An integer: the MJCF attribute refuses 4.0, which `in (3, 4, 6)` lets through.
         if not isinstance(self.condim, int | np.integer) or self.condim not in (3, 4, 6):
             raise ConfigurationError(f"condim: expected 3, 4 or 6, got {self.condim!r}")
+        gain = self.drive_kv_nms_rad
+        if gain is not None and not (math.isfinite(gain) and gain > 0):
+            raise ConfigurationError(
+                f"drive_kv_nms_rad: must be positive or None (derived), got {gain!r}"
+            )
         accel = self.drive_max_accel_m_s2
         if accel is not None and not (math.isfinite(accel) and accel > 0):
             raise ConfigurationError(
@@ -289,6 +297,42 @@ def _fmt(values: ArrayLike) -> str:
     return " ".join(f"{float(v):.6g}" for v in np.ravel(values))
 
 
+#: The drive servo's gain when the settings leave it to the robot, [N m s/rad].
+DEFAULT_DRIVE_KV_NMS_RAD = 1.5
+#: The largest share of the Euler step's stability bound a derived drive gain takes.
+_DRIVE_KV_SHARE = 0.8
+
+
+def drive_gain(robot: Robot, settings: MujocoPlantSettings) -> float:
+    """Return the wheels' velocity-servo gain in [N m s/rad] for ``robot``.
+
+    The explicit ``settings.drive_kv_nms_rad``, checked; None: 1.5 N m s/rad capped at
+    80 % of the Euler step's bound (the paper's wheels keep 1.5).
+
+    Raises
+    ------
+    ConfigurationError
+        An explicit gain with ``timestep_s · drive_kv_nms_rad`` at or above twice the
+        wheel's axle inertia: the Euler step would make a lifted or sliding wheel's speed
+        servo oscillate.
+    """
+    radius = float(robot.wheel_radius_m)
+    twice_inertia = settings.wheel_mass_kg * radius * radius  # 2 × (m r² / 2) about the axle
+    bound = twice_inertia / settings.timestep_s
+    gain = settings.drive_kv_nms_rad
+    if gain is None:
+        return min(DEFAULT_DRIVE_KV_NMS_RAD, _DRIVE_KV_SHARE * bound)
+    if gain >= bound:
+        raise ConfigurationError(
+            f"drive_kv_nms_rad: {gain:g} N m s/rad at timestep_s {settings.timestep_s:g} s is "
+            f"more than the Euler step keeps stable for a {settings.wheel_mass_kg:g} kg wheel "
+            f"of radius {radius:g} m (timestep_s · drive_kv_nms_rad must stay under "
+            f"{twice_inertia:.3g} kg m²); lower the gain below {bound:.3g}, or timestep_s "
+            f"below {twice_inertia / gain:.3g} s, or leave the gain out (derived)"
+        )
+    return float(gain)
+
+
 def build_mjcf(
     robot: Robot,
     settings: MujocoPlantSettings | None = None,
@@ -313,8 +357,7 @@ def build_mjcf(
     Raises
     ------
     ConfigurationError
-        ``timestep_s · drive_kv_nms_rad`` reaches twice the wheel's axle inertia: the
-        Euler step would make a lifted or sliding wheel's speed servo oscillate.
+        An explicit drive gain the Euler step cannot hold (:func:`drive_gain`).
 
     Notes
     -----
@@ -325,16 +368,7 @@ def build_mjcf(
     """
     s = MujocoPlantSettings() if settings is None else settings
     radius = float(robot.wheel_radius_m)
-    twice_inertia = s.wheel_mass_kg * radius * radius  # 2 × (m r² / 2) about the axle
-    if s.timestep_s * s.drive_kv_nms_rad >= twice_inertia:
-        raise ConfigurationError(
-            f"drive_kv_nms_rad: {s.drive_kv_nms_rad:g} N m s/rad at timestep_s "
-            f"{s.timestep_s:g} s is more than the Euler step keeps stable for a "
-            f"{s.wheel_mass_kg:g} kg wheel of radius {radius:g} m (timestep_s · "
-            f"drive_kv_nms_rad must stay under {twice_inertia:.3g} kg m²); lower the gain "
-            f"below {twice_inertia / s.timestep_s:.3g} or timestep_s below "
-            f"{twice_inertia / s.drive_kv_nms_rad:.3g} s"
-        )
+    drive_kv = drive_gain(robot, s)
     half_width = 0.5 * s.wheel_width_m
     verts = _chassis_vertices(robot, s.chassis_height_m)
     span = 50.0
@@ -389,7 +423,7 @@ def build_mjcf(
     w_max = float(robot.max_wheel_speed_rad_s)
     for i in range(robot.n_wheels):
         lines.append(
-            f'    <velocity name="drive{i}" joint="drive{i}" kv="{s.drive_kv_nms_rad:.6g}" '
+            f'    <velocity name="drive{i}" joint="drive{i}" kv="{drive_kv:.9g}" '
             f'ctrlrange="{-w_max:.6g} {w_max:.6g}" '
             f'forcerange="{-s.drive_torque_limit_nm:.6g} {s.drive_torque_limit_nm:.6g}"/>'
         )
