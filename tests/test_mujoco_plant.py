@@ -43,10 +43,8 @@ TWO_WHEELS = generate_robot(0, 0, "irregular-asym")
 THREE_WHEELS = generate_robot(1, 0, "irregular-asym")
 SIX_WHEELS = generate_robot(3, 0, "irregular-asym")
 ROBOTS = [PAPER, ASYM, TWO_WHEELS, THREE_WHEELS, SIX_WHEELS]
-# A two-wheel robot has no support across its wheel line, and in MuJoCo its chassis does not
-# touch the floor: with the wheels steered across the line it tips over. The dynamic tests
-# use robots that stand.
-STANDING = [PAPER, ASYM, THREE_WHEELS, SIX_WHEELS]
+# A two-wheel robot stands on two frictionless casters across its wheel line.
+STANDING = ROBOTS
 CONTROL_DT_S = 0.01
 
 
@@ -840,3 +838,20 @@ def test_the_kinematic_plant_and_mujoco_end_near_each_other() -> None:
     assert abs(math.remainder(a.pose[2] - b.pose[2], 2 * math.pi)) < 0.05
     np.testing.assert_allclose(b.steer_rad, a.steer_rad, atol=0.03)
     np.testing.assert_allclose(b.body_velocity, a.body_velocity, atol=0.05)
+
+
+def test_a_two_wheel_robot_stands_on_its_casters_and_drives_across_its_line() -> None:
+    robot = TWO_WHEELS
+    plant = MujocoPlant(robot, MujocoPlantSettings.noiseless())
+    names = [plant.model.geom(i).name for i in range(plant.model.ngeom)]
+    assert names.count("caster0") == names.count("caster1") == 1
+    across = np.clip(np.full(2, np.pi / 2), robot.steer_min_rad, robot.steer_max_rad)
+    state = run(plant, WheelCommand(across, np.zeros(2)), 1.0)  # steered across at rest
+    state = run(plant, WheelCommand(across, np.full(2, 3.0)), 2.0)
+    w, _, _, z = plant.data.qpos[3:7]
+    tilt = 2.0 * np.arccos(min(1.0, float(np.hypot(w, z))))
+    assert tilt < np.radians(1.0)  # without the casters it tipped to 68°
+    speed_m_s = 3.0 * robot.wheel_radius_m
+    assert np.hypot(*state.pose[:2]) > 0.8 * speed_m_s * 2.0 - 0.05  # casters do not brake
+    paper = MujocoPlant(PAPER).model
+    assert "caster0" not in [paper.geom(i).name for i in range(paper.ngeom)]

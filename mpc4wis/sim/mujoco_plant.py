@@ -293,6 +293,43 @@ def _chassis_vertices(robot: Robot, height_m: float) -> FloatArray:
     return np.vstack([low, high])
 
 
+#: Radius of a support caster in [m].
+_CASTER_RADIUS_M = 0.02
+
+
+def _casters(robot: Robot) -> list[str]:
+    """Return two frictionless ball casters for a robot whose wheels lie on one line.
+
+    Nothing else holds such a robot up across its wheel line (the chassis does not touch
+    the floor), and with the wheels steered across the line it tips over; a real
+    two-wheel swerve base has casters there. Balls on the footprint's edge, either side of
+    the line through the centroid, touching the floor; ``condim`` 1 with priority over
+    the floor's (a contact takes the larger ``condim`` of its geoms otherwise): they
+    carry load and never steer; massless, so that the chassis weighs what the settings
+    say. None for a robot whose wheels span an area.
+    """
+    wheels = np.asarray(robot.wheel_positions_m, dtype=np.float64)
+    centred = wheels - wheels.mean(axis=0)
+    _, sv, vt = np.linalg.svd(centred, full_matrices=True)
+    if len(wheels) >= 3 and sv[1] > 1e-6 * max(1.0, float(sv[0])):
+        return []
+    normal = vt[1] if len(wheels) > 1 else np.array([0.0, 1.0])
+    fp = robot.footprint
+    reach = float(np.max(np.abs(np.asarray(fp.hull_m) @ normal))) + fp.margin_m
+    offset = max(reach - _CASTER_RADIUS_M, _CASTER_RADIUS_M)
+    z = _CASTER_RADIUS_M - float(robot.wheel_radius_m)
+    centre = wheels.mean(axis=0)
+    out = []
+    for k, sign in enumerate((1.0, -1.0)):
+        x, y = centre + sign * offset * normal
+        out.append(
+            f'      <geom name="caster{k}" type="sphere" size="{_CASTER_RADIUS_M}" '
+            f'pos="{x:.6g} {y:.6g} {z:.6g}" mass="0" condim="1" priority="1" '
+            'contype="1" conaffinity="0" rgba="0.3 0.3 0.3 1"/>'
+        )
+    return out
+
+
 def _fmt(values: ArrayLike) -> str:
     return " ".join(f"{float(v):.6g}" for v in np.ravel(values))
 
@@ -391,6 +428,7 @@ def build_mjcf(
         '      <freejoint name="base"/>',
         f'      <geom name="chassis" type="mesh" mesh="chassis" mass="{s.chassis_mass_kg:.6g}" '
         'contype="2" conaffinity="2" rgba="0.2 0.4 0.8 0.6"/>',
+        *_casters(robot),
     ]
     friction = f"{s.friction_slide:.6g} {s.friction_torsion_m:.6g} {s.friction_roll_m:.6g}"
     for i, (x, y) in enumerate(np.asarray(robot.wheel_positions_m, dtype=np.float64)):
