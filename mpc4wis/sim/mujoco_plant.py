@@ -51,7 +51,7 @@ from numpy.typing import ArrayLike
 from mpc4wis.errors import ConfigurationError, Mpc4wisError, check_fields
 from mpc4wis.geometry import FloatArray, wrap_angle
 from mpc4wis.model import Robot, WheelCommand
-from mpc4wis.sim.plant import PlantState
+from mpc4wis.sim.plant import PlantState, command_arrays, initial_steer
 
 if TYPE_CHECKING:
     from mpc4wis.planning.costmap import OccupancyGrid
@@ -569,7 +569,7 @@ class MujocoPlant:
         self._n = n
         self._lo = np.array(robot.steer_min_rad, dtype=np.float64)
         self._hi = np.array(robot.steer_max_rad, dtype=np.float64)
-        steer0 = self._initial_steer(initial_steer_rad)
+        steer0 = initial_steer(initial_steer_rad, self._lo, self._hi)
         self.mjcf = build_mjcf(robot, settings, grid)
         self.model = mujoco.MjModel.from_xml_string(self.mjcf)
         self.data = mujoco.MjData(self.model)
@@ -611,21 +611,6 @@ class MujocoPlant:
             and np.array_equal(self._drive_act, np.arange(self._n, 2 * self._n))
         ):
             raise RuntimeError("build_mjcf: the actuators are not steering, then drives")
-
-    def _initial_steer(self, initial_steer_rad: ArrayLike | None) -> FloatArray:
-        if initial_steer_rad is None:
-            return np.clip(0.0, self._lo, self._hi)
-        steer0 = np.asarray(initial_steer_rad, dtype=np.float64)
-        if steer0.shape != (self._n,) or not np.all(np.isfinite(steer0)):
-            raise ConfigurationError(
-                f"initial_steer_rad: expected {self._n} finite angles, got {initial_steer_rad!r}"
-            )
-        if np.any(steer0 < self._lo - 1e-9) or np.any(steer0 > self._hi + 1e-9):
-            raise ConfigurationError(
-                "initial_steer_rad: every angle must lie within the wheel's steering limits; "
-                "clip it into [steer_min_rad, steer_max_rad]"
-            )
-        return np.clip(steer0, self._lo, self._hi)
 
     def _index(self, robot: Robot) -> None:
         """Find the addresses of the joints, actuators and geoms by name."""
@@ -673,27 +658,6 @@ class MujocoPlant:
         geoms = d.contact.geom[: d.ncon]
         return int(np.count_nonzero(np.any(geoms == self._chassis_geom, axis=1)))
 
-    def _command(self, command: WheelCommand) -> tuple[FloatArray, FloatArray]:
-        n = self._n
-        try:
-            steer = np.asarray(command[0], dtype=np.float64)
-            speed = np.asarray(command[1], dtype=np.float64)
-        except (TypeError, ValueError, IndexError) as exc:
-            raise ConfigurationError(
-                f"command: expected a WheelCommand(steer_rad, speed_rad_s), got {command!r}"
-            ) from exc
-        if steer.shape != (n,) or speed.shape != (n,):
-            raise ConfigurationError(
-                f"command: steer_rad and speed_rad_s need {n} values each, got shapes "
-                f"{steer.shape} and {speed.shape}"
-            )
-        if not (np.isfinite(steer).all() and np.isfinite(speed).all()):
-            raise ConfigurationError(
-                "command: steer_rad / speed_rad_s contain NaN or infinite values; the motion "
-                "controller must never emit them"
-            )
-        return steer, speed
-
     # -- time step -------------------------------------------------------------------------
     def step(self, command: WheelCommand, dt_s: float) -> PlantState:
         """Hold ``command`` for ``dt_s`` seconds and return the new state.
@@ -710,7 +674,7 @@ class MujocoPlant:
         """
         if not (isinstance(dt_s, int | float) and math.isfinite(dt_s) and dt_s > 0):
             raise ConfigurationError(f"dt_s: must be a positive finite duration, got {dt_s!r}")
-        steer_ref, speed_ref = self._command(command)
+        steer_ref, speed_ref = command_arrays(command, self._n)
         n_sub = max(1, math.ceil(dt_s / self.settings.timestep_s - 1e-9))
         h = dt_s / n_sub
         self.model.opt.timestep = h

@@ -197,6 +197,60 @@ class PlantState:
     scrub_m: float
 
 
+def command_arrays(command: WheelCommand, n_wheels: int) -> tuple[FloatArray, FloatArray]:
+    """Return a wheel command's steering angles and speeds (each (N,)), checked.
+
+    Raises
+    ------
+    ConfigurationError
+        Not a command of ``n_wheels`` finite angles and speeds.
+    """
+    try:
+        steer = np.asarray(command[0], dtype=np.float64)
+        speed = np.asarray(command[1], dtype=np.float64)
+    except (TypeError, ValueError, IndexError) as exc:
+        raise ConfigurationError(
+            f"command: expected a WheelCommand(steer_rad, speed_rad_s), got {command!r}"
+        ) from exc
+    if steer.shape != (n_wheels,) or speed.shape != (n_wheels,):
+        raise ConfigurationError(
+            f"command: steer_rad and speed_rad_s need {n_wheels} values each, got shapes "
+            f"{steer.shape} and {speed.shape}"
+        )
+    if not (np.isfinite(steer).all() and np.isfinite(speed).all()):
+        raise ConfigurationError(
+            "command: steer_rad / speed_rad_s contain NaN or infinite values; the motion "
+            "controller must never emit them"
+        )
+    return steer, speed
+
+
+def initial_steer(
+    initial_steer_rad: ArrayLike | None, lo: FloatArray, hi: FloatArray
+) -> FloatArray:
+    """Return a plant's steering angles at t = 0 (None: 0 clipped into each range), checked.
+
+    Raises
+    ------
+    ConfigurationError
+        Not one finite angle per wheel, or one outside its range.
+    """
+    n = len(lo)
+    if initial_steer_rad is None:
+        return np.clip(0.0, lo, hi)
+    steer0 = np.asarray(initial_steer_rad, dtype=np.float64)
+    if steer0.shape != (n,) or not np.all(np.isfinite(steer0)):
+        raise ConfigurationError(
+            f"initial_steer_rad: expected {n} finite angles, got {initial_steer_rad!r}"
+        )
+    if np.any(steer0 < lo - 1e-9) or np.any(steer0 > hi + 1e-9):
+        raise ConfigurationError(
+            "initial_steer_rad: every angle must lie within the wheel's steering limits; "
+            "clip it into [steer_min_rad, steer_max_rad]"
+        )
+    return np.clip(steer0, lo, hi)
+
+
 def _ro(values: FloatArray) -> FloatArray:
     """Return a read-only copy."""
     out = np.array(values, dtype=np.float64)
@@ -278,20 +332,7 @@ class Plant:
             )
         self._lo = np.array(robot.steer_min_rad, dtype=np.float64)
         self._hi = np.array(robot.steer_max_rad, dtype=np.float64)
-        if initial_steer_rad is None:
-            steer0 = np.clip(0.0, self._lo, self._hi)
-        else:
-            steer0 = np.asarray(initial_steer_rad, dtype=np.float64)
-            if steer0.shape != (n,) or not np.all(np.isfinite(steer0)):
-                raise ConfigurationError(
-                    f"initial_steer_rad: expected {n} finite angles, got {initial_steer_rad!r}"
-                )
-            if np.any(steer0 < self._lo - 1e-9) or np.any(steer0 > self._hi + 1e-9):
-                raise ConfigurationError(
-                    "initial_steer_rad: every angle must lie within the wheel's steering "
-                    "limits; clip it into [steer_min_rad, steer_max_rad]"
-                )
-            steer0 = np.clip(steer0, self._lo, self._hi)
+        steer0 = initial_steer(initial_steer_rad, self._lo, self._hi)
         # Limits and constants used in the loop.
         self._max_rate = float(robot.max_steer_rate_rad_s) * settings.steer_rate_scale
         self._no_load_rad_s = self._max_rate * settings.steer_no_load_speed_factor
@@ -442,25 +483,7 @@ class Plant:
         return self._state
 
     def _command(self, command: WheelCommand) -> tuple[FloatArray, FloatArray]:
-        n = self._n
-        try:
-            steer = np.asarray(command[0], dtype=np.float64)
-            speed = np.asarray(command[1], dtype=np.float64)
-        except (TypeError, ValueError, IndexError) as exc:
-            raise ConfigurationError(
-                f"command: expected a WheelCommand(steer_rad, speed_rad_s), got {command!r}"
-            ) from exc
-        if steer.shape != (n,) or speed.shape != (n,):
-            raise ConfigurationError(
-                f"command: steer_rad and speed_rad_s need {n} values each, got shapes "
-                f"{steer.shape} and {speed.shape}"
-            )
-        if not (np.isfinite(steer).all() and np.isfinite(speed).all()):
-            raise ConfigurationError(
-                "command: steer_rad / speed_rad_s contain NaN or infinite values; the motion "
-                "controller must never emit them"
-            )
-        return steer, speed
+        return command_arrays(command, self._n)
 
     # -- time step -------------------------------------------------------------------------
     def step(self, command: WheelCommand, dt_s: float) -> PlantState:
