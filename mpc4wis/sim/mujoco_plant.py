@@ -508,8 +508,13 @@ def _ro(values: ArrayLike) -> FloatArray:
     return out
 
 
+def _frozen(values: FloatArray) -> FloatArray:
+    values.setflags(write=False)
+    return values
+
+
 def _yaw(quat: FloatArray) -> float:
-    w, x, y, z = (float(v) for v in quat)
+    w, x, y, z = quat.tolist()
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
@@ -644,9 +649,10 @@ class MujocoPlant:
                 t_s=self._t_s,
                 pose=_ro([float(d.qpos[0]), float(d.qpos[1]), wrap_angle(yaw)]),
                 body_velocity=_ro(body),
-                steer_rad=_ro(d.qpos[self._steer_q]),
-                steer_rate_rad_s=_ro(d.qvel[self._steer_v]),
-                speed_rad_s=_ro(d.qvel[self._drive_v]),
+                # fancy indexing copies already: only the flag to set
+                steer_rad=_frozen(d.qpos[self._steer_q]),
+                steer_rate_rad_s=_frozen(d.qvel[self._steer_v]),
+                speed_rad_s=_frozen(d.qvel[self._drive_v]),
                 scrub_m=self._scrub_m,
             )
         return self._state
@@ -695,8 +701,7 @@ class MujocoPlant:
         self._steer_set = steer_sp[-1].copy()
         self._speed_set = speed_sp[-1].copy()
         qpos, qvel = self._advance(np.hstack([steer_sp, speed_sp]), n_sub)
-        slip = self._slip(qpos, qvel)
-        self._scrub_m += float(np.sqrt((slip * slip).sum(axis=2)).sum()) * h
+        self._scrub_m += float(self._slip_speed(qpos, qvel).sum()) * h
         self._t_s += dt_s
         self._state = None
         return self.state
@@ -741,8 +746,8 @@ class MujocoPlant:
         forces[:, self._drive_v] = s.drive_torque_noise_std_nm * draw[1]
         return forces
 
-    def _slip(self, qpos: FloatArray, qvel: FloatArray) -> FloatArray:
-        """Return each wheel's contact-point slip velocity (K, N, 2) in the world frame [m/s].
+    def _slip_speed(self, qpos: FloatArray, qvel: FloatArray) -> FloatArray:
+        """Return each wheel's contact-point slip speed (K, N) in [m/s].
 
         ``qpos`` (K, nq) and ``qvel`` (K, nv) are the states after K steps. The wheel centre
         moves with the chassis (rigid: ``v + ω × r``); the contact point moves with it
@@ -752,10 +757,9 @@ class MujocoPlant:
         yaw = np.arctan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))[:, None]
         c, s = np.cos(yaw), np.sin(yaw)
         px, py = self._positions[:, 0], self._positions[:, 1]
-        rx, ry = c * px - s * py, s * px + c * py  # (K, N)
         wz = qvel[:, 5:6]
-        vx = qvel[:, 0:1] - wz * ry
-        vy = qvel[:, 1:2] + wz * rx
         heading = yaw + qpos[:, self._steer_q]
         roll = self._radius * qvel[:, self._drive_v]
-        return np.stack([vx - roll * np.cos(heading), vy - roll * np.sin(heading)], axis=2)
+        sx = qvel[:, 0:1] - wz * (s * px + c * py) - roll * np.cos(heading)
+        sy = qvel[:, 1:2] + wz * (c * px - s * py) - roll * np.sin(heading)
+        return np.sqrt(sx * sx + sy * sy)
