@@ -65,7 +65,7 @@ mujoco-runs: $(STAMP)
 	$(BIN)/python benchmarks/mujoco_validation.py --hold 3 --seeds 5 --rounds 5
 	$(BIN)/mpc4wis experiment --scenarios all --configs paper,mpc-osqp,mpc-casadi,mpc-daqp --runs 10 \
 		--jobs 2 --plant mujoco -o docs/mujoco/table2
-	$(BIN)/mpc4wis experiment --scenarios all --configs paper,mpc-osqp,mpc-casadi,mpc-daqp --runs 10 \
+	$(BIN)/mpc4wis experiment --scenarios all --configs paper,mpc-daqp --runs 10 \
 		--jobs 2 --plant mujoco --profile physical -o docs/mujoco/table3
 	$(BIN)/python -m mpc4wis.table_iii docs/mujoco/table2 docs/mujoco/table3 \
 		-o docs/mujoco/table3/table_iii.md

@@ -72,6 +72,7 @@ __all__ = [
     "run_one",
     "run_sweep",
     "summarise",
+    "sweep_table",
     "winner",
 ]
 
@@ -543,7 +544,8 @@ def format_comparison(summary: dict[str, dict[str, dict[str, Any]]], table: str 
     lines.append("")
     lines.append(
         "Median discontinuity count / median travel time [s] per scenario, the paper's "
-        "Table II (Gazebo) in parentheses."
+        + ("Table III (its physical robot)" if table == "robot" else "Table II (Gazebo)")
+        + " in parentheses."
     )
     return "\n".join(lines) + "\n"
 
@@ -776,6 +778,23 @@ def run_sweep(
         for i, r in enumerate(records)
     ]
     summary = summarise(done)
+    table = sweep_table(summary, plant, profile)
+    sweep = SweepResult(records=done, summary=summary, table=table, results=kept)
+    if out is not None:
+        _write(out, sweep, specs, jobs, executor, time.perf_counter() - t0, figures)
+    return sweep
+
+
+def sweep_table(
+    summary: dict[str, dict[str, dict[str, Any]]],
+    plant: str = "kinematic",
+    profile: str = "simulation",
+) -> str:
+    """Return a sweep's ``table.md``: the statistics, the paper's medians beside, the trends.
+
+    Under the ``physical`` profile the paper's Table III (its physical robot) stands
+    beside the medians, else its Table II (Gazebo).
+    """
     title = "Discontinuity count and travel time"
     if (plant, profile) != ("kinematic", "simulation"):
         title += f" ({plant} plant, {profile} profile)"
@@ -783,16 +802,13 @@ def run_sweep(
     physical = profile == "physical"
     comparison = format_comparison(summary, "robot" if physical else "sim")
     if comparison:
-        which = "physical robot's (Table III)" if physical else "Gazebo runs' (Table II)"
+        which = "Table III (its physical robot)" if physical else "Table II (Gazebo)"
         table += f"\n## Medians beside the paper's {which}\n\n" + comparison
     trends = paper_trends(summary)
     if trends:
         which = "III" if physical else "II"
         table += f"\nTrends of the paper's Table {which} (medians):\n\n" + format_trends(trends)
-    sweep = SweepResult(records=done, summary=summary, table=table, results=kept)
-    if out is not None:
-        _write(out, sweep, specs, jobs, executor, time.perf_counter() - t0, figures)
-    return sweep
+    return table
 
 
 def _check_scenario_files(names: Sequence[str]) -> None:

@@ -412,3 +412,17 @@ def _alive(pid):
     except OSError:
         return False
     return state != "Z"
+
+
+def test_a_physical_sweep_is_compared_with_table_iii() -> None:
+    from mpc4wis.experiments import sweep_table
+    from mpc4wis.paper import ROBOT_TABLE_III
+
+    recs = [record("maze", "aug-DWA-2", s, 2, 140.0 + s) for s in range(3)]
+    physical = sweep_table(summarise(recs), "mujoco", "physical")
+    assert "(mujoco plant, physical profile)" in physical
+    assert "Table III (its physical robot)" in physical and "Table II " not in physical
+    paper = ROBOT_TABLE_III["maze"]["aug-DWA-2"]
+    assert f"2.0 / 141.0 ({paper[1]:.1f} / {paper[4]:.1f})" in physical
+    plain = sweep_table(summarise(recs))
+    assert "plant" not in plain.splitlines()[0] and "Table II (Gazebo)" in plain
