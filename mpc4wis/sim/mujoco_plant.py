@@ -608,6 +608,8 @@ class MujocoPlant:
         self._state: PlantState | None = None
         self._steps_cache: dict[tuple[int, float], FloatArray] = {}
         self._check_actuators()
+        self._buffers = (self.data.ctrl, self.data.qfrc_applied, self.data.qpos, self.data.qvel)
+        self._noise_cols = np.concatenate([self._steer_v, self._drive_v])
 
     def _check_actuators(self) -> None:
         """Check the actuators' order that :meth:`step` writes its rows in."""
@@ -722,17 +724,20 @@ class MujocoPlant:
         are written per step (per-index writes would double the Python cost; MuJoCo's
         rollout, measured, costs more than this loop at five steps).
         """
-        mj, m, d = self._mj, self.model, self.data
+        m, d, step = self.model, self.data, self._mj.mj_step
         forces = self._noise(n_sub, m.nv)
         qpos = np.empty((n_sub, m.nq))
         qvel = np.empty((n_sub, m.nv))
+        # MjData's arrays are views of its buffers, fetched once (each attribute access
+        # builds a new view)
+        d_ctrl, d_force, d_qpos, d_qvel = self._buffers
         for j in range(n_sub):
-            d.ctrl[:] = ctrl[j]
+            d_ctrl[:] = ctrl[j]
             if forces is not None:
-                d.qfrc_applied[:] = forces[j]
-            mj.mj_step(m, d)
-            qpos[j] = d.qpos
-            qvel[j] = d.qvel
+                d_force[:] = forces[j]
+            step(m, d)
+            qpos[j] = d_qpos
+            qvel[j] = d_qvel
         return qpos, qvel
 
     def _noise(self, n_sub: int, nv: int) -> FloatArray | None:
@@ -742,8 +747,10 @@ class MujocoPlant:
             return None
         draw = self._rng.standard_normal((2, n_sub, self._n))
         forces = np.zeros((n_sub, nv))
-        forces[:, self._steer_v] = s.steer_torque_noise_std_nm * draw[0]
-        forces[:, self._drive_v] = s.drive_torque_noise_std_nm * draw[1]
+        # one write for both kinds of hinge: [steer torques | drive torques] per sub-step
+        forces[:, self._noise_cols] = np.concatenate(
+            [s.steer_torque_noise_std_nm * draw[0], s.drive_torque_noise_std_nm * draw[1]], axis=1
+        )
         return forces
 
     def _slip_speed(self, qpos: FloatArray, qvel: FloatArray) -> FloatArray:
