@@ -51,6 +51,7 @@ from numpy.typing import ArrayLike
 from mpc4wis.errors import ConfigurationError, Mpc4wisError, check_fields
 from mpc4wis.geometry import FloatArray, wrap_angle
 from mpc4wis.model import Robot, WheelCommand
+from mpc4wis.sim.mujoco_kernels import ramp_controls, slip_speeds
 from mpc4wis.sim.plant import PlantState, command_arrays, initial_steer
 
 if TYPE_CHECKING:
@@ -610,6 +611,10 @@ class MujocoPlant:
         self._check_actuators()
         self._buffers = (self.data.ctrl, self.data.qfrc_applied, self.data.qpos, self.data.qvel)
         self._noise_cols = np.concatenate([self._steer_v, self._drive_v])
+        self._wheel_xy = (
+            np.ascontiguousarray(self._positions[:, 0]),
+            np.ascontiguousarray(self._positions[:, 1]),
+        )
 
     def _check_actuators(self) -> None:
         """Check the actuators' order that :meth:`step` writes its rows in."""
@@ -686,34 +691,40 @@ class MujocoPlant:
         n_sub = max(1, math.ceil(dt_s / self.settings.timestep_s - 1e-9))
         h = dt_s / n_sub
         self.model.opt.timestep = h
-        # The set-points' ramps over the sub-steps (vectorised over k = 1..n_sub), clipped
-        # into the ranges: np.minimum/np.maximum, np.clip's wrapper costs more than the
-        # arithmetic on these few numbers.
-        steps = self._steps(n_sub, h)
-        target = np.minimum(np.maximum(steer_ref, self._lo), self._hi)
-        reach = steps * self._max_rate
-        steer_sp = self._steer_set + np.minimum(
-            np.maximum(target - self._steer_set, -reach), reach
+        # The set-points' ramps over the sub-steps, then the steps, then the slip: the
+        # arithmetic of the period in two compiled calls (mujoco_kernels; a few dozen
+        # small numpy calls otherwise, more dispatch than work).
+        ctrl = np.empty((n_sub, 2 * self._n))
+        ramp_controls(
+            self._steer_set,
+            self._speed_set,
+            steer_ref,
+            speed_ref,
+            self._lo,
+            self._hi,
+            self._max_speed,
+            self._steps(n_sub, h),
+            self._max_rate,
+            self._max_wheel_accel,
+            ctrl,
         )
-        target = np.minimum(np.maximum(speed_ref, -self._max_speed), self._max_speed)
-        reach = steps * self._max_wheel_accel
-        speed_sp = self._speed_set + np.minimum(
-            np.maximum(target - self._speed_set, -reach), reach
-        )
-        self._steer_set = steer_sp[-1].copy()
-        self._speed_set = speed_sp[-1].copy()
-        qpos, qvel = self._advance(np.hstack([steer_sp, speed_sp]), n_sub)
-        self._scrub_m += float(self._slip_speed(qpos, qvel).sum()) * h
+        self._steer_set = ctrl[-1, : self._n].copy()
+        self._speed_set = ctrl[-1, self._n :].copy()
+        qpos, qvel = self._advance(ctrl, n_sub)
+        slip = np.empty((n_sub, self._n))
+        px, py = self._wheel_xy
+        slip_speeds(qpos, qvel, px, py, self._steer_q, self._drive_v, self._radius, slip)
+        self._scrub_m += float(slip.sum()) * h
         self._t_s += dt_s
         self._state = None
         return self.state
 
     def _steps(self, n_sub: int, h: float) -> FloatArray:
-        """Return (and cache) the times ``k h``, k = 1..n_sub, as a column (n_sub, 1) [s]."""
+        """Return (and cache) the times ``k h``, k = 1..n_sub, (n_sub,) in [s]."""
         key = (n_sub, h)
         cached = self._steps_cache.get(key)
         if cached is None:
-            cached = np.arange(1, n_sub + 1, dtype=np.float64)[:, None] * h
+            cached = np.arange(1, n_sub + 1, dtype=np.float64) * h
             self._steps_cache[key] = cached
         return cached
 
@@ -752,21 +763,3 @@ class MujocoPlant:
             [s.steer_torque_noise_std_nm * draw[0], s.drive_torque_noise_std_nm * draw[1]], axis=1
         )
         return forces
-
-    def _slip_speed(self, qpos: FloatArray, qvel: FloatArray) -> FloatArray:
-        """Return each wheel's contact-point slip speed (K, N) in [m/s].
-
-        ``qpos`` (K, nq) and ``qvel`` (K, nv) are the states after K steps. The wheel centre
-        moves with the chassis (rigid: ``v + ω × r``); the contact point moves with it
-        minus the rolling velocity along the wheel's heading.
-        """
-        w, qx, qy, qz = qpos[:, 3], qpos[:, 4], qpos[:, 5], qpos[:, 6]
-        yaw = np.arctan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))[:, None]
-        c, s = np.cos(yaw), np.sin(yaw)
-        px, py = self._positions[:, 0], self._positions[:, 1]
-        wz = qvel[:, 5:6]
-        heading = yaw + qpos[:, self._steer_q]
-        roll = self._radius * qvel[:, self._drive_v]
-        sx = qvel[:, 0:1] - wz * (s * px + c * py) - roll * np.cos(heading)
-        sy = qvel[:, 1:2] + wz * (c * px - s * py) - roll * np.sin(heading)
-        return np.sqrt(sx * sx + sy * sy)
