@@ -36,7 +36,7 @@ def test_the_ramp_kernel_equals_its_twin_bit_for_bit(seed: int, n: int, n_sub: i
 
 @settings(max_examples=200, deadline=None)
 @given(seed=st.integers(0, 2**31), n=st.integers(2, 6), k=st.integers(1, 8))
-def test_the_slip_kernel_equals_its_twin_bit_for_bit(seed: int, n: int, k: int) -> None:
+def test_the_slip_kernel_equals_its_twin(seed: int, n: int, k: int) -> None:
     rng = np.random.default_rng(seed)
     nq, nv = 7 + 2 * n, 6 + 2 * n
     qpos, qvel = rng.normal(size=(k, nq)), rng.normal(size=(k, nv))

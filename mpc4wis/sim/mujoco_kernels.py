@@ -12,8 +12,10 @@ arithmetic in one compiled call each:
     :func:`slip_speeds_reference`.
 
 Both evaluate the same expressions in the same order as their twins (no fused
-multiply-add: numba's default is IEEE arithmetic), and the tests check that they agree
-bit for bit.
+multiply-add: numba's default is IEEE arithmetic). The ramps agree bit for bit; the slip
+too where numpy's sin, cos and atan2 are the C library's (as here: the MuJoCo records in
+``docs/`` were made with the twins and are reproduced exactly), to the last bit where
+numpy uses its own SIMD versions (AVX-512).
 """
 
 from __future__ import annotations
