@@ -67,7 +67,8 @@ mujoco-runs: $(STAMP)
 		--jobs 2 --plant mujoco -o docs/mujoco/table2
 	$(BIN)/mpc4wis experiment --scenarios all --configs paper,mpc-daqp --runs 10 \
 		--jobs 2 --plant mujoco --profile physical -o docs/mujoco/table3
-	$(BIN)/python -m mpc4wis.table_iii docs/mujoco/table2 docs/mujoco/table3 \
+	# exits 1 when a trend fails (the report says which); the target goes on
+	-$(BIN)/python -m mpc4wis.table_iii docs/mujoco/table2 docs/mujoco/table3 \
 		-o docs/mujoco/table3/table_iii.md
 	$(BIN)/python benchmarks/mujoco_speed.py --rounds 3 --json docs/mujoco/speed.json
 
