@@ -356,6 +356,7 @@ def test_spawn_drives_passes_the_world_through(world: bool) -> None:
     )
     if world:
         args.scenario, args.pose_port = "figure-8", 4100
+        args.plant, args.profile = "mujoco", "physical"
     lifetime = _Recorder()
     proc = robot_cli._spawn_drives(args, lifetime)  # type: ignore[arg-type]
     proc.wait(timeout=30.0)
@@ -364,5 +365,9 @@ def test_spawn_drives_passes_the_world_through(world: bool) -> None:
     (cmd,) = lifetime.cmds
     if world:
         assert cmd[-4:] == ["--scenario", "figure-8", "--pose-port", "4100"]
+        assert cmd[cmd.index("--plant") + 1] == "mujoco"
+        assert cmd[cmd.index("--profile") + 1] == "physical"
     else:
         assert "--scenario" not in cmd and "--pose-port" not in cmd
+        # options a caller leaves out are the defaults
+        assert cmd[cmd.index("--plant") + 1] == "kinematic"

@@ -24,7 +24,10 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("tracker", ("tracker", "mpc")),
     ("planning", ("planning", "dwa_reference", "velocity_filter")),
     ("stack", ("stack", "navigator", "executors", "pose")),
-    ("edges", ("io", "sim", "can", "ros2", "experiments", "robustness", "bench", "cli")),
+    (
+        "edges",
+        ("io", "sim", "can", "ros2", "experiments", "robustness", "table_iii", "bench", "cli"),
+    ),
 )
 #: The design card's public faces, importable under these names.
 PUBLIC_FACES = ("model", "constraints", "dwa_reference", "mpc", "flip_manager", "can")
