@@ -690,13 +690,14 @@ class SimulatedDrives:
 def _default_plant(
     robot: Robot, plant_settings: Any, seed: int, initial_pose: ArrayLike
 ) -> Physics:
-    """Return the simulator's plant (imported here so the CAN layer loads without it)."""
+    """Return the simulator's kinematic plant (imported here so the CAN layer loads without it)."""
     try:
-        from mpc4wis.sim.plant import Plant, PlantSettings
+        from mpc4wis.sim.plants import make_plant
     except ImportError as exc:  # pragma: no cover - the plant ships with the package
         raise ConfigurationError(
-            "physics: mpc4wis.sim.plant is not available; pass a physics source"
+            "physics: mpc4wis.sim.plants is not available; pass a physics source"
         ) from exc
-    settings = PlantSettings() if plant_settings is None else plant_settings
-    plant: Physics = Plant(robot, settings, seed=seed, initial_pose=initial_pose)
+    plant: Physics = make_plant(
+        "kinematic", robot, seed=seed, initial_pose=initial_pose, settings=plant_settings
+    )
     return plant

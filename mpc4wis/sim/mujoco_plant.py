@@ -52,7 +52,14 @@ from mpc4wis.errors import ConfigurationError, Mpc4wisError, check_fields
 from mpc4wis.geometry import FloatArray, wrap_angle
 from mpc4wis.model import Robot, WheelCommand
 from mpc4wis.sim.mujoco_kernels import ramp_controls, slip_speeds
-from mpc4wis.sim.plant import PlantState, command_arrays, initial_steer
+from mpc4wis.sim.plant import (
+    PlantState,
+    body_limit_wheel_accel_m_s2,
+    command_arrays,
+    initial_pose_array,
+    initial_steer,
+    read_only,
+)
 
 if TYPE_CHECKING:
     from mpc4wis.planning.costmap import OccupancyGrid
@@ -64,6 +71,7 @@ __all__ = [
     "MujocoUnavailableError",
     "build_mjcf",
     "drive_gain",
+    "free_joint_qpos",
     "mujoco_available",
     "obstacle_boxes",
     "require_mujoco",
@@ -503,9 +511,19 @@ def _obstacle_geoms(grid: OccupancyGrid, border: bool, height_m: float) -> list[
 # ---------------------------------------------------------------------------------------
 # The plant
 # ---------------------------------------------------------------------------------------
-def _ro(values: ArrayLike) -> FloatArray:
-    out = np.array(values, dtype=np.float64)
-    out.setflags(write=False)
+def free_joint_qpos(pose: ArrayLike, height_m: float) -> FloatArray:
+    """Return the chassis' free-joint coordinates (..., 7) of planar poses (..., 3).
+
+    The position ``(x, y, height_m)`` [m] and the unit quaternion ``(w, x, y, z)`` of a
+    turn by the yaw about the vertical.
+    """
+    p = np.asarray(pose, dtype=np.float64)
+    half = 0.5 * p[..., 2]
+    out = np.zeros((*p.shape[:-1], 7))
+    out[..., 0:2] = p[..., 0:2]
+    out[..., 2] = height_m
+    out[..., 3] = np.cos(half)
+    out[..., 6] = np.sin(half)
     return out
 
 
@@ -562,11 +580,7 @@ class MujocoPlant:
             raise ConfigurationError(
                 f"settings: expected MujocoPlantSettings, got {type(settings)!r}"
             )
-        pose = np.asarray(initial_pose, dtype=np.float64)
-        if pose.shape != (3,) or not np.all(np.isfinite(pose)):
-            raise ConfigurationError(
-                f"initial_pose: expected 3 finite numbers (x, y, yaw), got {initial_pose!r}"
-            )
+        pose = initial_pose_array(initial_pose)
         self.robot = robot
         self.settings = settings
         self.seed = int(seed)
@@ -586,9 +600,7 @@ class MujocoPlant:
             self.model.geom_friction[self._wheel_geoms, 0] *= np.clip(scale, 0.2, None)
         # Pose, steering and the servos' set-points at the start.
         d = self.data
-        d.qpos[0:3] = (pose[0], pose[1], float(robot.wheel_radius_m))
-        half = 0.5 * float(pose[2])
-        d.qpos[3:7] = (math.cos(half), 0.0, 0.0, math.sin(half))
+        d.qpos[0:7] = free_joint_qpos(pose, float(robot.wheel_radius_m))
         d.qpos[self._steer_q] = steer0
         d.ctrl[self._steer_act] = steer0
         mujoco.mj_forward(self.model, d)
@@ -599,11 +611,8 @@ class MujocoPlant:
         self._radius = float(robot.wheel_radius_m)
         accel = settings.drive_max_accel_m_s2
         if accel is None:
-            lever = float(np.max(np.linalg.norm(robot.wheel_positions_m, axis=1)))
-            acc = robot.max_body_accel
-            accel = float(math.hypot(acc[0], acc[1]) + acc[2] * lever)
+            accel = body_limit_wheel_accel_m_s2(robot)
         self._max_wheel_accel = accel / self._radius
-        self._positions = np.asarray(robot.wheel_positions_m, dtype=np.float64)
         self._t_s = 0.0
         self._scrub_m = 0.0
         self._state: PlantState | None = None
@@ -611,10 +620,8 @@ class MujocoPlant:
         self._check_actuators()
         self._buffers = (self.data.ctrl, self.data.qfrc_applied, self.data.qpos, self.data.qvel)
         self._noise_cols = np.concatenate([self._steer_v, self._drive_v])
-        self._wheel_xy = (
-            np.ascontiguousarray(self._positions[:, 0]),
-            np.ascontiguousarray(self._positions[:, 1]),
-        )
+        wheels = np.asarray(robot.wheel_positions_m, dtype=np.float64)
+        self._wheel_xy = (np.ascontiguousarray(wheels[:, 0]), np.ascontiguousarray(wheels[:, 1]))
 
     def _check_actuators(self) -> None:
         """Check the actuators' order that :meth:`step` writes its rows in."""
@@ -654,8 +661,8 @@ class MujocoPlant:
             body = (c * vwx + s * vwy, -s * vwx + c * vwy, float(d.qvel[5]))
             self._state = PlantState(
                 t_s=self._t_s,
-                pose=_ro([float(d.qpos[0]), float(d.qpos[1]), wrap_angle(yaw)]),
-                body_velocity=_ro(body),
+                pose=read_only([float(d.qpos[0]), float(d.qpos[1]), wrap_angle(yaw)]),
+                body_velocity=read_only(body),
                 # fancy indexing copies already: only the flag to set
                 steer_rad=_frozen(d.qpos[self._steer_q]),
                 steer_rate_rad_s=_frozen(d.qvel[self._steer_v]),

@@ -251,8 +251,35 @@ def initial_steer(
     return np.clip(steer0, lo, hi)
 
 
-def _ro(values: FloatArray) -> FloatArray:
-    """Return a read-only copy."""
+def initial_pose_array(initial_pose: ArrayLike) -> FloatArray:
+    """Return a plant's start pose ``(x, y, yaw)`` as an array, checked.
+
+    Raises
+    ------
+    ConfigurationError
+        Not three finite numbers.
+    """
+    pose = np.asarray(initial_pose, dtype=np.float64)
+    if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+        raise ConfigurationError(
+            f"initial_pose: expected 3 finite numbers (x, y, yaw), got {initial_pose!r}"
+        )
+    return pose
+
+
+def body_limit_wheel_accel_m_s2(robot: Robot) -> float:
+    """Return the largest wheel rim acceleration the robot's body limits ask for [m/s²].
+
+    The norm of the linear limits plus the yaw limit times the farthest wheel's lever
+    arm: a drive that accelerates this fast never clips a command within the limits.
+    """
+    lever = float(np.max(np.linalg.norm(robot.wheel_positions_m, axis=1)))
+    acc = robot.max_body_accel
+    return float(math.hypot(acc[0], acc[1]) + acc[2] * lever)
+
+
+def read_only(values: ArrayLike) -> FloatArray:
+    """Return a read-only float copy."""
     out = np.array(values, dtype=np.float64)
     out.setflags(write=False)
     return out
@@ -325,11 +352,7 @@ class Plant:
         n = robot.n_wheels
         self._n = n
         self._rng = np.random.default_rng(self.seed)
-        pose = np.asarray(initial_pose, dtype=np.float64)
-        if pose.shape != (3,) or not np.all(np.isfinite(pose)):
-            raise ConfigurationError(
-                f"initial_pose: expected 3 finite numbers (x, y, yaw), got {initial_pose!r}"
-            )
+        pose = initial_pose_array(initial_pose)
         self._lo = np.array(robot.steer_min_rad, dtype=np.float64)
         self._hi = np.array(robot.steer_max_rad, dtype=np.float64)
         steer0 = initial_steer(initial_steer_rad, self._lo, self._hi)
@@ -340,9 +363,7 @@ class Plant:
         self._radius = float(robot.wheel_radius_m)
         accel_m_s2 = settings.drive_max_accel_m_s2
         if accel_m_s2 is None:
-            lever = float(np.max(np.linalg.norm(robot.wheel_positions_m, axis=1)))
-            acc = robot.max_body_accel
-            accel_m_s2 = float(math.hypot(acc[0], acc[1]) + acc[2] * lever)
+            accel_m_s2 = body_limit_wheel_accel_m_s2(robot)
         self.drive_max_accel_rad_s2 = accel_m_s2 / self._radius
         # The least-squares fit of model.forward_kinematics: v = pinv(M) u, with the stacked
         # (2N, 3) contact matrix M; the columns of pinv interleave x0, y0, x1, y1, ...
@@ -473,11 +494,11 @@ class Plant:
         if self._state is None:
             self._state = PlantState(
                 t_s=self._t_s,
-                pose=_ro(np.array([self._x, self._y, self._yaw])),
-                body_velocity=_ro(self._body),
-                steer_rad=_ro(self._z[0]),
-                steer_rate_rad_s=_ro(self._z[1]),
-                speed_rad_s=_ro(self._speed),
+                pose=read_only(np.array([self._x, self._y, self._yaw])),
+                body_velocity=read_only(self._body),
+                steer_rad=read_only(self._z[0]),
+                steer_rate_rad_s=read_only(self._z[1]),
+                speed_rad_s=read_only(self._speed),
                 scrub_m=self._scrub_m,
             )
         return self._state

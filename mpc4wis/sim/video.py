@@ -513,6 +513,7 @@ def _joint_qpos(
     spin: FloatArray,
 ) -> FloatArray:
     """Return the (F, nq) joint positions of the poses, steering and spin angles."""
+    from mpc4wis.sim.mujoco_plant import free_joint_qpos
 
     def adr(name: str) -> int:
         joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
@@ -523,21 +524,10 @@ def _joint_qpos(
     n = robot.n_wheels
     q = np.tile(np.asarray(model.qpos0, dtype=np.float64), (len(pose), 1))
     base = adr("base")
-    q[:, base : base + 2] = pose[:, :2]
-    q[:, base + 2] = float(robot.wheel_radius_m)
-    half = 0.5 * pose[:, 2]
-    q[:, base + 3] = np.cos(half)
-    q[:, base + 4 : base + 6] = 0.0
-    q[:, base + 6] = np.sin(half)
+    q[:, base : base + 7] = free_joint_qpos(pose, float(robot.wheel_radius_m))
     q[:, [adr(f"steer{i}") for i in range(n)]] = steer
     q[:, [adr(f"drive{i}") for i in range(n)]] = spin
     return q
-
-
-def _robot_size(robot: Robot) -> float:
-    """Return the footprint's radius about the robot's centre in [m]."""
-    hull = np.asarray(robot.footprint.hull_m, dtype=np.float64)
-    return float(np.max(np.linalg.norm(hull, axis=1))) + float(robot.footprint.margin_m)
 
 
 def _camera_path(
@@ -553,7 +543,9 @@ def _camera_path(
     vertical field of view.
     """
     if settings.camera == "follow":
-        distance = settings.follow_distance_m or max(1.5, 5.0 * _robot_size(robot))
+        distance = settings.follow_distance_m or max(
+            1.5, 5.0 * robot.footprint.circumscribed_radius_m
+        )
         lookat = np.column_stack([xy, np.full(len(xy), float(robot.wheel_radius_m))])
         return -45.0, distance, lookat
     if grid is not None:
