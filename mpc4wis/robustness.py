@@ -47,6 +47,7 @@ __all__ = [
     "TRACKER_CONFIGS",
     "CaseCheck",
     "RobustnessReport",
+    "at_most_a_third",
     "generate_cases",
     "merge_sweeps",
     "robustness_report",
@@ -57,6 +58,15 @@ __all__ = [
 REFERENCE_CONFIGS: tuple[str, ...] = ("aug-DWA-1", "aug-DWA-2", "aug-DWA-3", "aug-DWA-4")
 #: The configurations the targets apply to.
 TRACKER_CONFIGS: tuple[str, ...] = ("mpc-osqp", "mpc-daqp")
+
+
+def at_most_a_third(mine: float, ref: float) -> bool:
+    """Return True when ``mine`` is at most a third of ``ref``, and 0 where ``ref`` is below 3.
+
+    The targets' rule for stops and wheel flips against the best reference: below three
+    a third is less than one, so only none counts.
+    """
+    return mine == 0 if ref < 3 else mine <= ref / 3.0
 
 
 def generate_cases(
@@ -150,9 +160,7 @@ class CaseCheck:
         return self.travel_time_s / self.ref_travel_time_s
 
     def _third(self, mine: float, ref: float | None) -> bool:
-        if ref is None:
-            return True
-        return mine == 0 if ref < 3 else mine <= ref / 3.0
+        return ref is None or at_most_a_third(mine, ref)
 
     @property
     def discontinuities_ok(self) -> bool:

@@ -17,7 +17,7 @@ states for its physical runs:
   slower recovery from crossings, clutter, a less predictable floor; true of every cell of
   its two tables);
 * the trackers keep beating the best aug-DWA (median discontinuities at most a third of
-  its, median travel time no longer).
+  its, and none where it has fewer than three; median travel time no longer).
 """
 
 from __future__ import annotations
@@ -33,11 +33,11 @@ from typing import Any
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.experiments import format_trends, paper_trends, summarise
 from mpc4wis.paper import PAPER_CONFIG_IDS, paper_row
+from mpc4wis.robustness import REFERENCE_CONFIGS, at_most_a_third
 
 __all__ = ["ProfileComparison", "compare_profiles", "load_sweep", "main"]
 
 Summary = dict[str, dict[str, dict[str, Any]]]
-AUG = ("aug-DWA-1", "aug-DWA-2", "aug-DWA-3", "aug-DWA-4")
 
 
 def load_sweep(path: str | Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
@@ -119,13 +119,13 @@ def _slower_checks(sim: Summary, phys: Summary) -> list[dict[str, Any]]:
 def _tracker_checks(phys: Summary) -> list[dict[str, Any]]:
     out = []
     for scenario, configs in phys.items():
-        augs = [c for c in AUG if c in configs]
+        augs = [c for c in REFERENCE_CONFIGS if c in configs]
         trackers = [c for c in configs if c.startswith("mpc-")]
         if not augs:
             continue
         best_disc = min(_median(phys, scenario, c, "discontinuities") or 0.0 for c in augs)
         times = [_median(phys, scenario, c, "travel_time_s") for c in augs]
-        best_time = min(t for t in times if t is not None) if any(times) else None
+        best_time = min((t for t in times if t is not None), default=None)
         for config in trackers:
             disc = _median(phys, scenario, config, "discontinuities")
             time_s = _median(phys, scenario, config, "travel_time_s")
@@ -137,7 +137,7 @@ def _tracker_checks(phys: Summary) -> list[dict[str, Any]]:
                     "scenario": scenario,
                     "config": config,
                     "values": (disc, best_disc, time_s, best_time),
-                    "ok": disc <= best_disc / 3.0 and time_s <= best_time,
+                    "ok": at_most_a_third(disc, best_disc) and time_s <= best_time,
                 }
             )
     return out
