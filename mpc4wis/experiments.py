@@ -508,6 +508,10 @@ def format_table(summary: dict[str, dict[str, dict[str, Any]]], title: str = "")
     return "\n".join(lines) + "\n"
 
 
+#: The paper's tables a sweep's medians stand beside, by :func:`mpc4wis.paper.paper_row`'s key.
+_PAPER_TABLES = {"sim": "Table II (Gazebo)", "robot": "Table III (its physical robot)"}
+
+
 def format_comparison(summary: dict[str, dict[str, dict[str, Any]]], table: str = "sim") -> str:
     """Return the medians beside the paper's as Markdown, one row per configuration.
 
@@ -544,8 +548,7 @@ def format_comparison(summary: dict[str, dict[str, dict[str, Any]]], table: str 
     lines.append("")
     lines.append(
         "Median discontinuity count / median travel time [s] per scenario, the paper's "
-        + ("Table III (its physical robot)" if table == "robot" else "Table II (Gazebo)")
-        + " in parentheses."
+        f"{_PAPER_TABLES[table]} in parentheses."
     )
     return "\n".join(lines) + "\n"
 
@@ -799,15 +802,14 @@ def sweep_table(
     if (plant, profile) != ("kinematic", "simulation"):
         title += f" ({plant} plant, {profile} profile)"
     table = format_table(summary, title)
-    physical = profile == "physical"
-    comparison = format_comparison(summary, "robot" if physical else "sim")
+    paper = "robot" if profile == "physical" else "sim"
+    comparison = format_comparison(summary, paper)
     if comparison:
-        which = "Table III (its physical robot)" if physical else "Table II (Gazebo)"
-        table += f"\n## Medians beside the paper's {which}\n\n" + comparison
+        table += f"\n## Medians beside the paper's {_PAPER_TABLES[paper]}\n\n" + comparison
     trends = paper_trends(summary)
     if trends:
-        which = "III" if physical else "II"
-        table += f"\nTrends of the paper's Table {which} (medians):\n\n" + format_trends(trends)
+        number = _PAPER_TABLES[paper].split()[1]
+        table += f"\nTrends of the paper's Table {number} (medians):\n\n" + format_trends(trends)
     return table
 
 
