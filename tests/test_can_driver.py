@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -384,3 +385,32 @@ def test_an_answer_that_beats_the_send_returning_is_timed_against_its_own_probe(
     finally:
         drives.close()
         bus.shutdown()
+
+
+def test_endpoint_reads_go_out_together_and_silent_axes_cost_one_timeout(buses: Any) -> None:
+    host, drive = buses
+    settings = CanSettings.default(ROBOT)
+    keys = [(node, endpoint) for node in settings.node_ids for endpoint in (10, 11)]
+    answering = set(settings.node_ids[:3])  # the others are silent
+    with DriveBus(host, settings) as bus:
+        t0 = time.monotonic()
+
+        def play_the_drives() -> None:
+            requests = [CODEC.decode(m) for m in drain(drive, quiet_s=0.05)]
+            # all requests came before any answer: answered one by one, only the first would
+            for r in requests:
+                if r.node_id in answering:
+                    endpoint = int(r.signals["Endpoint_ID"])
+                    drive.send(
+                        CODEC.endpoint_value(r.node_id, endpoint, 100 * r.node_id + endpoint)
+                    )
+
+        player = threading.Thread(target=play_the_drives)
+        player.start()
+        result = bus.read_endpoints(keys, timeout_s=0.3)
+        player.join()
+        elapsed = time.monotonic() - t0
+    assert list(result) == keys
+    for (node, endpoint), raw in result.items():
+        assert raw == (100 * node + endpoint if node in answering else None)
+    assert elapsed < 2.0  # one 0.3 s timeout for all the silent reads, not one each: 3.9 s

@@ -831,7 +831,13 @@ def test_tick_terms_match_the_numpy_tick(name, data):
     assert_close(got.depth0, want.depth0, rtol=1e-12, atol=1e-15)
     assert_close(got.margins, want.margins, rtol=1e-12, atol=1e-15)
     assert_close(got.bound, want.bound, rtol=1e-12, atol=1e-15)
-    assert np.array_equal(got.order, want.order)
+    # the same candidates, visited by the same bounds: two pieces whose bounds differ
+    # only in the last bits (v0 ~ 1e-16 from a boundary) may come in either order
+    assert np.array_equal(np.sort(got.order), np.sort(want.order))
+    assert_close(want.bound[got.order], want.bound[want.order], rtol=1e-12, atol=1e-15)
+    near_ties = np.any(np.diff(want.bound[want.order]) <= 1e-9)
+    if not (near_ties and not np.array_equal(got.bound, want.bound)):
+        assert np.array_equal(got.order, want.order)  # ties broken alike
 
 
 @ALL_ROBOTS

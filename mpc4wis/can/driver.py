@@ -28,7 +28,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -562,19 +562,33 @@ class DriveBus:
         Works while disarmed (a read moves nothing). Blocks until the ``TxSdo`` answer
         arrives or ``timeout_s`` passes; meant for the checks before arming, not the loop.
         """
-        key = (int(node_id), int(endpoint_id))
+        return self.read_endpoints([(node_id, endpoint_id)], timeout_s)[(node_id, endpoint_id)]
+
+    def read_endpoints(
+        self, keys: Sequence[tuple[int, int]], timeout_s: float = 0.1
+    ) -> dict[tuple[int, int], int | None]:
+        """Read several ``(node_id, endpoint_id)`` at once; return each raw value or None.
+
+        Every request goes out before any answer is awaited, so silent drives cost one
+        ``timeout_s`` [s] in all, not one per read. Works while disarmed.
+        """
+        wanted = [(int(n), int(e)) for n, e in keys]
         with self._lock:
-            self._answers.pop(key, None)
-        if not self._send(self.codec.read_endpoint(node_id, endpoint_id), while_closed=True):
-            return None
+            for key in wanted:
+                self._answers.pop(key, None)
+        sent = [
+            key for key in wanted if self._send(self.codec.read_endpoint(*key), while_closed=True)
+        ]
         deadline = time.monotonic() + timeout_s
         with self._answered:
-            while key not in self._answers:
+            while not all(key in self._answers for key in sent):
                 left = deadline - time.monotonic()
                 if left <= 0.0:
-                    return None
+                    break
                 self._answered.wait(left)
-            return self._answers[key][0]
+            return {
+                key: (self._answers[key][0] if key in self._answers else None) for key in wanted
+            }
 
     def write_endpoint(self, node_id: int, endpoint_id: int, raw: int) -> bool:
         """Write the raw 32-bit value of one endpoint of one axis; return True when sent."""

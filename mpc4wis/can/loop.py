@@ -1133,10 +1133,12 @@ class CanLoop:
         if self.endpoints is None:
             return ["no endpoint ids of the drives' firmware ([can].endpoints_file)"]
         enable, timeout = self.endpoints[WATCHDOG_ENABLE], self.endpoints[WATCHDOG_TIMEOUT]
+        raw = self._read(
+            [(axis.node_id, ep.id) for axis in self.can.axes for ep in (enable, timeout)]
+        )
         found: dict[str, list[int]] = {}
         for axis in self.can.axes:
-            raw_on = self._read(axis.node_id, enable.id)
-            raw_t = self._read(axis.node_id, timeout.id)
+            raw_on, raw_t = raw[(axis.node_id, enable.id)], raw[(axis.node_id, timeout.id)]
             problem = watchdog_problem(
                 None if raw_on is None else enable.from_raw(raw_on),
                 None if raw_t is None else timeout.from_raw(raw_t),
@@ -1150,13 +1152,15 @@ class CanLoop:
             for problem, nodes in found.items()
         ]
 
-    def _read(self, node_id: int, endpoint_id: int) -> int | None:
-        """Read an endpoint before arming, asking up to three times (a lost frame)."""
+    def _read(self, keys: list[tuple[int, int]]) -> dict[tuple[int, int], int | None]:
+        """Read endpoints before arming, all at once, asking up to three times (lost frames)."""
+        raw: dict[tuple[int, int], int | None] = dict.fromkeys(keys)
         for _ in range(3):
-            raw = self.drives.read_endpoint(node_id, endpoint_id, timeout_s=0.2)
-            if raw is not None:
-                return raw
-        return None
+            missing = [key for key, value in raw.items() if value is None]
+            if not missing:
+                break
+            raw.update(self.drives.read_endpoints(missing, timeout_s=0.2))
+        return raw
 
     def _confirm_disarm(
         self, clock: Clock, t0: float, cycle: int, events: list[SafetyEvent]
