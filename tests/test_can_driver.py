@@ -413,4 +413,4 @@ def test_endpoint_reads_go_out_together_and_silent_axes_cost_one_timeout(buses: 
     assert list(result) == keys
     for (node, endpoint), raw in result.items():
         assert raw == (100 * node + endpoint if node in answering else None)
-    assert elapsed < 2.0  # one 0.3 s timeout for all the silent reads, not one each: 3.9 s
+    assert elapsed < 2.0  # one 0.3 s timeout for all the silent reads, not one each
