@@ -1,3 +1,4 @@
+import functools
 import os
 
 import matplotlib
@@ -27,3 +28,20 @@ def _codegen_cache(tmp_path_factory):
     os.environ["MPC4WIS_CACHE_DIR"] = str(tmp_path_factory.mktemp("mpc4wis-cache"))
     yield
     os.environ.pop("MPC4WIS_CACHE_DIR", None)
+
+
+@pytest.fixture(scope="session")
+def paper_run():
+    """``paper_run(scenario, planner)``: the paper robot's closed-loop run, seed 0, once.
+
+    The pinned-log test and the planners' own tests check the same runs; each is driven
+    once per session (results are read, never changed).
+    """
+    from mpc4wis.model import Robot
+    from mpc4wis.sim.runner import run_closed_loop
+
+    @functools.cache
+    def run(scenario: str, planner: str):
+        return run_closed_loop(scenario, planner, seed=0, robot=Robot.paper())
+
+    return run

@@ -72,9 +72,9 @@ EXPECTED: dict[str, dict[str, Any]] = json.loads(DATA.read_text()) if DATA.exist
 
 @pytest.mark.parametrize("planner", PLANNERS)
 @pytest.mark.parametrize("scenario", SCENARIOS)
-def test_log_is_bit_identical(scenario: str, planner: str) -> None:
+def test_log_is_bit_identical(scenario: str, planner: str, paper_run) -> None:  # type: ignore[no-untyped-def]
     expected = EXPECTED[f"{scenario}/{planner}"]
-    result = run(scenario, planner)
+    result = paper_run(scenario, planner)
     assert metrics(result) == expected["metrics"]
     assert log_digest(result) == expected["log_sha256"], (
         f"{scenario}/{planner}: the log moved although the metrics did not"

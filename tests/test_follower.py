@@ -11,7 +11,6 @@ from mpc4wis.model import Robot
 from mpc4wis.planning.costmap import Costmap, OccupancyGrid
 from mpc4wis.planning.follower import FollowerSettings, PathFollower
 from mpc4wis.planning.interfaces import Goal, LocalPlanner, PlannerContext
-from mpc4wis.sim.runner import run_closed_loop
 from mpc4wis.sim.scenarios import SCENARIO_NAMES
 
 ROBOT = Robot.paper()
@@ -129,8 +128,8 @@ def test_bad_settings_are_refused() -> None:
 
 
 @pytest.mark.parametrize("scenario", SCENARIO_NAMES)
-def test_follower_reaches_every_goal_without_collision(scenario: str) -> None:
-    result = run_closed_loop(scenario, "follow", "sticky", seed=0)
+def test_follower_reaches_every_goal_without_collision(scenario: str, paper_run) -> None:  # type: ignore[no-untyped-def]
+    result = paper_run(scenario, "follow")  # the sticky policy, seed 0
     assert result.reached, (result.goals_reached, result.n_goals)
     assert result.goals_reached == result.n_goals
     assert result.collisions == 0

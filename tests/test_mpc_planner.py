@@ -268,10 +268,8 @@ def test_registration():
 
 
 @pytest.mark.parametrize("scenario", ["rectangle", "figure-x", "figure-8", "maze"])
-def test_mpc_osqp_reaches_every_goal(scenario):
-    from mpc4wis.sim.runner import run_closed_loop
-
-    result = run_closed_loop(scenario, "mpc-osqp", seed=1)
+def test_mpc_osqp_reaches_every_goal(scenario, paper_run):
+    result = paper_run(scenario, "mpc-osqp")
     summary = result.summary()
     assert result.reached, summary
     assert summary["collisions"] == 0
