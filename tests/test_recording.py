@@ -276,9 +276,11 @@ def test_can_loop_records_wall_clock_rosbag(tmp_path) -> None:
     joints = [m for topic, _, m in messages if topic == "/joint_states"]
     assert np.all(np.abs(joints[-1].position[4:]) > 0.1)  # the drives turned
     odom = [m for topic, _, m in messages if topic == "/odom"]
+    # it moved (how far depends on the host: the script is timed from the loop's start,
+    # and a slow arming eats into its first segment: 4-10 cm seen)
     assert (
         odom[-1].header.frame_id == "odom"
-        and np.hypot(odom[-1].pose.pose.position.x, odom[-1].pose.pose.position.y) > 0.05
+        and np.hypot(odom[-1].pose.pose.position.x, odom[-1].pose.pose.position.y) > 0.01
     )
     est = [m for topic, _, m in messages if topic == "/localization/odom"]
     assert est[-1].header.frame_id == "map"
