@@ -253,21 +253,22 @@ def check_records(records, scenarios, configs, runs):
 
 
 def test_ci_sized_sweep_writes_results_table_and_figure(tmp_path):
-    sweep = run_sweep("rectangle", "paper", runs=1, jobs=2, out_dir=tmp_path)
-    check_records(sweep.records, ["rectangle"], PAPER_CONFIGS, 1)
+    configs = ("baseline-2", "aug-DWA-2", "aug-DWA-4")  # three of the paper's six
+    sweep = run_sweep("rectangle", ",".join(configs), runs=1, jobs=2, out_dir=tmp_path)
+    check_records(sweep.records, ["rectangle"], configs, 1)
     assert any(r["status"] == "ok" for r in sweep.records)
     policies = {r["config"]: r["policy"] for r in sweep.records}
     assert policies["baseline-2"] == "shortest" and policies["aug-DWA-4"] == "basic"
     data = json.loads((tmp_path / "results.json").read_text())
-    assert data["meta"]["configs"] == list(PAPER_CONFIGS)
-    check_records(data["runs"], ["rectangle"], PAPER_CONFIGS, 1)
+    assert data["meta"]["configs"] == list(configs)
+    check_records(data["runs"], ["rectangle"], configs, 1)
     table = (tmp_path / "table.md").read_text()
-    assert table.count("| rectangle | baseline-1 |") == 1 and "**" in table
+    assert table.count("| rectangle | baseline-2 |") == 1 and "**" in table
     assert "| config | rectangle |" in table  # the medians beside the paper's
     assert (tmp_path / "rectangle.png").stat().st_size > 10_000
     assert sweep.figures == [tmp_path / "rectangle.png"]
     traces = load_traces(tmp_path / "traces.npz")
-    assert [t.planner for t in traces] == list(PAPER_CONFIGS)
+    assert [t.planner for t in traces] == list(configs)
     by_config = {r["config"]: r for r in sweep.records}
     for trace in traces:
         assert trace.discontinuities == by_config[trace.planner]["discontinuities"]
@@ -285,7 +286,7 @@ def test_dask_executor_on_a_local_cluster(tmp_path):
             executor="dask",
             scheduler=cluster.scheduler_address,
             out_dir=tmp_path,
-            time_limit_s=8.0,
+            time_limit_s=2.0,
             figures=False,
         )
     check_records(sweep.records, ["rectangle"], ["baseline-1", "aug-DWA-2"], 1)

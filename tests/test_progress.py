@@ -191,7 +191,7 @@ def test_a_planner_that_never_moves_ends_with_the_goal_failed_not_at_the_time_li
 
 
 def test_a_planner_that_rams_a_post_is_stopped_by_the_guard():
-    result = run_closed_loop(parse_scenario(ROOM), Ram(), seed=0)
+    result = run_closed_loop(parse_scenario(ROOM), Ram(), seed=0, time_limit_s=12.0)
     assert result.collisions == 0 and result.min_clearance_m > -0.01
     assert result.guard_stops > 0
     assert not result.reached
