@@ -4,6 +4,9 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= out
+# Python may keep compiled modules (and pytest its rewritten tests): every process the
+# tests start, and each test run, then skips compiling the sources again.
+unexport PYTHONDONTWRITEBYTECODE
 
 .PHONY: demo test lint bench experiments figures robustness mujoco-runs robot-runs ros2-runs notebooks clean
 
@@ -25,8 +28,11 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy mpc4wis
 
+# The tests on the computation run in parallel, one worker per core; those against the
+# wall clock (real-time loops, threads, processes) after them, alone on the machine.
 test: lint
-	$(BIN)/pytest
+	$(BIN)/pytest -n 2 --dist loadfile -m "not slow and not realtime"
+	$(BIN)/pytest -m "not slow and realtime"
 	MPC4WIS_NB_SIZE=ci $(BIN)/pytest --nbmake notebooks/*.ipynb -p no:cacheprovider
 
 # Regenerate each notebook from its jupytext twin (outputs stay out of git).

@@ -51,6 +51,9 @@ from mpc4wis.sim.robot_world import SimWorld
 from mpc4wis.sim.scenarios import Scenario
 from mpc4wis.stack import NavigationStack, StackSettings
 
+#: Against the wall clock (loops, threads, processes): run apart from parallel tests.
+pytestmark = pytest.mark.realtime
+
 ROBOT = Robot.paper()
 #: The shared-host timeouts of tests/test_can_loop.py: the simulated drives, the planner
 #: thread and the loop share two cores with other processes.

@@ -17,6 +17,9 @@ import pytest
 from mpc4wis.can.bus import DEFAULT_MULTICAST_GROUP, InterfaceMulticastBus, open_bus
 from mpc4wis.errors import BusFaultError, ConfigurationError
 
+#: Against the wall clock (loops, threads, processes): run apart from parallel tests.
+pytestmark = pytest.mark.realtime
+
 REPO = Path(__file__).resolve().parents[1]
 
 

@@ -22,6 +22,9 @@ from mpc4wis.can.sources import ScriptedSource, Segment
 from mpc4wis.flip_manager import FlipManager
 from mpc4wis.model import Robot
 
+#: Against the wall clock (loops, threads, processes): run apart from parallel tests.
+pytestmark = pytest.mark.realtime
+
 PAPER = Robot.paper()
 # wheel 3 steers without limits (a range of 2π): its angle is never out of range
 MIXED = dataclasses.replace(

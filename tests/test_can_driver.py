@@ -20,6 +20,9 @@ from mpc4wis.can.protocol import AxisState, Cmd, Codec, ControlMode, InputMode
 from mpc4wis.errors import BusFaultError, ConfigurationError
 from mpc4wis.model import Robot, WheelCommand
 
+#: Against the wall clock (loops, threads, processes): run apart from parallel tests.
+pytestmark = pytest.mark.realtime
+
 ROBOT = Robot.paper()
 CODEC = Codec()
 _channels = itertools.count()

@@ -9,6 +9,9 @@ from mpc4wis.can.faults import FAULTS, Fault, run_fault
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.model import Robot
 
+#: Against the wall clock (loops, threads, processes): run apart from parallel tests.
+pytestmark = pytest.mark.realtime
+
 #: Scheduling slack on a shared CI host [s] (the benchmark uses 20 ms).
 SLACK_S = 0.06
 #: Timeouts for a shared host: the simulated drives run on this process's threads, and a

@@ -51,6 +51,9 @@ from mpc4wis.planning.registry import make_flip_manager, make_planner
 from mpc4wis.sim.plant import Plant, PlantSettings
 from mpc4wis.stack import NavigationStack
 
+#: Against the wall clock (loops, threads, processes): run apart from parallel tests.
+pytestmark = pytest.mark.realtime
+
 ROBOT = Robot.paper()
 #: The paper layout with a feedback timeout of 8 encoder periods instead of 3: the tests run
 #: on a shared 2-core machine where another process can stall ours for a few tens of ms,

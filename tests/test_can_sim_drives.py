@@ -20,6 +20,9 @@ from mpc4wis.errors import ConfigurationError
 from mpc4wis.model import Robot, WheelCommand
 from mpc4wis.sim.plant import PlantSettings
 
+#: Against the wall clock (loops, threads, processes): run apart from parallel tests.
+pytestmark = pytest.mark.realtime
+
 ROBOT = Robot.paper()
 CODEC = Codec()
 _channels = itertools.count()

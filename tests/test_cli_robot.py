@@ -29,9 +29,12 @@ from mpc4wis.can.protocol import Cmd
 from mpc4wis.cli import robot as robot_cli
 from mpc4wis.model import Robot
 
-pytestmark = pytest.mark.skipif(
-    not hasattr(os, "pidfd_open"), reason="needs pidfd_open (Linux >= 5.3) to time the child"
-)
+pytestmark = [
+    pytest.mark.realtime,  # against the wall clock: run apart from parallel tests
+    pytest.mark.skipif(
+        not hasattr(os, "pidfd_open"), reason="needs pidfd_open (Linux >= 5.3) to time the child"
+    ),
+]
 
 REPO = Path(__file__).resolve().parents[1]
 #: How long the drive simulator may outlive a signalled or killed robot [s].

@@ -11,6 +11,9 @@ import pytest
 from mpc4wis.can.bus import open_bus
 from mpc4wis.cli import main
 
+#: Against the wall clock (loops, threads, processes): run apart from parallel tests.
+pytestmark = pytest.mark.realtime
+
 REPO = Path(__file__).resolve().parents[1]
 
 #: A short open-floor course: one goal 0.8 m ahead (a few seconds of driving).

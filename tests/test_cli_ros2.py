@@ -14,6 +14,9 @@ import pytest
 from mpc4wis.cli import main
 from mpc4wis.ros2.participant import CYCLONEDDS_URI, ROS_DOMAIN_ID, loopback_config
 
+#: Against the wall clock (loops, threads, processes): run apart from parallel tests.
+pytestmark = pytest.mark.realtime
+
 REPO = Path(__file__).resolve().parents[1]
 
 

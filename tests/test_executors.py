@@ -26,6 +26,9 @@ from mpc4wis.navigator import Navigator, NavigatorSpec, Plan, PlanRequest
 from mpc4wis.planning.costmap import Costmap, OccupancyGrid
 from mpc4wis.planning.interfaces import Goal, PlannerContext, PlannerOutput
 
+#: Against the wall clock (loops, threads, processes): run apart from parallel tests.
+pytestmark = pytest.mark.realtime
+
 PAPER = Robot.paper()
 OPEN = Costmap(OccupancyGrid.empty((-3.0, -3.0, 3.0, 3.0), 0.05, border_m=0.1))
 GOALS = (Goal(2.0, 0.0, stop=True),)

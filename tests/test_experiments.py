@@ -274,6 +274,7 @@ def test_ci_sized_sweep_writes_results_table_and_figure(tmp_path):
         assert trace.discontinuities == by_config[trace.planner]["discontinuities"]
 
 
+@pytest.mark.realtime  # a cluster of processes, with the scheduler's own timeouts
 def test_dask_executor_on_a_local_cluster(tmp_path):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(
@@ -369,6 +370,7 @@ def _children(pid):
     return out
 
 
+@pytest.mark.realtime  # waits for processes to exit
 @pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="reads /proc")
 def test_a_killed_sweep_leaves_no_worker_running():
     import os

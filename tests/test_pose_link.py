@@ -14,6 +14,9 @@ from mpc4wis.errors import ConfigurationError
 from mpc4wis.io.pose_link import UdpPosePublisher, UdpPoseSource, encode_fix, parse_fix
 from mpc4wis.pose import PoseFix, PoseSource
 
+#: Against the wall clock (loops, threads, processes): run apart from parallel tests.
+pytestmark = pytest.mark.realtime
+
 COV = [[0.01, 0.001, 0.0], [0.001, 0.02, 0.0], [0.0, 0.0, 0.003]]
 
 

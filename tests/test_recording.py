@@ -16,6 +16,9 @@ from mpc4wis.io.recording import (
 )
 from mpc4wis.sim.runner import run_closed_loop
 
+#: Against the wall clock (loops, threads, processes): run apart from parallel tests.
+pytestmark = pytest.mark.realtime
+
 OFFICIAL = {t for t in TOPICS.values() if not t.startswith("mpc4wis_msgs/")}
 
 

@@ -21,6 +21,9 @@ from mpc4wis.ros2.bridge import (
     WallClock,
 )
 
+#: Against the wall clock (loops, threads, processes): run apart from parallel tests.
+pytestmark = pytest.mark.realtime
+
 
 class Endpoint:
     def __init__(self, topic: str) -> None:

@@ -33,6 +33,9 @@ from mpc4wis.ros2.participant import (
     use_loopback_if_unset,
 )
 
+#: Against the wall clock (loops, threads, processes): run apart from parallel tests.
+pytestmark = pytest.mark.realtime
+
 # Before any participant of this process: Cyclone reads its configuration once.
 os.environ[CYCLONEDDS_URI] = loopback_config()
 

@@ -19,6 +19,9 @@ from mpc4wis.sim.robot_world import RecordingPlant, SimWorld
 from mpc4wis.sim.runner import RunSettings, run_closed_loop
 from mpc4wis.sim.world import LocalisationNoise
 
+#: Against the wall clock (loops, threads, processes): run apart from parallel tests.
+pytestmark = pytest.mark.realtime
+
 ROBOT = Robot.paper()
 DT_S = 0.01
 

@@ -13,6 +13,9 @@ from mpc4wis.planning.global_planner import GlobalPlanner
 from mpc4wis.planning.interfaces import Goal, PlannerContext, PlannerOutput
 from mpc4wis.stack import NavigationStack, Sensing, StackSettings, goal_reached
 
+#: Against the wall clock (loops, threads, processes): run apart from parallel tests.
+pytestmark = pytest.mark.realtime
+
 PAPER = Robot.paper()
 OPEN = Costmap(OccupancyGrid.empty((-3.0, -3.0, 3.0, 3.0), 0.05, border_m=0.1))
 STILL = np.zeros(4)
