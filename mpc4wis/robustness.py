@@ -525,11 +525,16 @@ def merge_sweeps(
     copied to ``<out_dir>/generated`` and the merged ``results.json``, ``table.md``, the
     report and the figures are written as :func:`run_generated_sweep` writes them.
 
+    A configuration that a later part ran replaces that configuration's runs in the
+    parts before it: a sweep rerun for one planner after a change merges into the
+    finished sweep (``meta.replaced`` names what was replaced; ``meta.wall_time_s`` is
+    the time all parts took, replaced runs included).
+
     Raises
     ------
     ConfigurationError
         A part without ``results.json``, parts with different generated files, or a run
-        (course, robot, configuration, seed) in two parts.
+        (course, robot, configuration, seed) twice in one part.
     """
     import shutil
 
@@ -551,10 +556,14 @@ def merge_sweeps(
             "merge: the parts were run on different generated courses or robots; merge "
             "only parts of one --generate N --generate-seed S"
         )
-    records = [r for p in payloads for r in p["runs"]]
+    # each configuration from the last part that ran it
+    owner = {c: i for i, p in enumerate(payloads) for c in p["meta"]["configs"]}
+    records = [
+        r for i, p in enumerate(payloads) for r in p["runs"] if owner.get(r["config"], i) == i
+    ]
     keys = [(r["scenario"], r["robot"], r["config"], r["seed"]) for r in records]
     if len(set(keys)) != len(keys):
-        raise ConfigurationError("merge: a run appears in two parts; merge disjoint parts")
+        raise ConfigurationError("merge: a run appears twice in one part")
     records.sort(key=lambda r: (r["scenario"], r["robot"], r["config"], r["seed"]))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -572,10 +581,7 @@ def merge_sweeps(
         "scenarios": [str(courses / Path(s).name) for s in payloads[0]["meta"]["scenarios"]],
         "configs": list(dict.fromkeys(c for p in payloads for c in p["meta"]["configs"])),
         "wall_time_s": sum(p["meta"]["wall_time_s"] for p in payloads),
-        "merged_from": [
-            {"part": d.name, "configs": p["meta"]["configs"], "created": p["meta"]["created"]}
-            for d, p in zip(parts, payloads, strict=True)
-        ],
+        **_provenance(parts, payloads, owner),
     }
     (out / "results.json").write_text(
         json.dumps({"meta": meta, "runs": records}, indent=1, allow_nan=False) + "\n"
@@ -589,6 +595,34 @@ def merge_sweeps(
     if report.checks:
         _figures(out, report, records, robots, worst_figures, seed, {})
     return records, report
+
+
+def _provenance(
+    parts: Sequence[Path], payloads: Sequence[dict[str, Any]], owner: dict[str, int]
+) -> dict[str, list[dict[str, Any]]]:
+    """Return ``merged_from`` (who ran the kept configurations) and ``replaced``.
+
+    A part that was itself merged contributes its own parts' entries.
+    """
+    kept: list[dict[str, Any]] = []
+    replaced: list[dict[str, Any]] = []
+    for i, (part, payload) in enumerate(zip(parts, payloads, strict=True)):
+        meta = payload["meta"]
+        entries = meta.get("merged_from") or [
+            {"part": part.name, "configs": meta["configs"], "created": meta["created"]}
+        ]
+        for entry in entries:
+            mine = [c for c in entry["configs"] if owner.get(c) == i]
+            gone = [c for c in entry["configs"] if owner.get(c) != i]
+            if mine:
+                kept.append({**entry, "configs": mine})
+            if gone:
+                replaced.append({**entry, "configs": gone})
+        replaced.extend(meta.get("replaced") or [])
+    out: dict[str, list[dict[str, Any]]] = {"merged_from": kept}
+    if replaced:
+        out["replaced"] = replaced
+    return out
 
 
 #: The keys of a part's results.json that a merge reads, and of each of its runs.

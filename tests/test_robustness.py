@@ -151,6 +151,22 @@ def test_parts_of_a_generated_sweep_merge_into_one(tmp_path):
         assert rec["travel_time_s"] == ours[rec["config"]]["travel_time_s"]
         assert load_scenario(rec["scenario_file"]).name == rec["scenario"]
     assert (tmp_path / "m" / "robustness.md").exists()
+    meta = json.loads((tmp_path / "m" / "results.json").read_text())["meta"]
+    assert [e["configs"] for e in meta["merged_from"]] == [["aug-DWA-1"], ["mpc-daqp"]]
+    assert "replaced" not in meta
+    # a rerun of one configuration replaces its runs in the merged sweep, in place
+    rerun, _ = run_generated_sweep(tmp_path / "r", 1, "mpc-daqp", **{**common, "runs": 2})
+    m = str(tmp_path / "m")
+    assert main(["experiment", "--merge", m, str(tmp_path / "r"), "--quiet", "-o", m]) == 0
+    data = json.loads((tmp_path / "m" / "results.json").read_text())
+    again = [(r["config"], r["seed"]) for r in data["runs"]]
+    assert sorted(again) == [("aug-DWA-1", 0), ("mpc-daqp", 0), ("mpc-daqp", 1)]
+    by_seed = {r["seed"]: r for r in rerun.records}
+    for rec in data["runs"]:
+        if rec["config"] == "mpc-daqp":
+            assert rec["travel_time_s"] == by_seed[rec["seed"]]["travel_time_s"]
+    assert [e["part"] for e in data["meta"]["merged_from"]] == ["a", "r"]
+    assert data["meta"]["replaced"] == [{**meta["merged_from"][1]}]
     # a part on other courses does not merge
     run_generated_sweep(tmp_path / "c", 1, "follow", **{**common, "families": ["posts"]})
     assert (

@@ -112,7 +112,8 @@ def register(subparsers: Any) -> None:
         default=None,
         metavar="DIR",
         help="merge the OUTPUT directories of parts of one generated sweep (run with "
-        "different --configs, or on other machines) into OUTPUT, with the report",
+        "different --configs, or on other machines) into OUTPUT, with the report; a "
+        "configuration that a later part ran replaces its runs in the parts before",
     )
     add_robot_arguments(parser, multiple=True)
     add_world_arguments(parser)
