@@ -52,7 +52,7 @@ os.environ[CYCLONEDDS_URI] = loopback_config()  # before any participant: loopba
 #: The ROS 2 side: a node with its own participant (no mpc4wis code on the wire path but
 #: the generated message types); rosbags' own CDR decodes the bytes it receives.
 NODE = """
-import json, math, sys, time
+import json, math, select, sys, time
 from rosbags.typesys import Stores, get_typestore
 from mpc4wis.ros2 import convert, messages as m
 from mpc4wis.ros2.participant import Ros2Participant
@@ -68,9 +68,13 @@ with Ros2Participant() as p:
         "diagnostics": p.subscriber("/diagnostics", m.DiagnosticArray),
     }
     {setup}
-    t0 = time.time()
-    while time.time() - t0 < {seconds}:
-        t = time.time() - t0
+    start, t0 = time.time(), None
+    # until the test closes stdin (its run is over), at most {seconds} s; t counts from
+    # the first odometry heard, so the script plays while the run runs however slow it starts
+    while time.time() - start < {seconds} and not select.select([sys.stdin], [], [], 0)[0]:
+        if t0 is None and seen["odom"]:
+            t0 = time.time()
+        t = 0.0 if t0 is None else time.time() - t0
         {each}
         for key, sub in subs.items():
             got = sub.take()
@@ -101,6 +105,7 @@ def ros_node(seconds: float, setup: str = "", each: str = "pass") -> subprocess.
     return subprocess.Popen(
         [sys.executable, "-c", textwrap.dedent(code)],
         env=env,
+        stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -108,7 +113,7 @@ def ros_node(seconds: float, setup: str = "", each: str = "pass") -> subprocess.
 
 
 def finish(node: subprocess.Popen[str]) -> dict:  # type: ignore[type-arg]
-    out, err = node.communicate(timeout=60)
+    out, err = node.communicate(input="", timeout=60)  # closes its stdin: the node ends
     assert node.returncode == 0, err
     return json.loads(out)
 
@@ -138,7 +143,7 @@ def test_the_filter_drives_the_robot_from_a_ros_node_and_publishes_its_state(
     filtered: bool,
     run,  # type: ignore[no-untyped-def]
 ) -> None:
-    node = ros_node(9.0, *TELEOP)
+    node = ros_node(60.0, *TELEOP)
     extra = [] if filtered else ["--no-filter"]
     code, report = run(["--mode", "filter", "--duration-s", "6", *extra])
     seen = finish(node)
