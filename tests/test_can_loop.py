@@ -238,11 +238,18 @@ def assert_nothing_after_disarm(rig: Rig, report: LoopReport) -> None:
 
 
 def drive_setpoints(rig: Rig, since_cycle_t: float) -> list[float]:
-    """Largest |Input_Vel| of every burst of drive set-points sent after a time."""
+    """Largest |Input_Vel| of every burst of drive set-points sent after a time.
+
+    A burst starts at the first drive axis: the sniffer may stamp a burst's frames on
+    either side of the time (a loaded host), and the rest of that one is not a burst.
+    """
+    first = rig.settings.drive_axes[0].node_id  # the order the set-points go out in
     out = []
     burst: list[float] = []
     for t, f in rig.sniffer.host_frames():
         if t < since_cycle_t or f.cmd is not Cmd.SET_INPUT_VEL:
+            continue
+        if not burst and f.node_id != first:
             continue
         burst.append(abs(f.signals["Input_Vel"]))
         if len(burst) == 4:

@@ -26,8 +26,11 @@ HOST = ["--robot", str(REPO / "examples" / "robot_sim_host.toml")]
 
 def run_json(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, dict]:  # type: ignore[type-arg]
     code = main(args)
-    out = capsys.readouterr().out
-    return code, json.loads(out)
+    out, err = capsys.readouterr()
+    try:
+        return code, json.loads(out)
+    except json.JSONDecodeError:
+        pytest.fail(f"exit {code} without a JSON report; stderr: {err[-3000:]}")
 
 
 @pytest.mark.parametrize("executor", ["process", "thread"])

@@ -139,6 +139,9 @@ MISSED_PROBES_TO_FAULT = 3
 #: limit allows) before the feedback counts as implausible.
 PLAUSIBLE_STEER_SLACK_RAD = 0.35
 
+#: The waits of the reads before arming, one per try [s].
+_READ_TIMEOUTS_S = (0.25, 0.5, 1.0)
+
 
 class LoopPhase(enum.Enum):
     """Phase of the loop's state machine."""
@@ -1153,13 +1156,18 @@ class CanLoop:
         ]
 
     def _read(self, keys: list[tuple[int, int]]) -> dict[tuple[int, int], int | None]:
-        """Read endpoints before arming, all at once, asking up to three times (lost frames)."""
+        """Read endpoints before arming, all at once, asking up to three times (lost frames).
+
+        Each try waits longer (0.25, 0.5, 1 s): answers return at once, a busy drive (or
+        host) gets 1.75 s in all, and silent drives are found in that time, not in one
+        wait per read.
+        """
         raw: dict[tuple[int, int], int | None] = dict.fromkeys(keys)
-        for _ in range(3):
+        for timeout_s in _READ_TIMEOUTS_S:
             missing = [key for key, value in raw.items() if value is None]
             if not missing:
                 break
-            raw.update(self.drives.read_endpoints(missing, timeout_s=0.2))
+            raw.update(self.drives.read_endpoints(missing, timeout_s=timeout_s))
         return raw
 
     def _confirm_disarm(
