@@ -707,6 +707,9 @@ def _figures(
     plt.close(fig)
     files = {r["scenario"]: r["scenario_file"] for r in records if r.get("scenario_file")}
     by_name = {r.name: r for r in robots}
+    # the report's figures only: a case no longer among the worst (a merged rerun) has none
+    for old in (out / "worst").glob("*.png"):
+        old.unlink()
     for config in report.configs:
         for case in report.worst(config, k):
             robot = by_name.get(case.robot)

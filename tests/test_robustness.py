@@ -71,6 +71,8 @@ def test_a_case_is_a_course_with_one_robot():
 
 
 def test_a_generated_sweep_writes_replayable_files(tmp_path):
+    (tmp_path / "worst").mkdir()  # a figure of an earlier report: gone with the new one
+    (tmp_path / "worst" / "mpc-daqp-posts-free-999-gone.png").write_bytes(b"")
     sweep, _ = run_generated_sweep(
         tmp_path,
         1,
@@ -91,7 +93,8 @@ def test_a_generated_sweep_writes_replayable_files(tmp_path):
     assert (tmp_path / "robustness.md").read_text().startswith("# Robustness")
     data = json.loads((tmp_path / "robustness.json").read_text())
     assert data["configs"] == ["mpc-daqp"] and len(data["checks"]) == 2
-    assert len(list((tmp_path / "worst").glob("*.png"))) == 1
+    figures = [p.name for p in (tmp_path / "worst").glob("*.png")]
+    assert len(figures) == 1 and figures[0].startswith(f"mpc-daqp-{courses[0].stem}-")
     assert (tmp_path / "time_ratio.png").exists()
 
 
