@@ -31,7 +31,7 @@ lint: $(STAMP)
 # The tests on the computation run in parallel, one worker per core; those against the
 # wall clock (real-time loops, threads, processes) after them, alone on the machine.
 test: lint
-	$(BIN)/pytest -n 2 --dist loadfile -m "not slow and not realtime"
+	$(BIN)/pytest -n auto --dist loadfile -m "not slow and not realtime"
 	$(BIN)/pytest -m "not slow and realtime"
 	MPC4WIS_NB_SIZE=ci $(BIN)/pytest --nbmake notebooks/*.ipynb -p no:cacheprovider
 
