@@ -584,6 +584,7 @@ def _end_child(proc: subprocess.Popen[str]) -> None:
 
 
 def _spawn_drives(args: argparse.Namespace, lifetime: _Lifetime) -> subprocess.Popen[str]:
+    world = world_options(args)
     cmd = [
         sys.executable,
         "-m",
@@ -598,9 +599,9 @@ def _spawn_drives(args: argparse.Namespace, lifetime: _Lifetime) -> subprocess.P
         "--seed",
         str(args.seed),
         "--plant",
-        world_options(args)["plant"],
+        world["plant"],
         "--profile",
-        world_options(args)["profile"],
+        world["profile"],
         "--parent-pid",
         str(os.getpid()),
         "--json",
