@@ -34,6 +34,7 @@ from typing import Any
 import can
 import numpy as np
 
+from mpc4wis.can.bus import open_virtual
 from mpc4wis.can.config import CanSettings
 from mpc4wis.can.driver import DriveBus
 from mpc4wis.can.loop import (
@@ -234,7 +235,7 @@ class _Sniffer:
     """A third node on the bus: the host's frames with their arrival times."""
 
     def __init__(self, channel: str) -> None:
-        self.bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+        self.bus = open_virtual(channel)
         self.frames: list[tuple[float, can.Message]] = []
         self.notifier = can.Notifier(self.bus, [self._on], timeout=0.05)
 
@@ -314,7 +315,7 @@ def run_one(
     source = JumpingSource(world.pose_source())
     channel = f"autonomy-faults-{os.getpid()}-{next(_channels)}"
     sim = SimulatedDrives(
-        can.Bus(interface="virtual", channel=channel, receive_own_messages=False),
+        open_virtual(channel),
         robot,
         settings,
         world.physics,
@@ -323,7 +324,7 @@ def run_one(
         watchdog_s=settings.drive_watchdog_s,
     )
     sniffer = _Sniffer(channel)
-    host = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    host = open_virtual(channel)
     drives = DriveBus(host, settings, own_bus=True)
     state: dict[str, float] = {}
     holder: list[Run] = []

@@ -27,6 +27,7 @@ import contextlib
 import ctypes
 import multiprocessing as mp
 import os
+import select
 import signal
 import threading
 import time
@@ -72,6 +73,10 @@ def _lower_priority() -> None:
     """Make the calling thread (Linux: only it; elsewhere the process) yield the CPU."""
     with contextlib.suppress(OSError, AttributeError):
         os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), PLANNER_NICENESS)
+    # SCHED_BATCH (Linux, no privilege needed): a planner woken by the loop's request does
+    # not preempt the loop, which would otherwise lose its core in the middle of a cycle
+    with contextlib.suppress(OSError, AttributeError):
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
 
 
 class PlanningExecutor(Protocol):
@@ -340,6 +345,7 @@ class ProcessPlanning:
         self.spec = spec
         self._timeout_s = start_timeout_s
         self._conn: Connection | None = None
+        self._poller: Any = None
         self._proc: Any = None
         self._summary: NavigatorSummary | None = None
         self.error: str | None = None
@@ -364,6 +370,11 @@ class ProcessPlanning:
         proc.start()
         theirs.close()
         self._conn, self._proc = ours, proc
+        if hasattr(select, "poll"):
+            # Connection.poll builds a selector on every call (about 30 us, several times
+            # that in a cold 100 Hz cycle); one poll object on the pipe's end costs ~1 us
+            self._poller = select.poll()
+            self._poller.register(ours.fileno(), select.POLLIN)
         if not ours.poll(self._timeout_s):
             self.close()
             raise SolverError(
@@ -425,6 +436,7 @@ class ProcessPlanning:
         if self._conn is not None:
             self._conn.close()
         self._conn = None
+        self._poller = None
         self._proc = None
 
     def _send(self, message: tuple[str, Any]) -> None:
@@ -439,17 +451,23 @@ class ProcessPlanning:
         if conn is None:
             return plans
         try:
-            ready = conn.poll(timeout_s)
+            ready = self._readable(conn, timeout_s)
             while ready:
                 kind, payload = conn.recv()
                 if kind == "plan":
                     plans.append(payload)
                 elif kind == "summary":
                     self._summary = payload
-                ready = conn.poll()
+                ready = self._readable(conn, 0.0)
         except (EOFError, OSError):
             pass
         return plans
+
+    def _readable(self, conn: Connection, timeout_s: float) -> bool:
+        # a closed far end reads as ready too (POLLHUP): recv then raises EOFError
+        if self._poller is None:
+            return bool(conn.poll(timeout_s))
+        return bool(self._poller.poll(timeout_s * 1e3))
 
 
 def make_executor(

@@ -14,7 +14,13 @@ from pathlib import Path
 import can
 import pytest
 
-from mpc4wis.can.bus import DEFAULT_MULTICAST_GROUP, InterfaceMulticastBus, open_bus
+from mpc4wis.can.bus import (
+    DEFAULT_MULTICAST_GROUP,
+    InterfaceMulticastBus,
+    LeanVirtualBus,
+    open_bus,
+    open_virtual,
+)
 from mpc4wis.errors import BusFaultError, ConfigurationError
 
 #: Against the wall clock (loops, threads, processes): run apart from parallel tests.
@@ -146,3 +152,60 @@ def test_datagrams_from_another_interface_are_not_decoded(port: int) -> None:
     assert result["stock_unicast"] and result["stock_group_from_v0"], result
     assert not result["ours_unicast"] and not result["ours_group_from_v0"], result
     assert result["ours_loopback"], result
+
+
+def _fields(msg: can.Message) -> tuple[object, ...]:
+    return (
+        msg.arbitration_id,
+        msg.is_extended_id,
+        msg.is_remote_frame,
+        msg.is_error_frame,
+        msg.channel,
+        msg.dlc,
+        bytes(msg.data),
+        msg.is_fd,
+        msg.is_rx,
+        msg.bitrate_switch,
+        msg.error_state_indicator,
+    )
+
+
+def test_the_lean_virtual_bus_delivers_what_python_cans_virtual_bus_does() -> None:
+    channel = f"lean-{os.getpid()}"
+    lean = open_virtual(channel)
+    plain = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    other = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    try:
+        assert isinstance(open_bus("virtual", channel), LeanVirtualBus)
+        frame = can.Message(arbitration_id=0x2C, data=b"\x01\x02\x03", is_extended_id=False)
+        lean.send(frame)
+        mine, theirs = plain.recv(1.0), other.recv(1.0)
+        assert mine is not None and theirs is not None and mine is not theirs
+        plain.send(frame)  # python-can's own copy, for comparison
+        reference = other.recv(1.0)
+        assert reference is not None
+        assert _fields(mine) == _fields(theirs) == _fields(reference)
+        assert abs(mine.timestamp - reference.timestamp) < 1.0
+        got = lean.recv(1.0)  # the plain bus's frame reaches the lean one too
+        assert got is not None and _fields(got) == _fields(reference)
+        assert lean.recv(0.05) is None  # its own frame did not come back
+        mine.data[0] = 0xFF  # a receiver's copy is its own
+        assert theirs.data[0] == 0x01 and frame.data[0] == 0x01
+    finally:
+        for bus in (lean, plain, other):
+            bus.shutdown()
+    with pytest.raises(can.CanOperationError, match="closed"):
+        lean.send(can.Message(arbitration_id=1, data=b""))
+
+
+def test_a_full_receiver_queue_is_an_error_of_the_lean_bus() -> None:
+    channel = f"lean-full-{os.getpid()}"
+    lean = open_virtual(channel)
+    small = LeanVirtualBus(channel=channel, rx_queue_size=1)
+    try:
+        lean.send(can.Message(arbitration_id=1, data=b"\x00"))
+        with pytest.raises(can.CanOperationError, match="one or more recipients"):
+            lean.send(can.Message(arbitration_id=1, data=b"\x00"), timeout=0.01)
+    finally:
+        lean.shutdown()
+        small.shutdown()

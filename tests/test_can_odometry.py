@@ -34,5 +34,5 @@ def test_each_cycle_is_integrated_once_and_read_by_every_hook() -> None:
     # the drive angles: the trapezoid rule; the odometry: the velocity now held since the last
     np.testing.assert_allclose(second.drive_rad, 0.5 * (a.speed_rad_s + b.speed_rad_s) * dt)
     v, _ = forward_kinematics(robot, b.steer_rad, b.speed_rad_s)
-    np.testing.assert_allclose(second.velocity, v)
+    np.testing.assert_allclose(second.velocity, v, atol=1e-12)
     np.testing.assert_allclose(second.odom_pose, step_pose(np.zeros(3), v, dt))

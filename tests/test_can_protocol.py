@@ -448,3 +448,17 @@ def test_stop_cycles_bound() -> None:
     assert s.stop_cycles_bound(PAPER, 3.75) == 32
     # Never beyond the stop timeout.
     assert s.stop_cycles_bound(PAPER, 1e6) == 100 + 2
+
+
+@pytest.mark.parametrize(("node", "endpoint"), [(0, 0), (3, 250), (63, 0xFFFF)])
+def test_a_read_request_is_the_cantools_frame_made_once(node: int, endpoint: int) -> None:
+    codec = Codec()
+    expected = codec.encode(
+        node, Cmd.RX_SDO, {"Opcode": 0, "Endpoint_ID": endpoint, "Reserved": 0, "Value": 0}
+    )
+    first, again = codec.read_endpoint(node, endpoint), codec.read_endpoint(node, endpoint)
+    for frame in (first, again):
+        assert frame.arbitration_id == expected.arbitration_id and not frame.is_extended_id
+        assert frame.dlc == 4 and bytes(frame.data) == bytes(expected.data[:4])
+    assert first is not again  # every call a frame of its own
+    assert first.data[1:3] == endpoint.to_bytes(2, "little")  # Endpoint_ID after Opcode

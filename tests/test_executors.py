@@ -16,6 +16,7 @@ import pytest
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.executors import (
     EXECUTORS,
+    PLANNER_NICENESS,
     InlinePlanning,
     ProcessPlanning,
     ThreadPlanning,
@@ -251,3 +252,17 @@ def test_threads_do_not_leak() -> None:
     ex.start()
     ex.close()
     assert threading.active_count() == before
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="SCHED_BATCH is Linux's")
+def test_a_planning_process_is_niced_and_does_not_preempt_the_loop() -> None:
+    ex = ProcessPlanning(spec())
+    ex.start()
+    try:
+        assert ex.pid is not None
+        assert os.sched_getscheduler(ex.pid) == os.SCHED_BATCH
+        assert os.getpriority(os.PRIO_PROCESS, ex.pid) >= min(PLANNER_NICENESS, 19)
+        ex.submit(request(0.0, x=0.3))
+        assert wait_plan(ex).error is None  # the pipe's poll object sees the plan
+    finally:
+        ex.close()

@@ -10,6 +10,7 @@ from mpc4wis.errors import ConfigurationError, Mpc4wisError
 from mpc4wis.model import (
     BRANCH_FORWARD,
     BRANCH_REVERSED,
+    BodyVelocityFit,
     Robot,
     branches_from_wheel_state,
     contact_velocities,
@@ -269,3 +270,26 @@ def test_unknown_policy_and_bad_velocity() -> None:
         inverse_kinematics(PAPER, np.zeros(2))
     with pytest.raises(ConfigurationError, match="NaN"):
         contact_velocities(PAPER, [np.nan, 0, 0])
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    robots(),
+    arrays(np.float64, (2, 4), elements=st.floats(-3.0, 3.0)),
+    arrays(np.float64, (2, 4), elements=st.floats(-40.0, 40.0)),
+)
+def test_the_fit_of_one_robot_is_forward_kinematics(
+    robot: Robot, steer: np.ndarray, speed: np.ndarray
+) -> None:
+    fit = BodyVelocityFit(robot)
+    for s, w in ((steer[0], speed[0]), (steer, speed)):  # one sample and a batch
+        v, residual = fit(s, w)
+        v_ref, residual_ref = forward_kinematics(robot, s, w)
+        assert v.shape == v_ref.shape and residual.shape == residual_ref.shape
+        np.testing.assert_allclose(v, v_ref, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(residual, residual_ref, rtol=1e-12, atol=1e-12)
+
+
+def test_the_fit_says_which_shapes_it_expected() -> None:
+    with pytest.raises(ConfigurationError, match="expected 4 values per sample"):
+        BodyVelocityFit(PAPER)(np.zeros(3), np.zeros(4))

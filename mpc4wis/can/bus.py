@@ -9,14 +9,17 @@ from __future__ import annotations
 
 import errno
 import ipaddress
+import queue
 import socket
 import struct
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
 import can
 from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus, UdpMulticastBus
+from can.interfaces.virtual import VirtualBus
 
 from mpc4wis.errors import BusFaultError, ConfigurationError
 
@@ -26,7 +29,9 @@ __all__ = [
     "DEFAULT_MULTICAST_PORT",
     "INTERFACES",
     "InterfaceMulticastBus",
+    "LeanVirtualBus",
     "open_bus",
+    "open_virtual",
 ]
 
 #: Interfaces the commands accept.
@@ -196,6 +201,52 @@ def _open_multicast(group: str, port: int, interface: str) -> InterfaceMulticast
         ) from exc
 
 
+class LeanVirtualBus(VirtualBus):
+    """python-can's in-process ``virtual`` bus, each frame copied without ``deepcopy``.
+
+    It joins the same channels as ``can.Bus(interface="virtual")`` and hands every other
+    bus on the channel its own copy of a frame, stamped on sending, as that one does. Its
+    copy is one :class:`can.Message` made field by field (about 1.3 us here against
+    7.7 us for python-can's ``deepcopy``; in a cold 100 Hz cycle several times that, and
+    the loop and the simulated drives send eight to sixteen frames a cycle).
+    """
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Send ``msg`` to every other bus on the channel (CanOperationError: a full queue)."""
+        self._check_if_open()
+        timestamp = msg.timestamp if self.preserve_timestamps else time.time()
+        data = bytes(msg.data)
+        all_sent = True
+        for bus_queue in self.channel:
+            if bus_queue is self.queue and not self.receive_own_messages:
+                continue
+            copy = can.Message(
+                timestamp=timestamp,
+                arbitration_id=msg.arbitration_id,
+                is_extended_id=msg.is_extended_id,
+                is_remote_frame=msg.is_remote_frame,
+                is_error_frame=msg.is_error_frame,
+                channel=self.channel_id,
+                dlc=msg.dlc,
+                data=bytearray(data),
+                is_fd=msg.is_fd,
+                is_rx=bus_queue is not self.queue,
+                bitrate_switch=msg.bitrate_switch,
+                error_state_indicator=msg.error_state_indicator,
+            )
+            try:
+                bus_queue.put(copy, block=True, timeout=timeout)
+            except queue.Full:
+                all_sent = False
+        if not all_sent:
+            raise can.CanOperationError("Could not send message to one or more recipients")
+
+
+def open_virtual(channel: str = "mpc4wis") -> LeanVirtualBus:
+    """Open the in-process bus ``channel`` (:class:`LeanVirtualBus`; own frames not received)."""
+    return LeanVirtualBus(channel=channel, receive_own_messages=False)
+
+
 def open_bus(
     interface: str,
     channel: str | None,
@@ -224,9 +275,7 @@ def open_bus(
         When the interface cannot be opened (e.g. ``can0`` does not exist or is down).
     """
     if interface == "virtual":
-        return can.Bus(
-            interface="virtual", channel=channel or "mpc4wis", receive_own_messages=False
-        )
+        return open_virtual(channel or "mpc4wis")
     if interface == "udp_multicast":
         return _open_multicast(channel or DEFAULT_MULTICAST_GROUP, port, multicast_interface)
     if interface == "socketcan":

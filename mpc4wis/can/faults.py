@@ -24,10 +24,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-import can
 import numpy as np
 from numpy.typing import ArrayLike
 
+from mpc4wis.can.bus import open_virtual
 from mpc4wis.can.config import CanSettings
 from mpc4wis.can.driver import DriveBus
 from mpc4wis.can.loop import (
@@ -318,8 +318,8 @@ def run_fault(
     base = CanSettings.default(robot) if settings is None else settings
     can_settings = replace(base, control_rate_hz=float(rate_hz))
     channel = f"faults-{os.getpid()}-{next(_channels)}"
-    host_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-    sim_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    host_bus = open_virtual(channel)
+    sim_bus = open_virtual(channel)
     sim = SimulatedDrives(
         sim_bus,
         robot,

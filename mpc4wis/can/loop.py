@@ -3,7 +3,7 @@
 :class:`CanLoop` runs on absolute deadlines (``next_deadline += period`` on
 :func:`time.perf_counter`; it sleeps until ``spin_s`` before the deadline and busy-waits the
 rest). Every cycle it reads the newest feedback from the :class:`~mpc4wis.can.driver.DriveBus`,
-checks it, integrates the odometry (least-squares :func:`mpc4wis.model.forward_kinematics`
+checks it, integrates the odometry (the least-squares fit of :class:`mpc4wis.model.BodyVelocityFit`
 of the measured wheel state), steps the :class:`~mpc4wis.stack.NavigationStack` (the same
 stack the simulator runs: its planners or a velocity source, and the flip manager) with
 that state and sends the wheel command it returns.
@@ -89,6 +89,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mpc4wis.can.autonomy import LoopSensing, StatusLine, mission_summary
+from mpc4wis.can.bus import open_virtual
 from mpc4wis.can.config import CanSettings, load_robot_file
 from mpc4wis.can.driver import BusCounters, DriveBus, FeedbackSnapshot
 from mpc4wis.can.endpoints import (
@@ -102,7 +103,7 @@ from mpc4wis.can.sources import ScriptedSource, Segment
 from mpc4wis.errors import BusFaultError, ConfigurationError
 from mpc4wis.flip_manager import FlipManager
 from mpc4wis.geometry import FloatArray
-from mpc4wis.model import Robot, WheelCommand, forward_kinematics
+from mpc4wis.model import BodyVelocityFit, Robot, WheelCommand
 from mpc4wis.navigator import PlanRequest
 from mpc4wis.pose import FusionSettings, PoseSource
 from mpc4wis.stack import NavigationStack, StackSettings, VelocitySource
@@ -712,6 +713,7 @@ class CanLoop:
             endpoints = EndpointTable.from_json(drives.settings.endpoints_file)
         self.endpoints = endpoints
         self.robot = robot
+        self._fit = BodyVelocityFit(robot)
         self.drives = drives
         self.can = drives.settings
         self.stack = stack
@@ -986,7 +988,7 @@ class CanLoop:
                     self.drives.probe_latency(probe_id, self.can.max_feedback_latency_s)
 
             if self.phase in (LoopPhase.RUNNING, LoopPhase.STOPPING, LoopPhase.STOP_ALL):
-                v_meas, residual = forward_kinematics(self.robot, snap.steer_rad, snap.speed_rad_s)
+                v_meas, residual = self._fit(snap.steer_rad, snap.speed_rad_s)
                 jump = sensing.update(now, v_meas, float(np.max(residual)), dt)
                 pose = sensing.pose_now
                 if jump is not None and FaultKind.POSE_JUMP not in reported:
@@ -1554,8 +1556,6 @@ def run_virtual(
     ``physics`` is the drives' plant (e.g. ``SimWorld.physics``), ``pose_source``,
     ``initial_pose`` and ``status`` go to :class:`CanLoop`.
     """
-    import can
-
     from mpc4wis.can.sim_drives import SimulatedDrives
 
     settings = CanSettings.default(robot) if can_settings is None else can_settings
@@ -1565,8 +1565,8 @@ def run_virtual(
         else velocity_stack(robot, mission, settings, flip_manager)
     )
     channel = channel or f"mpc4wis-{os.getpid()}-{time.monotonic_ns()}"
-    host_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-    sim_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    host_bus = open_virtual(channel)
+    sim_bus = open_virtual(channel)
     sim = SimulatedDrives(
         sim_bus,
         robot,

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from mpc4wis.geometry import FloatArray, step_pose
-from mpc4wis.model import forward_kinematics
+from mpc4wis.model import BodyVelocityFit
 
 if TYPE_CHECKING:
     from mpc4wis.can.loop import CycleInfo
@@ -84,6 +84,7 @@ class WheelOdometry:
 
     def __init__(self, robot: Robot) -> None:
         self.robot = robot
+        self._fit = BodyVelocityFit(robot)
         self.state: WheelState | None = None
 
     def update(self, info: CycleInfo) -> WheelState:
@@ -98,7 +99,7 @@ class WheelOdometry:
         t = float(info.t_s)
         steer = np.array(snap.steer_rad, dtype=np.float64)
         speed = np.array(snap.speed_rad_s, dtype=np.float64)
-        v, _ = forward_kinematics(self.robot, steer, speed)
+        v, _ = self._fit(steer, speed)
         velocity = np.asarray(v, dtype=np.float64)
         if last is None:
             rate, drive, odom = np.zeros_like(steer), np.zeros_like(speed), np.zeros(3)

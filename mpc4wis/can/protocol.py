@@ -445,6 +445,9 @@ class Codec:
         self._fast_vel = fast[Cmd.SET_INPUT_VEL]
         self._pos_length = self._by_cmd[int(Cmd.SET_INPUT_POS)].length
         self._vel_length = self._by_cmd[int(Cmd.SET_INPUT_VEL)].length
+        # a read request is a constant per (node, endpoint): encoded by cantools once (the
+        # loop's latency probe sends one to every axis ten times a second)
+        self._reads: dict[tuple[int, int], tuple[int, bytes]] = {}
 
     def message(self, cmd: Cmd) -> DbcMessage:
         """Return the database message of ``cmd``."""
@@ -567,14 +570,16 @@ class Codec:
 
     def read_endpoint(self, node_id: int, endpoint_id: int) -> can.Message:
         """Return an ``RxSdo`` read request (4 bytes, as ODrive's own tools send it)."""
-        frame = self.encode(
-            node_id,
-            Cmd.RX_SDO,
-            {"Opcode": 0, "Endpoint_ID": int(endpoint_id), "Reserved": 0, "Value": 0},
-        )
-        frame.data = frame.data[:4]
-        frame.dlc = 4
-        return frame
+        key = (int(node_id), int(endpoint_id))
+        known = self._reads.get(key)
+        if known is None:
+            frame = self.encode(
+                node_id,
+                Cmd.RX_SDO,
+                {"Opcode": 0, "Endpoint_ID": key[1], "Reserved": 0, "Value": 0},
+            )
+            known = self._reads[key] = (frame.arbitration_id, bytes(frame.data[:4]))
+        return can.Message(arbitration_id=known[0], is_extended_id=False, data=known[1], dlc=4)
 
     def write_endpoint(self, node_id: int, endpoint_id: int, raw: int) -> can.Message:
         """Return an ``RxSdo`` write of the raw 32-bit value ``raw``."""
