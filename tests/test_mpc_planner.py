@@ -180,16 +180,17 @@ def test_an_obstacle_ahead_stops_the_robot():
 
 
 @pytest.mark.parametrize("start_x", [0.78, 0.80, 0.83])
-def test_a_slow_approach_to_a_wall_keeps_half_the_margin(start_x):
-    # Start inside the margin (footprint + 5 cm) and creep on: the slowest try must stop
-    # with half the margin left, wherever the pose falls on the costmap's cells.
+def test_a_slow_approach_to_a_wall_keeps_the_margin(start_x):
+    # Start near the margin (footprint + 9 cm) and creep on: the slowest try must stop
+    # with the margin left (it stands for the pose estimate's error, which a slower plan
+    # does not shrink), wherever the pose falls on the costmap's cells.
     grid = OccupancyGrid.empty((-5.0, -5.0, 5.0, 5.0), 0.05, border_m=0.1)
     wall = Costmap(grid.with_rectangles([(1.2, -2.0, 1.4, 2.0)]))
     settings = MpcPlannerSettings()
     planner = MpcPlanner(PAPER, settings=settings)
     pose, v = np.array([start_x, 0.0, 0.0]), np.array([0.05, 0.0, 0.0])
     ctx = context(pose=pose, velocity=v, costmap=wall)
-    floor = ctx.footprint_radius_m + 0.5 * settings.collision_margin_m
+    floor = ctx.footprint_radius_m + settings.collision_margin_m
     start = float(wall.clearance_at(pose[None, :2], "bilinear")[0])
     for k in range(80):
         out = planner.plan(context(pose=pose, velocity=v, costmap=wall, t_s=0.2 * k))
@@ -226,6 +227,23 @@ def test_a_leg_request_the_controller_does_not_take_is_dropped():
     assert late.info.get("leg_flip") is None
     again = planner.plan(context(pose=(0.0, 0.0, math.pi), goal=goal, t_s=1.4))
     assert again.info.get("leg_flip") is None and planner.leg_requests_dropped == 1
+
+
+def test_a_flip_request_whose_command_comes_too_close_is_not_sent():
+    # the leg needs the reversed branches; its creep towards the wall 10 cm ahead would
+    # take the footprint inside the margin: no request, the leg goes on these branches
+    grid = OccupancyGrid.empty((-5.0, -5.0, 5.0, 5.0), 0.05, border_m=0.1)
+    wall = Costmap(grid.with_rectangles([(0.4, -2.0, 0.6, 2.0)]))
+    goal = Goal(3.0, 0.0, yaw_rad=math.pi)
+    planner = MpcPlanner(PAPER)
+    out = planner.plan(context(pose=(0.0, 0.0, math.pi), goal=goal, costmap=wall))
+    assert out.branches is None
+    assert planner.flip_requests_blocked == 1 and planner.leg_requests_dropped == 1
+    again = planner.plan(context(pose=(0.0, 0.0, math.pi), goal=goal, costmap=wall, t_s=0.2))
+    assert again.branches is None and again.info.get("leg_flip") is None
+    # in the open the same leg asks for the flip
+    free = MpcPlanner(PAPER).plan(context(pose=(0.0, 0.0, math.pi), goal=goal))
+    assert free.branches is not None
 
 
 @pytest.mark.parametrize("travel_deg", [0, 45, 90, 135, 180, -45, -90, -135])

@@ -121,7 +121,9 @@ class MpcPlannerSettings:
         the pose estimate's error near obstacles: the simulator's localisation (2 cm bias
         and 1 cm jitter per axis, 1σ) put the footprint 5 cm closer than estimated. Of the
         16 generated runs that had touched, 15 touched again with 0.05 m, 5 with 0.07 m and
-        none with 0.09 m (some of them 10-20 % slower).
+        none with 0.09 m (some of them 10-20 % slower). Every try of the check keeps all of
+        it (the slower ones and the escape too: a slower plan does not make the estimate
+        better), and so does the command of a flip request.
     goal_yaw_distance_m
         Within this distance [m] of a goal with a heading that is passed without a stop,
         the robot turns to that heading (a goal with a stop: at rest).
@@ -417,6 +419,7 @@ class MpcPlanner:
         self.collision_slowdowns = 0
         self.collision_stops = 0
         self.collision_escapes = 0
+        self.flip_requests_blocked = 0
 
     # -- the reference -------------------------------------------------------------------
     def reference(
@@ -785,6 +788,21 @@ class MpcPlanner:
         assert self.tracker is not None
         self.tracker.reset()
 
+    def _drop_leg(self) -> None:
+        """Drive this goal's leg on the present branches (its switch is not asked for)."""
+        if self._leg is not None:
+            self._leg = (self._leg[0], None)
+            self.leg_requests_dropped += 1
+
+    def _drop_request(self) -> None:
+        """Forget the pending flip request (its command no longer keeps clear)."""
+        if self._leg_request:
+            self._drop_leg()
+        self._request = None
+        self._leg_request = False
+        assert self.tracker is not None
+        self.tracker.reset()
+
     def _turn_stalled(self, context: PlannerContext, aligning: bool, info: dict[str, Any]) -> bool:
         """Return True when the final manoeuvre at a goal has stalled for ``stall_time_s``.
 
@@ -855,18 +873,26 @@ class MpcPlanner:
         assert self.tracker is not None and self.advisor is not None
         s = self.settings
         tracker = self.tracker
-        # a pending flip request: repeat it until the controller has switched
+        # a pending flip request: repeat it until the controller has switched (while its
+        # command keeps the footprint clear: else it is dropped, see _flip_output)
         if self._request is not None:
-            return self._flip_output(context, self._request[0], ref, info, start)
+            out = self._flip_output(context, self._request[0], ref, info, start)
+            if out is not None:
+                return out
+            self._drop_request()
         v0 = self._start_velocity(context, branches)
         leg = info.get("leg_flip")
-        if leg is not None and self._resting(context):
+        wanted_leg = self._leg is not None and self._leg[1] == leg  # not dropped above
+        if leg is not None and wanted_leg and self._resting(context):
             # at rest: the flip is a reposition of the wheels; a creep along the travel
             # that only the new branches realise makes the controller take them
             creep = np.tile(self._leg_creep(context.robot, leg, info), (len(ref), 1))
-            self._request = (leg, context.t_s)
-            self._leg_request = True
-            return self._flip_output(context, leg, creep, info, start)
+            out = self._flip_output(context, leg, creep, info, start)
+            if out is not None:
+                self._request = (leg, context.t_s)
+                self._leg_request = True
+                return out
+            self._drop_leg()
         sol = tracker.solve(v0, ref, branches, shift_steps=step)
         sol, collision = self._checked(context, v0, ref, branches, sol)
         info = {**info, "collision": collision}
@@ -882,10 +908,14 @@ class MpcPlanner:
             info["flip_cost"] = advice.flip_cost
             if advice.request is not None:
                 wanted = tuple(int(b) for b in advice.request)
-                self._request = (wanted, context.t_s)
-                self._leg_request = False
-                return self._flip_output(context, wanted, ref, info, start)
-        command = sol.command if sol.fallback else sol.horizon[step - 1]
+                out = self._flip_output(context, wanted, ref, info, start)
+                if out is not None:
+                    self._request = (wanted, context.t_s)
+                    self._leg_request = False
+                    return out
+        # the plan's velocity at the end of this planning period, also for a fallback's
+        # stop (its first step, held for the period, braked at a quarter of its rate)
+        command = sol.horizon[step - 1]
         return PlannerOutput(
             velocity=np.array(command, dtype=np.float64),
             horizon=sol.horizon.copy(),
@@ -909,14 +939,24 @@ class MpcPlanner:
         ref: FloatArray,
         info: dict[str, Any],
         start: float,
-    ) -> PlannerOutput:
-        """Ask for ``wanted`` with a command that those branches realise and these do not."""
+    ) -> PlannerOutput | None:
+        """Ask for ``wanted`` with a command that those branches realise and these do not.
+
+        None when that command, held over the horizon, does not keep the footprint clear
+        (:meth:`_clear`, the tracked plans' rule): the controller drives it as it is, or on
+        the present branches with the wheels swinging when it does not take the request,
+        so it is checked like any other command.
+        """
         assert self.advisor is not None
         pricing = self.advisor.tracker
         sol = pricing.solve(np.zeros(3), ref, wanted, linearisation=ref, update_state=False)
         # A command on the far side of the present set: the reference if the new branches
         # realise it, else the priced plan's end (inside the new set).
         v = ref[0] if in_smooth_set(context.robot, ref[0], wanted) else sol.horizon[-1]
+        held = np.tile(np.asarray(v, dtype=np.float64), (len(ref), 1))
+        if not self._clear(context)(held, self.settings.collision_margin_m):
+            self.flip_requests_blocked += 1
+            return None
         return PlannerOutput(
             velocity=np.array(v, dtype=np.float64),
             horizon=sol.horizon.copy(),
@@ -925,22 +965,16 @@ class MpcPlanner:
             info={**info, "status": "flip-request", "requested_branches": wanted},
         )
 
-    def _checked(
-        self,
-        context: PlannerContext,
-        v0: FloatArray,
-        ref: FloatArray,
-        branches: tuple[int, ...],
-        sol: TrackerSolution,
-    ) -> tuple[TrackerSolution, str]:
-        """Check the predicted horizon against the costmap; slow down or stop before contact."""
-        assert self.tracker is not None
-        s = self.settings
-        dt = s.tracker.problem.dt_s
-        pose = np.asarray(context.pose, dtype=np.float64)
-        need = s.collision_margin_m
-        footprint, costmap = context.footprint, context.costmap
+    def _clear(self, context: PlannerContext) -> Callable[[FloatArray, float], bool]:
+        """Return ``clear(horizon, limit)``, the collision check of a horizon from the pose.
 
+        Clear when every predicted footprint keeps ``limit`` [m] from the obstacles; when
+        the footprint is already closer than that, when the horizon moves it away (never
+        closer, and clearly clearer at its end).
+        """
+        dt = self.settings.tracker.problem.dt_s
+        pose = np.asarray(context.pose, dtype=np.float64)
+        footprint, costmap = context.footprint, context.costmap
         # Bilinear (inside the footprint's look-up): the nearest cell's clearance moves in
         # steps of half a cell, and a slow approach can stay on one step until contact.
         here = float(footprint.clearance(costmap, pose[None])[0])
@@ -955,15 +989,36 @@ class MpcPlanner:
             # let the robot creep along a wall on the pose estimate's drift into contact.
             return bool(np.all(gap >= here - 1e-3) and gap[-1] >= min(limit, here + 0.01))
 
+        return clear
+
+    def _checked(
+        self,
+        context: PlannerContext,
+        v0: FloatArray,
+        ref: FloatArray,
+        branches: tuple[int, ...],
+        sol: TrackerSolution,
+    ) -> tuple[TrackerSolution, str]:
+        """Check the predicted horizon against the costmap; slow down or stop before contact.
+
+        Every try keeps the whole margin: it stands for the pose estimate's error, which a
+        slower plan does not shrink (with half of it in the slowest try and the escape,
+        the generated bays' contacts came from plans the estimate put 45-60 mm clear, with
+        the estimate 50-85 mm off towards the wall).
+        """
+        assert self.tracker is not None
+        s = self.settings
+        pose = np.asarray(context.pose, dtype=np.float64)
+        need = s.collision_margin_m
+        clear = self._clear(context)
         if clear(sol.horizon, need):
             return sol, "clear"
-        # slower; the slowest try keeps half the margin (the pose is an estimate) and turns
-        # slower too (a turning footprint's corners sweep towards obstacles)
-        slowest = 0.5 * s.collision_margin_m
-        for scale, gap in (((0.5, 0.5, 1.0), need), ((0.2, 0.2, 0.2), slowest)):
+        # slower, and the slowest try turns slower too (a turning footprint's corners
+        # sweep towards obstacles)
+        for scale in ((0.5, 0.5, 1.0), (0.2, 0.2, 0.2)):
             # a re-solve at the same instant: the warm starts need no shift
             slower = self.tracker.solve(v0, ref * np.array(scale), branches, shift_steps=0)
-            if clear(slower.horizon, gap):
+            if clear(slower.horizon, need):
                 self.collision_slowdowns += 1
                 return slower, "slowed"
         away = free_direction(context)
@@ -974,10 +1029,11 @@ class MpcPlanner:
                 [c * away[0] + sn * away[1], -sn * away[0] + c * away[1], 0.0]
             )
             escape = self.tracker.solve(v0, np.tile(body, (len(ref), 1)), branches, shift_steps=0)
-            if clear(escape.horizon, slowest):
+            if clear(escape.horizon, need):
                 self.collision_escapes += 1
                 return escape, "escape"
         self.collision_stops += 1
+        dt = s.tracker.problem.dt_s
         horizon = fallback_horizon(context.robot, v0, s.tracker.problem.horizon, dt)
         stop = TrackerSolution(
             command=horizon[0].copy(),
