@@ -738,19 +738,27 @@ def forward_kinematics(
         ``v`` (..., 3) in [m/s, m/s, rad/s] and the (..., N) residual speed in [m/s] of
         each wheel against the rigid-body fit: the rate at which that wheel scrubs.
     """
-    steer = np.asarray(steer_rad, dtype=np.float64)
-    speed = np.asarray(speed_rad_s, dtype=np.float64)
-    if steer.shape[-1:] != (robot.n_wheels,) or speed.shape[-1:] != (robot.n_wheels,):
-        raise ConfigurationError(
-            f"steer_rad / speed_rad_s: expected {robot.n_wheels} values per sample, got "
-            f"shapes {steer.shape} and {speed.shape}"
-        )
+    steer, speed = _wheel_arrays(steer_rad, speed_rad_s, robot.n_wheels)
     linear = speed * robot.wheel_radius_m
     c = np.stack([linear * np.cos(steer), linear * np.sin(steer)], axis=-1)
     v = c.reshape(*c.shape[:-2], -1) @ _fk_pinv(robot).T
     fit = np.einsum("nij,...j->...ni", robot.contact_matrix, v)
     residual = np.linalg.norm(c - fit, axis=-1)
     return v, residual
+
+
+def _wheel_arrays(
+    steer_rad: ArrayLike, speed_rad_s: ArrayLike, n_wheels: int
+) -> tuple[FloatArray, FloatArray]:
+    """Return the (..., N) angles and speeds as float arrays (ConfigurationError: shapes)."""
+    steer = np.asarray(steer_rad, dtype=np.float64)
+    speed = np.asarray(speed_rad_s, dtype=np.float64)
+    if steer.shape[-1:] != (n_wheels,) or speed.shape[-1:] != (n_wheels,):
+        raise ConfigurationError(
+            f"steer_rad / speed_rad_s: expected {n_wheels} values per sample, got "
+            f"shapes {steer.shape} and {speed.shape}"
+        )
+    return steer, speed
 
 
 def _fk_pinv(robot: Robot) -> FloatArray:
@@ -795,13 +803,7 @@ class BodyVelocityFit:
         self, steer_rad: ArrayLike, speed_rad_s: ArrayLike
     ) -> tuple[FloatArray, FloatArray]:
         """Return ``(v, residual)`` as :func:`forward_kinematics` does."""
-        steer = np.asarray(steer_rad, dtype=np.float64)
-        speed = np.asarray(speed_rad_s, dtype=np.float64)
-        if steer.shape[-1:] != (self._n,) or speed.shape[-1:] != (self._n,):
-            raise ConfigurationError(
-                f"steer_rad / speed_rad_s: expected {self._n} values per sample, got "
-                f"shapes {steer.shape} and {speed.shape}"
-            )
+        steer, speed = _wheel_arrays(steer_rad, speed_rad_s, self._n)
         linear = speed * self._radius
         cx = linear * np.cos(steer)
         cy = linear * np.sin(steer)

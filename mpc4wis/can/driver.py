@@ -38,6 +38,7 @@ import can
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from mpc4wis.can.bus import frame_copy
 from mpc4wis.can.config import CanSettings
 from mpc4wis.can.protocol import (
     HOST_TO_DRIVE,
@@ -169,19 +170,7 @@ class FrameLog:
         """Queue one frame for the file (no-op after :meth:`close`)."""
         if not self._open:
             return
-        self._queue.put(
-            can.Message(
-                timestamp=msg.timestamp or time.time(),
-                arbitration_id=msg.arbitration_id,
-                is_extended_id=msg.is_extended_id,
-                is_remote_frame=msg.is_remote_frame,
-                is_error_frame=msg.is_error_frame,
-                dlc=msg.dlc,
-                data=msg.data,
-                is_fd=msg.is_fd,
-                is_rx=is_rx,
-            )
-        )
+        self._queue.put(frame_copy(msg, msg.timestamp or time.time(), is_rx=is_rx))
 
     def _drain(self) -> None:
         while True:
