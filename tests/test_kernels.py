@@ -938,3 +938,33 @@ def test_csc_product_is_the_sparse_product(name, data):
     matrix = layout.matrix(values)
     got = kernels.csc_product(values, matrix.indptr, matrix.indices, x, layout.n_rows)
     np.testing.assert_allclose(got, matrix @ x, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    raises=AssertionError,
+    reason="known: from rest on a pure turn, the second steering pass of the compiled tick "
+    "and of the numpy reference reach optima 4e-5 apart in cost (the first passes agree "
+    "exactly); found by the hypothesis test above",
+)
+def test_the_second_steering_pass_from_rest_matches_the_reference():
+    np_tracker, compiled = trackers("paper")
+    v0, branches = np.zeros(3), (-1, -1, -1, -1)
+    ref = np.tile([0.0, 0.0, 0.4125], (np_tracker.problem.horizon, 1))
+    lin = np.array(  # the linearisation of the example hypothesis found
+        [
+            [0.469943, -0.17074418, 0.0],
+            [0.49032909, -0.09786412, 0.0],
+            [0.49948253, -0.02274215, 0.0],
+            [0.49719363, 0.0529008, 0.0],
+            [0.48351483, 0.12733189, 0.0],
+            [0.45875949, 0.198846, 0.0],
+            [0.42349471, 0.26580488, 0.0],
+            [0.37852835, 0.3266746, 0.0],
+            [0.32489051, 0.38006072, 0.0],
+            [0.26380997, 0.42474028, 0.0],
+        ]
+    )
+    assert clear_of_threshold(np_tracker.layout, v0, lin)
+    sols = [tr.solve(v0, ref, branches, lin, update_state=False) for tr in (np_tracker, compiled)]
+    assert_same_solution(*sols)
