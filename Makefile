@@ -30,9 +30,10 @@ lint: $(STAMP)
 
 # The tests on the computation run in parallel, one worker per core; those against the
 # wall clock (real-time loops, threads, processes) after them, alone on the machine.
+# Hypothesis replays its fixed examples here (the "ci" profile); a plain pytest explores.
 test: lint
-	$(BIN)/pytest -n auto --dist loadfile -m "not slow and not realtime"
-	$(BIN)/pytest -m "not slow and realtime"
+	$(BIN)/pytest --hypothesis-profile=ci -n auto --dist loadfile -m "not slow and not realtime"
+	$(BIN)/pytest --hypothesis-profile=ci -m "not slow and realtime"
 	MPC4WIS_NB_SIZE=ci $(BIN)/pytest --nbmake notebooks/*.ipynb -p no:cacheprovider
 
 # Regenerate each notebook from its jupytext twin (outputs stay out of git).

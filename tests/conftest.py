@@ -13,7 +13,8 @@ matplotlib.use("Agg")
 # on a headless machine before any test imports mujoco.
 prefer_offscreen_gl()
 
-# CI replays a fixed set of examples (reproducible builds); local runs explore new ones.
+# CI and `make test` replay a fixed set of examples (`--hypothesis-profile=ci`, or CI set:
+# reproducible builds); a plain pytest explores new ones.
 settings.register_profile("ci", derandomize=True, print_blob=True)
 if os.environ.get("CI"):
     settings.load_profile("ci")
