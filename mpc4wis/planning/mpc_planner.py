@@ -777,16 +777,10 @@ class MpcPlanner:
         wanted, since = self._request
         if wanted != branches and t_s - since <= self.settings.flip_request_timeout_s:
             return
-        if wanted != branches and self._leg_request and self._leg is not None:
-            # the controller did not take the leg's branches: drive the leg on the
-            # present ones rather than stop and ask again (before this cycle's reference,
-            # which would otherwise stop for the same request)
-            self._leg = (self._leg[0], None)
-            self.leg_requests_dropped += 1
-        self._request = None
-        self._leg_request = False
-        assert self.tracker is not None
-        self.tracker.reset()
+        # switched, or timed out; timed out, the controller did not take the branches and a
+        # leg's switch drives the leg on the present ones rather than stop and ask again
+        # (dropped before this cycle's reference, which would stop for the same request)
+        self._drop_request(drop_leg=wanted != branches)
 
     def _drop_leg(self) -> None:
         """Drive this goal's leg on the present branches (its switch is not asked for)."""
@@ -794,9 +788,9 @@ class MpcPlanner:
             self._leg = (self._leg[0], None)
             self.leg_requests_dropped += 1
 
-    def _drop_request(self) -> None:
-        """Forget the pending flip request (its command no longer keeps clear)."""
-        if self._leg_request:
+    def _drop_request(self, drop_leg: bool = True) -> None:
+        """Forget the pending flip request; a leg's request drops its switch too (``drop_leg``)."""
+        if drop_leg and self._leg_request:
             self._drop_leg()
         self._request = None
         self._leg_request = False
