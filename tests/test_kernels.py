@@ -282,6 +282,33 @@ def test_steer_block_leaves_every_singular_row_open():
     assert not np.any(values[block.data_index])
 
 
+@pytest.mark.parametrize("compiled", [False, True])
+@pytest.mark.parametrize("nudge", [-1e-15, 0.0, 1e-15])
+def test_a_contact_velocity_reversed_over_a_step_gives_one_steering_row(compiled, nudge):
+    # wheel 0's contact velocity reverses exactly between steps 1 and 2, so its angle
+    # change is a half turn whose wrapped sign rounding alone decides; the row must not
+    # follow it (the numpy and compiled ticks once chose opposite signs here)
+    layout = layout_of("paper")
+    n_h, block = layout.problem.horizon, layout.blocks["steer"]
+    mx, my = layout.mx[0], layout.my[0]
+    forward = np.linalg.lstsq(np.vstack([mx, my]), [0.2, 0.1], rcond=None)[0]
+    lin = np.tile(-forward, (n_h, 1))
+    lin[0] = forward
+    lin[1, 2] += nudge  # rounding of either sign in the reversed step's angle
+    rows = []
+    for v0 in (np.zeros(3), forward):
+        lo, hi = layout.base_bounds(v0)
+        values = layout.base_data()
+        set_steer(layout, values, lo, hi, v0, lin, compiled)
+        rows.append((lo[block.start : block.stop], hi[block.start : block.stop]))
+    half_turn = layout.mx.shape[0]  # the row of step 1 (lin[0] to lin[1]), wheel 0
+    for lo, hi in rows:
+        assert np.isfinite(lo[half_turn]) and np.isfinite(hi[half_turn])
+        # the offset is +π: the row's value at the linearisation, 0, is above its midpoint
+        assert (lo[half_turn] + hi[half_turn]) / 2.0 < 0.0
+    assert not layout.steer_within_step(np.zeros(3), lin)  # a half turn is over a step
+
+
 # ---------------------------------------------------------------------------------------
 # ldp_problem, ldp_solution and the DAQP tracker on them
 # ---------------------------------------------------------------------------------------
@@ -940,13 +967,6 @@ def test_csc_product_is_the_sparse_product(name, data):
     np.testing.assert_allclose(got, matrix @ x, rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="known: from rest on a pure turn, the second steering pass of the compiled tick "
-    "and of the numpy reference reach optima 4e-5 apart in cost (the first passes agree "
-    "exactly); found by the hypothesis test above",
-)
 def test_the_second_steering_pass_from_rest_matches_the_reference():
     np_tracker, compiled = trackers("paper")
     v0, branches = np.zeros(3), (-1, -1, -1, -1)

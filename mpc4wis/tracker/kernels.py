@@ -45,6 +45,7 @@ from mpc4wis.geometry import FloatArray
 
 __all__ = [
     "DAQP_INF",
+    "HALF_TURN_TOL_RAD",
     "active_rows",
     "base_problem",
     "clipped_step",
@@ -73,12 +74,23 @@ __all__ = [
 #: DAQP's infinity: a bound at or beyond it is absent.
 DAQP_INF = 1e30
 _TWO_PI = 2.0 * math.pi
+#: A step's wheel-angle change this close to a half turn [rad] counts as +π: a contact
+#: velocity that reverses over a step wraps to ±π by rounding alone, and the steering
+#: row's bounds follow that sign, so both twins must pick the same one.
+HALF_TURN_TOL_RAD = 1e-9
 
 
 @njit(cache=True, nogil=True)
 def _wrap(angle: float) -> float:  # pragma: no cover - compiled
     # as mpc4wis.geometry.wrap_angles: pi - ((pi - a) mod 2 pi), Python's modulo
     return math.pi - ((math.pi - angle) % _TWO_PI)
+
+
+@njit(cache=True, nogil=True)
+def _step_angle(angle: float) -> float:  # pragma: no cover - compiled
+    # as QpLayout._angle_steps: wrapped, a half turn within HALF_TURN_TOL_RAD always +pi
+    out = _wrap(angle)
+    return math.pi if abs(out) > math.pi - HALF_TURN_TOL_RAD else out
 
 
 @njit(cache=True, nogil=True)
@@ -144,7 +156,7 @@ def steer_block(  # pragma: no cover - compiled
         for i in range(n_w):
             r = k * n_w + i
             active = ok[k + 1, i] and ok[k, i]
-            offset = _wrap(theta[k + 1, i] - theta[k, i]) if active else 0.0
+            offset = _step_angle(theta[k + 1, i] - theta[k, i]) if active else 0.0
             hold = offset + g0[k + 1, i]
             scale2 = norm2[k + 1, i]
             if k > 0:

@@ -58,6 +58,7 @@ from mpc4wis.constraints import HalfSpaces
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.geometry import FloatArray, wrap_angles
 from mpc4wis.model import Robot
+from mpc4wis.tracker.kernels import HALF_TURN_TOL_RAD
 from mpc4wis.tracker.settings import ProblemSettings
 
 __all__ = ["QpLayout", "QpProblem", "build_qp", "qp_layout"]
@@ -478,6 +479,9 @@ class QpLayout:
         ok = speed2 > self._singular2
         theta = np.arctan2(uy, ux)
         dtheta = wrap_angles(theta[1:] - theta[:-1])
+        # a reversed contact velocity wraps to ±π by rounding alone; the row's bounds
+        # follow the sign, so a half turn is always +π (as the compiled twin has it)
+        dtheta[np.abs(dtheta) > np.pi - HALF_TURN_TOL_RAD] = np.pi
         return ux, uy, speed2, ok, dtheta, ok[1:] & ok[:-1]
 
     def assemble(
