@@ -192,6 +192,11 @@ class PieceSet:
         return self.rows, self.real, self._inv_norm, self._reach
 
     @property
+    def shared(self) -> NDArray[np.bool_]:
+        """(P, m_p, P): row i of piece p is also a row of piece q (the same half-space)."""
+        return self._shared
+
+    @property
     def compiled_limits(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """``(accel_step, vmax, weights)`` of :func:`~mpc4wis.tracker.kernels.tick_terms`."""
         return self._accel_steps, self._vmax, self._weights

@@ -187,6 +187,33 @@ class _Tick:
         self.solver_time_s = 0.0
         self.truncated = False
         self.reasons: list[str] = []
+        self.reason: str | None = None  # a fused search's fallback reason, made by it
+
+    @classmethod
+    def of_fused(
+        cls,
+        start: float,
+        key: tuple[int, ...],
+        v0: FloatArray,
+        ref: FloatArray,
+        pieces: PieceSet,
+        depth0: FloatArray,
+        counts: tuple[int, float, bool],
+        reason: str | None,
+    ) -> _Tick:
+        """Return the tick a fused search ran (:meth:`Tracker._fused_search`).
+
+        What :meth:`Tracker._solution` reads of it: ``depth0`` (P,) the depth of ``v0``
+        in each piece, ``counts`` the solves, the solver's time in [s] and whether a
+        solve hit a time limit, ``reason`` why no piece gave anything usable (None when
+        one did).
+        """
+        tick = cls.__new__(cls)
+        tick.start = tick.budget_start = start
+        tick.key, tick.v0, tick.ref, tick.pieces, tick.depth0 = key, v0, ref, pieces, depth0
+        tick.solved, tick.solver_time_s, tick.truncated = counts
+        tick.reasons, tick.reason = [], reason
+        return tick
 
     def _numpy_terms(
         self,
@@ -548,10 +575,59 @@ class Tracker(ABC):
             else check_horizon(linearisation, prob.horizon, "linearisation")
         )
         running = update_state and planned
+        # The budget starts once the pieces exist (the tick's _Tick): building a branch
+        # vector's pieces is a one-off set-up that prepare() moves out of the loop.
         pieces = self._piece_set(key)
-        # The budget starts once the pieces exist: building a branch vector's pieces is a
-        # one-off set-up that prepare() moves out of the loop.
-        tick = _Tick(start, time.perf_counter(), key, v0_, ref, pieces, layout, s)
+        fused = self._fused_search(start, key, v0_, ref, lin, pieces)
+        if fused is None:
+            tick = _Tick(start, time.perf_counter(), key, v0_, ref, pieces, layout, s)
+            best, scale, corrected, command = self._search(tick, lin, update_state, running)
+        else:
+            tick, best, scale, corrected, command = fused
+        solution = self._solution(tick, best, scale, corrected, command)
+        if update_state:
+            # (the tracker never writes into a solution's arrays; callers get copies)
+            self._last_raw = None if best is None else (best.horizon.reshape(-1), best.dual, key)
+            self._last_v0 = v0_
+            self.ticks += 1
+            self.pieces_solved += tick.solved
+            self.fallbacks += int(solution.fallback)
+            self.truncations += int(tick.truncated)
+            self.steer_corrections += int(solution.steer_corrected)
+            self.last = solution
+        return solution
+
+    # -- the parts of a tick ---------------------------------------------------------------
+    def _fused_search(
+        self,
+        start: float,
+        key: tuple[int, ...],
+        v0: FloatArray,
+        ref: FloatArray,
+        lin: FloatArray,
+        pieces: PieceSet,
+    ) -> tuple[_Tick, _Best | None, float, bool, FloatArray | None] | None:
+        """Run the whole search in one compiled call where a backend can; None: it cannot.
+
+        Returns what :meth:`_search` returns, with the tick it made. The base class has
+        no such call; the DAQP backend has (:mod:`mpc4wis.tracker.fused`).
+        """
+        del start, key, v0, ref, lin, pieces
+        return None
+
+    def _search(
+        self, tick: _Tick, lin: FloatArray, update_state: bool, running: bool
+    ) -> tuple[_Best | None, float, bool, FloatArray | None]:
+        """Search the pieces, refine the best and check its first step's steering.
+
+        Returns the best solution (None: nothing usable), the fraction of its first step
+        to take, whether the steering check corrected it, and its first step clipped
+        (None: not computed). ``lin`` (N, 3) is the linearisation of the steering rows;
+        the tracking warm starts are stored when ``update_state``; ``running`` is whether
+        the tick is on the last plan.
+        """
+        prob, s, layout = self.problem, self.search, self.layout
+        key, v0_, ref, pieces = tick.key, tick.v0, tick.ref, tick.pieces
         if self._compiled:
             q = kernels.cost_vector(v0_, ref, layout.step_weights, self._r_diag)
         else:
@@ -609,20 +685,8 @@ class Tracker(ABC):
             if corrected and update_state:
                 wkey = (key, int(tick.pieces.indices[best.piece]))
                 self._warm[wkey] = (best.horizon.reshape(-1).copy(), best.dual, self.ticks)
-        solution = self._solution(tick, best, scale, corrected, command)
-        if update_state:
-            # (the tracker never writes into a solution's arrays; callers get copies)
-            self._last_raw = None if best is None else (best.horizon.reshape(-1), best.dual, key)
-            self._last_v0 = v0_
-            self.ticks += 1
-            self.pieces_solved += tick.solved
-            self.fallbacks += int(solution.fallback)
-            self.truncations += int(tick.truncated)
-            self.steer_corrections += int(solution.steer_corrected)
-            self.last = solution
-        return solution
+        return best, scale, corrected, command
 
-    # -- the parts of a tick ---------------------------------------------------------------
     def _piece_outcome(
         self,
         tick: _Tick,
@@ -832,12 +896,7 @@ class Tracker(ABC):
         """
         p, s, pieces = self.problem, self.search, tick.pieces
         if best is None:
-            reasons = tick.reasons
-            reason = (
-                "infeasible"
-                if reasons and all("infeasible" in r for r in reasons)
-                else ("no piece reachable" if not reasons else "failed: " + reasons[0])
-            )
+            reason = tick.reason if tick.reason is not None else fallback_reason(tick.reasons)
             horizon = fallback_horizon(self.robot, tick.v0, p.horizon, p.dt_s)
             inside = np.flatnonzero(tick.depth0 >= -s.piece_tolerance_m_s)
             piece_index = (
@@ -1037,6 +1096,13 @@ class Tracker(ABC):
 
 #: Cost difference below which two pieces tie: relative and absolute part.
 _TIE_REL, _TIE_ABS = 1e-6, 1e-5
+
+
+def fallback_reason(reasons: list[str]) -> str:
+    """Return why a tick fell back, from why each piece tried gave nothing usable."""
+    if reasons and all("infeasible" in r for r in reasons):
+        return "infeasible"
+    return "no piece reachable" if not reasons else "failed: " + reasons[0]
 
 
 def _limit(left: float | None) -> float | None:

@@ -109,6 +109,41 @@ class SteerStep:
             self._offsets[branches] = out
         return out
 
+    def compiled_arrays(self, branches: tuple[int, ...]) -> tuple[FloatArray | np.ndarray, ...]:
+        """Return the arrays of the compiled check on ``branches``.
+
+        For :func:`mpc4wis.tracker.fused.daqp_tick`: ``(m, offset, free, centre, lo,
+        hi, mc_re, mc_im)``, the contact rows, the branch's angle per wheel, the wheels
+        without a limit, the ranges and the complex contact rows of the short-turn test.
+        """
+        return (
+            self._m,
+            self._offset(branches),
+            self._free,
+            self._centre,
+            self._lo,
+            self._hi,
+            self._mc_re,
+            self._mc_im,
+        )
+
+    @property
+    def compiled_scalars(self) -> tuple[float, float, float, float, float, float, float, bool]:
+        """The check's scalars for :func:`mpc4wis.tracker.fused.daqp_tick`.
+
+        ``(limit_rad, pass_ratio, tan_pass, start, tan, start2, end2, short_way)``.
+        """
+        return (
+            self.limit_rad,
+            1.0 + STEER_CHECK_TOLERANCE,
+            self._tan_pass,
+            self._start,
+            self._tan,
+            self._start2,
+            self._end2,
+            self._short_way,
+        )
+
     def change(self, v0: FloatArray, v1: FloatArray, branches: tuple[int, ...]) -> FloatArray:
         """Return each wheel's steering change from ``v0`` to ``v1`` in [rad] (0: unchecked).
 

@@ -31,10 +31,19 @@ from numpy.typing import NDArray
 from mpc4wis.errors import ConfigurationError, check_integer
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
+from mpc4wis.tracker import fused
 from mpc4wis.tracker.backends.daqp_c import CDaqp, c_daqp_available
 from mpc4wis.tracker.kernels import DAQP_INF, ldp_outcome, ldp_piece, ldp_problem, ldp_solution
+from mpc4wis.tracker.pieces import PieceSet
 from mpc4wis.tracker.problem import IntArray, QpLayout
-from mpc4wis.tracker.search import PieceOutcome, QpResult, Tracker, _Tick
+from mpc4wis.tracker.search import (
+    PieceOutcome,
+    QpResult,
+    Tracker,
+    _Best,
+    _Tick,
+    fallback_reason,
+)
 from mpc4wis.tracker.settings import SearchSettings, TrackerSettings
 
 __all__ = ["DaqpOptions", "DaqpTracker"]
@@ -106,6 +115,27 @@ class DaqpTracker(Tracker):
             # every row stays in the least-distance problem (one without a finite bound
             # is never active), so a solve without the wheel rows costs the same
             self._lazy_rows_pay = False
+        self._fused: _FusedSearch | None = None
+        if self.search.compiled and self._ldp.c is not None and self.search.time_budget_s is None:
+            self._fused = _FusedSearch(self, self._ldp)
+
+    def _fused_search(
+        self,
+        start: float,
+        key: tuple[int, ...],
+        v0: FloatArray,
+        ref: FloatArray,
+        lin: FloatArray,
+        pieces: PieceSet,
+    ) -> tuple[_Tick, _Best | None, float, bool, FloatArray | None] | None:
+        """Run the whole search in one compiled call (:mod:`mpc4wis.tracker.fused`).
+
+        Where DAQP's C function is available, the kernels are on and there is no time
+        budget; None (the search of the base class) otherwise, or with no piece.
+        """
+        if self._fused is None or pieces.real.size == 0:
+            return None
+        return self._fused.run(start, key, v0, ref, lin, pieces)
 
     def _piece_outcome(
         self,
@@ -234,6 +264,21 @@ class _LeastDistance:
         #: DAQP's C function on these buffers when this daqp install allows it (else None).
         self.c = (
             CDaqp(self._m, self._upper, self._lower, iter_limit) if c_daqp_available() else None
+        )
+
+    @property
+    def kernel_buffers(self) -> tuple[Any, ...]:
+        """The arguments of :func:`~mpc4wis.tracker.kernels.ldp_problem` from ``entry_row`` on."""
+        return (
+            self._row,
+            self._col,
+            self._rinv,
+            self._changing,
+            self._changing_rows,
+            self._m,
+            self._upper,
+            self._lower,
+            self._x_free,
         )
 
     def piece(
@@ -399,3 +444,148 @@ def _failed(flag: int, own: float) -> QpResult:
     # a dual method's iterate is not primal feasible before the end: nothing to keep
     names = {-1: "infeasible", _TIME_LIMIT: "time_limit"}
     return QpResult(None, names.get(flag, f"failed (exitflag {flag})"), False, solver_time_s=own)
+
+
+class _FusedSearch:
+    """The constant arguments of :func:`~mpc4wis.tracker.fused.daqp_tick` for a tracker.
+
+    Made once; the arrays of each branch vector's pieces and steering check are kept per
+    branch vector (as long as the tracker keeps its piece set).
+    """
+
+    def __init__(self, tracker: DaqpTracker, ldp: _LeastDistance) -> None:
+        assert ldp.c is not None
+        s, p, layout = tracker.search, tracker.problem, tracker.layout
+        self._solver = ldp.c.compiled_call()
+        self._c = ldp.c
+        self._ldp = ldp.kernel_buffers
+        base_data, base_lo, accel_row0 = tracker._base_args
+        steer_index, steer_row0 = tracker._steer_args
+        mx, my, singular2, steer_step = tracker._steer_geometry
+        a = tracker._a_matrix
+        self._base = (
+            base_data,
+            base_lo,
+            tracker._base_hi,
+            steer_index,
+            mx,
+            my,
+            a.indptr,
+            a.indices,
+        )
+        self._steer = tracker._steer
+        limit, ratio, tan_pass, start, tan, start2, end2, short_way = self._steer.compiled_scalars
+        fp = np.zeros(fused.N_FP)
+        fp[fused.FP_MARGIN], fp[fused.FP_RAMP] = p.margin_m_s, p.margin_ramp_m_s
+        fp[fused.FP_PIECE_TOL] = s.piece_tolerance_m_s
+        fp[fused.FP_GAP], fp[fused.FP_GAP_ABS] = s.piece_gap, s.piece_gap_abs
+        fp[fused.FP_FEASIBILITY], fp[fused.FP_ACTIVE] = (
+            s.feasibility_tolerance,
+            s.active_tolerance_m_s,
+        )
+        fp[fused.FP_SINGULAR2], fp[fused.FP_STEER_STEP] = singular2, steer_step
+        fp[fused.FP_LIMIT], fp[fused.FP_PASS_RATIO], fp[fused.FP_TAN_PASS] = limit, ratio, tan_pass
+        fp[fused.FP_START], fp[fused.FP_TAN] = start, tan
+        fp[fused.FP_START2], fp[fused.FP_END2] = start2, end2
+        steer = layout.blocks.get("steer")
+        ip = np.zeros(fused.N_IP, dtype=np.int64)
+        ip[fused.IP_PRUNE_BOUND], ip[fused.IP_MAX_PIECES] = s.prune_bound, s.max_pieces
+        ip[fused.IP_EARLY_EXIT], ip[fused.IP_PRUNE_DOMINATED] = s.early_exit, s.prune_dominated
+        ip[fused.IP_PASSES] = s.steer_passes
+        ip[fused.IP_STEER_LIN] = p.steer_rate_linearisation
+        ip[fused.IP_STEER_CHECK] = s.steer_rate_check
+        ip[fused.IP_CHECKED] = tracker._checked_rows
+        ip[fused.IP_ACCEL_ROW0], ip[fused.IP_STEER_ROW0] = accel_row0, steer_row0
+        ip[fused.IP_PIECE_ROW0] = layout.blocks["piece"].start
+        ip[fused.IP_STEER_START] = 0 if steer is None else steer.start
+        ip[fused.IP_STEER_STOP] = 0 if steer is None else steer.stop
+        ip[fused.IP_SHORT_WAY] = short_way
+        self._fp, self._ip = fp, ip
+        self._clip = (tracker._accel_step, tracker.robot.max_body_velocity)
+        self._piece_index = layout.blocks["piece"].data_index
+        self._r_diag = tracker._r_diag
+        self._per_key: dict[tuple[int, ...], tuple[Any, ...]] = {}
+
+    def _arrays(self, key: tuple[int, ...], pieces: PieceSet) -> tuple[Any, ...]:
+        """Return the ``pieces``, ``limits`` and ``steer`` arguments of a branch vector."""
+        kept = self._per_key.get(key)
+        if kept is not None and kept[0] is pieces:
+            return kept[1:]
+        rows, real, inv_norm, reach = pieces.compiled_terms
+        accel_step, vmax, weights = pieces.compiled_limits
+        piece_args = (
+            rows,
+            real,
+            inv_norm,
+            reach,
+            pieces.values,
+            pieces.shared,
+            weights,
+            self._r_diag,
+            self._piece_index,
+        )
+        limits = (accel_step, vmax, *self._clip)
+        steer = self._steer.compiled_arrays(key)
+        if len(self._per_key) > 64:
+            self._per_key.clear()
+        self._per_key[key] = (pieces, piece_args, limits, steer)
+        return piece_args, limits, steer
+
+    def run(
+        self,
+        start: float,
+        key: tuple[int, ...],
+        v0: FloatArray,
+        ref: FloatArray,
+        lin: FloatArray,
+        pieces: PieceSet,
+    ) -> tuple[_Tick, _Best | None, float, bool, FloatArray | None]:
+        """Run one tick's search; return it as :meth:`Tracker._search` does, with its tick."""
+        piece_args, limits, steer = self._arrays(key, pieces)
+        info_i, info_f, horizon, dual, command, depth0 = fused.daqp_tick(
+            self._solver,
+            v0,
+            ref,
+            lin,
+            piece_args,
+            limits,
+            self._base,
+            self._ldp,
+            steer,
+            self._fp,
+            self._ip,
+        )
+        found = bool(info_i[fused.I_FOUND])
+        counts = (
+            int(info_i[fused.I_SOLVED]),
+            float(info_f[fused.F_SOLVER_S]),
+            bool(info_i[fused.I_TRUNCATED]),
+        )
+        reason = None if found else self._reason(info_i, info_f)
+        tick = _Tick.of_fused(start, key, v0, ref, pieces, depth0, counts, reason)
+        if not found:
+            return tick, None, 1.0, False, None
+        best = _Best(
+            float(info_f[fused.F_COST]),
+            int(info_i[fused.I_PIECE]),
+            horizon,
+            "solved",
+            dual,
+            bool(info_i[fused.I_STEER_FREE]),
+        )
+        corrected = bool(info_i[fused.I_CORRECTED])
+        return tick, best, float(info_f[fused.F_SCALE]), corrected, command
+
+    @staticmethod
+    def _reason(info_i: NDArray[np.int64], info_f: FloatArray) -> str:
+        """Return why the tick fell back, as :func:`fallback_reason` says it of the reasons."""
+        if info_i[fused.I_REASONS] == 0 or info_i[fused.I_ALL_INFEASIBLE]:
+            return fallback_reason(["infeasible"] * int(info_i[fused.I_REASONS]))
+        code, flag = int(info_i[fused.I_FIRST_CODE]), int(info_i[fused.I_FIRST_FLAG])
+        if code == fused.REASON_FAILED:
+            first = _failed(flag, 0.0).status
+        elif code == fused.REASON_NOT_FINITE:
+            first = "solved"
+        else:
+            first = f"solved (violation {float(info_f[fused.F_FIRST_VIOLATION]):.2g})"
+        return "failed: " + first

@@ -17,8 +17,10 @@ from __future__ import annotations
 import ctypes
 import functools
 import importlib.metadata
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from mpc4wis.geometry import FloatArray
 
@@ -169,12 +171,42 @@ class CDaqp:
         self._result = _Result(
             _pointer(self.x, ctypes.c_double), _pointer(self.lam, ctypes.c_double)
         )
+        self._lib = lib
         self._call = functools.partial(
             lib.daqp_quadprog,
             ctypes.byref(self._result),
             ctypes.byref(self._problem),
             ctypes.byref(self._settings),
         )
+
+    def compiled_call(self) -> tuple[NDArray[Any], ...]:
+        """Return what compiled code needs to call DAQP's C function on this problem.
+
+        ``(structs, res_f, res_i, slots, x, lam)``: the addresses of the result, problem
+        and settings structures and of ``daqp_quadprog(result, problem, settings)``
+        (uint64), float64 and int32 views of the result structure with the indices of
+        its exit flag, solve time and set-up time in them, and the solution and
+        multiplier buffers (see :func:`mpc4wis.tracker.fused.daqp_tick`). The settings'
+        time limit is set to none here. The addresses hold while this object lives.
+        """
+        self._settings.time_limit = 0.0
+        function = ctypes.cast(self._lib.daqp_quadprog, ctypes.c_void_p).value
+        structs = np.array(
+            [ctypes.addressof(s) for s in (self._result, self._problem, self._settings)]
+            + [function],
+            dtype=np.uint64,
+        )
+        raw = np.frombuffer(memoryview(self._result).cast("B"), dtype=np.uint8)  # a view
+        res_f, res_i = raw.view(np.float64), raw.view(np.int32)
+        slots = np.array(
+            [
+                _Result.exitflag.offset // 4,
+                _Result.solve_time.offset // 8,
+                _Result.setup_time.offset // 8,
+            ],
+            dtype=np.int64,
+        )
+        return structs, res_f, res_i, slots, self.x, self.lam
 
     def solve(self, time_limit_s: float = 0.0) -> tuple[int, float]:
         """Solve the problem in the buffers; return DAQP's exit flag and its own time [s].
