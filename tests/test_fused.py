@@ -107,9 +107,42 @@ def test_an_infeasible_start_falls_back_with_the_searchs_reason():
 def test_the_fused_tick_is_used_only_where_it_is_the_twin():
     assert pair("paper")[0]._fused is not None
     budgeted = make_tracker("daqp", Robot.paper(), TrackerSettings.of(time_budget_s=1e-3))
-    assert budgeted._fused is None  # numba keeps no clock: a budget runs the loop
+    assert (budgeted._fused is not None) == (fused.clock_gettime_address() is not None)
     reference = make_tracker("daqp", Robot.paper(), TrackerSettings.of(compiled=False))
     assert reference._fused is None
+
+
+@pytest.mark.skipif(fused.clock_gettime_address() is None, reason="no clock_gettime here")
+@pytest.mark.parametrize("name", ["paper", "six"])
+@HYP_SOLVE
+@given(data=st.data())
+def test_a_budget_that_is_never_spent_changes_no_fused_tick(name, data):
+    on = pair(name, TrackerSettings.of(time_budget_s=10.0))[0]
+    off = pair(name)[1]
+    branches, v0, ref = data.draw(tick_inputs(name))
+    sols = [tr.solve(v0, ref, branches, update_state=False) for tr in (on, off)]
+    assert_equal_ticks(*sols)
+
+
+@pytest.mark.skipif(fused.clock_gettime_address() is None, reason="no clock_gettime here")
+def test_a_spent_budget_stops_the_fused_search_after_its_first_solve():
+    # from rest every piece is a candidate and, without pruning, every one is solved; a
+    # budget spent at once allows the first solve only (its DAQP limit is 10 µs: it may
+    # finish or be cut), as the search does
+    exhaustive = {"early_exit": False, "prune_bound": False, "prune_dominated": False}
+    budgeted = TrackerSettings.of(time_budget_s=1e-12, **exhaustive)
+    on = make_tracker("daqp", Robot.paper(), budgeted)
+    off = make_tracker("daqp", Robot.paper(), budgeted)
+    off._fused = None
+    ref = np.tile([0.3, -0.4, 0.9], (on.problem.horizon, 1))
+    for tracker in (on, off):
+        sol = tracker.solve(np.zeros(3), ref, (1, -1, 1, -1), update_state=False)
+        assert sol.n_pieces_solved == 1
+        assert sol.truncated or sol.status == "solved"
+        assert np.all(np.isfinite(sol.command))
+    unbudgeted = pair("paper", TrackerSettings.of(**exhaustive))[0]
+    sol = unbudgeted.solve(np.zeros(3), ref, (1, -1, 1, -1), update_state=False)
+    assert sol.n_pieces_solved > 1  # (so the budget is what stopped the search)
 
 
 def test_the_reasons_the_kernel_notes_are_the_searchs_words():

@@ -10,15 +10,19 @@ runs the same steps, in the same order and with the same kernels, in one call: D
 :class:`~mpc4wis.tracker.backends.daqp_c.CDaqp` made once, so nothing returns to the
 interpreter between the solves.
 
-It is the twin of the search of :meth:`Tracker.solve` for a DAQP tracker on the kernels
-without a time budget (``time_budget_s=None``; numba has no clock to keep one), and
-the tests compare the two tick by tick. What it leaves to the caller: the input checks,
-the piece set, the default linearisation, the solution object and the counters.
+It is the twin of the search of :meth:`Tracker.solve` for a DAQP tracker on the kernels,
+and the tests compare the two tick by tick. A time budget (``time_budget_s``) is kept on
+``clock_gettime(CLOCK_MONOTONIC)`` (:func:`call_clock`), the clock of Python's
+``time.monotonic`` and ``time.perf_counter`` on Linux, where ``clock_gettime`` exists.
+What it leaves to the caller: the input checks, the piece set, the default
+linearisation, the solution object and the counters.
 """
 
 from __future__ import annotations
 
+import ctypes
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -52,7 +56,9 @@ __all__ = [
     "REASON_FAILED",
     "REASON_NOT_FINITE",
     "REASON_VIOLATION",
+    "call_clock",
     "call_void3",
+    "clock_gettime_address",
     "daqp_tick",
 ]
 
@@ -72,13 +78,13 @@ _TIE_REL, _TIE_ABS = 1e-6, 1e-5
 # fp: the float settings of a tick (indices)
 FP_MARGIN, FP_RAMP, FP_PIECE_TOL, FP_GAP, FP_GAP_ABS, FP_FEASIBILITY, FP_ACTIVE = range(7)
 FP_SINGULAR2, FP_STEER_STEP, FP_LIMIT, FP_PASS_RATIO, FP_TAN_PASS, FP_START = range(7, 13)
-FP_TAN, FP_START2, FP_END2 = range(13, 16)
-N_FP = 16
+FP_TAN, FP_START2, FP_END2, FP_DEADLINE = range(13, 17)
+N_FP = 17
 # ip: the integer settings of a tick (indices)
 IP_PRUNE_BOUND, IP_MAX_PIECES, IP_EARLY_EXIT, IP_PRUNE_DOMINATED, IP_PASSES = range(5)
 IP_STEER_LIN, IP_STEER_CHECK, IP_CHECKED, IP_ACCEL_ROW0, IP_STEER_ROW0 = range(5, 10)
-IP_PIECE_ROW0, IP_STEER_START, IP_STEER_STOP, IP_SHORT_WAY = range(10, 14)
-N_IP = 14
+IP_PIECE_ROW0, IP_STEER_START, IP_STEER_STOP, IP_SHORT_WAY, IP_BUDGET = range(10, 15)
+N_IP = 15
 # info_i: the integer results of a tick (indices)
 I_FOUND, I_PIECE, I_SOLVED, I_STEER_FREE, I_CORRECTED = 0, 1, 2, 3, 4
 I_REASONS, I_FIRST_CODE, I_FIRST_FLAG, I_ALL_INFEASIBLE, I_TRUNCATED = 5, 6, 7, 8, 9
@@ -101,9 +107,48 @@ def _call_void3(typingctx: Any, function: Any, a: Any, b: Any, c: Any) -> Any:
     return types.void(types.uint64, types.uint64, types.uint64, types.uint64), codegen
 
 
+def _call_clock(typingctx: Any, function: Any, clock: Any, timespec: Any) -> Any:
+    # clock_gettime(clockid_t, struct timespec *), its int result unused (a valid clock)
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        int32 = ir.IntType(32)
+        fnty = ir.FunctionType(int32, [int32, cgutils.voidptr_t])
+        target = builder.inttoptr(args[0], fnty.as_pointer())
+        clock_id = builder.trunc(args[1], int32)  # (clockid_t is an int)
+        builder.call(target, [clock_id, builder.inttoptr(args[2], cgutils.voidptr_t)])
+        return context.get_dummy_value()
+
+    return types.void(function, clock, timespec), codegen
+
+
+def clock_gettime_address() -> int | None:
+    """Return the address of this process's ``clock_gettime`` (None where it has none)."""
+    if not hasattr(time, "CLOCK_MONOTONIC"):
+        return None
+    try:
+        function = ctypes.CDLL(None).clock_gettime
+    except (OSError, AttributeError, TypeError):
+        return None
+    address: int | None = ctypes.cast(function, ctypes.c_void_p).value
+    return address
+
+
+#: ``call_clock(f, clock_id, timespec)`` in compiled code: ``clock_gettime`` at address
+#: ``f`` into the ``timespec`` at that address (uint64). Typed Any: only compiled code calls it.
+call_clock: Any = intrinsic(_call_clock)
+
 #: ``call_void3(f, a, b, c)`` in compiled code: call ``void f(void *, void *, void *)``,
 #: all four given as integer addresses (uint64). Typed Any: only compiled code calls it.
 call_void3: Any = intrinsic(_call_void3)
+
+
+@njit(cache=True, nogil=True)
+def _left(solver: tuple[Any, ...], fp: FloatArray, ip: np.ndarray) -> float:  # pragma: no cover
+    """Return the time left of the tick's budget in [s] (inf with no budget)."""
+    if not ip[IP_BUDGET]:
+        return math.inf
+    clock, timespec = solver[6], solver[7]
+    call_clock(clock[0], clock[1], clock[2])
+    return fp[FP_DEADLINE] - (timespec[0] + timespec[1] * 1e-9)
 
 
 @njit(cache=True, nogil=True)
@@ -128,7 +173,7 @@ def _piece(  # pragma: no cover - compiled
     -1 for a usable solution, else the ``REASON_*`` of why not.
     """
     _, real, _, _, values, _, weights, r_diag, piece_index = pieces
-    structs, res_f, res_i, slots, z, lam = solver
+    structs, res_f, res_i, slots, z, lam, _, _, set_f = solver
     entry_row, entry_col, rinv, changing, changing_rows, m_out, upper, lower, x_free = ldp
     data, lo = piece_problem(
         b_data, b_lo, piece_index, values[p], real[p], margins[p], ip[IP_PIECE_ROW0]
@@ -148,6 +193,8 @@ def _piece(  # pragma: no cover - compiled
         lower,
         x_free,
     )
+    # DAQP's time limit: what is left of the budget (at least 10 µs), none without one
+    set_f[slots[3]] = max(_left(solver, fp, ip), 1e-5) if ip[IP_BUDGET] else 0.0
     call_void3(structs[3], structs[0], structs[1], structs[2])
     flag = res_i[slots[0]]
     own = res_f[slots[1]] + res_f[slots[2]]
@@ -237,11 +284,14 @@ def daqp_tick(  # pragma: no cover - compiled
     Parameters
     ----------
     solver
-        ``(structs, res_f, res_i, slots, z, lam)``: the addresses of DAQP's result,
-        problem and settings structures and of its ``daqp_quadprog`` (uint64, called
-        with :func:`call_void3`), float64 and int32 views of the
-        result, the indices of its exit flag, solve and set-up times in them, and the
-        solution and multiplier buffers the result points to.
+        ``(structs, res_f, res_i, slots, z, lam, clock, timespec, set_f)``: the
+        addresses of DAQP's result, problem and settings structures and of its
+        ``daqp_quadprog`` (uint64, called with :func:`call_void3`), float64 and int32
+        views of the result, the indices of its exit flag, solve and set-up times in
+        them and of the settings' time limit, the solution and multiplier buffers the
+        result points to; ``clock_gettime``'s address, the clock's id and the address
+        of ``timespec`` (int64 [s, ns]) that it writes; a float64 view of the settings.
+        ``fp[FP_DEADLINE]`` is the budget's end on that clock when ``ip[IP_BUDGET]``.
     v0, ref, lin
         (3,) start, (N, 3) reference and (N, 3) linearisation of the tick.
     pieces
@@ -303,6 +353,9 @@ def daqp_tick(  # pragma: no cover - compiled
             break  # neither this piece nor a later one (higher bounds) can win
         if ip[IP_MAX_PIECES] and info_i[I_SOLVED] >= ip[IP_MAX_PIECES] and found:
             break
+        if info_i[I_SOLVED] and ip[IP_BUDGET] and _left(solver, fp, ip) <= 0.0:
+            info_i[I_TRUNCATED] = 1  # with nothing usable yet, the tick decelerates
+            break
         code, flag, viol, x, lam, cost, free, active, own = _piece(
             p, q, b_data, b_lo, b_hi, v0, ref, pieces, margins, solver, ldp, fp, ip
         )
@@ -346,7 +399,9 @@ def daqp_tick(  # pragma: no cover - compiled
         m2 = steer[0]
         t = longest_step(m2, v0, command, fp[FP_TAN], fp[FP_START2])
         checked = False
-        if ip[IP_STEER_LIN]:
+        if ip[IP_STEER_LIN] and ip[IP_BUDGET] and _left(solver, fp, ip) <= 0.0:
+            info_i[I_TRUNCATED] = 1  # no steering pass: the step is shortened
+        elif ip[IP_STEER_LIN]:
             lin2 = np.empty((n_h, 3))
             for k in range(n_h):
                 for c in range(3):
@@ -449,6 +504,9 @@ def _relinearise(  # pragma: no cover - compiled
             ax = csc_product(data, indptr, indices, x, b_lo.shape[0])
             if rows_within(ax, lo, b_hi, ip[IP_STEER_START], ip[IP_STEER_STOP], 1e-9):
                 break
+        if ip[IP_BUDGET] and _left(solver, fp, ip) <= 0.0:
+            info_i[I_TRUNCATED] = 1
+            break
         code, flag, _, x1, lam1, cost1, free1, _, own = _piece(
             p, q, b_data, b_lo, b_hi, v0, ref, pieces, margins, solver, ldp, fp, ip
         )

@@ -22,6 +22,7 @@ Uses the ``daqp`` package (a dependency of mpc4wis).
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -116,7 +117,7 @@ class DaqpTracker(Tracker):
             # is never active), so a solve without the wheel rows costs the same
             self._lazy_rows_pay = False
         self._fused: _FusedSearch | None = None
-        if self.search.compiled and self._ldp.c is not None and self.search.time_budget_s is None:
+        if self.search.compiled and self._ldp.c is not None and _FusedSearch.can_run(self.search):
             self._fused = _FusedSearch(self, self._ldp)
 
     def _fused_search(
@@ -130,8 +131,9 @@ class DaqpTracker(Tracker):
     ) -> tuple[_Tick, _Best | None, float, bool, FloatArray | None] | None:
         """Run the whole search in one compiled call (:mod:`mpc4wis.tracker.fused`).
 
-        Where DAQP's C function is available, the kernels are on and there is no time
-        budget; None (the search of the base class) otherwise, or with no piece.
+        Where DAQP's C function is available and the kernels are on (and, with a time
+        budget, ``clock_gettime``); None (the search of the base class) otherwise, or
+        with no piece.
         """
         if self._fused is None or pieces.real.size == 0:
             return None
@@ -456,7 +458,16 @@ class _FusedSearch:
     def __init__(self, tracker: DaqpTracker, ldp: _LeastDistance) -> None:
         assert ldp.c is not None
         s, p, layout = tracker.search, tracker.problem, tracker.layout
-        self._solver = ldp.c.compiled_call()
+        structs, res_f, res_i, slots, x, lam, set_f = ldp.c.compiled_call()
+        # the clock of the budget: clock_gettime(CLOCK_MONOTONIC) into _timespec
+        self._budget = s.time_budget_s
+        self._timespec = np.zeros(2, dtype=np.int64)
+        clock = np.zeros(3, dtype=np.uint64)
+        if self._budget is not None:
+            address = fused.clock_gettime_address()
+            assert address is not None  # (the tracker asks can_run first)
+            clock[:] = (address, time.CLOCK_MONOTONIC, self._timespec.ctypes.data)
+        self._solver = (structs, res_f, res_i, slots, x, lam, clock, self._timespec, set_f)
         self._c = ldp.c
         self._ldp = ldp.kernel_buffers
         base_data, base_lo, accel_row0 = tracker._base_args
@@ -500,11 +511,20 @@ class _FusedSearch:
         ip[fused.IP_STEER_START] = 0 if steer is None else steer.start
         ip[fused.IP_STEER_STOP] = 0 if steer is None else steer.stop
         ip[fused.IP_SHORT_WAY] = short_way
+        ip[fused.IP_BUDGET] = self._budget is not None
         self._fp, self._ip = fp, ip
         self._clip = (tracker._accel_step, tracker.robot.max_body_velocity)
         self._piece_index = layout.blocks["piece"].data_index
         self._r_diag = tracker._r_diag
         self._per_key: dict[tuple[int, ...], tuple[Any, ...]] = {}
+
+    @staticmethod
+    def can_run(search: SearchSettings) -> bool:
+        """Return True when this process can run the fused tick with these settings.
+
+        A time budget needs ``clock_gettime`` (every Linux and macOS; not Windows).
+        """
+        return search.time_budget_s is None or fused.clock_gettime_address() is not None
 
     def _arrays(self, key: tuple[int, ...], pieces: PieceSet) -> tuple[Any, ...]:
         """Return the ``pieces``, ``limits`` and ``steer`` arguments of a branch vector."""
@@ -542,6 +562,8 @@ class _FusedSearch:
     ) -> tuple[_Tick, _Best | None, float, bool, FloatArray | None]:
         """Run one tick's search; return it as :meth:`Tracker._search` does, with its tick."""
         piece_args, limits, steer = self._arrays(key, pieces)
+        if self._budget is not None:  # (the budget starts once the pieces exist)
+            self._fp[fused.FP_DEADLINE] = time.clock_gettime(time.CLOCK_MONOTONIC) + self._budget
         info_i, info_f, horizon, dual, command, depth0 = fused.daqp_tick(
             self._solver,
             v0,

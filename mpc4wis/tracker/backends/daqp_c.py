@@ -182,12 +182,13 @@ class CDaqp:
     def compiled_call(self) -> tuple[NDArray[Any], ...]:
         """Return what compiled code needs to call DAQP's C function on this problem.
 
-        ``(structs, res_f, res_i, slots, x, lam)``: the addresses of the result, problem
-        and settings structures and of ``daqp_quadprog(result, problem, settings)``
-        (uint64), float64 and int32 views of the result structure with the indices of
-        its exit flag, solve time and set-up time in them, and the solution and
-        multiplier buffers (see :func:`mpc4wis.tracker.fused.daqp_tick`). The settings'
-        time limit is set to none here. The addresses hold while this object lives.
+        ``(structs, res_f, res_i, slots, x, lam, set_f)``: the addresses of the result,
+        problem and settings structures and of ``daqp_quadprog(result, problem,
+        settings)`` (uint64), float64 and int32 views of the result structure, the
+        indices of its exit flag, solve time and set-up time in them and of the time
+        limit in ``set_f``, the solution and multiplier buffers, and a float64 view of
+        the settings structure (see :func:`mpc4wis.tracker.fused.daqp_tick`). The time
+        limit is set to none here. The addresses hold while this object lives.
         """
         self._settings.time_limit = 0.0
         function = ctypes.cast(self._lib.daqp_quadprog, ctypes.c_void_p).value
@@ -203,10 +204,13 @@ class CDaqp:
                 _Result.exitflag.offset // 4,
                 _Result.solve_time.offset // 8,
                 _Result.setup_time.offset // 8,
+                _Settings.time_limit.offset // 8,
             ],
             dtype=np.int64,
         )
-        return structs, res_f, res_i, slots, self.x, self.lam
+        settings = np.frombuffer(memoryview(self._settings).cast("B"), dtype=np.uint8)
+        set_f = settings[: settings.size // 8 * 8].view(np.float64)
+        return structs, res_f, res_i, slots, self.x, self.lam, set_f
 
     def solve(self, time_limit_s: float = 0.0) -> tuple[int, float]:
         """Solve the problem in the buffers; return DAQP's exit flag and its own time [s].
