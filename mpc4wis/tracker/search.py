@@ -356,6 +356,8 @@ class Tracker(ABC):
         self._steer_args = (index, row0)
         self._steer_geometry = (layout.mx, layout.my, layout.singular2, layout.steer_step_rad)
         self._accel_step = robot.max_body_accel * self.problem.dt_s
+        #: (3,) per axis: how far the start may be from the last plan's and still be on it
+        self._plan_tolerance = tuple((0.1 * self._accel_step).tolist())
         self._r_diag = np.asarray(self.problem.smoothness_weight, dtype=np.float64)
         self.fallbacks = 0
         self.truncations = 0
@@ -503,7 +505,9 @@ class Tracker(ABC):
             return False
         n_h = self.problem.horizon
         now = self._last_v0 if shift_steps == 0 else last.horizon[min(shift_steps, n_h) - 1]
-        return bool((abs(now - v0) <= 0.1 * self._accel_step).all())
+        d0, d1, d2 = (now - v0).tolist()  # (three floats: cheaper than numpy's reductions)
+        t0, t1, t2 = self._plan_tolerance
+        return abs(d0) <= t0 and abs(d1) <= t1 and abs(d2) <= t2
 
     # -- the tick -------------------------------------------------------------------------
     def solve(

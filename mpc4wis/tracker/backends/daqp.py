@@ -577,26 +577,18 @@ class _FusedSearch:
             self._fp,
             self._ip,
         )
-        found = bool(info_i[fused.I_FOUND])
-        counts = (
-            int(info_i[fused.I_SOLVED]),
-            float(info_f[fused.F_SOLVER_S]),
-            bool(info_i[fused.I_TRUNCATED]),
-        )
+        # (two lists of Python numbers: one conversion each, not one per field)
+        ints, floats = info_i.tolist(), info_f.tolist()
+        found = bool(ints[fused.I_FOUND])
+        counts = (ints[fused.I_SOLVED], floats[fused.F_SOLVER_S], bool(ints[fused.I_TRUNCATED]))
         reason = None if found else self._reason(info_i, info_f)
         tick = _Tick.of_fused(start, key, v0, ref, pieces, depth0, counts, reason)
         if not found:
             return tick, None, 1.0, False, None
-        best = _Best(
-            float(info_f[fused.F_COST]),
-            int(info_i[fused.I_PIECE]),
-            horizon,
-            "solved",
-            dual,
-            bool(info_i[fused.I_STEER_FREE]),
-        )
-        corrected = bool(info_i[fused.I_CORRECTED])
-        return tick, best, float(info_f[fused.F_SCALE]), corrected, command
+        free = bool(ints[fused.I_STEER_FREE])
+        best = _Best(floats[fused.F_COST], ints[fused.I_PIECE], horizon, "solved", dual, free)
+        corrected = bool(ints[fused.I_CORRECTED])
+        return tick, best, floats[fused.F_SCALE], corrected, command
 
     @staticmethod
     def _reason(info_i: NDArray[np.int64], info_f: FloatArray) -> str:
