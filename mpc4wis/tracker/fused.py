@@ -21,6 +21,7 @@ linearisation, the solution object and the counters.
 from __future__ import annotations
 
 import ctypes
+import functools
 import math
 import time
 from typing import Any
@@ -33,6 +34,8 @@ from numba.extending import intrinsic
 
 from mpc4wis.geometry import FloatArray
 from mpc4wis.tracker.kernels import (
+    TIE_ABS,
+    TIE_REL,
     active_rows,
     base_problem,
     clipped_step,
@@ -71,9 +74,6 @@ REASON_VIOLATION = 2
 
 #: DAQP's exit flags for an infeasible problem and for a solve stopped at its time limit.
 DAQP_INFEASIBLE, DAQP_TIME_LIMIT = -1, -7
-
-#: Cost difference below which two pieces tie: relative and absolute part (as the search).
-_TIE_REL, _TIE_ABS = 1e-6, 1e-5
 
 # fp: the float settings of a tick (indices)
 FP_MARGIN, FP_RAMP, FP_PIECE_TOL, FP_GAP, FP_GAP_ABS, FP_FEASIBILITY, FP_ACTIVE = range(7)
@@ -120,6 +120,7 @@ def _call_clock(typingctx: Any, function: Any, clock: Any, timespec: Any) -> Any
     return types.void(function, clock, timespec), codegen
 
 
+@functools.cache
 def clock_gettime_address() -> int | None:
     """Return the address of this process's ``clock_gettime`` (None where it has none)."""
     if not hasattr(time, "CLOCK_MONOTONIC"):
@@ -363,7 +364,7 @@ def daqp_tick(  # pragma: no cover - compiled
         if code >= 0:
             _note(info_i, info_f, code, flag, viol)
             continue
-        if not found or cost < best_cost - (_TIE_REL * abs(best_cost) + _TIE_ABS):
+        if not found or cost < best_cost - (TIE_REL * abs(best_cost) + TIE_ABS):
             found, best_cost, best_p, best_x, best_lam, best_free = True, cost, p, x, lam, free
             gap_floor = cost * (1.0 - fp[FP_GAP]) - fp[FP_GAP_ABS]
         if ip[IP_EARLY_EXIT] and not active.any():

@@ -46,6 +46,8 @@ from mpc4wis.geometry import FloatArray
 __all__ = [
     "DAQP_INF",
     "HALF_TURN_TOL_RAD",
+    "TIE_ABS",
+    "TIE_REL",
     "active_rows",
     "base_problem",
     "clipped_step",
@@ -73,6 +75,9 @@ __all__ = [
 
 #: DAQP's infinity: a bound at or beyond it is absent.
 DAQP_INF = 1e30
+#: Cost difference below which two pieces of a tick tie: relative and absolute part (a tie,
+#: closer than solver accuracy at tight tolerances, keeps the piece tried first).
+TIE_REL, TIE_ABS = 1e-6, 1e-5
 _TWO_PI = 2.0 * math.pi
 #: A step's wheel-angle change this close to a half turn [rad] counts as +π: a contact
 #: velocity that reverses over a step wraps to ±π by rounding alone, and the steering

@@ -27,6 +27,7 @@ from mpc4wis.errors import ConfigurationError
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import BRANCH_FORWARD, BRANCH_REVERSED, Robot
 from mpc4wis.tracker import kernels
+from mpc4wis.tracker.kernels import TIE_ABS, TIE_REL
 from mpc4wis.tracker.pieces import PieceSet, max_piece_rows
 from mpc4wis.tracker.problem import QpLayout, check_horizon, check_velocity, qp_layout
 from mpc4wis.tracker.settings import SearchSettings, TrackerSettings
@@ -667,7 +668,7 @@ class Tracker(ABC):
                 self._eval_warm[wkey] = (found.x, raw.dual)
             # a tie (closer than solver accuracy at tight tolerances) keeps the piece tried
             # first, so that backends solved that accurately choose alike
-            if best is None or cost < best.cost - (_TIE_REL * abs(best.cost) + _TIE_ABS):
+            if best is None or cost < best.cost - (TIE_REL * abs(best.cost) + TIE_ABS):
                 horizon = found.x.reshape(prob.horizon, 3)
                 best = _Best(cost, p, horizon, raw.status, raw.dual, found.steer_free)
                 gap_floor = cost * (1.0 - s.piece_gap) - s.piece_gap_abs
@@ -1096,10 +1097,6 @@ class Tracker(ABC):
         tracker's feasibility check decides whether it is used). Solvers without such a
         limit ignore it.
         """
-
-
-#: Cost difference below which two pieces tie: relative and absolute part.
-_TIE_REL, _TIE_ABS = 1e-6, 1e-5
 
 
 def fallback_reason(reasons: list[str]) -> str:

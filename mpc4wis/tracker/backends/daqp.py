@@ -50,10 +50,6 @@ from mpc4wis.tracker.settings import SearchSettings, TrackerSettings
 __all__ = ["DaqpOptions", "DaqpTracker"]
 
 
-#: DAQP's exit flag for a solve stopped at its time limit.
-_TIME_LIMIT = -7
-
-
 @dataclass(frozen=True)
 class DaqpOptions:
     """DAQP's options for the tracker.
@@ -444,7 +440,7 @@ def _own_time(info: dict[str, Any]) -> float:
 
 def _failed(flag: int, own: float) -> QpResult:
     # a dual method's iterate is not primal feasible before the end: nothing to keep
-    names = {-1: "infeasible", _TIME_LIMIT: "time_limit"}
+    names = {fused.DAQP_INFEASIBLE: "infeasible", fused.DAQP_TIME_LIMIT: "time_limit"}
     return QpResult(None, names.get(flag, f"failed (exitflag {flag})"), False, solver_time_s=own)
 
 
