@@ -45,7 +45,12 @@ def _cli(args: list[str]) -> dict[str, Any]:
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if done.returncode not in (0, 1):
         raise SystemExit(f"{' '.join(cmd)} failed ({done.returncode}):\n{done.stderr[-2000:]}")
-    out: dict[str, Any] = json.loads(done.stdout)
+    try:
+        out: dict[str, Any] = json.loads(done.stdout)
+    except json.JSONDecodeError:  # (exit 1 with no report: an exception, not a failed run)
+        raise SystemExit(
+            f"{' '.join(cmd)} printed no JSON ({done.returncode}):\n{done.stderr[-2000:]}"
+        ) from None
     return out
 
 
