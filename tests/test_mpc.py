@@ -430,6 +430,7 @@ def test_every_planned_velocity_is_in_the_piece_and_within_limits(
     assume(np.all(np.abs(v0) <= VMAX))
     assume(in_smooth_set(PAPER, v0, branches))
     ref = b * VMAX + drift * np.linspace(0, 0.3, PROBLEM.horizon)[:, None]
+    tracker.reset()  # each example cold, so that a failing one replays alone
     sol = tracker.solve(v0, ref, branches, update_state=False)
     assert not sol.fallback, sol.status
     piece = smooth_set(PAPER, branches)[sol.piece_index]
