@@ -43,7 +43,7 @@ from mpc4wis.tracker.kernels import (
     csc_product,
     dominated,
     horizon_cost,
-    ldp_problem,
+    ldp_piece,
     ldp_solution,
     longest_step,
     max_violation,
@@ -176,14 +176,16 @@ def _piece(  # pragma: no cover - compiled
     _, real, _, _, values, _, weights, r_diag, piece_index = pieces
     structs, res_f, res_i, slots, z, lam, _, _, set_f = solver
     entry_row, entry_col, rinv, changing, changing_rows, m_out, upper, lower, x_free = ldp
-    data, lo = piece_problem(
-        b_data, b_lo, piece_index, values[p], real[p], margins[p], ip[IP_PIECE_ROW0]
-    )
-    ldp_problem(
-        data,
-        q,
-        lo,
+    data, lo = ldp_piece(
+        b_data,
+        b_lo,
         b_hi,
+        piece_index,
+        values[p],
+        real[p],
+        margins[p],
+        ip[IP_PIECE_ROW0],
+        q,
         entry_row,
         entry_col,
         rinv,

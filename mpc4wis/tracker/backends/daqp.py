@@ -300,15 +300,7 @@ class _LeastDistance:
             tick.margins[p],
             block.start,
             q,
-            self._row,
-            self._col,
-            self._rinv,
-            self._changing,
-            self._changing_rows,
-            self._m,
-            self._upper,
-            self._lower,
-            self._x_free,
+            *self.kernel_buffers,
         )
         return data, lo
 
