@@ -36,17 +36,14 @@ from mpc4wis.geometry import FloatArray
 from mpc4wis.tracker.kernels import (
     TIE_ABS,
     TIE_REL,
-    active_rows,
     base_problem,
     clipped_step,
     cost_vector,
     csc_product,
     dominated,
-    horizon_cost,
+    ldp_outcome,
     ldp_piece,
-    ldp_solution,
     longest_step,
-    max_violation,
     piece_problem,
     rows_within,
     short_turns_within,
@@ -167,11 +164,14 @@ def _piece(  # pragma: no cover - compiled
     ldp: tuple[Any, ...],
     fp: FloatArray,
     ip: np.ndarray,
-) -> tuple[int, int, float, FloatArray, FloatArray, float, bool, np.ndarray, float]:
-    """Build, solve and check piece ``p``: the twin of ``DaqpTracker._piece_outcome``.
+    info_i: np.ndarray,
+    info_f: FloatArray,
+) -> tuple[int, int, float, FloatArray, FloatArray, float, bool, np.ndarray]:
+    """Build, solve, count and check piece ``p``: the twin of ``DaqpTracker._piece_outcome``.
 
-    Returns ``(code, flag, violation, x, lam, cost, steer_free, active, own_s)``, ``code``
-    -1 for a usable solution, else the ``REASON_*`` of why not.
+    Returns ``(code, flag, violation, x, lam, cost, steer_free, active)``, ``code`` -1 for
+    a usable solution, else the ``REASON_*`` of why not; the solve is counted in
+    ``info_i`` and ``info_f`` (:func:`_count`).
     """
     _, real, _, _, values, _, weights, r_diag, piece_index = pieces
     structs, res_f, res_i, slots, z, lam, _, _, set_f = solver
@@ -200,33 +200,36 @@ def _piece(  # pragma: no cover - compiled
     set_f[slots[3]] = max(_left(solver, fp, ip), 1e-5) if ip[IP_BUDGET] else 0.0
     call_void3(structs[3], structs[0], structs[1], structs[2])
     flag = res_i[slots[0]]
-    own = res_f[slots[1]] + res_f[slots[2]]
+    _count(info_i, info_f, flag, res_f[slots[1]] + res_f[slots[2]])
     empty = np.zeros(0)
-    no_rows = np.zeros((0, 0), dtype=np.bool_)
     if flag <= 0:
-        return REASON_FAILED, flag, 0.0, empty, empty, 0.0, False, no_rows, own
-    x, ax = ldp_solution(z, x_free, rinv, data, entry_row, entry_col, lo.shape[0])
-    finite = True
-    for i in range(x.shape[0]):
-        if not math.isfinite(x[i]):
-            finite = False
-    if not finite:
-        return REASON_NOT_FINITE, flag, 0.0, empty, empty, 0.0, False, no_rows, own
-    viol = max_violation(ax, lo, b_hi, ip[IP_CHECKED])
+        return REASON_FAILED, flag, 0.0, empty, empty, 0.0, False, np.zeros((0, 0), dtype=np.bool_)
+    x, _, viol, cost, steer_free, active = ldp_outcome(
+        z,
+        lam,
+        x_free,
+        rinv,
+        data,
+        entry_row,
+        entry_col,
+        lo,
+        b_hi,
+        ip[IP_CHECKED],
+        v0,
+        ref,
+        weights,
+        r_diag,
+        ip[IP_PIECE_ROW0],
+        real[p],
+        fp[FP_ACTIVE],
+        ip[IP_STEER_START],
+        ip[IP_STEER_STOP],
+    )
+    if not math.isfinite(viol):  # (the kernel's mark of a solution that is not finite)
+        return REASON_NOT_FINITE, flag, 0.0, empty, empty, 0.0, False, active
     if viol > fp[FP_FEASIBILITY]:
-        return REASON_VIOLATION, flag, viol, empty, empty, 0.0, False, no_rows, own
-    n_h = ref.shape[0]
-    tol = fp[FP_ACTIVE]
-    cost = horizon_cost(v0, ref, x.reshape((n_h, 3)), weights, r_diag)
-    steer_free = rows_within(ax, lo, b_hi, ip[IP_STEER_START], ip[IP_STEER_STOP], -tol)
-    row0 = ip[IP_PIECE_ROW0]
-    active = active_rows(ax, lo, row0, real[p], n_h, tol)
-    m_p = real.shape[1]
-    for k in range(n_h):
-        for i in range(m_p):
-            if active[k, i] and lam[row0 + k * m_p + i] == 0.0:
-                active[k, i] = False
-    return -1, flag, viol, x, lam.copy(), cost, steer_free, active, own
+        return REASON_VIOLATION, flag, viol, empty, empty, 0.0, False, active
+    return -1, flag, viol, x, lam.copy(), cost, steer_free, active
 
 
 @njit(cache=True, nogil=True)
@@ -359,10 +362,9 @@ def daqp_tick(  # pragma: no cover - compiled
         if info_i[I_SOLVED] and ip[IP_BUDGET] and _left(solver, fp, ip) <= 0.0:
             info_i[I_TRUNCATED] = 1  # with nothing usable yet, the tick decelerates
             break
-        code, flag, viol, x, lam, cost, free, active, own = _piece(
-            p, q, b_data, b_lo, b_hi, v0, ref, pieces, margins, solver, ldp, fp, ip
+        code, flag, viol, x, lam, cost, free, active = _piece(
+            p, q, b_data, b_lo, b_hi, v0, ref, pieces, margins, solver, ldp, fp, ip, info_i, info_f
         )
-        _count(info_i, info_f, flag, own)
         if code >= 0:
             _note(info_i, info_f, code, flag, viol)
             continue
@@ -410,7 +412,7 @@ def daqp_tick(  # pragma: no cover - compiled
                 for c in range(3):
                     lin2[k, c] = v0[c] + t * (best_x[3 * k + c] - v0[c])
             s_data, s_lo, s_hi = _base(v0, lin2, base, fp, ip)
-            code, flag, viol, x, lam, cost, free, _, own = _piece(
+            code, _, _, x, lam, cost, free, _ = _piece(
                 best_p,
                 q,
                 s_data,
@@ -424,8 +426,9 @@ def daqp_tick(  # pragma: no cover - compiled
                 ldp,
                 fp,
                 ip,
+                info_i,
+                info_f,
             )
-            _count(info_i, info_f, flag, own)
             if code < 0:
                 best_cost, best_x, best_lam, best_free = cost, x, lam, free
                 command = clipped_step(v0, best_x[:3], clip_step, clip_vmax)
@@ -510,10 +513,9 @@ def _relinearise(  # pragma: no cover - compiled
         if ip[IP_BUDGET] and _left(solver, fp, ip) <= 0.0:
             info_i[I_TRUNCATED] = 1
             break
-        code, flag, _, x1, lam1, cost1, free1, _, own = _piece(
-            p, q, b_data, b_lo, b_hi, v0, ref, pieces, margins, solver, ldp, fp, ip
+        code, _, _, x1, lam1, cost1, free1, _ = _piece(
+            p, q, b_data, b_lo, b_hi, v0, ref, pieces, margins, solver, ldp, fp, ip, info_i, info_f
         )
-        _count(info_i, info_f, flag, own)
         if code >= 0:
             break  # the last good horizon stands
         moved = 0.0

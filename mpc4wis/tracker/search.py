@@ -849,7 +849,7 @@ class Tracker(ABC):
     def _refused(self, tick: _Tick, raw: QpResult, viol: float) -> bool:
         """Return True, noting why, when a solution breaks a row beyond the tolerance."""
         if viol > self.search.feasibility_tolerance:
-            tick.reasons.append(f"{raw.status} (violation {viol:.2g})")
+            tick.reasons.append(violation_reason(raw.status, viol))
             return True
         return False
 
@@ -1097,6 +1097,11 @@ class Tracker(ABC):
         tracker's feasibility check decides whether it is used). Solvers without such a
         limit ignore it.
         """
+
+
+def violation_reason(status: str, violation: float) -> str:
+    """Return why a solution of ``status`` was refused: it broke a row by ``violation``."""
+    return f"{status} (violation {violation:.2g})"
 
 
 def fallback_reason(reasons: list[str]) -> str:

@@ -44,6 +44,7 @@ from mpc4wis.tracker.search import (
     _Best,
     _Tick,
     fallback_reason,
+    violation_reason,
 )
 from mpc4wis.tracker.settings import SearchSettings, TrackerSettings
 
@@ -456,7 +457,6 @@ class _FusedSearch:
             assert address is not None  # (the tracker asks can_run first)
             clock[:] = (address, time.CLOCK_MONOTONIC, self._timespec.ctypes.data)
         self._solver = (structs, res_f, res_i, slots, x, lam, clock, self._timespec, set_f)
-        self._c = ldp.c
         self._ldp = ldp.kernel_buffers
         base_data, base_lo, accel_row0 = tracker._base_args
         steer_index, steer_row0 = tracker._steer_args
@@ -589,5 +589,5 @@ class _FusedSearch:
         elif code == fused.REASON_NOT_FINITE:
             first = "solved"
         else:
-            first = f"solved (violation {float(info_f[fused.F_FIRST_VIOLATION]):.2g})"
+            first = violation_reason("solved", float(info_f[fused.F_FIRST_VIOLATION]))
         return "failed: " + first
