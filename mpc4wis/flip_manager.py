@@ -69,7 +69,14 @@ from numpy.typing import ArrayLike, NDArray
 from mpc4wis.constraints import smooth_set
 from mpc4wis.errors import ConfigurationError, check_fields, check_flags
 from mpc4wis.geometry import FloatArray
-from mpc4wis.model import POLICIES, SINGULAR_SPEED_M_S, Robot, WheelCommand, wheel_kinematics
+from mpc4wis.model import (
+    POLICIES,
+    SINGULAR_SPEED_M_S,
+    Robot,
+    WheelCommand,
+    flip_mask,
+    wheel_kinematics,
+)
 
 __all__ = [
     "POLICIES",
@@ -482,10 +489,7 @@ class FlipManager:
         the long way round its hard stop.
         """
         assert self._target is not None
-        swing = np.abs(steer - self._target)
-        limit = self.settings.flip_swing_rad
-        changed = new != self._branches
-        return np.where(changed, swing > limit, swing > math.pi + limit)
+        return flip_mask(steer, self._target, new != self._branches, self.settings.flip_swing_rad)
 
     def _commit(self, steer: FloatArray, new: IntArray, t_s: float) -> None:
         """Adopt the branch vector ``new``, counting flips and reversals."""

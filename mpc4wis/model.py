@@ -39,6 +39,8 @@ __all__ = [
     "WheelKinematics",
     "branches_from_wheel_state",
     "contact_velocities",
+    "count_flips",
+    "flip_mask",
     "forward_kinematics",
     "inverse_kinematics",
     "steer_for_branches",
@@ -698,6 +700,54 @@ def steer_for_branches(
         ux, uy, br == BRANCH_REVERSED, fwd, fwd_ok, rev, rev_ok, previous
     )
     return WheelCommand(steer, speed), valid
+
+
+def flip_mask(
+    steer_rad: ArrayLike,
+    previous_steer_rad: ArrayLike,
+    changed: ArrayLike,
+    swing_rad: float = 0.5 * math.pi,
+) -> NDArray[np.bool_]:
+    """Return which wheels re-orient (flip) when their steering targets move so.
+
+    A wheel whose branch ``changed`` flips when its target swings by more than
+    ``swing_rad`` (less is a drive reversal: the contact velocity itself turned round); on
+    the same branch a swing of more than ``π + swing_rad`` is a wrap-around (a wheel whose
+    range is 2π or more turning the long way round its hard stop). This is the count of
+    :class:`mpc4wis.flip_manager.FlipManager`'s ``wheel_flips``.
+    """
+    swing = np.abs(np.asarray(steer_rad, dtype=np.float64) - np.asarray(previous_steer_rad))
+    changed_b = np.asarray(changed, dtype=bool)
+    return np.where(changed_b, swing > swing_rad, swing > math.pi + swing_rad)
+
+
+def count_flips(
+    robot: Robot,
+    v: ArrayLike,
+    branches: ArrayLike,
+    new_branches: ArrayLike,
+    steer_rad: ArrayLike,
+    swing_rad: float = 0.5 * math.pi,
+) -> int:
+    """Return how many wheels flip when the command ``v`` is realised on ``new_branches``.
+
+    Parameters
+    ----------
+    robot
+        The drive.
+    v
+        The body velocity the wheels are to realise (the command that makes the switch).
+    branches, new_branches
+        (N,) the present and the new branch vector.
+    steer_rad
+        (N,) the present steering angles [rad] (the wheels' targets).
+    swing_rad
+        See :func:`flip_mask`.
+    """
+    new = np.asarray(new_branches).reshape(-1)
+    cmd, _ = steer_for_branches(robot, v, new, steer_rad)
+    changed = new != np.asarray(branches).reshape(-1)
+    return int(np.count_nonzero(flip_mask(cmd.steer_rad, steer_rad, changed, swing_rad)))
 
 
 def branches_from_wheel_state(

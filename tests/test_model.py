@@ -14,6 +14,8 @@ from mpc4wis.model import (
     Robot,
     branches_from_wheel_state,
     contact_velocities,
+    count_flips,
+    flip_mask,
     forward_kinematics,
     inverse_kinematics,
     steer_for_branches,
@@ -293,3 +295,45 @@ def test_the_fit_of_one_robot_is_forward_kinematics(
 def test_the_fit_says_which_shapes_it_expected() -> None:
     with pytest.raises(ConfigurationError, match="expected 4 values per sample"):
         BodyVelocityFit(PAPER)(np.zeros(3), np.zeros(4))
+
+
+@pytest.mark.parametrize(
+    ("swing_deg", "changed", "flip"),
+    [
+        (10.0, True, False),  # the contact velocity turned round: the drive reverses
+        (89.0, True, False),
+        (91.0, True, True),  # a re-orientation to the other branch
+        (180.0, True, True),
+        (179.0, False, False),  # the same branch: a large swing is a plain steer
+        (269.0, False, False),
+        (271.0, False, True),  # a wrap-around on the same branch
+    ],
+)
+def test_flip_mask_classifies_a_swing(swing_deg, changed, flip) -> None:
+    for sign in (1.0, -1.0):
+        mask = flip_mask([sign * math.radians(swing_deg)], [0.0], [changed])
+        assert mask.tolist() == [flip]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.floats(-math.pi, math.pi),
+    st.floats(-math.pi, math.pi),
+    st.lists(st.sampled_from([1, -1]), min_size=4, max_size=4),
+)
+def test_count_flips_is_what_the_motion_controller_counts(start, heading, new) -> None:
+    # at rest, a command only the new branches realise: the controller switches to them
+    # and counts its flips from the angles the wheels stood at
+    from mpc4wis.flip_manager import FlipManager
+
+    steer = np.clip(np.full(4, start), PAPER.steer_min_rad, PAPER.steer_max_rad)
+    v = np.array([0.05 * math.cos(heading), 0.05 * math.sin(heading), 0.0])
+    _, valid = steer_for_branches(PAPER, v, new)
+    if not valid.all():
+        return  # the new branches cannot realise it: no switch to compare
+    mc = FlipManager(PAPER, "sticky")
+    mc.reset(steer_rad=steer, branches=np.ones(4, dtype=np.int8))
+    mc.step(0.0, v, steer, np.zeros(4), 0.01, requested_branches=np.array(new, dtype=np.int8))
+    if not np.array_equal(mc.branches, new):
+        return  # the present branches realise it too and the controller kept them
+    assert mc.wheel_flips == count_flips(PAPER, v, np.ones(4), new, steer)
