@@ -720,6 +720,28 @@ def test_flip_penalty_makes_small_gains_not_worth_it(tracker):
     assert advisor.penalty(back) == pytest.approx(expected)
 
 
+def test_the_wheels_a_switch_flips_are_priced(tracker):
+    # At rest, backwards on forward branches: the reversed branches realise it. From wheels
+    # at 0 they only reverse their drives; from wheels at 120 deg every wheel turns round.
+    s = FlipAdvisorSettings(wheel_flip_time_s=30.0)
+    advisor = FlipAdvisor(tracker, s)
+    back = np.tile([-0.3, 0.0, 0.0], (10, 1))
+    rest, ahead, across = np.zeros(3), np.zeros(4), np.full(4, math.radians(120.0))
+    stay = tracker.solve(rest, back, FORWARD, update_state=False)
+    reverse = advisor.advise(0.0, stay, back, FORWARD, rest, steer_rad=ahead)
+    assert reverse.request is not None and tuple(reverse.request) == BACKWARD
+    assert advisor.flips(back, FORWARD, BACKWARD, reverse.alternative.solution, ahead) == 0
+    advisor.reset()
+    turn = advisor.advise(0.0, stay, back, FORWARD, rest, steer_rad=across)
+    assert turn.request is None and turn.flip_cost > reverse.flip_cost
+    assert advisor.flips(back, FORWARD, BACKWARD, reverse.alternative.solution, across) == 4
+    # without the angles nothing is known of the swings: no wheel is charged
+    assert advisor.flips(back, FORWARD, BACKWARD, reverse.alternative.solution, None) == 0
+    still = float(np.sum(tracker.layout.step_weights * back**2))
+    lost = s.reposition_time_s + 4 * s.wheel_flip_time_s
+    assert advisor.penalty(back, True, 4) == pytest.approx(still * lost / s.amortisation_time_s)
+
+
 def test_a_crawling_branch_is_left_but_a_fast_boundary_ride_is_kept(tracker):
     advisor = FlipAdvisor(tracker, FlipAdvisorSettings(hold_time_s=1.0))
     v0 = np.array([0.3, 0.0, 0.0])
@@ -742,6 +764,7 @@ def test_a_crawling_branch_is_left_but_a_fast_boundary_ride_is_kept(tracker):
         ("refractory_time_s", -1),
         ("amortisation_time_s", 0.0),
         ("candidates", "x"),
+        ("wheel_flip_time_s", -0.5),
     ],
 )
 def test_flip_advisor_settings_are_checked(field, value):

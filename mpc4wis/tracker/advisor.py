@@ -10,16 +10,20 @@ refractory time.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from mpc4wis.constraints import in_smooth_set
 from mpc4wis.errors import ConfigurationError, check_fields
+from mpc4wis.geometry import FloatArray
 from mpc4wis.model import (
     Robot,
     branches_from_wheel_state,
     contact_velocities,
+    count_flips,
     inverse_kinematics,
 )
 from mpc4wis.tracker.problem import check_horizon
@@ -32,6 +36,7 @@ __all__ = [
     "FlipAdvisorSettings",
     "best_branches",
     "candidate_branches",
+    "request_command",
 ]
 
 
@@ -118,6 +123,7 @@ def best_branches(
     present: ArrayLike,
     mode: str = "ik",
     mixed_penalty: float = 0.0,
+    extra_cost: Callable[[tuple[int, ...], TrackerSolution], float] | None = None,
 ) -> BranchCandidate | None:
     """Return the best alternative branch vector for tracking ``reference``, or None.
 
@@ -138,6 +144,9 @@ def best_branches(
         Rank a mixed vector (wheels on different branches) as if it cost this fraction
         more: its smooth set suits the turn of the horizon but is small for the
         translation that follows (the returned cost is the true one).
+    extra_cost
+        ``extra_cost(branches, solution)`` is added to a candidate's rank (e.g. the price of
+        the wheels it flips); the returned cost is the tracker's alone.
     """
     robot = tracker.robot
     ref = check_horizon(reference, tracker.problem.horizon, "reference")
@@ -149,9 +158,25 @@ def best_branches(
         if sol.fallback:
             continue
         rank = sol.cost * (1.0 + (mixed_penalty if len(set(br)) > 1 else 0.0))
+        if extra_cost is not None:
+            rank += extra_cost(br, sol)
         if rank < best_rank:
             best, best_rank = BranchCandidate(br, sol.cost, sol), rank
     return best
+
+
+def request_command(
+    robot: Robot, reference: ArrayLike, wanted: tuple[int, ...], solution: TrackerSolution
+) -> FloatArray:
+    """Return the command that asks the motion controller for the branches ``wanted``.
+
+    A command on the far side of the present set: the reference's first sample if
+    ``wanted`` realises it, else the end of the plan priced on ``wanted`` (inside its set).
+    """
+    first = np.asarray(reference, dtype=np.float64).reshape(-1, 3)[0]
+    if in_smooth_set(robot, first, wanted):
+        return first.copy()
+    return np.array(solution.horizon[-1], dtype=np.float64)
 
 
 @dataclass(frozen=True)
@@ -182,6 +207,12 @@ class FlipAdvisorSettings:
     mixed_penalty
         Alternatives with wheels on different branches rank this fraction worse (see
         :func:`best_branches`).
+    wheel_flip_time_s
+        Time [s] charged per wheel a switch re-orients (a flip, counted as the motion
+        controller counts it; a wheel whose drive only reverses is free): on top of the
+        stop and the reposition, so that a switch that turns few wheels is preferred and
+        a switch at rest for a small gain is not made (at rest a flip costs no stop, but
+        each flip still turns a wheel round under the robot).
     rest_speed_m_s
         At rest (every wheel's contact speed of the present velocity below this [m/s],
         as the motion controller's ``moving_speed_m_s``) a flip needs no stop: its
@@ -199,6 +230,7 @@ class FlipAdvisorSettings:
     min_gain: float = 0.1
     mixed_penalty: float = 0.3
     min_gain_abs: float = 0.02
+    wheel_flip_time_s: float = 1.0
     rest_speed_m_s: float = 0.05
     candidates: str = "ik"
 
@@ -214,6 +246,7 @@ class FlipAdvisorSettings:
                 "min_gain",
                 "min_gain_abs",
                 "mixed_penalty",
+                "wheel_flip_time_s",
             ),
         )
         if not (math.isfinite(self.amortisation_time_s) and self.amortisation_time_s > 0):
@@ -297,13 +330,37 @@ class FlipAdvisor:
         self._losing_since = None
         self._last_request_t = None
 
-    def penalty(self, reference: ArrayLike, at_rest: bool = False) -> float:
-        """Return the cost of the time a flip loses, for this reference."""
+    def penalty(self, reference: ArrayLike, at_rest: bool = False, flips: int = 0) -> float:
+        """Return the cost of the time a switch loses, for this reference.
+
+        ``flips``: the wheels it re-orients, each charged ``wheel_flip_time_s``.
+        """
         s = self.settings
         ref = check_horizon(reference, self.tracker.problem.horizon, "reference")
         still = float(np.sum(self.tracker.layout.step_weights * ref * ref))
         lost_s = s.reposition_time_s + (0.0 if at_rest else s.stop_time_s)
+        lost_s += flips * s.wheel_flip_time_s
         return s.weight * still * lost_s / s.amortisation_time_s
+
+    def flips(
+        self,
+        reference: ArrayLike,
+        branches: ArrayLike,
+        wanted: tuple[int, ...],
+        solution: TrackerSolution,
+        steer_rad: ArrayLike | None,
+    ) -> int:
+        """Return how many wheels a switch to ``wanted`` re-orients.
+
+        Counted on the command that asks for it (:func:`request_command`) from the present
+        angles ``steer_rad``; without them nothing is known of the swings and 0 is returned
+        (a switch is priced by its stop and reposition alone).
+        """
+        present = np.asarray(branches).reshape(-1)
+        if steer_rad is None:
+            return 0
+        v = request_command(self.tracker.robot, reference, wanted, solution)
+        return count_flips(self.tracker.robot, v, present, wanted, steer_rad)
 
     def at_rest(self, v0: ArrayLike | None) -> bool:
         """Return True when every wheel's contact speed of ``v0`` is below the rest speed."""
@@ -319,6 +376,7 @@ class FlipAdvisor:
         reference: ArrayLike,
         branches: ArrayLike,
         v0: ArrayLike | None = None,
+        steer_rad: ArrayLike | None = None,
     ) -> FlipAdvice:
         """Return whether to flip now.
 
@@ -334,6 +392,9 @@ class FlipAdvisor:
             The present branch vector.
         v0
             The present velocity (for the rest test); None counts as moving.
+        steer_rad
+            The present steering angles [rad], to count the wheels a switch flips (see
+            :meth:`flips`); None: no wheel is charged ``wheel_flip_time_s``.
         """
         s = self.settings
         rest = self.at_rest(v0)
@@ -350,13 +411,18 @@ class FlipAdvisor:
             # no alternative can pay (its cost from rest is >= 0): skip the pricing
             self._losing_since = None
             return FlipAdvice(None, stay.cost, math.inf)
+
+        def price(wanted: tuple[int, ...], sol: TrackerSolution) -> float:
+            n = self.flips(reference, branches, wanted, sol, steer_rad)
+            return self.penalty(reference, rest, n) - penalty
+
         alternative = best_branches(
-            self.tracker, reference, branches, s.candidates, s.mixed_penalty
+            self.tracker, reference, branches, s.candidates, s.mixed_penalty, price
         )
         if alternative is None:
             self._losing_since = None
             return FlipAdvice(None, stay.cost, math.inf)
-        flip_cost = alternative.cost + penalty
+        flip_cost = alternative.cost + penalty + price(alternative.branches, alternative.solution)
         if not stay.cost > flip_cost * (1.0 + s.min_gain) + s.min_gain_abs:
             self._losing_since = None
             return FlipAdvice(None, stay.cost, flip_cost, alternative)
