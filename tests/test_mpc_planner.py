@@ -229,6 +229,34 @@ def test_a_leg_request_the_controller_does_not_take_is_dropped():
     assert again.info.get("leg_flip") is None and planner.leg_requests_dropped == 1
 
 
+@pytest.mark.parametrize(("all_wheels_s", "flips"), [(0.0, True), (2.0, True), (8.0, False)])
+def test_the_wheels_a_leg_switch_flips_raise_the_saving_it_needs(all_wheels_s, flips):
+    # sideways at 0.3 m/s (wheels at 90 deg), next leg straight back with the heading held:
+    # the reversed branches hold it with every wheel turning a quarter turn (a flip each)
+    planner = MpcPlanner(PAPER, settings=MpcPlannerSettings(leg_flip_all_wheels_s=all_wheels_s))
+    goal = Goal(-3.0, 0.0, yaw_rad=0.0)
+    out = planner.plan(context(velocity=(0.0, 0.3, 0.0), goal=goal))
+    assert (out.info.get("leg_flip") == (-1, -1, -1, -1)) is flips
+    assert planner.leg_flips == int(flips)
+
+
+def test_a_switch_just_made_is_not_asked_back():
+    # the leg's switch to the reversed branches is made; when the controller comes back
+    # to the forward ones, neither the leg nor the advisor asks for it again at once
+    planner = MpcPlanner(PAPER)
+    goal = Goal(3.0, 0.0, yaw_rad=math.pi)
+    pose = (0.0, 0.0, math.pi)
+    out = planner.plan(context(pose=pose, goal=goal))
+    assert out.branches is not None and tuple(out.branches) == (-1, -1, -1, -1)
+    planner.plan(context(pose=pose, goal=goal, branches=REVERSED, t_s=0.2))
+    back = planner.plan(context(pose=pose, goal=goal, branches=FORWARD, t_s=0.4))
+    assert back.branches is None and back.info.get("leg_flip") is None
+    refractory = planner.settings.flip.refractory_time_s
+    assert planner._undoes_switch((-1, -1, -1, -1), 0.4 + refractory - 0.1)
+    assert not planner._undoes_switch((-1, -1, -1, -1), 0.4 + refractory + 0.1)
+    assert not planner._undoes_switch((1, -1, 1, -1), 0.5)
+
+
 def test_a_flip_request_whose_command_comes_too_close_is_not_sent():
     # the leg needs the reversed branches; its creep towards the wall 10 cm ahead would
     # take the footprint inside the margin: no request, the leg goes on these branches

@@ -48,7 +48,7 @@ import numpy as np
 from mpc4wis.constraints import in_smooth_set
 from mpc4wis.errors import ConfigurationError, check_fields
 from mpc4wis.geometry import FloatArray, Polyline, rollout_steps, wrap_angle, wrap_angles
-from mpc4wis.model import Robot, contact_velocities
+from mpc4wis.model import Robot, contact_velocities, steer_for_branches
 from mpc4wis.mpc import (
     BackendOptions,
     FlipAdvisor,
@@ -62,6 +62,7 @@ from mpc4wis.mpc import (
 )
 from mpc4wis.planning.interfaces import LocalPlanner, PlannerContext, PlannerOutput
 from mpc4wis.planning.progress import best_branches, free_direction
+from mpc4wis.tracker.advisor import request_command
 
 __all__ = [
     "DwaMpcPlanner",
@@ -185,6 +186,16 @@ class MpcPlannerSettings:
     leg_reversal_margin_s
         The saving [s] a switch needs when no wheel turns by more than an eighth of a
         turn (every wheel keeps its angle and its drive reverses: no flip).
+    leg_flip_all_wheels_s
+        On top of ``leg_flip_margin_s``, the saving [s] a switch needs when it flips every
+        wheel; one that flips k of N wheels needs k/N of it. The switch is the cheaper of
+        two vectors: the deepest one for the leg, and the one that flips only the wheels
+        whose present branch cannot hold the leg ``heading_clearance_rad`` deep. Measured on
+        the 44 generated cases (of 160) that had more than a third of the best aug-DWA's
+        wheel flips or were slower than it, with the advisor's price per flipped wheel:
+        0 s left 11 of them with at most that third, 1 s 15 (per wheel 0.25 s), 2 s 22
+        and 4 s 35; from 2 s on, cases where a turn of the body replaced the flip came out
+        10-60 % slower.
     rest_speed_m_s
         A leg's flip waits until the command and the odometry are both slower than this
         [m/s], so the flip manager repositions at rest (no stop while moving).
@@ -226,6 +237,7 @@ class MpcPlannerSettings:
     leg_flips: bool = True
     leg_flip_margin_s: float = 4.0
     leg_reversal_margin_s: float = 0.5
+    leg_flip_all_wheels_s: float = 1.0
     rest_speed_m_s: float = 0.02
 
     def __post_init__(self) -> None:
@@ -259,7 +271,10 @@ class MpcPlannerSettings:
             ),
             optional=True,
         )
-        check_fields(self, non_negative=("leg_flip_margin_s", "leg_reversal_margin_s"))
+        check_fields(
+            self,
+            non_negative=("leg_flip_margin_s", "leg_reversal_margin_s", "leg_flip_all_wheels_s"),
+        )
         if self.goal_yaw_window > 1.0:
             raise ConfigurationError(
                 f"goal_yaw_window: must lie in (0, 1], got {self.goal_yaw_window!r}"
@@ -275,23 +290,28 @@ class MpcPlannerSettings:
             )
 
 
-def _clearance(robot: Robot, branches: tuple[int, ...], angles: FloatArray) -> FloatArray:
-    """Return the smallest angular clearance [rad] of the wheels from their limits.
+def _wheel_clearance(robot: Robot, branches: tuple[int, ...], angles: FloatArray) -> FloatArray:
+    """Return each wheel's angular clearance [rad] from its limits, shape (N, *angles).
 
     For a pure translation at ``angles`` (body frame) every wheel points at the angle
     (forward branch) or the angle - π (reversed); the clearance is the distance of that
-    direction to the nearer limit, negative outside the range; the minimum over wheels.
+    direction to the nearer limit, negative outside the range (inf without limits).
     """
-    out = np.full(np.shape(angles), np.inf)
-    for i, branch in enumerate(branches):
-        if robot.unlimited[i]:
-            continue
-        theta = angles if branch > 0 else angles - math.pi
-        lo, hi = float(robot.steer_min_rad[i]), float(robot.steer_max_rad[i])
-        centre = 0.5 * (lo + hi)
-        rel = wrap_angles(theta - centre)
-        out = np.minimum(out, 0.5 * (hi - lo) - np.abs(rel))
-    return out
+    a = np.asarray(angles, dtype=np.float64)
+    flip = np.where(np.asarray(branches) > 0, 0.0, math.pi)
+    shape = (robot.n_wheels,) + (1,) * a.ndim
+    lo, hi = robot.steer_min_rad.reshape(shape), robot.steer_max_rad.reshape(shape)
+    rel = wrap_angles(a[None] - flip.reshape(shape) - 0.5 * (lo + hi))
+    out = 0.5 * (hi - lo) - np.abs(rel)
+    return np.where(robot.unlimited.reshape(shape), np.inf, out)
+
+
+def _clearance(robot: Robot, branches: tuple[int, ...], angles: FloatArray) -> FloatArray:
+    """Return the smallest angular clearance [rad] of the wheels from their limits.
+
+    The minimum over the wheels of :func:`_wheel_clearance`.
+    """
+    return np.asarray(np.min(_wheel_clearance(robot, branches, angles), axis=0))
 
 
 def _wheel_angles(robot: Robot, branches: tuple[int, ...], body_rad: float) -> FloatArray:
@@ -413,6 +433,11 @@ class MpcPlanner:
         self._cruise_offset = 0.0
         self._leg: tuple[tuple[float, float, float | None], tuple[int, ...] | None] | None = None
         self._leg_request = False
+        # where the wheels point (the last moving command on the present branches) and the
+        # branch vector left last, with when: a switch back soon after is thrash
+        self._steer = np.zeros(robot.n_wheels)
+        self._branches: tuple[int, ...] | None = None
+        self._left: tuple[tuple[int, ...], float] | None = None
         self.leg_flips = 0
         self.leg_reversals = 0
         self.leg_requests_dropped = 0
@@ -687,32 +712,67 @@ class MpcPlanner:
         offsets = np.linspace(-window, window, 9)
         depth = _clearance(robot, branches, angles[None, :] - offsets[:, None])
         here = float(np.max(np.min(depth, axis=1)))
-        # the vector deepest for the whole leg, now and on arrival (flipping only the
-        # wheels that must was measured slower, with fewer flips: 425 against 404 s over
-        # 16 held-heading cases)
-        wanted = best_branches(robot, angles, branches)
-        there = float(np.min(_clearance(robot, wanted, angles)))
-        if wanted == branches or here >= 0.5 * s.heading_clearance_rad:
+        # the vector deepest for the whole leg, now and on arrival, and the one that
+        # flips only the wheels whose present branch cannot hold the leg
+        deepest = best_branches(robot, angles, branches)
+        if deepest == branches or here >= 0.5 * s.heading_clearance_rad:
             return None
-        if there < s.heading_clearance_rad:
+        depths = np.min(_wheel_clearance(robot, branches, angles), axis=1)
+        keep = depths >= s.heading_clearance_rad
+        minimal = tuple(int(b) for b in np.where(keep, branches, deepest))
+        now = self._steer if present is None else _wheel_angles(robot, branches, present)
+        best: tuple[float, int, tuple[int, ...]] | None = None
+        for wanted in dict.fromkeys((minimal, deepest)):
+            if wanted == branches:
+                continue
+            if float(np.min(_clearance(robot, wanted, angles))) < s.heading_clearance_rad:
+                continue
+            need, flips = self._switch_time(robot, branches, wanted, now, angles[0], speed_now)
+            if best is None or need < best[0]:
+                best = (need, flips, wanted)
+        if best is None:
             return None
-        now = _wheel_angles(robot, branches, angles[0] if present is None else present)
-        swing = float(np.max(np.abs(_wheel_angles(robot, wanted, angles[0]) - now)))
-        accel = float(robot.max_body_accel[0])
-        switch_s = (
-            speed_now / self._brake + swing / robot.max_steer_rate_rad_s + self._v_max / accel
-        )
+        need, flips, wanted = best
         away = abs(wrap_angle(float(angles[1]) - preferred_direction(robot, branches)))
         turn_s = (2.0 if held else 1.0) * away / (s.goal_yaw_rate_fraction * self._w_max)
-        # a swing near a quarter turn may end as a flip (the wheels move while the robot
-        # brakes): only a clear reversal gets the small margin
-        flip = swing > 0.25 * math.pi
-        margin = s.leg_flip_margin_s if flip else s.leg_reversal_margin_s
-        if turn_s <= switch_s + margin:
+        if turn_s <= need:
             return None
-        self.leg_flips += int(flip)
-        self.leg_reversals += int(not flip)
+        self.leg_flips += int(flips > 0)
+        self.leg_reversals += int(flips == 0)
         return wanted
+
+    def _switch_time(
+        self,
+        robot: Robot,
+        branches: tuple[int, ...],
+        wanted: tuple[int, ...],
+        now: FloatArray,
+        body_rad: float,
+        speed_now: float,
+    ) -> tuple[float, int]:
+        """Return the time [s] a switch to ``wanted`` must save, and the wheels it flips.
+
+        Braking, the wheels' largest swing at the steering rate and accelerating again,
+        plus ``leg_reversal_margin_s`` when no wheel flips, else ``leg_flip_margin_s`` and
+        the flipped wheels' share of ``leg_flip_all_wheels_s``. A wheel changing branch
+        flips when its angle
+        moves by more than an eighth of a turn: the wheels move while the robot brakes, so
+        an estimate near a quarter turn may end as a flip.
+        """
+        s = self.settings
+        swing = np.abs(_wheel_angles(robot, wanted, body_rad) - now)
+        changed = np.asarray(wanted) != np.asarray(branches)
+        flips = int(np.count_nonzero(changed & (swing > 0.25 * math.pi)))
+        accel = float(robot.max_body_accel[0])
+        switch_s = (
+            speed_now / self._brake
+            + float(np.max(swing)) / robot.max_steer_rate_rad_s
+            + self._v_max / accel
+        )
+        if flips == 0:
+            return switch_s + s.leg_reversal_margin_s, 0
+        share = flips / robot.n_wheels
+        return switch_s + s.leg_flip_margin_s + share * s.leg_flip_all_wheels_s, flips
 
     def _cruise_direction(
         self,
@@ -766,9 +826,31 @@ class MpcPlanner:
         period = 0.2 if self._last_t_s is None else context.t_s - self._last_t_s
         self._last_t_s = context.t_s
         step = int(np.clip(round(period / s.tracker.problem.dt_s), 1, s.tracker.problem.horizon))
+        self._note_wheels(context, branches)
         self._expire_request(context.t_s, branches)
         ref, info = self.reference(context, branches)
         return self._track(context, branches, ref, info, step, start)
+
+    def _note_wheels(self, context: PlannerContext, branches: tuple[int, ...]) -> None:
+        """Track where the wheels point and which branch vector the controller left."""
+        if self._branches is not None and branches != self._branches:
+            self._left = (self._branches, context.t_s)
+        self._branches = branches
+        last = np.asarray(context.last_command, dtype=np.float64)
+        if not self._resting(context) and np.all(np.isfinite(last)):
+            cmd, _ = steer_for_branches(context.robot, last, branches, self._steer)
+            self._steer = np.array(cmd.steer_rad, dtype=np.float64)
+
+    def _undoes_switch(self, wanted: tuple[int, ...], t_s: float) -> bool:
+        """Return True when ``wanted`` is the branch vector left within the refractory time.
+
+        Such a request undoes a switch just made (a leg's or the advisor's): the two
+        would take turns, and each turn can flip wheels.
+        """
+        if self._left is None:
+            return False
+        left, since = self._left
+        return wanted == left and t_s - since < self.settings.flip.refractory_time_s
 
     def _expire_request(self, t_s: float, branches: tuple[int, ...]) -> None:
         """Forget a flip request once the controller has switched or it timed out."""
@@ -777,6 +859,10 @@ class MpcPlanner:
         wanted, since = self._request
         if wanted != branches and t_s - since <= self.settings.flip_request_timeout_s:
             return
+        if wanted == branches and self._leg_request and self._leg is not None:
+            # the leg's switch is made: this goal's leg is decided (no second request
+            # when something switches back)
+            self._leg = (self._leg[0], None)
         # switched, or timed out; timed out, the controller did not take the branches and a
         # leg's switch drives the leg on the present ones rather than stop and ask again
         # (dropped before this cycle's reference, which would stop for the same request)
@@ -897,11 +983,11 @@ class MpcPlanner:
         if s.flips and collision == "clear" and (not aligning or stalled):
             # While the robot turns on the spot at a goal a flip waits until it is at rest
             # (it comes to rest by itself when the turn stalls in the present set).
-            advice = self.advisor.advise(context.t_s, sol, ref, branches, v0)
+            advice = self.advisor.advise(context.t_s, sol, ref, branches, v0, self._steer)
             info["flip_stay_cost"] = advice.stay_cost
             info["flip_cost"] = advice.flip_cost
-            if advice.request is not None:
-                wanted = tuple(int(b) for b in advice.request)
+            wanted = None if advice.request is None else tuple(int(b) for b in advice.request)
+            if wanted is not None and not self._undoes_switch(wanted, context.t_s):
                 out = self._flip_output(context, wanted, ref, info, start)
                 if out is not None:
                     self._request = (wanted, context.t_s)
@@ -944,9 +1030,7 @@ class MpcPlanner:
         assert self.advisor is not None
         pricing = self.advisor.tracker
         sol = pricing.solve(np.zeros(3), ref, wanted, linearisation=ref, update_state=False)
-        # A command on the far side of the present set: the reference if the new branches
-        # realise it, else the priced plan's end (inside the new set).
-        v = ref[0] if in_smooth_set(context.robot, ref[0], wanted) else sol.horizon[-1]
+        v = request_command(context.robot, ref, wanted, sol)
         held = np.tile(np.asarray(v, dtype=np.float64), (len(ref), 1))
         if not self._clear(context)(held, self.settings.collision_margin_m):
             self.flip_requests_blocked += 1
