@@ -190,12 +190,13 @@ class MpcPlannerSettings:
         On top of ``leg_flip_margin_s``, the saving [s] a switch needs when it flips every
         wheel; one that flips k of N wheels needs k/N of it. The switch is the cheaper of
         two vectors: the deepest one for the leg, and the one that flips only the wheels
-        whose present branch cannot hold the leg ``heading_clearance_rad`` deep. Measured on
-        the 44 generated cases (of 160) that had more than a third of the best aug-DWA's
-        wheel flips or were slower than it, with the advisor's price per flipped wheel:
-        0 s left 11 of them with at most that third, 1 s 15 (per wheel 0.25 s), 2 s 22
-        and 4 s 35; from 2 s on, cases where a turn of the body replaced the flip came out
-        10-60 % slower.
+        whose present branch cannot hold the leg ``heading_clearance_rad`` deep. 0 by
+        default: on the 44 generated cases (of 160) that had more than a third of the best
+        aug-DWA's wheel flips or were slower than it, 1 s left 15 of them with at most that
+        third (0 s: 11) and 4 s 35, but cases where a turn of the body replaced the flip
+        came out 10-60 % slower, and with 1 s the shipped rectangle and figure-8 were
+        12-18 % slower (their legs' switches, estimated as flips while the robot brakes,
+        end as drive reversals at rest).
     rest_speed_m_s
         A leg's flip waits until the command and the odometry are both slower than this
         [m/s], so the flip manager repositions at rest (no stop while moving).
@@ -237,7 +238,7 @@ class MpcPlannerSettings:
     leg_flips: bool = True
     leg_flip_margin_s: float = 4.0
     leg_reversal_margin_s: float = 0.5
-    leg_flip_all_wheels_s: float = 1.0
+    leg_flip_all_wheels_s: float = 0.0
     rest_speed_m_s: float = 0.02
 
     def __post_init__(self) -> None:
