@@ -756,9 +756,8 @@ class MpcPlanner:
         Braking, the wheels' largest swing at the steering rate and accelerating again,
         plus ``leg_reversal_margin_s`` when no wheel flips, else ``leg_flip_margin_s`` and
         the flipped wheels' share of ``leg_flip_all_wheels_s``. A wheel changing branch
-        flips when its angle
-        moves by more than an eighth of a turn: the wheels move while the robot brakes, so
-        an estimate near a quarter turn may end as a flip.
+        flips when its angle moves by more than an eighth of a turn: the wheels move while
+        the robot brakes, so an estimate near a quarter turn may end as a flip.
         """
         s = self.settings
         swing = np.abs(_wheel_angles(robot, wanted, body_rad) - now)
