@@ -356,11 +356,10 @@ class FlipAdvisor:
         angles ``steer_rad``; without them nothing is known of the swings and 0 is returned
         (a switch is priced by its stop and reposition alone).
         """
-        present = np.asarray(branches).reshape(-1)
         if steer_rad is None:
             return 0
         v = request_command(self.tracker.robot, reference, wanted, solution)
-        return count_flips(self.tracker.robot, v, present, wanted, steer_rad)
+        return count_flips(self.tracker.robot, v, branches, wanted, steer_rad)
 
     def at_rest(self, v0: ArrayLike | None) -> bool:
         """Return True when every wheel's contact speed of ``v0`` is below the rest speed."""
@@ -411,10 +410,14 @@ class FlipAdvisor:
             # no alternative can pay (its cost from rest is >= 0): skip the pricing
             self._losing_since = None
             return FlipAdvice(None, stay.cost, math.inf)
+        counted: dict[tuple[int, ...], float] = {}
 
         def price(wanted: tuple[int, ...], sol: TrackerSolution) -> float:
-            n = self.flips(reference, branches, wanted, sol, steer_rad)
-            return self.penalty(reference, rest, n) - penalty
+            # the extra lost time of the wheels it flips (the winner's is not counted twice)
+            if wanted not in counted:
+                n = self.flips(reference, branches, wanted, sol, steer_rad)
+                counted[wanted] = self.penalty(reference, rest, n) - penalty
+            return counted[wanted]
 
         alternative = best_branches(
             self.tracker, reference, branches, s.candidates, s.mixed_penalty, price
