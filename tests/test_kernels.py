@@ -10,6 +10,7 @@ with itself:
   from the QP, and the DAQP tracker on the least-distance problem against DAQP handed
   the QP as it is (``compiled=False``), on single ticks and on a closed loop;
 - ``short_turns_within`` against the numpy branch of :meth:`SteerStep.within`;
+- ``dual_bound`` against :meth:`QpLayout.dual_bound` and its dense form;
 - the small kernels of the tick (``max_violation``, ``rows_within``, ``horizon_cost``,
   ``piece_depths``, ``piece_bounds``, ``steps_within``, ``clipped_step``,
   ``cost_vector``, ``margin_targets``, ``piece_problem``, ``active_rows``,
@@ -418,6 +419,27 @@ def test_ldp_solution_is_the_sparse_product(name, data):
     x, ax = kernels.ldp_solution(z, ldp.x_free, ldp.rinv, values, ldp.row, ldp.col, layout.n_rows)
     np.testing.assert_allclose(x, ldp.rinv @ z - np.linalg.solve(ldp.h, q), rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(ax, layout.matrix(values) @ x, rtol=1e-12, atol=1e-12)
+
+
+@ALL_ROBOTS
+@HYP
+@given(data=st.data())
+def test_dual_bound_matches_the_layouts_bound(name, data):
+    layout = layout_of(name)
+    ldp = least_distance(name)
+    _, _, _, values = data.draw(qp_inputs(name))
+    seed = data.draw(st.integers(0, 2**32 - 1), label="seed of the multipliers")
+    rng = np.random.default_rng(seed)
+    dual = rng.uniform(-2.0, 2.0, layout.n_rows) * (rng.random(layout.n_rows) < 0.2)
+    cost = float(rng.uniform(0.0, 5.0))
+    block = layout.blocks["piece"]
+    got = kernels.dual_bound(cost, dual, values, ldp.row, ldp.col, block.data_index, ldp.rinv)
+    assert got == pytest.approx(layout.dual_bound(cost, dual, values), rel=1e-12, abs=1e-12)
+    # the dense form: J - lam_p^T A_p P^-1 A_p^T lam_p / 2
+    a_p = layout.matrix(values).toarray()[block.start : block.stop]
+    w = a_p.T @ dual[block.start : block.stop]
+    dense = cost - 0.5 * w @ np.linalg.solve(ldp.h, w)
+    assert got == pytest.approx(dense, rel=1e-9, abs=1e-12)
 
 
 @ALL_ROBOTS

@@ -32,6 +32,7 @@ from mpc4wis.mpc import (
     max_piece_rows,
     qp_layout,
 )
+from mpc4wis.tracker.search import _Tick
 
 PAPER = Robot.paper()
 SETTINGS = TrackerSettings()
@@ -361,6 +362,68 @@ def test_a_dominated_piece_never_costs_less(branches, a, b, scale, drift):
         for q in np.flatnonzero(dominated):
             if q in costs:
                 assert costs[q] >= costs[p] - 1e-6 * max(1.0, abs(costs[p]))
+
+
+def every_piece_and_the_relaxation(tracker, branches, v0, ref):
+    """Solve every piece of a tick on one base problem, and that problem without pieces.
+
+    Returns the usable :class:`PieceOutcome` of each piece and the optimal cost of the
+    relaxation (the piece rows dropped).
+    """
+    layout = tracker.layout
+    pieces = tracker.piece_set(branches)
+    tick = _Tick(0.0, 0.0, tuple(branches), v0, ref, pieces, layout, tracker.search)
+    lin = np.tile(v0, (layout.problem.horizon, 1))
+    q, _ = layout.cost_vector(v0, ref)
+    base_data, base_lo, hi = tracker._base_problem(v0, lin)
+    found = [
+        tracker._piece_outcome(tick, p, q, base_data, base_lo, hi, None, False)
+        for p in range(len(pieces))
+    ]
+    data, lo = tracker._piece_problem(tick, 0, base_data, base_lo)
+    block = layout.blocks["piece"]
+    lo[block.start : block.stop] = -np.inf
+    raw = tracker._solve_qp(q, lo, hi, data, None)
+    assert raw.ok
+    relaxed = layout.cost(v0, ref, raw.x.reshape(layout.problem.horizon, 3))
+    return [f for f in found if f is not None], relaxed
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+@HYP
+@given(branch_vectors, unit3, unit3, st.floats(0.0, 1.0), st.floats(-1.0, 1.0))
+def test_dual_bound_never_exceeds_any_cost(compiled, branches, a, b, scale, drift):
+    v0, ref = start_and_reference(branches, a, 1.5 * b, scale, drift)  # also outside the set
+    tracker = make_tracker("daqp", PAPER, TrackerSettings.of(compiled=compiled))
+    outcomes, relaxed = every_piece_and_the_relaxation(tracker, branches, v0, ref)
+    assume(outcomes)
+    costs = [f.cost for f in outcomes]
+    for f in outcomes:
+        bound = tracker._dual_bound(f)
+        reference = tracker.layout.dual_bound(f.cost, f.raw.dual, f.data)
+        assert bound == pytest.approx(reference, rel=1e-9, abs=1e-12)
+        tol = 1e-7 * max(1.0, abs(relaxed))
+        assert bound <= relaxed + tol  # a bound of every point that meets the other rows
+        assert bound <= min(costs) + tol
+        assert bound <= f.cost + 1e-12
+        block = tracker.layout.blocks["piece"]
+        if not np.any(f.raw.dual[block.start : block.stop]):
+            assert bound == f.cost  # no piece row binds: the piece's cost itself
+
+
+def test_dual_bound_is_tight_where_the_pieces_share_an_optimum():
+    # a tick from rest whose optimum the piece rows barely shape: eleven pieces solved to
+    # confirm a tie without the bound, three with it, the same cost
+    v0, ref = np.array([-0.005, 0.044, -0.092]), np.tile([0.091, 0.178, 0.629], (20, 1))
+    settings = TrackerSettings.of(horizon=20, prune_dominated=False)
+    args = (v0, ref, FORWARD)
+    with_it = make_tracker("daqp", PAPER, settings).solve(*args, update_state=False)
+    without = make_tracker("daqp", PAPER, settings.replace(prune_dual_bound=False)).solve(
+        *args, update_state=False
+    )
+    assert with_it.n_pieces_solved < without.n_pieces_solved
+    gap = settings.search.piece_gap * abs(without.cost) + settings.search.piece_gap_abs
+    assert without.cost - 1e-12 <= with_it.cost <= without.cost + gap
 
 
 @pytest.mark.parametrize("ref", [[0.137, -0.23, -0.918], [-0.075, 0.12, 0.99]])

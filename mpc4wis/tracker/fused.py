@@ -41,6 +41,7 @@ from mpc4wis.tracker.kernels import (
     cost_vector,
     csc_product,
     dominated,
+    dual_bound,
     ldp_outcome,
     ldp_piece,
     longest_step,
@@ -81,7 +82,8 @@ N_FP = 17
 IP_PRUNE_BOUND, IP_MAX_PIECES, IP_EARLY_EXIT, IP_PRUNE_DOMINATED, IP_PASSES = range(5)
 IP_STEER_LIN, IP_STEER_CHECK, IP_CHECKED, IP_ACCEL_ROW0, IP_STEER_ROW0 = range(5, 10)
 IP_PIECE_ROW0, IP_STEER_START, IP_STEER_STOP, IP_SHORT_WAY, IP_BUDGET = range(10, 15)
-N_IP = 15
+IP_DUAL_BOUND = 15
+N_IP = 16
 # info_i: the integer results of a tick (indices)
 I_FOUND, I_PIECE, I_SOLVED, I_STEER_FREE, I_CORRECTED = 0, 1, 2, 3, 4
 I_REASONS, I_FIRST_CODE, I_FIRST_FLAG, I_ALL_INFEASIBLE, I_TRUNCATED = 5, 6, 7, 8, 9
@@ -166,12 +168,12 @@ def _piece(  # pragma: no cover - compiled
     ip: np.ndarray,
     info_i: np.ndarray,
     info_f: FloatArray,
-) -> tuple[int, int, float, FloatArray, FloatArray, float, bool, np.ndarray]:
+) -> tuple[int, int, float, FloatArray, FloatArray, float, bool, np.ndarray, FloatArray]:
     """Build, solve, count and check piece ``p``: the twin of ``DaqpTracker._piece_outcome``.
 
-    Returns ``(code, flag, violation, x, lam, cost, steer_free, active)``, ``code`` -1 for
-    a usable solution, else the ``REASON_*`` of why not; the solve is counted in
-    ``info_i`` and ``info_f`` (:func:`_count`).
+    Returns ``(code, flag, violation, x, lam, cost, steer_free, active, data)``, ``code``
+    -1 for a usable solution, else the ``REASON_*`` of why not, ``data`` the values of A
+    of the piece's QP; the solve is counted in ``info_i`` and ``info_f`` (:func:`_count`).
     """
     _, real, _, _, values, _, weights, r_diag, piece_index = pieces
     structs, res_f, res_i, slots, z, lam, _, _, set_f = solver
@@ -203,7 +205,8 @@ def _piece(  # pragma: no cover - compiled
     _count(info_i, info_f, flag, res_f[slots[1]] + res_f[slots[2]])
     empty = np.zeros(0)
     if flag <= 0:
-        return REASON_FAILED, flag, 0.0, empty, empty, 0.0, False, np.zeros((0, 0), dtype=np.bool_)
+        none = np.zeros((0, 0), dtype=np.bool_)
+        return REASON_FAILED, flag, 0.0, empty, empty, 0.0, False, none, data
     x, _, viol, cost, steer_free, active = ldp_outcome(
         z,
         lam,
@@ -226,10 +229,10 @@ def _piece(  # pragma: no cover - compiled
         ip[IP_STEER_STOP],
     )
     if not math.isfinite(viol):  # (the kernel's mark of a solution that is not finite)
-        return REASON_NOT_FINITE, flag, 0.0, empty, empty, 0.0, False, active
+        return REASON_NOT_FINITE, flag, 0.0, empty, empty, 0.0, False, active, data
     if viol > fp[FP_FEASIBILITY]:
-        return REASON_VIOLATION, flag, viol, empty, empty, 0.0, False, active
-    return -1, flag, viol, x, lam.copy(), cost, steer_free, active
+        return REASON_VIOLATION, flag, viol, empty, empty, 0.0, False, active, data
+    return -1, flag, viol, x, lam.copy(), cost, steer_free, active, data
 
 
 @njit(cache=True, nogil=True)
@@ -324,7 +327,8 @@ def daqp_tick(  # pragma: no cover - compiled
         results (``I_*``, ``F_*``), the best horizon (N, 3), its multipliers, the
         command (its first step clipped) and the depth of ``v0`` in every piece.
     """
-    rows, real, inv_norm, reach, _, shared, weights, r_diag, _ = pieces
+    rows, real, inv_norm, reach, _, shared, weights, r_diag, piece_index = pieces
+    entry_row, entry_col, rinv = ldp[0], ldp[1], ldp[2]
     accel_step, vmax, clip_step, clip_vmax = limits
     n_h = ref.shape[0]
     info_i = np.zeros(N_INFO_I, dtype=np.int64)
@@ -349,20 +353,21 @@ def daqp_tick(  # pragma: no cover - compiled
     skip = np.zeros(real.shape[0], dtype=np.bool_)
     found = False
     best_cost, best_p, gap_floor = math.inf, -1, math.inf
+    lower = -math.inf  # a bound of every piece's cost (SearchSettings.prune_dual_bound)
     best_x, best_lam = np.zeros(3 * n_h), np.zeros(0)
     best_free = False
     for j in range(order.shape[0]):
         p = order[j]
         if skip[p]:
             continue
-        if ip[IP_PRUNE_BOUND] and found and bound[p] >= gap_floor:
+        if ip[IP_PRUNE_BOUND] and found and max(bound[p], lower) >= gap_floor:
             break  # neither this piece nor a later one (higher bounds) can win
         if ip[IP_MAX_PIECES] and info_i[I_SOLVED] >= ip[IP_MAX_PIECES] and found:
             break
         if info_i[I_SOLVED] and ip[IP_BUDGET] and _left(solver, fp, ip) <= 0.0:
             info_i[I_TRUNCATED] = 1  # with nothing usable yet, the tick decelerates
             break
-        code, flag, viol, x, lam, cost, free, active = _piece(
+        code, flag, viol, x, lam, cost, free, active, data = _piece(
             p, q, b_data, b_lo, b_hi, v0, ref, pieces, margins, solver, ldp, fp, ip, info_i, info_f
         )
         if code >= 0:
@@ -373,6 +378,9 @@ def daqp_tick(  # pragma: no cover - compiled
             gap_floor = cost * (1.0 - fp[FP_GAP]) - fp[FP_GAP_ABS]
         if ip[IP_EARLY_EXIT] and not active.any():
             break  # optimal without the smooth set, so for every piece
+        if ip[IP_PRUNE_BOUND] and ip[IP_DUAL_BOUND]:
+            bound_all = dual_bound(cost, lam, data, entry_row, entry_col, piece_index, rinv)
+            lower = max(lower, bound_all)
         if ip[IP_PRUNE_DOMINATED]:
             skip |= dominated(shared[p], active, margins, p)
     command = np.zeros(3)
@@ -412,7 +420,7 @@ def daqp_tick(  # pragma: no cover - compiled
                 for c in range(3):
                     lin2[k, c] = v0[c] + t * (best_x[3 * k + c] - v0[c])
             s_data, s_lo, s_hi = _base(v0, lin2, base, fp, ip)
-            code, _, _, x, lam, cost, free, _ = _piece(
+            code, _, _, x, lam, cost, free, _, _ = _piece(
                 best_p,
                 q,
                 s_data,
@@ -513,7 +521,7 @@ def _relinearise(  # pragma: no cover - compiled
         if ip[IP_BUDGET] and _left(solver, fp, ip) <= 0.0:
             info_i[I_TRUNCATED] = 1
             break
-        code, _, _, x1, lam1, cost1, free1, _ = _piece(
+        code, _, _, x1, lam1, cost1, free1, _, _ = _piece(
             p, q, b_data, b_lo, b_hi, v0, ref, pieces, margins, solver, ldp, fp, ip, info_i, info_f
         )
         if code >= 0:

@@ -54,6 +54,7 @@ __all__ = [
     "cost_vector",
     "csc_product",
     "dominated",
+    "dual_bound",
     "horizon_cost",
     "ldp_outcome",
     "ldp_piece",
@@ -346,6 +347,36 @@ def horizon_cost(  # pragma: no cover - compiled
             d = horizon[k, j] - (v0[j] if k == 0 else horizon[k - 1, j])
             smooth += r_diag[j] * d * d
     return track + smooth
+
+
+@njit(cache=True, nogil=True)
+def dual_bound(  # pragma: no cover - compiled
+    cost: float,
+    lam: FloatArray,
+    data: FloatArray,
+    entry_row: np.ndarray,
+    entry_col: np.ndarray,
+    piece_index: np.ndarray,
+    rinv: FloatArray,
+) -> float:
+    """Return a lower bound of every piece's cost from one piece's optimum.
+
+    The twin of :meth:`~mpc4wis.tracker.problem.QpLayout.dual_bound`: ``cost - |R^{-T}
+    A_p^T lam_p|^2 / 2`` over the piece block's entries ``piece_index`` of A (values
+    ``data``, rows ``entry_row``, columns ``entry_col``), ``rinv`` the upper triangular
+    ``R^{-1}`` of ``P = R^T R``.
+    """
+    n = rinv.shape[0]
+    w = np.zeros(n)
+    for e in piece_index:
+        w[entry_col[e]] += data[e] * lam[entry_row[e]]
+    total = 0.0
+    for j in range(n):
+        v = 0.0
+        for i in range(j + 1):  # (R^{-1} is upper triangular)
+            v += rinv[i, j] * w[i]
+        total += v * v
+    return cost - 0.5 * total
 
 
 @njit(cache=True, nogil=True)

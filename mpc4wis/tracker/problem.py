@@ -270,6 +270,14 @@ class QpLayout:
         return p
 
     @cached_property
+    def hessian_factor_inv(self) -> FloatArray:
+        """``R^{-1}`` (3N, 3N, upper triangular) of ``P = R^T R``: constant across ticks."""
+        upper_r = np.linalg.cholesky(self.hessian.toarray()).T
+        out = np.ascontiguousarray(np.triu(np.linalg.inv(upper_r)))
+        out.setflags(write=False)
+        return out
+
+    @cached_property
     def hessian_upper(self) -> sp.csc_matrix:
         """The upper triangle of P, as OSQP expects it."""
         out = sp.triu(self.hessian, format="csc")
@@ -365,6 +373,24 @@ class QpLayout:
         dv[0] -= v0
         dv[1:] -= horizon[:-1]
         return float(np.sum(self.step_weights * err * err) + np.sum(self._r_diag * dv * dv))
+
+    def dual_bound(self, cost: float, dual: FloatArray, data: FloatArray) -> float:
+        """Return a lower bound of the cost of every piece from one piece's optimum.
+
+        ``cost`` is the piece's optimal J, ``dual`` its multipliers (all rows, exact: zero
+        off the active set) and ``data`` its A values. With the piece rows' multipliers
+        ``lam`` held fixed, the QP's Lagrangian is strongly convex (Hessian P) and is
+        minimised over the other rows at the piece's solution, so every ``x`` that meets
+        the other rows costs at least ``J - lam^T A_p P^{-1} A_p^T lam / 2``: a bound of
+        every piece of the tick (they differ only in their piece rows) and of the problem
+        without the smooth set. It is tight when the piece rows barely bind, which is
+        when overlapping pieces share an optimum.
+        """
+        block = self.blocks["piece"]
+        a_p = self.matrix(data)[block.start : block.stop]
+        w = a_p.T @ np.asarray(dual[block.start : block.stop], dtype=np.float64)
+        v = self.hessian_factor_inv.T @ w
+        return float(cost - 0.5 * (v @ v))
 
     def base_bounds(self, v0: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Return ``l, u`` with the accel, velocity and wheel rows set for ``v_0``."""

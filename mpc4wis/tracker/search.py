@@ -152,6 +152,7 @@ class PieceOutcome:
     cost: float
     steer_free: bool  # no steering row active at the solution
     active: NDArray[np.bool_]  # (N, m_p) active rows of the piece
+    data: FloatArray  # the values of A of the piece's QP
 
 
 class _Tick:
@@ -641,11 +642,13 @@ class Tracker(ABC):
 
         best: _Best | None = None
         gap_floor = math.inf
+        lower = -math.inf  # a bound of every piece's cost (SearchSettings.prune_dual_bound)
+        dual_bounds = s.prune_bound and s.prune_dual_bound and self.exact_duals
         skip = np.zeros(len(pieces), dtype=bool)  # pieces a solved piece dominates
         for p in tick.order.tolist():
             if skip[p]:
                 continue
-            if s.prune_bound and best is not None and tick.bound[p] >= gap_floor:
+            if s.prune_bound and best is not None and max(tick.bound[p], lower) >= gap_floor:
                 break  # neither this piece nor a later one (higher bounds) can win
             if s.max_pieces and tick.solved >= s.max_pieces and best is not None:
                 break
@@ -674,6 +677,8 @@ class Tracker(ABC):
                 gap_floor = cost * (1.0 - s.piece_gap) - s.piece_gap_abs
             if s.early_exit and not active.any():
                 break  # optimal without the smooth set, so for every piece
+            if dual_bounds and raw.status == "solved":  # (multipliers of an optimum only)
+                lower = max(lower, self._dual_bound(found))
             if s.prune_dominated and raw.status == "solved":
                 # only a converged optimum: an iterate cut off at max_iter or the time
                 # limit may have the wrong active set
@@ -721,7 +726,16 @@ class Tracker(ABC):
             # with exact multipliers only the rows that bind count (see exact_duals)
             block = self.layout.blocks["piece"]
             active &= (raw.dual[block.start : block.stop] != 0.0).reshape(active.shape)
-        return PieceOutcome(raw, x, ax, lo, cost, steer_free, active)
+        return PieceOutcome(raw, x, ax, lo, cost, steer_free, active, data)
+
+    def _dual_bound(self, found: PieceOutcome) -> float:
+        """Return the bound of every piece's cost that a solved piece's multipliers give.
+
+        :meth:`~mpc4wis.tracker.problem.QpLayout.dual_bound`; only called for a backend
+        with ``exact_duals`` and a converged solve.
+        """
+        assert found.raw.dual is not None
+        return self.layout.dual_bound(found.cost, found.raw.dual, found.data)
 
     def _solve_piece(
         self,

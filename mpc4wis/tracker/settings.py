@@ -135,6 +135,12 @@ class SearchSettings:
         :meth:`~mpc4wis.tracker.pieces.PieceSet.reference_terms`) is no better than the
         best piece solved so far, within the gap below (pieces are tried in the order of
         their bounds, so the tick then ends).
+    prune_dual_bound
+        With ``prune_bound``, and a backend whose multipliers are exact (DAQP), each
+        solved piece's multipliers also bound the cost of every piece from below (see
+        :meth:`~mpc4wis.tracker.problem.QpLayout.dual_bound`), and the tick ends once that
+        bound reaches the gap below. Pieces often share an optimum that their piece rows
+        barely shape; without it each of them is solved to confirm the tie.
     prune_dominated
         Skip the pieces a solved piece dominates: those that have every piece row
         active at its solution, with margins at least as deep. Its solution is then
@@ -180,6 +186,7 @@ class SearchSettings:
     max_pieces: int = 0
     prune_contained: bool = True
     prune_bound: bool = True
+    prune_dual_bound: bool = True
     prune_dominated: bool = True
     piece_gap: float = 0.02
     piece_gap_abs: float = 1e-3
@@ -212,6 +219,7 @@ class SearchSettings:
                 "early_exit",
                 "prune_contained",
                 "prune_bound",
+                "prune_dual_bound",
                 "prune_dominated",
                 "compiled",
             ),

@@ -34,7 +34,14 @@ from mpc4wis.geometry import FloatArray
 from mpc4wis.model import Robot
 from mpc4wis.tracker import fused
 from mpc4wis.tracker.backends.daqp_c import CDaqp, c_daqp_available
-from mpc4wis.tracker.kernels import DAQP_INF, ldp_outcome, ldp_piece, ldp_problem, ldp_solution
+from mpc4wis.tracker.kernels import (
+    DAQP_INF,
+    dual_bound,
+    ldp_outcome,
+    ldp_piece,
+    ldp_problem,
+    ldp_solution,
+)
 from mpc4wis.tracker.pieces import PieceSet
 from mpc4wis.tracker.problem import IntArray, QpLayout
 from mpc4wis.tracker.search import (
@@ -180,7 +187,14 @@ class DaqpTracker(Tracker):
             return None
         if self._refused(tick, raw, viol):
             return None
-        return PieceOutcome(raw, x, ax, lo, float(cost), bool(steer_free), active)
+        return PieceOutcome(raw, x, ax, lo, float(cost), bool(steer_free), active, data)
+
+    def _dual_bound(self, found: PieceOutcome) -> float:
+        """Return the base class's bound, by the compiled kernel on the least-distance buffers."""
+        if not self.search.compiled:
+            return super()._dual_bound(found)
+        assert found.raw.dual is not None
+        return self._ldp.dual_bound(found.cost, found.raw.dual, found.data)
 
     def _solve_qp(
         self,
@@ -237,8 +251,7 @@ class _LeastDistance:
 
     def __init__(self, layout: QpLayout, iter_limit: int) -> None:
         n, m = layout.n_vars, layout.n_rows
-        upper_r = np.linalg.cholesky(layout.hessian.toarray()).T
-        self._rinv = np.ascontiguousarray(np.triu(np.linalg.inv(upper_r)))
+        self._rinv = np.array(layout.hessian_factor_inv)  # (writable: numba's array type)
         indptr = layout.indptr
         self._col = np.repeat(np.arange(n, dtype=np.int64), np.diff(indptr))
         self._row = layout.indices.astype(np.int64)
@@ -264,6 +277,13 @@ class _LeastDistance:
         self.c = (
             CDaqp(self._m, self._upper, self._lower, iter_limit) if c_daqp_available() else None
         )
+
+    def dual_bound(self, cost: float, dual: FloatArray, data: FloatArray) -> float:
+        """Return :func:`~mpc4wis.tracker.kernels.dual_bound` of a piece's optimum."""
+        bound: float = dual_bound(
+            cost, dual, data, self._row, self._col, self._piece_block.data_index, self._rinv
+        )
+        return bound
 
     @property
     def kernel_buffers(self) -> tuple[Any, ...]:
@@ -500,6 +520,7 @@ class _FusedSearch:
         ip[fused.IP_STEER_STOP] = 0 if steer is None else steer.stop
         ip[fused.IP_SHORT_WAY] = short_way
         ip[fused.IP_BUDGET] = self._budget is not None
+        ip[fused.IP_DUAL_BOUND] = s.prune_dual_bound
         self._fp, self._ip = fp, ip
         self._clip = (tracker._accel_step, tracker.robot.max_body_velocity)
         self._piece_index = layout.blocks["piece"].data_index
