@@ -44,6 +44,7 @@ bench: $(STAMP)
 	mkdir -p $(OUT)
 	$(BIN)/pytest benchmarks --benchmark-only --benchmark-json=$(OUT)/bench.json -p no:randomly
 	$(BIN)/python benchmarks/bench_budget.py --json $(OUT)/budget.json
+	$(BIN)/python benchmarks/bench_dual_bound.py --json $(OUT)/dual_bound.json
 	$(BIN)/python benchmarks/fault_reactions.py --json $(OUT)/fault_reactions.json
 	$(BIN)/python benchmarks/bench_steer_rate.py --json $(OUT)/steer_rate.json
 	$(BIN)/python benchmarks/robot_autonomy.py --timing --scenario rectangle --robot examples/robot_sim_host.toml --json $(OUT)/robot_timing.json
@@ -64,6 +65,7 @@ figures: $(STAMP)
 		--configs paper,mpc-osqp,mpc-casadi,mpc-daqp,dwa-mpc --runs 10 --jobs 2 -o docs/sweep
 	$(BIN)/mpc4wis bench --ticks 300 --rounds 5 --plot docs/timing.png | tee docs/timing.txt
 	$(BIN)/python benchmarks/bench_budget.py --ticks 300 | tee docs/budget.txt
+	$(BIN)/python benchmarks/bench_dual_bound.py --ticks 300 | tee docs/dual_bound.txt
 
 # The MuJoCo tables of README: the plants compared on scripted commands, Table II on
 # MuJoCo (the paper's six configurations and the trackers, 10 runs per scenario), and
