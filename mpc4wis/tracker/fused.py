@@ -354,12 +354,19 @@ def daqp_tick(  # pragma: no cover - compiled
     found = False
     best_cost, best_p, gap_floor = math.inf, -1, math.inf
     lower = -math.inf  # a bound of every piece's cost (SearchSettings.prune_dual_bound)
+    pending = False  # a solved piece whose bound is not taken yet: its cost, lam and data
+    pend_cost, pend_lam, pend_data = 0.0, np.zeros(0), np.zeros(0)
     best_x, best_lam = np.zeros(3 * n_h), np.zeros(0)
     best_free = False
     for j in range(order.shape[0]):
         p = order[j]
         if skip[p]:
             continue
+        if pending:  # (only once another piece is a candidate)
+            bound_all = dual_bound(
+                pend_cost, pend_lam, pend_data, entry_row, entry_col, piece_index, rinv
+            )
+            lower, pending = max(lower, bound_all), False
         if ip[IP_PRUNE_BOUND] and found and max(bound[p], lower) >= gap_floor:
             break  # neither this piece nor a later one (higher bounds) can win
         if ip[IP_MAX_PIECES] and info_i[I_SOLVED] >= ip[IP_MAX_PIECES] and found:
@@ -379,8 +386,7 @@ def daqp_tick(  # pragma: no cover - compiled
         if ip[IP_EARLY_EXIT] and not active.any():
             break  # optimal without the smooth set, so for every piece
         if ip[IP_PRUNE_BOUND] and ip[IP_DUAL_BOUND]:
-            bound_all = dual_bound(cost, lam, data, entry_row, entry_col, piece_index, rinv)
-            lower = max(lower, bound_all)
+            pending, pend_cost, pend_lam, pend_data = True, cost, lam, data
         if ip[IP_PRUNE_DOMINATED]:
             skip |= dominated(shared[p], active, margins, p)
     command = np.zeros(3)

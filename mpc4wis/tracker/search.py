@@ -644,10 +644,13 @@ class Tracker(ABC):
         gap_floor = math.inf
         lower = -math.inf  # a bound of every piece's cost (SearchSettings.prune_dual_bound)
         dual_bounds = s.prune_bound and s.prune_dual_bound and self.exact_duals
+        pending: PieceOutcome | None = None  # a solved piece whose bound is not taken yet
         skip = np.zeros(len(pieces), dtype=bool)  # pieces a solved piece dominates
         for p in tick.order.tolist():
             if skip[p]:
                 continue
+            if pending is not None:  # (only once another piece is a candidate)
+                lower, pending = max(lower, self._dual_bound(pending)), None
             if s.prune_bound and best is not None and max(tick.bound[p], lower) >= gap_floor:
                 break  # neither this piece nor a later one (higher bounds) can win
             if s.max_pieces and tick.solved >= s.max_pieces and best is not None:
@@ -678,7 +681,7 @@ class Tracker(ABC):
             if s.early_exit and not active.any():
                 break  # optimal without the smooth set, so for every piece
             if dual_bounds and raw.status == "solved":  # (multipliers of an optimum only)
-                lower = max(lower, self._dual_bound(found))
+                pending = found
             if s.prune_dominated and raw.status == "solved":
                 # only a converged optimum: an iterate cut off at max_iter or the time
                 # limit may have the wrong active set
