@@ -63,6 +63,31 @@ def tick_calls(backend: str, horizon: int, kind: str, ticks: int) -> list[dict[s
     return out
 
 
+def take_turns(
+    trackers: dict[Any, Any], calls: list[dict[str, Any] | None], warmup: int
+) -> dict[Any, list[tuple[float, Any]]]:
+    """Solve every call with every tracker in turn; per tracker ``(ms, solution)`` of each tick.
+
+    The trackers take turns on each tick, so that the host's speed is the same for all;
+    a None among ``calls`` resets them all; the first ``warmup`` ticks are not kept.
+    """
+    out: dict[Any, list[tuple[float, Any]]] = {key: [] for key in trackers}
+    i = 0
+    for call in calls:
+        if call is None:
+            for tracker in trackers.values():
+                tracker.reset()
+            continue
+        for key, tracker in trackers.items():
+            t0 = time.perf_counter()
+            sol = tracker.solve(**call)
+            elapsed = time.perf_counter() - t0
+            if i >= warmup:  # warm-up ticks untimed
+                out[key].append((elapsed * 1e3, sol))
+        i += 1
+    return out
+
+
 def run(
     backend: str,
     horizon: int,
@@ -84,25 +109,14 @@ def run(
     }
     for tracker in trackers.values():
         tracker.prepare()
-    n = sum(c is not None for c in calls) - warmup
-    costs = {b: np.empty(n) for b in trackers}
-    times = {b: np.empty(n) for b in trackers}
-    flags = {b: np.zeros((n, 2), dtype=bool) for b in trackers}
-    i = 0
-    for call in calls:
-        if call is None:
-            for tracker in trackers.values():
-                tracker.reset()
-            continue
-        for b, tracker in trackers.items():  # the budgets take turns on each tick
-            t0 = time.perf_counter()
-            sol = tracker.solve(**call)
-            elapsed = time.perf_counter() - t0
-            if i >= warmup:  # warm-up ticks untimed
-                j = i - warmup
-                costs[b][j], times[b][j] = sol.cost, elapsed * 1e3
-                flags[b][j] = (sol.truncated, sol.fallback)
-        i += 1
+    ticks = take_turns(trackers, calls, warmup)  # the budgets take turns on each tick
+    n = len(ticks[None])
+    times = {b: np.array([ms for ms, _ in ticks[b]]) for b in trackers}
+    costs = {b: np.array([sol.cost for _, sol in ticks[b]]) for b in trackers}
+    flags = {
+        b: np.array([(sol.truncated, sol.fallback) for _, sol in ticks[b]], dtype=bool)
+        for b in trackers
+    }
     out = []
     for b in trackers:
         loss = (costs[b] - costs[None]) / np.maximum(np.abs(costs[None]), 1e-9)

@@ -17,12 +17,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from bench_budget import tick_calls
+from bench_budget import take_turns, tick_calls
 
 from mpc4wis.bench import machine_info
 from mpc4wis.model import Robot
@@ -41,26 +40,12 @@ def run(horizon: int, ticks: int, kind: str) -> list[dict[str, Any]]:
     }
     for tracker in trackers.values():
         tracker.prepare()
-    n = sum(c is not None for c in calls) - warmup
-    wall = {f: np.empty(n) for f in trackers}
-    own = {f: np.empty(n) for f in trackers}
-    solved = {f: np.empty(n) for f in trackers}
-    costs = {f: np.empty(n) for f in trackers}
-    i = 0
-    for call in calls:
-        if call is None:
-            for tracker in trackers.values():
-                tracker.reset()
-            continue
-        for f, tracker in trackers.items():  # the two take turns on each tick
-            t0 = time.perf_counter()
-            sol = tracker.solve(**call)
-            elapsed = time.perf_counter() - t0
-            if i >= warmup:
-                j = i - warmup
-                wall[f][j], own[f][j] = elapsed * 1e3, sol.solver_time_s * 1e3
-                solved[f][j], costs[f][j] = sol.n_pieces_solved, sol.cost
-        i += 1
+    ticks = take_turns(trackers, calls, warmup)  # the two take turns on each tick
+    n = len(ticks[False])
+    wall = {f: np.array([ms for ms, _ in ticks[f]]) for f in trackers}
+    own = {f: np.array([sol.solver_time_s * 1e3 for _, sol in ticks[f]]) for f in trackers}
+    solved = {f: np.array([sol.n_pieces_solved for _, sol in ticks[f]]) for f in trackers}
+    costs = {f: np.array([sol.cost for _, sol in ticks[f]]) for f in trackers}
     out = []
     for f in trackers:
         more = (costs[f] - costs[False]) / np.maximum(np.abs(costs[False]), 1e-9)
