@@ -415,6 +415,7 @@ class Navigator:
             robot=self.robot,
             branches=request.branches,
             footprint=self.footprint,
+            upcoming=goals[self.goal_index + 1 :],
         )
         action = self.progress.step(context, self.goal_index)
         if action == "fail":

@@ -51,6 +51,14 @@ def test_a_plan_carries_the_velocity_the_branches_and_the_goal() -> None:
     assert np.array_equal(nav.last_command, [0.2, 0.0, 0.0])
 
 
+def test_the_planner_sees_the_goals_after_the_active_one() -> None:
+    goals = (Goal(0.0, 0.0), Goal(1.0, 0.0), Goal(2.0, 0.0, stop=True))
+    nav = Navigator(PAPER, Echo(), goals, OPEN)
+    nav.plan(req(0.0))  # the first goal is reached at once: the second is active
+    assert nav.local_planner.contexts[-1].goal == goals[1]
+    assert nav.local_planner.contexts[-1].upcoming == goals[2:]
+
+
 def test_goals_are_counted_and_the_mission_ends_at_rest() -> None:
     goals = (Goal(0.0, 0.0), Goal(1.0, 0.0, stop=True))
     nav = Navigator(PAPER, Echo(), goals, OPEN)

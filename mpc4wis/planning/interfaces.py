@@ -117,6 +117,10 @@ class PlannerContext:
         (N,) present branch per wheel, +1 forward / -1 reversed.
     footprint
         The robot's collision footprint (the planners check their predictions with it).
+    upcoming
+        The goals after ``goal``, in order (empty where the mission is not known ahead):
+        planners may prepare for the legs that follow (e.g. pick branches at rest that
+        hold them).
     """
 
     t_s: float
@@ -129,6 +133,7 @@ class PlannerContext:
     robot: Robot
     branches: NDArray[np.int8]
     footprint: Footprint = _DEFAULT_FOOTPRINT
+    upcoming: tuple[Goal, ...] = ()
 
     @property
     def footprint_radius_m(self) -> float:
