@@ -14,6 +14,7 @@ from mpc4wis.planning.mpc_planner import (
     DwaMpcPlanner,
     MpcPlanner,
     MpcPlannerSettings,
+    nearest_heading_offset,
     path_curvature,
     preferred_direction,
 )
@@ -34,6 +35,7 @@ def context(
     branches=FORWARD,
     costmap=OPEN,
     t_s=0.0,
+    upcoming=(),
 ):
     pose = np.array(pose, dtype=float)
     if path is None:
@@ -49,6 +51,7 @@ def context(
         costmap=costmap,
         robot=PAPER,
         branches=np.asarray(branches, dtype=np.int8),
+        upcoming=tuple(upcoming),
     )
 
 
@@ -78,6 +81,9 @@ def test_path_curvature():
         ("collision_margin_m", -1.0),
         ("goal_yaw_window", 1.5),
         ("turn_clearance_rad", 0.0),
+        ("lookahead_legs", -1),
+        ("nearest_clearance_rad", -0.1),
+        ("rest_swing_rad", -0.1),
     ],
 )
 def test_settings_are_checked(field, value):
@@ -132,6 +138,107 @@ def test_sideways_heading_is_held_when_the_set_allows_it():
     out = planner.plan(context(goal=goal, velocity=(0.0, 0.2, 0.0)))
     assert out.info["heading_policy"] == "goal"
     assert out.info["yaw_ref_rad"] == 0.0
+
+
+@pytest.mark.parametrize("angle_deg", [-170.0, -120.0, 0.0, 45.0, 100.0, 150.0, 179.0])
+@pytest.mark.parametrize("branches", [(1, 1, 1, 1), (-1, -1, -1, -1), (1, -1, 1, -1)])
+def test_the_nearest_heading_is_the_smallest_turn_that_keeps_the_clearance(angle_deg, branches):
+    robot = Robot.rectangular(steer_min_deg=-100, steer_max_deg=140)
+    angles = np.radians([angle_deg, angle_deg + 5.0])
+    depth = 0.4
+    turn = nearest_heading_offset(robot, branches, angles, depth)
+    assert turn is not None
+
+    def clearance(d: float) -> float:
+        per_wheel = []
+        for w, b in enumerate(branches):
+            rel = angles - d - (0.0 if b > 0 else math.pi)
+            lo, hi = robot.steer_min_rad[w], robot.steer_max_rad[w]
+            centre = 0.5 * (lo + hi)
+            off = (rel - centre + math.pi) % (2 * math.pi) - math.pi
+            per_wheel.append(np.min(0.5 * (hi - lo) - np.abs(off)))
+        return float(min(per_wheel))
+
+    assert clearance(turn) >= depth - 1e-9
+    # no turn of a smaller magnitude (on the same 1 deg grid) keeps it
+    smaller = np.radians(np.arange(-180.0, 181.0, 1.0))
+    smaller = smaller[np.abs(smaller) < abs(turn) - 1e-9]
+    assert all(clearance(d) < depth for d in smaller)
+    if clearance(0.0) >= depth:
+        assert turn == 0.0
+
+
+def test_no_heading_keeps_a_clearance_deeper_than_half_the_range():
+    robot = Robot.rectangular(steer_min_deg=-100, steer_max_deg=100)
+    assert nearest_heading_offset(robot, (1, 1, 1, 1), np.zeros(1), math.radians(101)) is None
+
+
+@pytest.mark.parametrize("nearest", [True, False])
+def test_a_held_heading_turns_only_as_far_as_the_set_needs(nearest):
+    # 3 m to the left (-x) at a held heading of 10 deg: 170 deg from the body's x axis,
+    # past the 130 deg limit; moving at 0.3 m/s, far from the goal
+    settings = MpcPlannerSettings(nearest_heading=nearest, leg_flips=False)
+    planner = MpcPlanner(PAPER, settings=settings)
+    heading = math.radians(10.0)
+    goal = Goal(-3.0, 0.0, yaw_rad=heading)
+    out = planner.plan(context(pose=(0.0, 0.0, heading), velocity=(-0.3, 0.0, 0.0), goal=goal))
+    turn = abs(wrap_angle(out.info["yaw_ref_rad"] - heading))
+    if nearest:
+        # the travel (170 deg) must lie 1.2 rad inside +-130 deg: a turn of about 109 deg
+        assert out.info["heading_policy"] == "nearest"
+        needed = math.radians(170.0) - (math.radians(130.0) - settings.nearest_clearance_rad)
+        assert turn == pytest.approx(needed, abs=math.radians(1.5))
+    else:
+        # to the set's cruise direction (the body's x axis or a diagonal): 125 deg or more
+        assert out.info["heading_policy"] == "smooth-set"
+        assert turn > math.radians(120.0)
+
+
+def _slalom(heading: float) -> tuple[Goal, ...]:
+    # at a held heading of 0: a first leg at 112 deg of the body's x axis (both branch
+    # sets hold it, the forward one 18 deg inside its 130 deg limit), then legs at 177 and
+    # 110 deg, which only the reversed branches hold deep enough
+    return (
+        Goal(-0.6, 1.5, yaw_rad=heading),
+        Goal(-2.8, 1.6, yaw_rad=heading),
+        Goal(-3.3, 3.0, yaw_rad=heading, stop=True),
+    )
+
+
+@pytest.mark.parametrize(("lookahead", "switch"), [(4, True), (1, False), (0, False)])
+def test_at_rest_the_branches_that_hold_the_legs_ahead_are_taken(lookahead, switch):
+    goals = _slalom(0.0)
+    planner = MpcPlanner(PAPER, settings=MpcPlannerSettings(lookahead_legs=lookahead))
+    out = planner.plan(context(goal=goals[0], upcoming=goals[1:]))
+    if switch:
+        # the wheels swing 68 deg (from 0 to -68): a drive reversal, no flip
+        assert out.info.get("leg_flip") == (-1, -1, -1, -1)
+        assert out.branches is not None and tuple(out.branches) == (-1, -1, -1, -1)
+        assert in_smooth_set(PAPER, out.velocity, REVERSED)  # the creep, on the new set
+        assert planner.leg_reversals == 1
+    else:
+        assert out.info.get("leg_flip") is None
+
+
+def test_a_switch_for_the_legs_ahead_must_hold_every_leg_in_view():
+    # a fourth leg straight ahead (+x, body 0 deg) only the forward branches hold: the
+    # reversed ones would need a switch back there, a flip, so none is made now
+    goals = (*_slalom(0.0)[:2], Goal(-3.3, 3.0, yaw_rad=0.0), Goal(-1.0, 3.0, yaw_rad=0.0))
+    planner = MpcPlanner(PAPER, settings=MpcPlannerSettings(lookahead_legs=4))
+    out = planner.plan(context(goal=goals[0], upcoming=goals[1:]))
+    assert out.info.get("leg_flip") is None
+    # looking three legs ahead, the reversed branches hold all of them
+    planner = MpcPlanner(PAPER, settings=MpcPlannerSettings(lookahead_legs=3))
+    out = planner.plan(context(goal=goals[0], upcoming=goals[1:]))
+    assert out.info.get("leg_flip") == (-1, -1, -1, -1)
+
+
+def test_a_switch_for_the_legs_ahead_is_not_made_when_a_wheel_would_flip():
+    goals = _slalom(0.0)
+    planner = MpcPlanner(PAPER)
+    planner._steer = np.full(4, math.radians(60.0))  # a swing of 128 deg to -68
+    out = planner.plan(context(goal=goals[0], upcoming=goals[1:]))
+    assert out.info.get("leg_flip") is None
 
 
 def test_a_turn_at_a_corner_keeps_the_travel_inside_the_set():

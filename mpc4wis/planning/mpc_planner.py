@@ -44,6 +44,7 @@ from functools import lru_cache
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from mpc4wis.constraints import in_smooth_set
 from mpc4wis.errors import ConfigurationError, check_fields
@@ -197,6 +198,21 @@ class MpcPlannerSettings:
         came out 10-60 % slower, and with 1 s the shipped rectangle and figure-8 were
         12-18 % slower (their legs' switches, estimated as flips while the robot brakes,
         end as drive reversals at rest).
+    nearest_heading, nearest_clearance_rad
+        On a leg with a goal heading that the present branches cannot travel at (the
+        direction of travel closer than ``heading_clearance_rad`` to a limit), turn the
+        body away from the goal's heading only as far as keeps every wheel
+        ``nearest_clearance_rad`` [rad] inside its range (:func:`nearest_heading_offset`),
+        and price the leg's turn so in the leg decision; False: turn it to the set's
+        cruise direction, as on a free leg. 1.2 rad (69°) leaves room for the travel to
+        turn at a corner: on 27 generated cases where the nearest heading cost time or a
+        stop, 0.6 rad lost most (``mpc-osqp`` 981 s against 896 s without the nearest
+        heading), 0.9 rad 934 s, 1.2 rad 925 s, with ``mpc-daqp`` even (863-871 s).
+    lookahead_legs, rest_swing_rad
+        At rest before a leg with a held heading, look this many legs ahead (this one
+        and the following goals'; 0: only this one) and switch to the branches that hold
+        more of them when no wheel turns by more than ``rest_swing_rad`` [rad] (no flip)
+        (:meth:`MpcPlanner._branches_ahead`): a switch now that saves a flip later.
     rest_speed_m_s
         A leg's flip waits until the command and the odometry are both slower than this
         [m/s], so the flip manager repositions at rest (no stop while moving).
@@ -240,6 +256,10 @@ class MpcPlannerSettings:
     leg_reversal_margin_s: float = 0.5
     leg_flip_all_wheels_s: float = 0.0
     rest_speed_m_s: float = 0.02
+    nearest_heading: bool = True
+    nearest_clearance_rad: float = 1.2
+    lookahead_legs: int = 4
+    rest_swing_rad: float = 0.4 * math.pi
 
     def __post_init__(self) -> None:
         check_fields(
@@ -274,7 +294,14 @@ class MpcPlannerSettings:
         )
         check_fields(
             self,
-            non_negative=("leg_flip_margin_s", "leg_reversal_margin_s", "leg_flip_all_wheels_s"),
+            non_negative=(
+                "nearest_clearance_rad",
+                "leg_flip_margin_s",
+                "leg_reversal_margin_s",
+                "leg_flip_all_wheels_s",
+                "lookahead_legs",
+                "rest_swing_rad",
+            ),
         )
         if self.goal_yaw_window > 1.0:
             raise ConfigurationError(
@@ -355,6 +382,42 @@ def preferred_direction(robot: Robot, branches: tuple[int, ...]) -> float:
     shift it towards the middle of their ranges.
     """
     return _preferred(robot, tuple(int(b) for b in branches))
+
+
+_OFFSETS = np.deg2rad(np.arange(-180.0, 180.5, 1.0))
+_OFFSET_ORDER = np.argsort(np.abs(_OFFSETS), kind="stable")
+
+
+def nearest_heading_offset(
+    robot: Robot, branches: tuple[int, ...], angles: FloatArray, clearance_rad: float
+) -> float | None:
+    """Return the smallest turn [rad] of the body that keeps translations clear of limits.
+
+    Parameters
+    ----------
+    robot
+        The drive.
+    branches
+        The present branch vector.
+    angles
+        Body-frame directions of travel [rad] at the heading the turn starts from.
+    clearance_rad
+        The angular clearance [rad] every wheel must keep from its limits, for every one
+        of ``angles``.
+
+    Returns
+    -------
+    float or None
+        The signed turn ``d`` (1° resolution, in [-π, π]; the heading becomes heading +
+        ``d``, so each direction becomes angle - ``d``) of least magnitude, or None when no
+        heading keeps that clearance.
+    """
+    rel = np.asarray(angles, dtype=np.float64).reshape(1, -1) - _OFFSETS[:, None]
+    depth = np.min(_clearance(robot, branches, rel), axis=1)
+    ok = depth[_OFFSET_ORDER] >= clearance_rad
+    if not np.any(ok):
+        return None
+    return float(_OFFSETS[_OFFSET_ORDER[int(np.argmax(ok))]])
 
 
 def path_curvature(path: Polyline, s0: float, s1: float) -> float:
@@ -553,6 +616,19 @@ class MpcPlanner:
             # travelling at the goal's heading keeps the wheels deep inside the set
             yaw_ref = float(goal.yaw_rad)
             policy = "goal"
+        elif (
+            goal.yaw_rad is not None
+            and s.nearest_heading
+            and (
+                offset := nearest_heading_offset(
+                    robot, branches, np.array(travels) - goal.yaw_rad, s.nearest_clearance_rad
+                )
+            )
+            is not None
+        ):
+            # turn away from the goal's heading only as far as the set needs
+            yaw_ref = wrap_angle(float(goal.yaw_rad) + offset)
+            policy = "nearest"
         elif moving:
             body = self._cruise_direction(context, branches, travels, probe)
             yaw_ref = wrap_angle(travel - body)
@@ -682,6 +758,8 @@ class MpcPlanner:
             else:
                 present = None
             wanted = self._decide_leg(robot, geo, goal, branches, travel, yaw, present, speed_now)
+            if wanted is None and present is None and goal.yaw_rad is not None:
+                wanted = self._branches_ahead(context, geo, branches, travel)
             self._leg = (key, wanted)
         wanted = self._leg[1]
         if wanted is None or wanted == branches:
@@ -734,13 +812,99 @@ class MpcPlanner:
         if best is None:
             return None
         need, flips, wanted = best
-        away = abs(wrap_angle(float(angles[1]) - preferred_direction(robot, branches)))
+        # the nearest turn away and back is an option only where the present branches
+        # arrive at the goal's heading (within its window) as deep as a leg needs: at
+        # the edge of the set the arrival itself is slow (the rectangle's corners)
+        arrives = float(np.max(depth[:, -1])) >= 0.5 * s.heading_clearance_rad
+        away = self._turn_away(robot, branches, angles, held and arrives)
         turn_s = (2.0 if held else 1.0) * away / (s.goal_yaw_rate_fraction * self._w_max)
         if turn_s <= need:
             return None
         self.leg_flips += int(flips > 0)
         self.leg_reversals += int(flips == 0)
         return wanted
+
+    def _branches_ahead(
+        self, context: PlannerContext, geo: Polyline, branches: tuple[int, ...], travel: float
+    ) -> tuple[int, ...] | None:
+        """Return branches to take at rest that hold the legs ahead, or None.
+
+        At rest a switch that turns no wheel by more than ``rest_swing_rad`` costs no flip.
+        With ``lookahead_legs`` > 0 and a held heading: the legs are this one (the travel
+        now and on arrival, at the goal's heading) and up to ``lookahead_legs`` - 1 of
+        the following goals' (the straight line from the goal before, at the goal's
+        heading; the look ends at a free heading). Each wheel takes the branch that
+        holds the longer run of legs from here (this leg ``heading_clearance_rad`` / 2
+        deep, the straight legs ahead ``heading_clearance_rad``); the switch is made when
+        the new vector holds every leg in view, the present one does not, and no wheel
+        flips.
+        """
+        s, robot, goal = self.settings, context.robot, context.goal
+        if s.lookahead_legs <= 0 or not (s.flips and s.leg_flips) or goal.yaw_rad is None:
+            return None
+        end, heading = geo.length_m, float(goal.yaw_rad)
+        arrive = geo.point_at(end) - geo.point_at(max(end - 0.6, 0.0))
+        legs = [[travel - heading, math.atan2(arrive[1], arrive[0]) - heading]]
+        before = goal
+        for nxt in context.upcoming[: s.lookahead_legs - 1]:
+            if nxt.yaw_rad is None:
+                break
+            step = (nxt.x_m - before.x_m, nxt.y_m - before.y_m)
+            if float(np.hypot(*step)) > 1e-3:
+                legs.append([math.atan2(step[1], step[0]) - float(nxt.yaw_rad)])
+            before = nxt
+        held = np.stack([self._legs_held(robot, sign, legs) for sign in (1, -1)])  # (2, N)
+        now = np.asarray(branches)
+        runs_now = np.where(now > 0, held[0], held[1])
+        wanted_arr = np.where(held[0] > held[1], 1, np.where(held[1] > held[0], -1, now))
+        runs = np.where(wanted_arr > 0, held[0], held[1])
+        wanted = tuple(int(b) for b in wanted_arr)
+        # only a switch that holds every leg in view: one that needs another switch
+        # later may bring a flip back (a free switch now, a flip at the next goal)
+        full = len(legs)
+        if wanted == branches or int(np.min(runs)) < full or int(np.min(runs_now)) == full:
+            return None
+        swing = np.abs(_wheel_angles(robot, wanted, float(legs[0][0])) - self._steer)
+        if bool(np.any((wanted_arr != now) & (swing > s.rest_swing_rad))):
+            return None
+        self.leg_reversals += 1
+        return wanted
+
+    def _legs_held(self, robot: Robot, sign: int, legs: list[list[float]]) -> NDArray[np.intp]:
+        """Return per wheel how many legs in a row from the first ``sign`` branches hold."""
+        depth = np.stack(
+            [
+                np.min(_wheel_clearance(robot, (sign,) * robot.n_wheels, np.array(leg)), axis=1)
+                for leg in legs
+            ]
+        )  # (legs, N)
+        # the legs ahead are straight lines between goals: the path may bend round
+        # obstacles, so they must hold a whole heading_clearance_rad deep
+        need = np.full((len(legs), 1), self.settings.heading_clearance_rad)
+        need[0] *= 0.5
+        ok = depth >= need
+        # the first leg each wheel cannot hold (len(legs) where it holds them all)
+        return np.where(ok.all(axis=0), len(legs), np.argmin(ok, axis=0))
+
+    def _turn_away(
+        self, robot: Robot, branches: tuple[int, ...], angles: FloatArray, held: bool
+    ) -> float:
+        """Return how far [rad] the body turns to drive a leg on the present branches.
+
+        With a held heading and ``nearest_heading``, the largest of the nearest turns
+        that keep each of ``angles`` (body directions of travel at the goal's heading)
+        ``nearest_clearance_rad`` deep; otherwise the turn that brings the arrival's
+        direction to the set's deepest one.
+        """
+        s = self.settings
+        if held and s.nearest_heading:
+            turns = [
+                nearest_heading_offset(robot, branches, angles[i : i + 1], s.nearest_clearance_rad)
+                for i in range(len(angles))
+            ]
+            if all(turn is not None for turn in turns):
+                return max(abs(float(turn)) for turn in turns if turn is not None)
+        return abs(wrap_angle(float(angles[-1]) - preferred_direction(robot, branches)))
 
     def _switch_time(
         self,
