@@ -210,9 +210,10 @@ class MpcPlannerSettings:
         heading), 0.9 rad 934 s, 1.2 rad 925 s, with ``mpc-daqp`` even (863-871 s).
     lookahead_legs, rest_swing_rad
         At rest before a leg with a held heading, look this many legs ahead (this one
-        and the following goals'; 0: only this one) and switch to the branches that hold
-        more of them when no wheel turns by more than ``rest_swing_rad`` [rad] (no flip)
-        (:meth:`MpcPlanner._branches_ahead`): a switch now that saves a flip later.
+        and the following goals'; 0: not at all) and switch to branches that hold all of
+        them, where the present ones do not, when no wheel turns by more than
+        ``rest_swing_rad`` [rad] (no flip) (:meth:`MpcPlanner._branches_ahead`): a switch
+        now that saves a flip later.
     rest_speed_m_s
         A leg's flip waits until the command and the odometry are both slower than this
         [m/s], so the flip manager repositions at rest (no stop while moving).
