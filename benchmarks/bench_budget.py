@@ -88,6 +88,20 @@ def take_turns(
     return out
 
 
+def tick_stats(times_ms: np.ndarray) -> dict[str, float]:
+    """Return the p50, p99 and largest tick time [ms] of ``times_ms`` (rounded to 0.1 µs)."""
+    return {
+        "p50_ms": round(float(np.percentile(times_ms, 50)), 4),
+        "p99_ms": round(float(np.percentile(times_ms, 99)), 4),
+        "max_ms": round(float(np.max(times_ms)), 4),
+    }
+
+
+def relative_cost(costs: np.ndarray, base: np.ndarray) -> np.ndarray:
+    """Return each tick's cost relative to ``base``'s, (cost - base) / |base|."""
+    return (costs - base) / np.maximum(np.abs(base), 1e-9)
+
+
 def run(
     backend: str,
     horizon: int,
@@ -119,7 +133,7 @@ def run(
     }
     out = []
     for b in trackers:
-        loss = (costs[b] - costs[None]) / np.maximum(np.abs(costs[None]), 1e-9)
+        loss = relative_cost(costs[b], costs[None])
         out.append(
             {
                 "kind": kind,
@@ -127,9 +141,7 @@ def run(
                 "horizon": horizon,
                 "budget_ms": b,
                 "ticks": n,
-                "p50_ms": round(float(np.percentile(times[b], 50)), 4),
-                "p99_ms": round(float(np.percentile(times[b], 99)), 4),
-                "max_ms": round(float(np.max(times[b])), 4),
+                **tick_stats(times[b]),
                 "truncated_share": round(float(np.mean(flags[b][:, 0])), 4),
                 "fallback_share": round(float(np.mean(flags[b][:, 1])), 4),
                 "cost_loss_p50": round(float(np.percentile(loss, 50)), 5),

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from bench_budget import take_turns, tick_calls
+from bench_budget import relative_cost, take_turns, tick_calls, tick_stats
 
 from mpc4wis.bench import machine_info
 from mpc4wis.model import Robot
@@ -48,16 +48,14 @@ def run(horizon: int, ticks: int, kind: str) -> list[dict[str, Any]]:
     costs = {f: np.array([sol.cost for _, sol in ticks[f]]) for f in trackers}
     out = []
     for f in trackers:
-        more = (costs[f] - costs[False]) / np.maximum(np.abs(costs[False]), 1e-9)
+        more = relative_cost(costs[f], costs[False])
         out.append(
             {
                 "kind": kind,
                 "horizon": horizon,
                 "dual_bound": f,
                 "ticks": n,
-                "p50_ms": round(float(np.percentile(wall[f], 50)), 4),
-                "p99_ms": round(float(np.percentile(wall[f], 99)), 4),
-                "max_ms": round(float(np.max(wall[f])), 4),
+                **tick_stats(wall[f]),
                 "solver_p50_ms": round(float(np.percentile(own[f], 50)), 4),
                 "solver_p99_ms": round(float(np.percentile(own[f], 99)), 4),
                 "qps_mean": round(float(np.mean(solved[f])), 3),
