@@ -421,6 +421,12 @@ def nearest_heading_offset(
     return float(_OFFSETS[_OFFSET_ORDER[int(np.argmax(ok))]])
 
 
+def _arrival(geo: Polyline) -> FloatArray:
+    """Return the path's last 0.6 m as a vector [m]: the direction a leg arrives in."""
+    end = geo.length_m
+    return geo.point_at(end) - geo.point_at(max(end - 0.6, 0.0))
+
+
 def path_curvature(path: Polyline, s0: float, s1: float) -> float:
     """Return the largest heading change per arc length between two positions [1/m].
 
@@ -759,7 +765,7 @@ class MpcPlanner:
             else:
                 present = None
             wanted = self._decide_leg(robot, geo, goal, branches, travel, yaw, present, speed_now)
-            if wanted is None and present is None and goal.yaw_rad is not None:
+            if wanted is None and present is None:
                 wanted = self._branches_ahead(context, geo, branches, travel)
             self._leg = (key, wanted)
         wanted = self._leg[1]
@@ -779,8 +785,7 @@ class MpcPlanner:
         speed_now: float,
     ) -> tuple[int, ...] | None:
         s = self.settings
-        end = geo.length_m
-        arrive = geo.point_at(end) - geo.point_at(max(end - 0.6, 0.0))
+        arrive = _arrival(geo)
         if float(np.hypot(*arrive)) < 1e-3:
             return None
         held = goal.yaw_rad is not None
@@ -843,8 +848,8 @@ class MpcPlanner:
         s, robot, goal = self.settings, context.robot, context.goal
         if s.lookahead_legs <= 0 or not (s.flips and s.leg_flips) or goal.yaw_rad is None:
             return None
-        end, heading = geo.length_m, float(goal.yaw_rad)
-        arrive = geo.point_at(end) - geo.point_at(max(end - 0.6, 0.0))
+        heading = float(goal.yaw_rad)
+        arrive = _arrival(geo)
         legs = [[travel - heading, math.atan2(arrive[1], arrive[0]) - heading]]
         before = goal
         for nxt in context.upcoming[: s.lookahead_legs - 1]:
@@ -888,17 +893,18 @@ class MpcPlanner:
         return np.where(ok.all(axis=0), len(legs), np.argmin(ok, axis=0))
 
     def _turn_away(
-        self, robot: Robot, branches: tuple[int, ...], angles: FloatArray, held: bool
+        self, robot: Robot, branches: tuple[int, ...], angles: FloatArray, nearest: bool
     ) -> float:
         """Return how far [rad] the body turns to drive a leg on the present branches.
 
-        With a held heading and ``nearest_heading``, the largest of the nearest turns
-        that keep each of ``angles`` (body directions of travel at the goal's heading)
-        ``nearest_clearance_rad`` deep; otherwise the turn that brings the arrival's
-        direction to the set's deepest one.
+        Where the nearest turn is an option (``nearest``: a held heading that the
+        present branches arrive at deep enough) and ``nearest_heading`` is set, the
+        largest of the nearest turns that keep each of ``angles`` (body directions of
+        travel at the goal's heading) ``nearest_clearance_rad`` deep; otherwise the turn
+        that brings the arrival's direction to the set's deepest one.
         """
         s = self.settings
-        if held and s.nearest_heading:
+        if nearest and s.nearest_heading:
             turns = [
                 nearest_heading_offset(robot, branches, angles[i : i + 1], s.nearest_clearance_rad)
                 for i in range(len(angles))
