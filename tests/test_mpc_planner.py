@@ -84,6 +84,8 @@ def test_path_curvature():
         ("lookahead_legs", -1),
         ("nearest_clearance_rad", -0.1),
         ("rest_swing_rad", -0.1),
+        ("clearance_push", -1.0),
+        ("push_fade_m", -0.5),
     ],
 )
 def test_settings_are_checked(field, value):
@@ -284,6 +286,85 @@ def test_an_obstacle_ahead_stops_the_robot():
     assert v[0] < 0.05
     handled = planner.collision_stops + planner.collision_slowdowns + planner.collision_escapes
     assert handled > 0
+
+
+def _wall_at(y_m: float) -> Costmap:
+    """Return a costmap with a long wall whose lower face runs along ``y = y_m``."""
+    grid = OccupancyGrid.empty((-5.0, -5.0, 5.0, 5.0), 0.05, border_m=0.1)
+    return Costmap(grid.with_rectangles([(-4.0, y_m, 4.5, y_m + 0.3)]))
+
+
+def _first_direction(planner: MpcPlanner, ctx: PlannerContext) -> float:
+    """Return the direction [rad] of the reference's first step (yaw 0: world = body)."""
+    ref, _ = planner.reference(ctx, (1, 1, 1, 1))
+    return math.atan2(ref[0, 1], ref[0, 0])
+
+
+@pytest.mark.parametrize("gap_m", [0.02, 0.08, 0.15])
+def test_the_reference_leans_away_from_a_wall_beside_the_path(gap_m):
+    probe = context()
+    wall = _wall_at(probe.footprint_radius_m + gap_m)  # above the path, inside slow_clearance_m
+    goal = Goal(4.0, 0.0)
+    ctx = context(velocity=(0.4, 0.0, 0.0), goal=goal, costmap=wall)
+    pushed = _first_direction(MpcPlanner(PAPER), ctx)
+    blind = _first_direction(
+        MpcPlanner(PAPER, settings=MpcPlannerSettings(clearance_push=0.0)), ctx
+    )
+    assert blind == pytest.approx(0.0, abs=1e-6)
+    assert pushed < -0.05  # away from the wall, still forward
+    assert abs(pushed) < math.pi / 2
+
+
+def test_a_closer_wall_pushes_harder():
+    probe = context()
+    angles = [
+        _first_direction(
+            MpcPlanner(PAPER),
+            context(
+                velocity=(0.4, 0.0, 0.0),
+                goal=Goal(4.0, 0.0),
+                costmap=_wall_at(probe.footprint_radius_m + gap),
+            ),
+        )
+        for gap in (0.18, 0.12, 0.06)
+    ]
+    assert angles[0] > angles[1] > angles[2]
+
+
+@pytest.mark.parametrize(
+    "costmap",
+    [
+        OPEN,
+        # a wall straight across the path: leaning away would only slow progress
+        Costmap(
+            OccupancyGrid.empty((-5.0, -5.0, 5.0, 5.0), 0.05, border_m=0.1).with_rectangles(
+                [(0.6, -2.0, 0.8, 2.0)]
+            )
+        ),
+    ],
+)
+def test_no_push_in_the_open_or_against_progress(costmap):
+    ctx = context(velocity=(0.3, 0.0, 0.0), goal=Goal(4.0, 0.0), costmap=costmap)
+    ref, _ = MpcPlanner(PAPER).reference(ctx, (1, 1, 1, 1))
+    blind, _ = MpcPlanner(PAPER, settings=MpcPlannerSettings(clearance_push=0.0)).reference(
+        ctx, (1, 1, 1, 1)
+    )
+    np.testing.assert_allclose(ref, blind, atol=1e-9)
+
+
+def test_the_push_fades_out_at_a_goal_beside_a_wall():
+    probe = context()
+    wall = _wall_at(probe.footprint_radius_m + 0.05)
+    settings = MpcPlannerSettings(push_fade_m=0.6)
+    planner = MpcPlanner(PAPER, settings=settings)
+    far = _first_direction(planner, context(goal=Goal(4.0, 0.0), costmap=wall))
+    # at 0.15 m from the goal a quarter of the lean is left
+    near = _first_direction(planner, context(goal=Goal(0.15, 0.0), costmap=wall))
+    assert far < 0.0
+    assert math.tan(abs(near)) == pytest.approx(0.25 * math.tan(abs(far)), rel=0.05)
+    unfaded = MpcPlanner(PAPER, settings=replace(settings, push_fade_m=0.0))
+    near_unfaded = _first_direction(unfaded, context(goal=Goal(0.15, 0.0), costmap=wall))
+    assert near_unfaded == pytest.approx(far, abs=0.05)
 
 
 @pytest.mark.parametrize("start_x", [0.78, 0.80, 0.83])

@@ -214,6 +214,19 @@ class MpcPlannerSettings:
         them, where the present ones do not, when no wheel turns by more than
         ``rest_swing_rad`` [rad] (no flip) (:meth:`MpcPlanner._branches_ahead`): a switch
         now that saves a flip later.
+    clearance_push, push_fade_m
+        Within ``slow_clearance_m`` of an obstacle the reference's direction of travel
+        leans away from it, across the path, by up to ``clearance_push`` × the path's
+        direction (at contact; in proportion to how far inside ``slow_clearance_m`` the
+        footprint is), fading out linearly over the last ``push_fade_m`` [m] before a
+        goal (0: no fade; :meth:`MpcPlanner._clearance_push`). A plan that follows the
+        path blindly into a corner is slowed or stopped by the collision check; leaning
+        away keeps it moving. Pilots with ``mpc-daqp``, 3 seeds: on the 38 generated cases
+        that missed a target without the lean, travel summed 3,349 s without it, 3,255 s
+        at 1.0, 3,194 s at 2.0 and 3,192 s at 3.0 (fading over 0.6 m); on those and 12 that
+        then lost time or stalled in bays (50 cases), 4,468 s without the lean, 4,420 s
+        fading over 0.6 m (20 recoveries against 11), 4,359 s over 1.2 m (11) and 4,347 s
+        over 2.0 m (10).
     rest_speed_m_s
         A leg's flip waits until the command and the odometry are both slower than this
         [m/s], so the flip manager repositions at rest (no stop while moving).
@@ -261,6 +274,8 @@ class MpcPlannerSettings:
     nearest_clearance_rad: float = 1.2
     lookahead_legs: int = 4
     rest_swing_rad: float = 0.4 * math.pi
+    clearance_push: float = 2.0
+    push_fade_m: float = 1.2
 
     def __post_init__(self) -> None:
         check_fields(
@@ -298,6 +313,8 @@ class MpcPlannerSettings:
             non_negative=(
                 "nearest_clearance_rad",
                 "leg_flip_margin_s",
+                "clearance_push",
+                "push_fade_m",
                 "leg_reversal_margin_s",
                 "leg_flip_all_wheels_s",
                 "lookahead_legs",
@@ -384,6 +401,11 @@ def preferred_direction(robot: Robot, branches: tuple[int, ...]) -> float:
     """
     return _preferred(robot, tuple(int(b) for b in branches))
 
+
+#: Step [m] of the central differences of the footprint's clearance (the lean away from
+#: obstacles): one cell of the shipped costmaps, over which their bilinear clearance is
+#: smooth.
+PUSH_STEP_M = 0.05
 
 _OFFSETS = np.deg2rad(np.arange(-180.0, 180.5, 1.0))
 _OFFSET_ORDER = np.argsort(np.abs(_OFFSETS), kind="stable")
@@ -653,6 +675,10 @@ class MpcPlanner:
         to_target = targets - np.vstack([xy, pos_pred[:-1]])
         norms = np.hypot(to_target[:, 0], to_target[:, 1])
         unit = np.where(norms[:, None] > 1e-9, to_target / np.maximum(norms, 1e-12)[:, None], 0.0)
+        push = self._clearance_push(context, unit[0], to_goal)
+        if push is not None:
+            unit = unit + push[None, :]
+            unit /= np.maximum(np.hypot(unit[:, 0], unit[:, 1]), 1e-12)[:, None]
         if dist < 1e-6:
             unit[:] = 0.0
         ref = np.zeros((n, 3))
@@ -725,6 +751,42 @@ class MpcPlanner:
             "carrot": carrot,
         }
         return ref, info
+
+    def _clearance_push(
+        self, context: PlannerContext, ahead: FloatArray, to_goal: float
+    ) -> FloatArray | None:
+        """Return the (2,) lean away from a near obstacle (world frame), or None.
+
+        The reference follows the path blind to obstacles; the collision check then slows
+        or stops a plan that comes within ``collision_margin_m``. Within
+        ``slow_clearance_m`` of an obstacle the direction of travel leans away from it
+        instead: the lean is added to the (unit) direction of travel ``ahead`` before it
+        is normalised again. It runs along the footprint clearance's gradient (central
+        differences over :data:`PUSH_STEP_M` at the present pose and heading), only its
+        part across ``ahead`` (never against progress), in proportion to how far inside
+        ``slow_clearance_m`` the footprint is, times ``clearance_push``. Near a goal
+        (closer than ``lookahead_m``) it fades out, so that goals beside walls are reached.
+        """
+        s = self.settings
+        if s.clearance_push <= 0.0:
+            return None
+        pose = np.asarray(context.pose, dtype=np.float64)
+        h = PUSH_STEP_M
+        poses = np.tile(pose, (5, 1))
+        poses[1:, :2] += np.array([[h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h]])
+        gap = context.footprint.clearance(context.costmap, poses)
+        deficit = (s.slow_clearance_m - float(gap[0])) / s.slow_clearance_m
+        if deficit <= 0.0:
+            return None
+        grad = np.array([gap[1] - gap[2], gap[3] - gap[4]]) / (2.0 * h)
+        norm = float(np.hypot(*grad))
+        if norm < 1e-6:
+            return None
+        grad /= norm
+        across = grad - float(grad @ ahead) * ahead
+        fade = min(1.0, to_goal / s.push_fade_m) if s.push_fade_m > 0.0 else 1.0
+        push: FloatArray = s.clearance_push * min(deficit, 1.0) * fade * across
+        return push
 
     def _leg_branches(
         self,
