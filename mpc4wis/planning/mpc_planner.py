@@ -764,8 +764,8 @@ class MpcPlanner:
         is normalised again. It runs along the footprint clearance's gradient (central
         differences over :data:`PUSH_STEP_M` at the present pose and heading), only its
         part across ``ahead`` (never against progress), in proportion to how far inside
-        ``slow_clearance_m`` the footprint is, times ``clearance_push``. Near a goal
-        (closer than ``lookahead_m``) it fades out, so that goals beside walls are reached.
+        ``slow_clearance_m`` the footprint is, times ``clearance_push``. Within
+        ``push_fade_m`` of a goal it fades out, so that goals beside walls are reached.
         """
         s = self.settings
         if s.clearance_push <= 0.0:
