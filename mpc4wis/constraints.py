@@ -212,6 +212,24 @@ class HalfSpaces:
         out: FloatArray = np.min(v @ self.A.T, axis=-1)
         return out
 
+    def moved_inside(self, v: ArrayLike, margin: float = 0.0) -> FloatArray:
+        """Return ``v`` moved along :attr:`center` just far enough that ``A v >= margin``.
+
+        Vectorised over v (..., 3); velocities that meet every row already are returned
+        unchanged, and so is every velocity of a cone with an empty interior (no
+        direction moves into it). Each row's ``a·center`` is at least :attr:`depth` > 0,
+        so the move is ``max_k (margin - A_k·v) / (A_k·center)`` times ``center``: the
+        shortest along that direction, at most ``(margin - min_k A_k·v) / depth``.
+        """
+        arr = np.array(v, dtype=np.float64)
+        if self.A.shape[0] == 0 or not self.depth > 0.0:
+            return arr
+        short = margin - arr @ self.A.T  # (..., m): > 0 where a row is not met
+        along = self.A @ self.center  # (m,) every entry >= depth > 0
+        t = np.max(np.maximum(short, 0.0) / along, axis=-1)
+        out: FloatArray = arr + t[..., None] * self.center
+        return out
+
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, HalfSpaces):
             return NotImplemented

@@ -249,6 +249,49 @@ def test_union_of_pieces_is_the_smooth_set(branches: tuple) -> None:
     np.testing.assert_array_equal(union, direct)
 
 
+@settings(max_examples=40, deadline=None)
+@given(limited_robots(), branch_vectors, velocities, st.floats(0.0, 0.01))
+def test_moved_inside_meets_every_row_by_the_shortest_move_along_the_centre(
+    robot: Robot, branches: tuple, v: np.ndarray, margin: float
+) -> None:
+    for piece in smooth_set(robot, branches):
+        assume(piece.depth > 1e-6)
+        moved = piece.moved_inside(v, margin)
+        assert piece.margin_of(moved) >= margin - 1e-12
+        # along the centre only, and no further than the row that binds needs
+        t = float(np.dot(moved - v, piece.center))
+        np.testing.assert_allclose(moved - v, t * piece.center, atol=1e-12)
+        assert t >= 0.0
+        if t > 1e-12:
+            assert piece.margin_of(v + 0.999 * t * piece.center) < margin
+        else:
+            assert piece.margin_of(v) >= margin - 1e-12
+
+
+def test_moved_inside_leaves_what_is_inside_and_is_vectorised() -> None:
+    rng = np.random.default_rng(5)
+    v = rng.uniform(-1, 1, size=(500, 3))
+    piece = smooth_set(PAPER, (1, 1, 1, 1))[0]
+    moved = piece.moved_inside(v)
+    inside = piece.contains(v)
+    assert inside.any() and not inside.all()
+    np.testing.assert_array_equal(moved[inside], v[inside])
+    assert piece.contains(moved, -1e-12).all()
+    assert not np.shares_memory(moved, v)
+    # a hair outside (a solver's tolerance) moves by at most that hair over the depth
+    edge = v[~inside][0]
+    near = edge * (1e-4 / -piece.margin_of(edge))  # (rows are linear: margin -1e-4)
+    assert piece.margin_of(near) == pytest.approx(-1e-4)
+    assert 0.0 < np.linalg.norm(piece.moved_inside(near) - near) <= 1e-4 / piece.depth + 1e-12
+
+
+def test_moved_inside_of_a_cone_without_interior_changes_nothing() -> None:
+    flat = HalfSpaces.from_rows([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+    assert flat.depth == 0.0
+    v = np.array([-0.2, 0.1, 0.3])
+    np.testing.assert_array_equal(flat.moved_inside(v), v)
+
+
 def test_smooth_set_matches_wheel_angles() -> None:
     rng = np.random.default_rng(3)
     v = rng.uniform(-1, 1, size=(3000, 3))

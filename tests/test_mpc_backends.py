@@ -599,3 +599,26 @@ def test_bench_target_names_are_checked():
 
     with pytest.raises(ConfigurationError, match="solver_ratio"):
         Target("p95", 1.0)
+
+
+@pytest.mark.parametrize("snap", [True, False])
+def test_an_inexact_solution_is_moved_into_its_piece(monkeypatch, snap):
+    # OSQP's solutions meet the piece rows within its tolerance only: where the optimum
+    # rides a steering limit, the raw command points a wheel a hair past it (and the
+    # motion controller would switch that wheel's branch). Moved inside, it never does.
+    monkeypatch.setattr(OsqpTracker, "exact_solutions", not snap)
+    tracker = make_tracker("osqp", PAPER)
+    rng = np.random.default_rng(0)
+    br = (1, 1, 1, 1)
+    outside = 0
+    for i in range(120):
+        ref = rng.uniform(-1.0, 1.0, 3) * VMAX
+        v0 = np.zeros(3) if i % 2 == 0 else rng.uniform(-0.3, 0.3, 3) * VMAX
+        tracker.reset()
+        sol = tracker.solve(v0, ref, br)
+        piece = smooth_set(PAPER, br)[sol.piece_index]
+        if sol.fallback or piece.margin_of(v0) < 0.0:
+            continue  # (a step from outside the piece is shortened toward it)
+        worst = min(piece.margin_of(sol.command), piece.margin_of(sol.horizon).min())
+        outside += worst < 0.0
+    assert (outside == 0) if snap else (outside > 5)

@@ -33,7 +33,18 @@ from mpc4wis.tracker.problem import QpLayout, check_horizon, check_velocity, qp_
 from mpc4wis.tracker.settings import SearchSettings, TrackerSettings
 from mpc4wis.tracker.steering import SteerStep
 
-__all__ = ["PieceOutcome", "QpResult", "Tracker", "TrackerSolution", "fallback_horizon"]
+__all__ = [
+    "INSIDE_M_S",
+    "PieceOutcome",
+    "QpResult",
+    "Tracker",
+    "TrackerSolution",
+    "fallback_horizon",
+]
+
+#: How deep inside its piece a solution of an inexact backend is moved, in [m/s] along
+#: the piece's unit rows (``Tracker.exact_solutions``): a float's rounding above 0.
+INSIDE_M_S = 1e-9
 
 _WarmKey = tuple[tuple[int, ...], int]
 
@@ -302,6 +313,12 @@ class Tracker(ABC):
     #: piece rows all have zero multipliers is optimal without them). From a stop every
     #: row ``a·v_k >= 0`` is met with equality at the ``v_k = 0`` the accel rows impose.
     exact_duals: ClassVar[bool] = False
+    #: Whether the backend's solutions meet the piece rows exactly (an active-set
+    #: solver's). Otherwise a solution accepted within ``feasibility_tolerance`` can lie a
+    #: hair outside its piece: a wheel then points just past its steering limit and the
+    #: motion controller switches its branch. So the solution's velocities are moved into
+    #: the piece (:meth:`~mpc4wis.constraints.HalfSpaces.moved_inside`, :data:`INSIDE_M_S`).
+    exact_solutions: ClassVar[bool] = False
     #: Whether leaving the wheel-speed rows out of a cold solve (``lazy_wheel_rows``) can
     #: make it cheaper on this backend; an instance may set it False.
     _lazy_rows_pay: bool = True
@@ -931,6 +948,10 @@ class Tracker(ABC):
                 command = self._clipped(tick.v0, best.horizon[0])
             horizon, piece_index = best.horizon.copy(), int(pieces.indices[best.piece])
             status, cost = best.status, best.cost
+            if not self.exact_solutions:
+                horizon, command, moved = self._inside(tick, best.piece, horizon, command)
+                if moved:
+                    cost = self._cost(tick, horizon)
             if scale < 1.0:
                 command = tick.v0 + scale * (command - tick.v0)
                 horizon = tick.v0 + scale * (horizon - tick.v0)
@@ -950,6 +971,43 @@ class Tracker(ABC):
             steer_scale=scale,
             solver_time_s=tick.solver_time_s,
         )
+
+    def _inside(
+        self, tick: _Tick, p: int, horizon: FloatArray, command: FloatArray
+    ) -> tuple[FloatArray, FloatArray, bool]:
+        """Return the horizon and command moved into piece ``p``, and whether either moved.
+
+        See :attr:`exact_solutions`. The command stays within one accel step of ``v_0``
+        and the velocity box: moved into the piece and clipped in turn (a few rounds; the
+        move is of the solver's tolerance), it is kept as it was when that does not end
+        inside.
+        """
+        piece = tick.pieces.pieces[p]
+        inside = piece.moved_inside(horizon, INSIDE_M_S)
+        moved = not np.array_equal(inside, horizon)
+        if piece.margin_of(command) >= 0.0:
+            return inside, command, moved
+        # along the piece's centre, less the axes on which the command is at its accel
+        # step or speed limit in the centre's direction (so that the clip keeps the move)
+        step, vmax = self._accel_step, self.robot.max_body_velocity
+        centre = np.asarray(piece.center, dtype=np.float64)
+        candidate = command
+        for _ in range(3):
+            delta = candidate - tick.v0
+            at_limit = (
+                (centre > 0.0) & ((delta >= step - 1e-12) | (candidate >= vmax - 1e-12))
+            ) | ((centre < 0.0) & ((delta <= -step + 1e-12) | (candidate <= -vmax + 1e-12)))
+            direction = np.where(at_limit, 0.0, centre)
+            short = INSIDE_M_S - piece.A @ candidate
+            along = piece.A @ direction
+            need = short > 0.0
+            if not np.all(along[need] > 0.0):
+                break  # (no move along the free axes reaches inside)
+            t = float(np.max(short[need] / along[need]))
+            candidate = self._clipped(tick.v0, candidate + t * direction)
+            if piece.margin_of(candidate) >= 0.0:
+                return inside, candidate, True
+        return inside, command, moved
 
     def _clipped(self, v0: FloatArray, v1: FloatArray) -> FloatArray:
         """Return ``v1`` clipped to one accel step from ``v0`` and to the velocity box."""

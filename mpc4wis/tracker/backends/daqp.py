@@ -93,6 +93,7 @@ class DaqpTracker(Tracker):
     backend: ClassVar[str] = "daqp"
     options_type: ClassVar[type] = DaqpOptions
     exact_duals: ClassVar[bool] = True
+    exact_solutions: ClassVar[bool] = True
 
     def __init__(
         self,
