@@ -67,6 +67,10 @@ def other_tick(request) -> Tracker:
 def start_and_reference(branches, a, b, scale, drift):
     v0 = a * VMAX * scale
     assume(in_smooth_set(PAPER, v0, branches))
+    # a start the wheels can drive (at the box's corner a rim is too fast: the first
+    # step cannot slow it enough, and every backend rightly finds the QP infeasible)
+    rim = np.linalg.norm(contact_velocities(PAPER, v0), axis=-1)
+    assume(np.all(rim <= PAPER.max_wheel_speed_rad_s * PAPER.wheel_radius_m))
     ref = b * VMAX + drift * np.linspace(0.0, 0.3, PRECISE.problem.horizon)[:, None]
     return v0, ref
 

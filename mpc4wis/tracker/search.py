@@ -948,14 +948,14 @@ class Tracker(ABC):
                 command = self._clipped(tick.v0, best.horizon[0])
             horizon, piece_index = best.horizon.copy(), int(pieces.indices[best.piece])
             status, cost = best.status, best.cost
-            if not self.exact_solutions:
-                horizon, command, moved = self._inside(tick, best.piece, horizon, command)
-                if moved:
-                    cost = self._cost(tick, horizon)
             if scale < 1.0:
                 command = tick.v0 + scale * (command - tick.v0)
                 horizon = tick.v0 + scale * (horizon - tick.v0)
                 cost = self._cost(tick, horizon)
+            if not self.exact_solutions:
+                horizon, command, moved = self._inside(tick, best.piece, horizon, command)
+                if moved:
+                    cost = self._cost(tick, horizon)
         return TrackerSolution(
             command=command,
             horizon=horizon,
@@ -977,15 +977,25 @@ class Tracker(ABC):
     ) -> tuple[FloatArray, FloatArray, bool]:
         """Return the horizon and command moved into piece ``p``, and whether either moved.
 
-        See :attr:`exact_solutions`. The command stays within one accel step of ``v_0``
+        See :attr:`exact_solutions`. Only velocities within ``feasibility_tolerance``
+        outside the piece are moved (farther out is a step shortened toward a ``v_0``
+        outside it, left as it is). The command stays within one accel step of ``v_0``
         and the velocity box: moved into the piece and clipped in turn (a few rounds; the
         move is of the solver's tolerance), it is kept as it was when that does not end
-        inside.
+        inside, or when the moved step fails the exact steering check
+        (``steer_rate_check``) that the step passed.
         """
         piece = tick.pieces.pieces[p]
-        inside = piece.moved_inside(horizon, INSIDE_M_S)
-        moved = not np.array_equal(inside, horizon)
-        if piece.margin_of(command) >= 0.0:
+        tol = self.search.feasibility_tolerance
+        # only what the solver's tolerance put outside: a step shortened toward a v_0
+        # outside the piece stays where the shortening put it
+        depth = piece.margin_of(horizon)
+        near = (depth < 0.0) & (depth >= -tol)
+        inside, moved = horizon, bool(near.any())
+        if moved:
+            inside = horizon.copy()
+            inside[near] = piece.moved_inside(horizon[near], INSIDE_M_S)
+        if not -tol <= piece.margin_of(command) < 0.0:
             return inside, command, moved
         # along the piece's centre, less the axes on which the command is at its accel
         # step or speed limit in the centre's direction (so that the clip keeps the move)
@@ -1006,6 +1016,10 @@ class Tracker(ABC):
             t = float(np.max(short[need] / along[need]))
             candidate = self._clipped(tick.v0, candidate + t * direction)
             if piece.margin_of(candidate) >= 0.0:
+                if self.search.steer_rate_check and not self._steer.within(
+                    tick.v0, candidate, tick.key
+                ):
+                    break
                 return inside, candidate, True
         return inside, command, moved
 
