@@ -625,4 +625,4 @@ def test_an_inexact_solution_is_moved_into_its_piece(monkeypatch, snap):
             continue  # (a step from outside the piece is shortened toward it)
         worst = min(piece.margin_of(sol.command), piece.margin_of(sol.horizon).min())
         outside += worst < 0.0
-    assert (outside == 0) if snap else (outside > 5)
+    assert (outside == 0) if snap else (outside >= 20)  # (27 of 97 on this draw)
