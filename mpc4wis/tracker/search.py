@@ -22,7 +22,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mpc4wis.constraints import check_branches
+from mpc4wis.constraints import HalfSpaces, check_branches
 from mpc4wis.errors import ConfigurationError
 from mpc4wis.geometry import FloatArray
 from mpc4wis.model import BRANCH_FORWARD, BRANCH_REVERSED, Robot
@@ -997,10 +997,27 @@ class Tracker(ABC):
             inside[near] = piece.moved_inside(horizon[near], INSIDE_M_S)
         if not -tol <= piece.margin_of(command) < 0.0:
             return inside, command, moved
-        # along the piece's centre, less the axes on which the command is at its accel
-        # step or speed limit in the centre's direction (so that the clip keeps the move)
+        candidate = self._command_inside(tick, piece, command)
+        if candidate is None:
+            return inside, command, moved
+        return inside, candidate, True
+
+    def _command_inside(
+        self, tick: _Tick, piece: HalfSpaces, command: FloatArray
+    ) -> FloatArray | None:
+        """Return ``command`` moved into ``piece`` within its accel step and speed box.
+
+        Along the piece's centre, less the axes on which the command is at its accel step
+        or speed limit in the centre's direction (so that the clip keeps the move), then
+        clipped; a few rounds. None when that does not end inside, when the move is
+        longer than twice the move along the centre alone (a box corner can make the
+        free axes' way round long), or when the moved step fails the exact steering
+        check (``steer_rate_check``).
+        """
         step, vmax = self._accel_step, self.robot.max_body_velocity
         centre = np.asarray(piece.center, dtype=np.float64)
+        # the centre's move has length max(short) / (a·centre) <= max(short) / depth
+        reach = 2.0 * float(np.max(INSIDE_M_S - piece.A @ command)) / piece.depth
         candidate = command
         for _ in range(3):
             delta = candidate - tick.v0
@@ -1012,16 +1029,17 @@ class Tracker(ABC):
             along = piece.A @ direction
             need = short > 0.0
             if not np.all(along[need] > 0.0):
-                break  # (no move along the free axes reaches inside)
+                return None  # (no move along the free axes reaches inside)
             t = float(np.max(short[need] / along[need]))
             candidate = self._clipped(tick.v0, candidate + t * direction)
+            if float(np.linalg.norm(candidate - command)) > reach:
+                return None
             if piece.margin_of(candidate) >= 0.0:
-                if self.search.steer_rate_check and not self._steer.within(
-                    tick.v0, candidate, tick.key
-                ):
-                    break
-                return inside, candidate, True
-        return inside, command, moved
+                checked = self.search.steer_rate_check
+                if checked and not self._steer.within(tick.v0, candidate, tick.key):
+                    return None
+                return candidate
+        return None
 
     def _clipped(self, v0: FloatArray, v1: FloatArray) -> FloatArray:
         """Return ``v1`` clipped to one accel step from ``v0`` and to the velocity box."""
