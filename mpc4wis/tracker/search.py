@@ -954,7 +954,7 @@ class Tracker(ABC):
                 cost = self._cost(tick, horizon)
             if not self.exact_solutions:
                 horizon, command, moved = self._inside(tick, best.piece, horizon, command)
-                if moved:
+                if moved:  # (the cost is the horizon's; a moved command leaves it)
                     cost = self._cost(tick, horizon)
         return TrackerSolution(
             command=command,
@@ -975,15 +975,12 @@ class Tracker(ABC):
     def _inside(
         self, tick: _Tick, p: int, horizon: FloatArray, command: FloatArray
     ) -> tuple[FloatArray, FloatArray, bool]:
-        """Return the horizon and command moved into piece ``p``, and whether either moved.
+        """Return the horizon and command moved into piece ``p``, and whether the horizon moved.
 
         See :attr:`exact_solutions`. Only velocities within ``feasibility_tolerance``
         outside the piece are moved (farther out is a step shortened toward a ``v_0``
-        outside it, left as it is). The command stays within one accel step of ``v_0``
-        and the velocity box: moved into the piece and clipped in turn (a few rounds; the
-        move is of the solver's tolerance), it is kept as it was when that does not end
-        inside, or when the moved step fails the exact steering check
-        (``steer_rate_check``) that the step passed.
+        outside it, left as it is); the command as :meth:`_command_inside` moves it, or
+        as it was where that finds no move.
         """
         piece = tick.pieces.pieces[p]
         tol = self.search.feasibility_tolerance
@@ -998,9 +995,7 @@ class Tracker(ABC):
         if not -tol <= piece.margin_of(command) < 0.0:
             return inside, command, moved
         candidate = self._command_inside(tick, piece, command)
-        if candidate is None:
-            return inside, command, moved
-        return inside, candidate, True
+        return inside, command if candidate is None else candidate, moved
 
     def _command_inside(
         self, tick: _Tick, piece: HalfSpaces, command: FloatArray
