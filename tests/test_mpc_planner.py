@@ -16,6 +16,7 @@ from mpc4wis.planning.mpc_planner import (
     MpcPlannerSettings,
     nearest_heading_offset,
     path_curvature,
+    plan_branches,
     preferred_direction,
 )
 from mpc4wis.planning.registry import make_planner, planner_names
@@ -36,6 +37,7 @@ def context(
     costmap=OPEN,
     t_s=0.0,
     upcoming=(),
+    robot=PAPER,
 ):
     pose = np.array(pose, dtype=float)
     if path is None:
@@ -49,7 +51,7 @@ def context(
         path=np.asarray(path, dtype=float),
         goal=goal,
         costmap=costmap,
-        robot=PAPER,
+        robot=robot,
         branches=np.asarray(branches, dtype=np.int8),
         upcoming=tuple(upcoming),
     )
@@ -222,25 +224,160 @@ def test_at_rest_the_branches_that_hold_the_legs_ahead_are_taken(lookahead, swit
         assert out.info.get("leg_flip") is None
 
 
-def test_a_switch_for_the_legs_ahead_must_hold_every_leg_in_view():
-    # a fourth leg straight ahead (+x, body 0 deg) only the forward branches hold: the
-    # reversed ones would need a switch back there, a flip, so none is made now
+def test_a_switch_for_the_legs_ahead_weighs_the_switches_after_it():
+    # a fourth leg straight ahead (+x, body 0 deg) that only the forward branches hold:
+    # on the reversed ones the robot switches back there, from -70 deg to 0 deg, a drive
+    # reversal; on the forward ones it would flip at the second goal (from 112 deg to
+    # -3 deg). So the reversed branches are taken now, as with three legs in view
     goals = (*_slalom(0.0)[:2], Goal(-3.3, 3.0, yaw_rad=0.0), Goal(-1.0, 3.0, yaw_rad=0.0))
-    planner = MpcPlanner(PAPER, settings=MpcPlannerSettings(lookahead_legs=4))
-    out = planner.plan(context(goal=goals[0], upcoming=goals[1:]))
-    assert out.info.get("leg_flip") is None
-    # looking three legs ahead, the reversed branches hold all of them
-    planner = MpcPlanner(PAPER, settings=MpcPlannerSettings(lookahead_legs=3))
-    out = planner.plan(context(goal=goals[0], upcoming=goals[1:]))
+    for lookahead in (3, 4):
+        planner = MpcPlanner(PAPER, settings=MpcPlannerSettings(lookahead_legs=lookahead))
+        out = planner.plan(context(goal=goals[0], upcoming=goals[1:]))
+        assert out.info.get("leg_flip") == (-1, -1, -1, -1)
+
+
+def test_a_leg_the_present_branches_cannot_drive_switches_to_a_shallow_but_deeper_set():
+    # limits -50..150 deg: a leg at 160 deg lies 10 deg past the forward branches' limit;
+    # the reversed ones hold it 30 deg deep (less than heading_clearance_rad, 34 deg),
+    # with the wheels at -20 deg from 0 (a drive reversal at rest), quicker than turning
+    # the body by 110 deg
+    robot = Robot.rectangular(steer_min_deg=-50, steer_max_deg=150)
+    d = math.radians(160.0)
+    goal = Goal(3.0 * math.cos(d), 3.0 * math.sin(d))
+    planner = MpcPlanner(robot)
+    out = planner.plan(context(goal=goal, robot=robot))
     assert out.info.get("leg_flip") == (-1, -1, -1, -1)
+    assert planner.leg_reversals == 1
 
 
-def test_a_switch_for_the_legs_ahead_is_not_made_when_a_wheel_would_flip():
+def _legs_deg(*legs: tuple[float, ...]) -> list[list[float]]:
+    return [[math.radians(a) for a in leg] for leg in legs]
+
+
+def test_plan_branches_scores_legs_flips_and_stops():
+    fwd, rev = (1, 1, 1, 1), (-1, -1, -1, -1)
+    legs = _legs_deg((112.0, 112.0), (177.0,), (110.0,), (0.0,))
+    held = np.array(
+        [
+            [True, False, False, True],  # forward: 18 deg inside +-130 deg at 112 deg
+            [True, True, True, False],
+        ]
+    )
+    scores, first = plan_branches(
+        PAPER, [fwd, rev], held, legs, np.zeros(4), legs[0][0], moving=False, swing_rad=1.54
+    )
+    # forward: the switch at the second goal turns the wheels from 112 to -3 deg (4
+    # flips), the one back at the fourth from -70 to 0 deg (a reversal): 2 stops
+    assert scores[0] == (0, 4, 2)
+    # reversed at rest: the wheels swing from 0 to -68 deg (no flip, no stop), and back
+    # to forward at the fourth goal: 1 stop
+    assert scores[1] == (0, 0, 1)
+    assert first == [0, 0]
+    # moving, the switch here is a stop too; from wheels at 60 deg it flips all four
+    scores, first = plan_branches(
+        PAPER, [fwd, rev], held, legs, np.full(4, math.radians(60.0)), legs[0][0], True, 1.54
+    )
+    assert first == [0, 4] and scores[1] == (0, 4, 2)
+
+
+@pytest.mark.parametrize("moving", [False, True])
+def test_plan_branches_with_one_leg_counts_only_the_switch_before_it(moving):
+    fwd, rev = (1, 1, 1, 1), (-1, -1, -1, -1)
+    legs = _legs_deg((30.0, 30.0))
+    held = np.array([[True], [False]])
+    scores, first = plan_branches(
+        PAPER, [fwd, rev], held, legs, np.zeros(4), legs[0][0], moving, swing_rad=1.54
+    )
+    assert scores[0] == (0, 0, 0)
+    # reversed: the wheels would turn from 0 to -150 deg (past the -130 deg limit, so
+    # to -130: a flip of each) for a leg they do not hold
+    assert scores[1] == (1, 4, int(moving)) and first[1] == 4
+
+
+@pytest.mark.parametrize(
+    ("steer_deg", "switch"),
+    [
+        (17.0, True),  # a swing of 85 deg to -68: the drive reverses
+        (25.0, False),  # 93 deg: past a quarter turn, the controller would count a flip
+        (60.0, False),  # 128 deg
+    ],
+)
+def test_a_switch_for_the_legs_ahead_is_not_made_when_a_wheel_would_flip(steer_deg, switch):
     goals = _slalom(0.0)
     planner = MpcPlanner(PAPER)
-    planner._steer = np.full(4, math.radians(60.0))  # a swing of 128 deg to -68
+    planner._steer = np.full(4, math.radians(steer_deg))
     out = planner.plan(context(goal=goals[0], upcoming=goals[1:]))
-    assert out.info.get("leg_flip") is None
+    assert (out.info.get("leg_flip") == (-1, -1, -1, -1)) is switch
+
+
+def _bend(second_deg: float) -> tuple[Goal, ...]:
+    # at a held heading of 0: a leg at 100 deg of the body's x axis (the forward branches
+    # hold it 30 deg inside their 130 deg limit), then one at ``second_deg``
+    first = (1.5 * math.cos(math.radians(100.0)), 1.5 * math.sin(math.radians(100.0)))
+    step = (1.5 * math.cos(math.radians(second_deg)), 1.5 * math.sin(math.radians(second_deg)))
+    return (
+        Goal(first[0], first[1], yaw_rad=0.0),
+        Goal(first[0] + step[0], first[1] + step[1], yaw_rad=0.0, stop=True),
+    )
+
+
+def _moving(direction_deg: float) -> tuple[float, float, float]:
+    d = math.radians(direction_deg)
+    return (0.3 * math.cos(d), 0.3 * math.sin(d), 0.0)
+
+
+def test_moving_a_switch_now_that_saves_a_flip_later_is_made():
+    # moving along -20 deg when the leg to 100 deg begins; the next leg (170 deg) only
+    # the reversed branches hold. Switching there, from 100 deg forward to -10 deg
+    # reversed, swings the wheels 110 deg (a flip); here, from -20 deg to -80 deg, 60 deg
+    # (a drive reversal at a stop)
+    goals = _bend(170.0)
+    planner = MpcPlanner(PAPER)
+    out = planner.plan(context(velocity=_moving(-20.0), goal=goals[0], upcoming=goals[1:]))
+    assert out.info.get("leg_flip") == (-1, -1, -1, -1)
+    assert planner.leg_reversals == 1 and planner.leg_flips == 0
+    # the stop comes first: nothing is requested while the robot moves
+    assert out.branches is None
+
+
+@pytest.mark.parametrize(
+    ("moving_deg", "second_deg", "why"),
+    [
+        (60.0, 170.0, "the switch here would swing the wheels 140 deg: a flip"),
+        (-20.0, -120.0, "the switch there is a drive reversal too (100 to 60 deg)"),
+        (-20.0, 60.0, "the forward branches hold the next leg"),
+    ],
+)
+def test_moving_no_switch_is_made_that_saves_nothing(moving_deg, second_deg, why):
+    goals = _bend(second_deg)
+    planner = MpcPlanner(PAPER)
+    out = planner.plan(context(velocity=_moving(moving_deg), goal=goals[0], upcoming=goals[1:]))
+    assert out.info.get("leg_flip") is None, why
+    assert planner.leg_reversals == 0
+
+
+def test_a_switch_at_rest_is_priced_at_the_present_heading():
+    # at rest at a heading of 90 deg before a leg along the world's -x axis held at a
+    # heading of 0: there the travel lies at 180 deg of the body, which only the reversed
+    # branches hold, their wheels at 0 deg (no swing). But the switch happens here, where
+    # the travel lies at 90 deg of the body and the reversed wheels point at -90 deg: a
+    # quarter turn from 0, priced as a flip
+    goal = Goal(-3.0, 0.0, yaw_rad=0.0)
+    planner = MpcPlanner(PAPER)
+    price = planner._switch_time
+    seen: list[tuple[float, int]] = []
+
+    def spy(robot, branches, wanted, now, body_rad, speed_now):
+        need, flips = price(robot, branches, wanted, now, body_rad, speed_now)
+        seen.append((body_rad, flips))
+        return need, flips
+
+    planner._switch_time = spy  # type: ignore[method-assign]
+    planner.plan(context(pose=(0.0, 0.0, math.pi / 2), goal=goal))
+    assert seen, "the leg decision priced no switch"
+    for body_rad, flips in seen:
+        assert wrap_angle(body_rad - math.pi / 2) == pytest.approx(0.0, abs=0.05)
+        assert flips == 4
 
 
 def test_a_turn_at_a_corner_keeps_the_travel_inside_the_set():

@@ -209,11 +209,20 @@ class MpcPlannerSettings:
         stop, 0.6 rad lost most (``mpc-osqp`` 981 s against 896 s without the nearest
         heading), 0.9 rad 934 s, 1.2 rad 925 s, with ``mpc-daqp`` even (863-871 s).
     lookahead_legs, rest_swing_rad
-        At rest before a leg with a held heading, look this many legs ahead (this one
-        and the following goals'; 0: not at all) and switch to branches that hold all of
-        them, where the present ones do not, when no wheel turns by more than
-        ``rest_swing_rad`` [rad] (no flip) (:meth:`MpcPlanner._branches_ahead`): a switch
-        now that saves a flip later.
+        When a leg with a held heading begins, look this many legs ahead (this one and
+        the following goals'; 0: not at all) and weigh the branch vectors to drive them
+        on (:func:`plan_branches`, :meth:`MpcPlanner._branches_ahead`): a switch here is
+        made when it turns no wheel by more than ``rest_swing_rad`` [rad] (a drive
+        reversal) and the best sequence of switches that begins with it holds more legs,
+        or flips fewer wheels, or stops fewer times than every one that keeps the present
+        branches. At rest it is free; moving, it costs a stop. 0.49π: just short of the
+        quarter turn past which the motion controller counts a branch change as a flip
+        (``FlipSettings.flip_swing_rad``). Pilots with ``mpc-daqp``, 3 seeds, on the 31
+        generated cases (of 160) that missed a target: 1 of them had at most a third of
+        the best aug-DWA's wheel flips with 0.4π, a switch only at rest and only to
+        branches that hold every leg in view; 4 with 0.5π; 8 with such switches while
+        moving too (0.49π). On those and 3 that lost to the last (34): 4 before, 15 with
+        the plan.
     clearance_push, push_fade_m
         Within ``slow_clearance_m`` of an obstacle the reference's direction of travel
         leans away from it, across the path, by up to ``clearance_push`` × the path's
@@ -273,7 +282,7 @@ class MpcPlannerSettings:
     nearest_heading: bool = True
     nearest_clearance_rad: float = 1.2
     lookahead_legs: int = 4
-    rest_swing_rad: float = 0.4 * math.pi
+    rest_swing_rad: float = 0.49 * math.pi
     clearance_push: float = 2.0
     push_fade_m: float = 1.2
 
@@ -371,6 +380,65 @@ def _wheel_angles(robot: Robot, branches: tuple[int, ...], body_rad: float) -> F
     centre = 0.5 * (lo + hi)
     angle = centre + wrap_angles(theta - centre)
     return np.clip(angle, lo, hi)
+
+
+def plan_branches(
+    robot: Robot,
+    candidates: list[tuple[int, ...]],
+    held: NDArray[np.bool_],
+    legs: list[list[float]],
+    steer_rad: FloatArray,
+    first_body_rad: float,
+    moving: bool,
+    swing_rad: float,
+) -> tuple[list[tuple[int, int, int]], list[int]]:
+    """Return the best score of the branch sequences over ``legs`` that begin with each candidate.
+
+    A sequence drives leg ``j`` on one of ``candidates`` and switches only between legs
+    (at a goal, at rest: one stop), or before the first leg (a stop when ``moving``).
+    Its score, compared in order: the legs it does not hold (``held``, shape
+    (candidates, legs)), the wheel flips (a wheel that changes branch and turns by more
+    than ``swing_rad`` [rad] from its angle at the end of the leg before, or from
+    ``steer_rad`` before the first leg, to its angle for the next leg's first
+    direction), the stops. ``legs`` are body directions [rad] of pure translation per
+    leg (its first and last); the first leg starts at ``first_body_rad``, the travel at
+    the present heading. ``candidates[0]`` are the present branches.
+
+    Returns
+    -------
+    scores
+        Per candidate, the best ``(unheld legs, wheel flips, stops)`` of the sequences
+        that begin with it.
+    first_flips
+        Per candidate, the wheels a switch to it before the first leg flips.
+    """
+    n_c = len(candidates)
+    vec = np.array(candidates)  # (C, N)
+
+    def angles(body_rad: float) -> FloatArray:
+        return np.stack([_wheel_angles(robot, c, body_rad) for c in candidates])  # (C, N)
+
+    def flips(before: FloatArray, after: FloatArray, b_before: NDArray[Any]) -> NDArray[np.intp]:
+        changed = vec[None, :, :] != b_before[:, None, :]  # (P, C, N)
+        swing = np.abs(after[None, :, :] - before[:, None, :])
+        return np.asarray(np.count_nonzero(changed & (swing > swing_rad), axis=2))
+
+    start = flips(np.asarray(steer_rad)[None, :], angles(first_body_rad), vec[:1])[0]
+    first_flips = [int(f) for f in start]
+    stop0 = np.where(np.arange(n_c) == 0, 0, int(moving))
+    # the score as one integer: unheld legs, then flips, then stops (each < 100)
+    cost = 10_000 * (~held[:, 0]) + 100 * start + stop0  # (C,) per first candidate
+    # best[c0, c]: the best score of sequences that begin with c0 and drive this leg on c
+    best = np.full((n_c, n_c), np.iinfo(np.int64).max // 4, dtype=np.int64)
+    best[np.arange(n_c), np.arange(n_c)] = cost
+    for j in range(1, len(legs)):
+        trans = 100 * flips(angles(legs[j - 1][-1]), angles(legs[j][0]), vec)  # (P, C)
+        trans = trans + (1 - np.eye(n_c, dtype=np.int64))  # a switch is a stop
+        step = best[:, :, None] + trans[None, :, :]  # (c0, P, C)
+        best = np.min(step, axis=1) + 10_000 * (~held[:, j])[None, :]
+    total = np.min(best, axis=1)
+    scores = [(int(t) // 10_000, int(t) % 10_000 // 100, int(t) % 100) for t in total]
+    return scores, first_flips
 
 
 def _box_speed(robot: Robot, body_rad: float) -> float:
@@ -805,15 +873,20 @@ class MpcPlanner:
           at the present one;
         - when the present branches cannot hold it (deeper than half
           ``heading_clearance_rad``) and the branch vector deepest on arrival
-          (:func:`~mpc4wis.planning.progress.best_branches`, now and on arrival) can (deeper than
-          ``heading_clearance_rad``), a stop and a switch at rest (braking, the wheels'
-          largest swing at the steering rate, accelerating) is weighed against turning
-          the body: away from the goal's heading and back, or once for a free heading,
-          at ``goal_yaw_rate_fraction`` of the yaw-rate limit;
+          (:func:`~mpc4wis.planning.progress.best_branches`, now and on arrival) can
+          (deeper than ``heading_clearance_rad``, or than the present branches by half of
+          it where that is less), a stop and a switch at rest (braking, the wheels'
+          largest swing at the steering rate, accelerating; the swing to the travel's
+          angles at the present heading, where the switch is made) is weighed against
+          turning the body: away from the goal's heading and back, or once for a free
+          heading, at ``goal_yaw_rate_fraction`` of the yaw-rate limit;
         - the switch must save ``leg_flip_margin_s`` when a wheel may turn by a quarter
           turn or more (a flip; an estimate over an eighth of a turn counts, as the
           wheels move while the robot brakes) and ``leg_reversal_margin_s`` when every
           wheel keeps its angle and only the drive reverses.
+
+        Where no switch is needed for this leg, :meth:`_branches_ahead` may still make
+        one that saves a flip at a later goal.
         """
         s, goal, robot = self.settings, context.goal, context.robot
         if not (s.flips and s.leg_flips):
@@ -827,8 +900,8 @@ class MpcPlanner:
             else:
                 present = None
             wanted = self._decide_leg(robot, geo, goal, branches, travel, yaw, present, speed_now)
-            if wanted is None and present is None:
-                wanted = self._branches_ahead(context, geo, branches, travel)
+            if wanted is None:
+                wanted = self._branches_ahead(context, geo, branches, travel, present)
             self._leg = (key, wanted)
         wanted = self._leg[1]
         if wanted is None or wanted == branches:
@@ -872,9 +945,14 @@ class MpcPlanner:
         for wanted in dict.fromkeys((minimal, deepest)):
             if wanted == branches:
                 continue
-            if float(np.min(_clearance(robot, wanted, angles))) < s.heading_clearance_rad:
+            # a vector the leg needs deep, or, where the present one cannot drive the leg at
+            # all, one clearly deeper than it (else the body turns round on the present one)
+            need_depth = min(s.heading_clearance_rad, here + 0.5 * s.heading_clearance_rad)
+            if float(np.min(_clearance(robot, wanted, angles))) < need_depth:
                 continue
-            need, flips = self._switch_time(robot, branches, wanted, now, angles[0], speed_now)
+            # the switch is made at rest at the present heading: the wheels' first angles
+            # on the new branches are those of the travel there, not at the goal's heading
+            need, flips = self._switch_time(robot, branches, wanted, now, travel - yaw, speed_now)
             if best is None or need < best[0]:
                 best = (need, flips, wanted)
         if best is None:
@@ -893,19 +971,30 @@ class MpcPlanner:
         return wanted
 
     def _branches_ahead(
-        self, context: PlannerContext, geo: Polyline, branches: tuple[int, ...], travel: float
+        self,
+        context: PlannerContext,
+        geo: Polyline,
+        branches: tuple[int, ...],
+        travel: float,
+        present: float | None,
     ) -> tuple[int, ...] | None:
-        """Return branches to take at rest that hold the legs ahead, or None.
+        """Return branches to switch to here that save flips on the legs ahead, or None.
 
-        At rest a switch that turns no wheel by more than ``rest_swing_rad`` costs no flip.
         With ``lookahead_legs`` > 0 and a held heading: the legs are this one (the travel
         now and on arrival, at the goal's heading) and up to ``lookahead_legs`` - 1 of
         the following goals' (the straight line from the goal before, at the goal's
-        heading; the look ends at a free heading). Each wheel takes the branch that
-        holds the longer run of legs from here (this leg ``heading_clearance_rad`` / 2
-        deep, the straight legs ahead ``heading_clearance_rad``); the switch is made when
-        the new vector holds every leg in view, the present one does not, and no wheel
-        flips.
+        heading; the look ends at a free heading). :func:`plan_branches` weighs every
+        sequence of branch vectors over them (the present one, all forward, all
+        reversed, and per wheel the branch that holds the longer run of legs), switching
+        only at goals: first the legs held (this one ``heading_clearance_rad`` / 2 deep,
+        the straight legs ahead ``heading_clearance_rad``, this one always for the
+        present branches, which the leg decision has kept), then the wheel flips
+        (switches that turn a wheel by more than ``rest_swing_rad``), then the stops.
+        The switch here is made when the best sequence that begins with it is better than
+        every one that keeps the present branches for this leg, and it turns no wheel by
+        more than ``rest_swing_rad`` (a drive reversal). At rest (``present`` None) it is
+        free; moving along ``present`` (the body direction [rad] of the last command) it
+        costs a stop here.
         """
         s, robot, goal = self.settings, context.robot, context.goal
         if s.lookahead_legs <= 0 or not (s.flips and s.leg_flips) or goal.yaw_rad is None:
@@ -921,38 +1010,52 @@ class MpcPlanner:
             if float(np.hypot(*step)) > 1e-3:
                 legs.append([math.atan2(step[1], step[0]) - float(nxt.yaw_rad)])
             before = nxt
-        held = np.stack([self._legs_held(robot, sign, legs) for sign in (1, -1)])  # (2, N)
-        now = np.asarray(branches)
-        runs_now = np.where(now > 0, held[0], held[1])
-        wanted_arr = np.where(held[0] > held[1], 1, np.where(held[1] > held[0], -1, now))
-        runs = np.where(wanted_arr > 0, held[0], held[1])
-        wanted = tuple(int(b) for b in wanted_arr)
-        # only a switch that holds every leg in view: one that needs another switch
-        # later may bring a flip back (a free switch now, a flip at the next goal)
-        full = len(legs)
-        if wanted == branches or int(np.min(runs)) < full or int(np.min(runs_now)) == full:
-            return None
-        swing = np.abs(_wheel_angles(robot, wanted, float(legs[0][0])) - self._steer)
-        if bool(np.any((wanted_arr != now) & (swing > s.rest_swing_rad))):
+        n = robot.n_wheels
+        ok = {b: self._legs_ok(robot, b, legs) for b in ((1,) * n, (-1,) * n)}
+        # per wheel, the branch that holds the longer run of legs from here
+        runs = {b: np.where(v.all(axis=0), len(legs), np.argmin(v, axis=0)) for b, v in ok.items()}
+        fwd, rev = runs[(1,) * n], runs[(-1,) * n]
+        longest = np.where(fwd > rev, 1, np.where(rev > fwd, -1, np.asarray(branches)))
+        candidates = list(
+            dict.fromkeys([branches, (1,) * n, (-1,) * n, tuple(int(b) for b in longest)])
+        )
+        held = np.stack(
+            [(ok[b] if b in ok else self._legs_ok(robot, b, legs)).all(axis=1) for b in candidates]
+        )  # (candidates, legs)
+        held[0, 0] = True  # the leg decision has kept the present branches for this leg
+        yaw = float(np.asarray(context.pose, dtype=np.float64)[2])
+        steer = self._steer if present is None else _wheel_angles(robot, branches, present)
+        scores, first_flips = plan_branches(
+            robot,
+            candidates,
+            held,
+            [[float(a) for a in leg] for leg in legs],
+            steer,
+            travel - yaw,
+            moving=present is not None,
+            swing_rad=s.rest_swing_rad,
+        )
+        # a switch here that holds this leg and flips no wheel
+        free = [c for c in range(1, len(candidates)) if held[c, 0] and first_flips[c] == 0]
+        best = min(free, key=lambda c: scores[c], default=None)
+        if best is None or scores[best] >= scores[0]:
             return None
         self.leg_reversals += 1
-        return wanted
+        return candidates[best]
 
-    def _legs_held(self, robot: Robot, sign: int, legs: list[list[float]]) -> NDArray[np.intp]:
-        """Return per wheel how many legs in a row from the first ``sign`` branches hold."""
+    def _legs_ok(
+        self, robot: Robot, branches: tuple[int, ...], legs: list[list[float]]
+    ) -> NDArray[np.bool_]:
+        """Return per leg and wheel whether ``branches`` hold the leg, shape (legs, N)."""
         depth = np.stack(
-            [
-                np.min(_wheel_clearance(robot, (sign,) * robot.n_wheels, np.array(leg)), axis=1)
-                for leg in legs
-            ]
+            [np.min(_wheel_clearance(robot, branches, np.array(leg)), axis=1) for leg in legs]
         )  # (legs, N)
         # the legs ahead are straight lines between goals: the path may bend round
         # obstacles, so they must hold a whole heading_clearance_rad deep
         need = np.full((len(legs), 1), self.settings.heading_clearance_rad)
         need[0] *= 0.5
-        ok = depth >= need
-        # the first leg each wheel cannot hold (len(legs) where it holds them all)
-        return np.where(ok.all(axis=0), len(legs), np.argmin(ok, axis=0))
+        ok: NDArray[np.bool_] = depth >= need
+        return ok
 
     def _turn_away(
         self, robot: Robot, branches: tuple[int, ...], angles: FloatArray, nearest: bool
