@@ -217,12 +217,10 @@ class MpcPlannerSettings:
         or flips fewer wheels, or stops fewer times than every one that keeps the present
         branches. At rest it is free; moving, it costs a stop. 0.49π: just short of the
         quarter turn past which the motion controller counts a branch change as a flip
-        (``FlipSettings.flip_swing_rad``). Pilots with ``mpc-daqp``, 3 seeds, on the 31
-        generated cases (of 160) that missed a target: 1 of them had at most a third of
-        the best aug-DWA's wheel flips with 0.4π, a switch only at rest and only to
-        branches that hold every leg in view; 4 with 0.5π; 8 with such switches while
-        moving too (0.49π). On those and 3 that lost to the last (34): 4 before, 15 with
-        the plan.
+        (``FlipSettings.flip_swing_rad``). On 34 generated cases, ``mpc-daqp``, 3
+        seeds (the 31 that missed a target before the plan and 3 more; the script
+        ``benchmarks/pilot_cases.py``): 15 of them with at most a third of the best
+        aug-DWA's wheel flips at 0.49π, 7 at 0.4π (4 before the plan).
     clearance_push, push_fade_m
         Within ``slow_clearance_m`` of an obstacle the reference's direction of travel
         leans away from it, across the path, by up to ``clearance_push`` × the path's
