@@ -12,8 +12,8 @@ the counts of cases that meet each target; the records are not changed. Run::
 
 ``--missed`` takes a ``robustness.json`` (e.g. an older one: ``git show
 <rev>:docs/robustness/robustness.json > before.json``) and picks the cases of
-``--config`` that miss any target there; the verdicts use the best aug-DWA of
-``docs/robustness/robustness.json``.
+``--config`` that miss any target there; the verdicts (:func:`~mpc4wis.robustness.
+robustness_report`) use the aug-DWA runs of ``docs/robustness/results.json``.
 """
 
 from __future__ import annotations
@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import statistics
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -29,7 +28,7 @@ from typing import Any
 from mpc4wis.experiments import RunSpec, run_one
 from mpc4wis.model import Robot
 from mpc4wis.planning.registry import planner_params
-from mpc4wis.robustness import at_most_a_third
+from mpc4wis.robustness import REFERENCE_CONFIGS, robustness_report
 
 ROOT = Path(__file__).resolve().parent.parent
 RECORDS = ROOT / "docs" / "robustness"
@@ -41,7 +40,13 @@ def _missed(path: Path, config: str) -> list[tuple[str, str]]:
         (c["scenario"], c["robot"])
         for c in checks
         if c["config"] == config
-        and not (c["wheel_flips_ok"] and c["discontinuities_ok"] and c["time_ratio"] <= 1.0)
+        and not (
+            c["all_reached"]
+            and c["wheel_flips_ok"]
+            and c["discontinuities_ok"]
+            and c["time_ratio"] is not None
+            and c["time_ratio"] <= 1.0
+        )
     ]
 
 
@@ -52,7 +57,7 @@ def _value(text: str) -> Any:
         return text
 
 
-def _run(job: tuple[str, str, str, int, dict[str, Any]]) -> tuple[tuple[str, str], dict]:
+def _run(job: tuple[str, str, str, int, dict[str, Any]]) -> dict[str, Any]:
     course, robot, config, seed, overrides = job
     params = planner_params(config)
     params = dataclasses.replace(params, planner=dataclasses.replace(params.planner, **overrides))
@@ -64,7 +69,7 @@ def _run(job: tuple[str, str, str, int, dict[str, Any]]) -> tuple[tuple[str, str
         params=params,
     )
     record, _ = run_one(spec)
-    return (course, robot), record
+    return record
 
 
 def main() -> None:
@@ -81,39 +86,30 @@ def main() -> None:
     if not cases:
         ap.error("no cases: give --missed and/or --case")
     overrides = {k: _value(v) for k, v in (s.split("=", 1) for s in args.set)}
-    refs = {
-        (c["scenario"], c["robot"]): c
-        for c in json.loads((RECORDS / "robustness.json").read_text())["checks"]
-        if c["config"] == args.config
-    }
     jobs = [(c, r, args.config, s, overrides) for c, r in cases for s in range(args.seeds)]
-    runs: dict[tuple[str, str], list[dict]] = {}
     with ProcessPoolExecutor(args.jobs) as pool:
-        for key, record in pool.map(_run, jobs):
-            runs.setdefault(key, []).append(record)
-    totals = {"flips": 0, "disc": 0, "time_le": 0, "within_5pct": 0}
-    travel = 0.0
-    for key in cases:
-        recs, ref = runs[key], refs[key]
-        flips = statistics.median(r["wheel_flips"] for r in recs)
-        disc = statistics.median(r["discontinuities"] for r in recs)
-        time_s = statistics.median(r["travel_time_s"] for r in recs)
-        ratio = time_s / ref["ref_travel_time_s"]
-        totals["flips"] += at_most_a_third(flips, ref["ref_wheel_flips"])
-        totals["disc"] += at_most_a_third(disc, ref["ref_discontinuities"])
-        totals["time_le"] += ratio <= 1.0
-        totals["within_5pct"] += ratio <= 1.05
-        travel += time_s
+        records = list(pool.map(_run, jobs))
+    chosen = set(cases)
+    references = [
+        r
+        for r in json.loads((RECORDS / "results.json").read_text())["runs"]
+        if r["config"] in REFERENCE_CONFIGS and (r["scenario"], r["robot"]) in chosen
+    ]
+    report = robustness_report(references + records, configs=(args.config,))
+    for c in report.of(args.config):
+        ratio = "-" if c.time_ratio is None else f"{c.time_ratio:.3f}"
         print(
-            f"{key[0]:22s} {key[1]:22s} time {time_s:5.1f} s ({ratio:.3f} of the best aug-DWA)"
-            f"  flips {flips:4.1f} ({ref['ref_wheel_flips']:.1f})"
-            f"  disc. {disc:3.1f} ({ref['ref_discontinuities']:.1f})"
+            f"{c.scenario:22s} {c.robot:22s} time {c.travel_time_s} s ({ratio} of the best"
+            f" aug-DWA)  flips {c.wheel_flips:4.1f} ({c.ref_wheel_flips})"
+            f"  disc. {c.discontinuities:3.1f} ({c.ref_discontinuities})"
         )
+    t = report.totals(args.config)
+    travel = sum(c.travel_time_s or 0.0 for c in report.of(args.config))
     print(
-        f"{len(cases)} cases, {args.config} {overrides or ''}: wheel flips <= 1/3 "
-        f"{totals['flips']}, discontinuities <= 1/3 {totals['disc']}, time <= best "
-        f"{totals['time_le']}, within +5 % {totals['within_5pct']}; median times summed "
-        f"{travel:.1f} s"
+        f"{t['cases']} cases, {args.config} {overrides or ''}: wheel flips <= 1/3 "
+        f"{t['wheel_flips_ok']}, discontinuities <= 1/3 {t['discontinuities_ok']}, time <= "
+        f"best {t['time_le_best']}, within +5 % {t['time_within_5pct']}; median times "
+        f"summed {travel:.1f} s"
     )
 
 

@@ -899,7 +899,7 @@ class MpcPlanner:
                 present = None
             wanted = self._decide_leg(robot, geo, goal, branches, travel, yaw, present, speed_now)
             if wanted is None:
-                wanted = self._branches_ahead(context, geo, branches, travel, present)
+                wanted = self._branches_ahead(context, geo, branches, travel, yaw, present)
             self._leg = (key, wanted)
         wanted = self._leg[1]
         if wanted is None or wanted == branches:
@@ -939,13 +939,13 @@ class MpcPlanner:
         keep = depths >= s.heading_clearance_rad
         minimal = tuple(int(b) for b in np.where(keep, branches, deepest))
         now = self._steer if present is None else _wheel_angles(robot, branches, present)
+        # a vector the leg needs deep, or, where the present one cannot drive the leg at
+        # all, one clearly deeper than it (else the body turns round on the present one)
+        need_depth = min(s.heading_clearance_rad, here + 0.5 * s.heading_clearance_rad)
         best: tuple[float, int, tuple[int, ...]] | None = None
         for wanted in dict.fromkeys((minimal, deepest)):
             if wanted == branches:
                 continue
-            # a vector the leg needs deep, or, where the present one cannot drive the leg at
-            # all, one clearly deeper than it (else the body turns round on the present one)
-            need_depth = min(s.heading_clearance_rad, here + 0.5 * s.heading_clearance_rad)
             if float(np.min(_clearance(robot, wanted, angles))) < need_depth:
                 continue
             # the switch is made at rest at the present heading: the wheels' first angles
@@ -974,6 +974,7 @@ class MpcPlanner:
         geo: Polyline,
         branches: tuple[int, ...],
         travel: float,
+        yaw: float,
         present: float | None,
     ) -> tuple[int, ...] | None:
         """Return branches to switch to here that save flips on the legs ahead, or None.
@@ -990,7 +991,8 @@ class MpcPlanner:
         (switches that turn a wheel by more than ``rest_swing_rad``), then the stops.
         The switch here is made when the best sequence that begins with it is better than
         every one that keeps the present branches for this leg, and it turns no wheel by
-        more than ``rest_swing_rad`` (a drive reversal). At rest (``present`` None) it is
+        more than ``rest_swing_rad`` (a drive reversal), from the wheels' angles to the
+        travel's at the present heading ``yaw`` [rad]. At rest (``present`` None) it is
         free; moving along ``present`` (the body direction [rad] of the last command) it
         costs a stop here.
         """
@@ -1021,7 +1023,6 @@ class MpcPlanner:
             [(ok[b] if b in ok else self._legs_ok(robot, b, legs)).all(axis=1) for b in candidates]
         )  # (candidates, legs)
         held[0, 0] = True  # the leg decision has kept the present branches for this leg
-        yaw = float(np.asarray(context.pose, dtype=np.float64)[2])
         steer = self._steer if present is None else _wheel_angles(robot, branches, present)
         scores, first_flips = plan_branches(
             robot,
